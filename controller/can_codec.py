@@ -20,6 +20,9 @@ from cantools.database.can import Message, Signal
 
 DecodeFn = Callable[[bytes | bytearray], tuple[float, ...]]
 EncodeFn = Callable[[Sequence[float]], bytes]
+#: The payload as one little-endian integer (byte k = bits 8k..8k+7), for callers that add a
+#: checksum byte before converting to bytes once.
+EncodeIntFn = Callable[[Sequence[float]], int]
 
 
 class NotCompilable(ValueError):
@@ -111,25 +114,54 @@ def compile_encoder(
     computed one) and saturated to the DBC range; NaN becomes the range minimum.
     """
     names = [s.name for s in message.signals] if signal_names is None else list(signal_names)
+    encode: EncodeFn = _compile_encoder(message, names, toward_zero, as_int=False)  # type: ignore[assignment]
+    _verify_encoder(message, names, encode)
+    return encode
+
+
+def compile_encoder_int(
+    message: Message, signal_names: Sequence[str], toward_zero: Sequence[str] = ()
+) -> EncodeIntFn:
+    """:func:`compile_encoder` returning the payload as a little-endian integer."""
+    names = list(signal_names)
+    encode: EncodeIntFn = _compile_encoder(message, names, toward_zero, as_int=True)  # type: ignore[assignment]
+    n = message.length
+    _verify_encoder(message, names, lambda values: encode(values).to_bytes(n, "little"))
+    return encode
+
+
+def _compile_encoder(
+    message: Message, names: list[str], toward_zero: Sequence[str], as_int: bool
+) -> object:
     fields = [_field(message, message.get_signal_by_name(name)) for name in names]
     n = message.length
-    lines = ["def encode(values):", "    le = 0", "    be = 0"]
+    has_be = any(f.big_endian for f in fields)
+    lines = ["def encode(values):", "    le = 0"]
+    if has_be:
+        lines.append("    be = 0")
     for i, f in enumerate(fields):
         rounding = "int" if names[i] in toward_zero else "round"
-        lines.append(f"    x = (values[{i}] - {f.offset!r}) / {f.scale!r}")
+        # Same arithmetic as (value - offset) / scale, without the no-op terms.
+        expr = f"values[{i}]"
+        if f.offset != 0.0:
+            expr = f"({expr} - {f.offset!r})"
+        if f.scale != 1.0:
+            expr = f"{expr} / {f.scale!r}"
+        lines.append(f"    x = {expr}")
         lines.append(
             f"    r = {f.raw_min} if x != x or x <= {f.raw_min} else"
             f" ({f.raw_max} if x >= {f.raw_max} else {rounding}(x))"
         )
         dest = "be" if f.big_endian else "le"
-        lines.append(f"    {dest} |= (r & {(1 << f.length) - 1}) << {f.shift}")
-    lines.append(f"    be = int.from_bytes(be.to_bytes({n}, 'big'), 'little')")
-    lines.append(f"    return (le | be).to_bytes({n}, 'little')")
+        # A raw value in [0, 2^length) needs no mask (only a negative raw does).
+        raw = f"(r & {(1 << f.length) - 1})" if f.raw_min < 0 else "r"
+        lines.append(f"    {dest} |= {raw} << {f.shift}" if f.shift else f"    {dest} |= {raw}")
+    if has_be:
+        lines.append(f"    le |= int.from_bytes(be.to_bytes({n}, 'big'), 'little')")
+    lines.append("    return le" if as_int else f"    return le.to_bytes({n}, 'little')")
     namespace: dict[str, object] = {}
     exec("\n".join(lines), namespace)  # source built from numbers only
-    encode: EncodeFn = namespace["encode"]  # type: ignore[assignment]
-    _verify_encoder(message, names, encode)
-    return encode
+    return namespace["encode"]
 
 
 def _probe_values(message: Message, names: Sequence[str]) -> list[list[float]]:

@@ -49,3 +49,12 @@ def orion_checksum(frame_id: int, data: bytes | bytearray | memoryview) -> int:
     if length == 0:
         raise ValueError("orion_checksum needs at least the checksum byte")
     return (frame_id + length + sum(data[:-1])) & 0xFF
+
+
+def with_crc8_in_byte7(payload_le: int) -> bytes:
+    """The 8-byte frame of ``payload_le`` (bytes 0..6 as a little-endian integer, byte 7 zero)
+    with CRC-8/SAE-J1850 over bytes 0..6 in byte 7 (the powerctl frame layout; unrolled)."""
+    d = payload_le.to_bytes(8, "little")
+    t = _CRC8_SAE_J1850_TABLE
+    c = t[t[t[t[t[t[t[CRC8_SAE_J1850_INIT ^ d[0]] ^ d[1]] ^ d[2]] ^ d[3]] ^ d[4]] ^ d[5]] ^ d[6]]
+    return (payload_le | ((c ^ CRC8_SAE_J1850_XOROUT) << 56)).to_bytes(8, "little")

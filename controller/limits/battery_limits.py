@@ -10,8 +10,8 @@ the largest charge current keeping ``V ≤ V_max``) is the root of ``V(i) - V_bo
 found by a few regula-falsi steps. R0, R_k, τ_k are taken at the more demanding end of the SoC path
 (larger R, smaller τ), so the prediction errs on the safe side.
 
-Hot path: the tables are collapsed once per cell temperature into 1-D SoC columns (cached; the
-BMS reports temperature in 1 °C steps), so each evaluation is a bisect and a lerp per table.
+Hot path: the tables are collapsed once per cell temperature (0.1 °C steps, cached) onto one
+merged SoC grid, so each evaluation is one bisect and a lerp per table.
 """
 
 from __future__ import annotations
@@ -20,53 +20,51 @@ import math
 from bisect import bisect_right
 
 from controller.battery.params import CellParameters
-from controller.battery.tables import Table2D
 
 _S_PER_H = 3600.0
 _ROOT_STEPS = 6
 _CACHE_SIZE = 16
 
 
-class _Column:
-    """One SoC table collapsed at a fixed temperature: clamped piecewise-linear in SoC."""
-
-    __slots__ = ("grid", "hi", "lo", "n", "slopes", "values")
-
-    def __init__(self, table: Table2D, temp_c: float) -> None:
-        grid = [float(x) for x in table.soc_grid]
-        self.values = [table(s, temp_c) for s in grid]
-        if len(grid) == 1:
-            grid = [grid[0], grid[0] + 1.0]
-            self.values = self.values * 2
-        self.grid = grid
-        self.n = len(grid)
-        self.lo = grid[0]
-        self.hi = grid[-1]
-        self.slopes = [
-            (self.values[i + 1] - self.values[i]) / (grid[i + 1] - grid[i])
-            for i in range(self.n - 1)
-        ]
-
-    def __call__(self, soc: float) -> float:
-        if soc <= self.lo:
-            return self.values[0]
-        if soc >= self.hi:
-            return self.values[-1]
-        i = bisect_right(self.grid, soc) - 1
-        return self.values[i] + self.slopes[i] * (soc - self.grid[i])
-
-
 class _Slice:
-    """All tables of a cell at one temperature."""
+    """All tables of a cell at one temperature, on one merged SoC grid: clamped piecewise-linear.
 
-    __slots__ = ("capacity_ah", "ocv", "r", "r0", "tau")
+    Each segment is one flat row ``(soc_0, ocv, d_ocv, r0, d_r0, r_1, d_r_1, tau_1, d_tau_1, …)``
+    (value at the segment's start and slope per unit SoC), so one bisect serves every table.
+    Outside the grid the edge row has zero slopes (clamped).
+    """
+
+    __slots__ = ("capacity_ah", "first", "grid", "hi", "last", "lo", "rows")
 
     def __init__(self, params: CellParameters, temp_c: float) -> None:
-        self.ocv = _Column(params.ocv_v, temp_c)
-        self.r0 = _Column(params.r0_ohm, temp_c)
-        self.r = [_Column(t, temp_c) for t in params.r_rc_ohm]
-        self.tau = [_Column(t, temp_c) for t in params.tau_rc_s]
+        tables = [params.ocv_v, params.r0_ohm]
+        for r, tau in zip(params.r_rc_ohm, params.tau_rc_s, strict=True):
+            tables += [r, tau]
+        grid = sorted({float(x) for t in tables for x in t.soc_grid})
+        if len(grid) == 1:
+            grid = [grid[0], grid[0] + 1.0]
+        columns = [[t(s, temp_c) for s in grid] for t in tables]
+        self.grid = grid
+        self.lo = grid[0]
+        self.hi = grid[-1]
+        self.rows: list[tuple[float, ...]] = []
+        for i in range(len(grid) - 1):
+            row = [grid[i]]
+            width = grid[i + 1] - grid[i]
+            for col in columns:
+                row += [col[i], (col[i + 1] - col[i]) / width]
+            self.rows.append(tuple(row))
+        self.first = tuple([grid[0], *(x for col in columns for x in (col[0], 0.0))])
+        self.last = tuple([grid[-1], *(x for col in columns for x in (col[-1], 0.0))])
         self.capacity_ah = params.capacity_ah(temp_c)
+
+    def row(self, soc: float) -> tuple[float, ...]:
+        """The segment row holding ``soc`` (the edge row outside the grid)."""
+        if soc <= self.lo:
+            return self.first
+        if soc >= self.hi:
+            return self.last
+        return self.rows[bisect_right(self.grid, soc) - 1]
 
 
 class BatteryHorizonSolver:
@@ -79,31 +77,38 @@ class BatteryHorizonSolver:
         self._last_root: dict[tuple[float, bool], float] = {}
         self._r_now = [0.0] * params.n_rc
         self._tau_now = [0.0] * params.n_rc
+        self._last_temp_c = math.nan
+        self._last_slice = _Slice(params, 25.0)
 
     def slice_at(self, temp_c: float) -> _Slice:
         """The tables collapsed at ``temp_c`` rounded to 0.1 °C (cached: a new slice only when
         the temperature moves to a new 0.1 °C step; R changes ≈ 0.3 % over such a step)."""
+        if temp_c == self._last_temp_c:
+            return self._last_slice  # the usual case: round() costs ≈ 0.3 µs
         key = round(temp_c, 1) if temp_c == temp_c else temp_c
         sl = self._cache.get(key)
         if sl is None:
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.clear()
             sl = self._cache[key] = _Slice(self.params, key)
+        self._last_temp_c = temp_c
+        self._last_slice = sl
         return sl
 
     def voltage_at(
         self, sl: _Slice, soc: float, v_rc_v: list[float], current_a: float, horizon_s: float
     ) -> float:
         """Predicted terminal voltage [V] at the horizon's end for a constant cell current."""
+        now = sl.row(soc)
+        d = soc - now[0]
+        r_now = self._r_now
+        tau_now = self._tau_now
+        for k in range(self._n_rc):
+            j = 5 + 4 * k
+            r_now[k] = now[j] + now[j + 1] * d
+            tau_now[k] = now[j + 2] + now[j + 3] * d
         return self._voltage_end(
-            sl,
-            soc,
-            v_rc_v,
-            current_a,
-            horizon_s,
-            sl.r0(soc),
-            [c(soc) for c in sl.r],
-            [c(soc) for c in sl.tau],
+            sl, soc, v_rc_v, current_a, horizon_s, now[3] + now[4] * d, r_now, tau_now
         )
 
     def _voltage_end(
@@ -118,17 +123,26 @@ class BatteryHorizonSolver:
         tau_now: list[float],
     ) -> float:
         soc_end = soc - current_a * horizon_s / (_S_PER_H * sl.capacity_ah)
-        r0 = sl.r0(soc_end)
-        v = sl.ocv(soc_end) - (r0 if r0 > r0_now else r0_now) * current_a
+        if soc_end <= sl.lo:
+            row = sl.first
+        elif soc_end >= sl.hi:
+            row = sl.last
+        else:
+            row = sl.rows[bisect_right(sl.grid, soc_end) - 1]
+        d = soc_end - row[0]
+        r0 = row[3] + row[4] * d
+        v = row[1] + row[2] * d - (r0 if r0 > r0_now else r0_now) * current_a
+        j = 5
         for k in range(self._n_rc):
-            r = sl.r[k](soc_end)
+            r = row[j] + row[j + 1] * d
             if r < r_now[k]:
                 r = r_now[k]
-            tau = sl.tau[k](soc_end)
+            tau = row[j + 2] + row[j + 3] * d
             if tau > tau_now[k]:
                 tau = tau_now[k]
             decay = math.exp(-horizon_s / tau)
             v -= decay * v_rc_v[k] + r * (1.0 - decay) * current_a
+            j += 4
         return v
 
     def solve(
@@ -155,19 +169,23 @@ class BatteryHorizonSolver:
         v_rc_sum = 0.0
         for k in range(n_rc):
             v_rc_sum += v_rc_v[k]
-        ocv0 = sl.ocv(soc)
-        r0_0 = sl.r0(soc)
+        now = sl.row(soc)
+        d = soc - now[0]
+        ocv0 = now[1] + now[2] * d
+        r0_0 = now[3] + now[4] * d
         r_now = self._r_now
         tau_now = self._tau_now
         for k in range(n_rc):
-            r_now[k] = sl.r[k](soc)
-            tau_now[k] = sl.tau[k](soc)
+            j = 5 + 4 * k
+            r_now[k] = now[j] + now[j + 1] * d
+            tau_now[k] = now[j + 2] + now[j + 3] * d
         v_end = 0.0
+        voltage_end = self._voltage_end
 
         def excess(mag: float) -> float:
             nonlocal v_end
             i = sign * mag
-            v_end = self._voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now)
+            v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now)
             v_start = ocv0 - r0_0 * i - v_rc_sum
             v = (
                 (v_end if v_end < v_start else v_start)

@@ -136,15 +136,13 @@ class PredictiveLimitCalculator:
         self._slew_motor = [SlewLimiter(lim.motor_increase_rate_a_per_s) for _ in range(n_m)]
         self._motor_thermal_a = [math.nan] * n_m
         self._phase = 1 << 30
-        # Per direction (True = discharge): hardware max, cell rating × Np, floor current,
-        # cell voltage bound, SoC reason, voltage reason.
-        self._direction = {
-            True: (lim.pack_discharge_max_a, cell.max_discharge_current_a * self.np,
-                   lim.limp_discharge_current_a, self.cell_v_min, Reason.SOC_MIN,
-                   Reason.VOLTAGE_MIN),
-            False: (lim.pack_charge_max_a, cell.max_charge_current_a * self.np, 0.0,
-                    self.cell_v_max, Reason.SOC_MAX, Reason.VOLTAGE_MAX),
-        }
+        # Per direction: hardware max, cell rating × Np, floor current, cell voltage bound,
+        # SoC reason, voltage reason.
+        self._discharge = (lim.pack_discharge_max_a, cell.max_discharge_current_a * self.np,
+                           lim.limp_discharge_current_a, self.cell_v_min, Reason.SOC_MIN,
+                           Reason.VOLTAGE_MIN)
+        self._charge = (lim.pack_charge_max_a, cell.max_charge_current_a * self.np, 0.0,
+                        self.cell_v_max, Reason.SOC_MAX, Reason.VOLTAGE_MAX)
         self._k_sigma = lim.soc_sigma_k
         self._soc_min = b.soc_min_fraction
         self._soc_max = b.soc_max_fraction
@@ -167,7 +165,9 @@ class PredictiveLimitCalculator:
 
         ``derate``: the cell-temperature derating fraction (computed once per tick).
         """
-        hw, cand_cell, floor_a, bound_v, soc_reason, v_reason = self._direction[discharge]
+        hw, cand_cell, floor_a, bound_v, soc_reason, v_reason = (
+            self._discharge if discharge else self._charge
+        )
         npar = self.np
         temp = pack.model_temp_c
         sigma = pack.soc_sigma
@@ -186,7 +186,13 @@ class PredictiveLimitCalculator:
         soc_a = headroom * q_ah * _S_PER_H / horizon_s * npar if headroom > 0.0 else 0.0
         if soc_a < floor_a:
             soc_a = floor_a
-        cap = min(hw, cand_temp, soc_a, bms) if use_bms else min(hw, cand_temp, soc_a)
+        cap = hw  # = min(hw, cand_temp, soc_a[, bms]) without the call
+        if cand_temp < cap:
+            cap = cand_temp
+        if soc_a < cap:
+            cap = soc_a
+        if use_bms and bms < cap:
+            cap = bms
         if cap < 0.0:
             cap = 0.0
         soc_for_v = 0.0 if soc_eff < 0.0 else (1.0 if soc_eff > 1.0 else soc_eff)
@@ -299,9 +305,9 @@ class PredictiveLimitCalculator:
                         lim.motor_horizon_s, self.motor_t_max_c
                     )
                     self._motor_thermal_a[m] = thermal
-                rm.start(self.motor_max_a, Reason.HARDWARE_MOTOR)
-                rm.offer(thermal, Reason.MOTOR_THERMAL)
-                target, out.motor_reason[m] = rm.finish()
+                target, out.motor_reason[m] = rm.of_two(
+                    self.motor_max_a, Reason.HARDWARE_MOTOR, thermal, Reason.MOTOR_THERMAL
+                )
             out.motor_current_a[m] = self._slew_motor[m].update(target, dt_s)
         out.status = status
         return out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from controller.limits.reasons import Reason
 
 
@@ -47,6 +49,19 @@ class ReasonedMinimum:
             reason = self._prev_reason
         self._prev_reason = reason
         return self._best, reason
+
+    def of_two(
+        self, value_a: float, reason_a: Reason, value_b: float, reason_b: Reason
+    ) -> tuple[float, Reason]:
+        """``start(value_a, reason_a)``, ``offer(value_b, reason_b)``, ``finish()`` in one call."""
+        prev = self._prev_reason
+        best, reason = (value_b, reason_b) if value_b < value_a else (value_a, reason_a)
+        if prev is not Reason.NONE and reason is not prev:
+            held = value_b if prev is reason_b else (value_a if prev is reason_a else math.inf)
+            if held <= best + self.hysteresis:
+                reason = prev
+        self._prev_reason = reason
+        return best, reason
 
     def force(self, reason: Reason) -> None:
         """Forget the held reason (after a fault the reason must be the fault's)."""

@@ -29,6 +29,7 @@ from controller.runtime.battery_estimator import BatteryEstimator
 from controller.runtime.motor_estimator import MotorEstimator, load_motor_estimators
 from controller.runtime.outputs import OutputFrames
 from controller.runtime.signal_map import SignalMap
+from controller.thermal.model import MotorThermalPair
 from controller.vehicle.range_estimator import RangeEstimator
 
 #: Inputs whose staleness faults the pack limits (the rest of PACK_INPUTS are advisory only).
@@ -123,22 +124,41 @@ class Controller:
             max(m.timeout_s for m in self.signal_map.messages) if self.signal_map.messages else 1.0
         )
         self._mismatch_since_s = math.nan
+        self._period_s = settings.loop.period_s
+        self._voltage_valid_min_v = settings.battery.voltage_valid_min_v
+        self._n_series = settings.battery.n_series
+        p = settings.plausibility
+        self._current_mismatch_a = p.current_mismatch_a
+        self._voltage_mismatch_v = p.voltage_mismatch_v
+        self._cell_sum_mismatch_v = p.cell_sum_mismatch_v
+        self._mismatch_persist_s = p.persist_s
+        self._motor_pair = (
+            MotorThermalPair(self.motors[0].model, self.motors[1].model)
+            if len(self.motors) == 2
+            and all(m.model.copper_only and m.dt_s == self._period_s for m in self.motors)
+            else None
+        )
 
     # ------------------------------------------------------------------ set-up
     def _build_health_tables(self) -> None:
         """Which mapped messages feed the pack limits and which feed each motor."""
         inputs = self.settings.inputs
         units = self.settings.motor.units
-        self._pack_messages: list[int] = []
-        self._motor_messages: list[list[int]] = [[] for _ in units]
+        pack: list[tuple[int, float, Reason]] = []
+        motor: list[list[tuple[int, float, Reason]]] = [[] for _ in units]
         for m in self.signal_map.messages:
             names = [n for n, mp in inputs.items() if mp.message == m.name]
+            entry = (m.message_index, m.timeout_s, m.stale_reason)
             if any(n in PACK_GROUP_INPUTS for n in names):
-                self._pack_messages.append(m.message_index)
+                pack.append(entry)
             for k, unit in enumerate(units):
                 suffix = "_" + unit.inverter.lower()
                 if any(n.endswith(suffix) for n in names):
-                    self._motor_messages[k].append(m.message_index)
+                    motor[k].append(entry)
+        #: Per group: (message index, timeout [s], stale reason) of every message feeding it.
+        self._pack_messages = tuple(pack)
+        self._motor_messages = [tuple(g) for g in motor]
+        self._message_stamps = self.signal_map.message_stamps_s
 
     # ------------------------------------------------------------------ receive
     def receive(self, msg: can.Message, now_s: float) -> None:
@@ -148,13 +168,12 @@ class Controller:
         self.signal_map.ingest(msg.arbitration_id, msg.is_extended_id, msg.data, now_s)
 
     # ------------------------------------------------------------------ health
-    def _group_fault(self, message_indices: list[int], now_s: float) -> Reason:
-        sm = self.signal_map
-        stamps = sm.message_stamps_s
-        for idx in message_indices:
-            m = sm.messages[idx]
-            if now_s - stamps[idx] > m.timeout_s:
-                return m.stale_reason
+    def _group_fault(self, group: tuple[tuple[int, float, Reason], ...], now_s: float) -> Reason:
+        """The stale reason of the first message of ``group`` older than its timeout."""
+        stamps = self._message_stamps
+        for idx, timeout_s, reason in group:
+            if now_s - stamps[idx] > timeout_s:
+                return reason
         return Reason.NONE
 
     # ------------------------------------------------------------------ tick
@@ -163,7 +182,7 @@ class Controller:
         stages = self.stage_ns
         if stages is not None:
             stages[0] = perf_counter_ns()
-        period = self.settings.loop.period_s
+        period = self._period_s
         dt = period if self._last_step_s is None else now_s - self._last_step_s
         if dt < 0.0:
             # The clock jumped backwards (only a simulated or replayed clock can): keep every
@@ -186,9 +205,7 @@ class Controller:
         pack = self.pack_inputs
         pack_fault = self._group_fault(self._pack_messages, now_s)
         voltage = values[self._i_voltage]
-        voltage_valid = (
-            pack_fault is Reason.NONE and voltage >= self.settings.battery.voltage_valid_min_v
-        )
+        voltage_valid = pack_fault is Reason.NONE and voltage >= self._voltage_valid_min_v
         current = values[self._i_current]
         # Unmapped cell temperatures: the model's own temperature stands in (25 °C until known).
         t_max = values[self._i_tmax] if self._i_tmax >= 0 else self.battery.temp_c
@@ -230,10 +247,24 @@ class Controller:
         pack.bms_charge_limit_a = values[self._i_ccl] if self._i_ccl >= 0 else math.nan
         if stages is not None:
             stages[1] = perf_counter_ns()
-        for k, motor in enumerate(self.motors):
-            fault = self._group_fault(self._motor_messages[k], now_s)
-            motor.update(values, dt, fault is Reason.NONE)
-            self.motor_inputs[k].fault = fault
+        pair = self._motor_pair
+        if pair is not None and dt == period:
+            # Two copper-only networks, one period: both stepped by one generated call.
+            a, b = self.motors
+            fault_a = self._group_fault(self._motor_messages[0], now_s)
+            fault_b = self._group_fault(self._motor_messages[1], now_s)
+            a.read_inputs(values, fault_a is Reason.NONE)
+            b.read_inputs(values, fault_b is Reason.NONE)
+            pair.step(a.i_rms_a, a.coolant_temp_c, b.i_rms_a, b.coolant_temp_c)
+            a.compare_sensor(values)
+            b.compare_sensor(values)
+            self.motor_inputs[0].fault = fault_a
+            self.motor_inputs[1].fault = fault_b
+        else:
+            for k, motor in enumerate(self.motors):
+                fault = self._group_fault(self._motor_messages[k], now_s)
+                motor.update(values, dt, fault is Reason.NONE)
+                self.motor_inputs[k].fault = fault
         if stages is not None:
             stages[2] = perf_counter_ns()
         # The estimator-rate work runs every N periods of elapsed time (counted on the grid).
@@ -273,41 +304,40 @@ class Controller:
         DC-link voltage; pack voltage vs Ns × the BMS's mean cell voltage. Each check needs all
         its inputs fresh (a stale input is already a fault of its own).
         """
-        p = self.settings.plausibility
         values = self.snapshot.values
         stamps = self.snapshot.stamps_s
         fresh = self._fresh_window_s
         bad = False
-        if (
-            p.current_mismatch_a > 0.0
-            and self._i_dc_check
-            and all(now_s - stamps[i] < fresh for i in self._i_dc_check)
-        ):
+        if self._current_mismatch_a > 0.0 and self._i_dc_check:
             total = 0.0
             for i in self._i_dc_check:
+                if not now_s - stamps[i] < fresh:
+                    break
                 total += values[i]
-            bad = abs(current_a - total) > p.current_mismatch_a
-        if not bad and voltage_valid and p.voltage_mismatch_v > 0.0:
+            else:
+                bad = abs(current_a - total) > self._current_mismatch_a
+        if not bad and voltage_valid and self._voltage_mismatch_v > 0.0:
+            v_min = self._voltage_valid_min_v
             for i in self._i_dc_link:
                 v = values[i]
                 if (
                     now_s - stamps[i] < fresh
-                    and v >= self.settings.battery.voltage_valid_min_v
-                    and abs(v - voltage_v) > p.voltage_mismatch_v
+                    and v >= v_min
+                    and abs(v - voltage_v) > self._voltage_mismatch_v
                 ):
                     bad = True
                     break
-        if not bad and voltage_valid and p.cell_sum_mismatch_v > 0.0:
+        if not bad and voltage_valid and self._cell_sum_mismatch_v > 0.0:
             lo, hi = self._i_cell_lo, self._i_cell_hi
             if lo >= 0 and hi >= 0 and now_s - stamps[lo] < fresh and now_s - stamps[hi] < fresh:
-                v_cells = 0.5 * (values[lo] + values[hi]) * self.settings.battery.n_series
-                bad = abs(v_cells - voltage_v) > p.cell_sum_mismatch_v
+                v_cells = 0.5 * (values[lo] + values[hi]) * self._n_series
+                bad = abs(v_cells - voltage_v) > self._cell_sum_mismatch_v
         if not bad:
             self._mismatch_since_s = math.nan
             return False
         if self._mismatch_since_s != self._mismatch_since_s:
             self._mismatch_since_s = now_s
-        return now_s - self._mismatch_since_s >= p.persist_s
+        return now_s - self._mismatch_since_s >= self._mismatch_persist_s
 
     def _speed_mps(self, now_s: float) -> float:
         """Vehicle speed [m/s]: the sensor node when fresh, else the motors' mean wheel speed."""

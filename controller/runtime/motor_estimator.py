@@ -57,6 +57,19 @@ class MotorEstimator:
 
     def update(self, values: list[float], dt_s: float, inputs_fresh: bool) -> None:
         """Advance the network by ``dt_s`` with this tick's inputs."""
+        self.read_inputs(values, inputs_fresh)
+        if dt_s > 0.0:
+            # The network is discretised once for the loop period; a longer tick (after a stall)
+            # runs as many periods as elapsed, so the model never falls behind real time.
+            n = round(dt_s / self.dt_s)
+            step = self.model.step
+            for _ in range(min(max(n, 1), MAX_CATCH_UP_STEPS)):
+                step(self.i_rms_a, self.coolant_temp_c, self.speed_rpm)
+        self.compare_sensor(values)
+
+    def read_inputs(self, values: list[float], inputs_fresh: bool) -> None:
+        """Take this tick's RMS current, coolant temperature and speed from the snapshot (the last
+        valid values are held while the inverter is stale or a value is NaN)."""
         if inputs_fresh:
             if self._i_rms >= 0:
                 i = values[self._i_rms]
@@ -72,17 +85,13 @@ class MotorEstimator:
                 n_rpm = values[self._i_speed]
                 if n_rpm == n_rpm:
                     self.speed_rpm = n_rpm
-        if not self._initialised and self.coolant_temp_c == self.coolant_temp_c and inputs_fresh:
-            # Cold start: the motor has soaked to the coolant temperature.
-            self.model.reset(self.coolant_temp_c)
-            self._initialised = True
-        if dt_s > 0.0:
-            # The network is discretised once for the loop period; a longer tick (after a stall)
-            # runs as many periods as elapsed, so the model never falls behind real time.
-            n = round(dt_s / self.dt_s)
-            step = self.model.step
-            for _ in range(min(max(n, 1), MAX_CATCH_UP_STEPS)):
-                step(self.i_rms_a, self.coolant_temp_c, self.speed_rpm)
+            if not self._initialised and self.coolant_temp_c == self.coolant_temp_c:
+                # Cold start: the motor has soaked to the coolant temperature.
+                self.model.reset(self.coolant_temp_c)
+                self._initialised = True
+
+    def compare_sensor(self, values: list[float]) -> None:
+        """Model-health signal: measured motor temperature − the model's sensor node [K]."""
         if self._i_motor_temp >= 0:
             measured = values[self._i_motor_temp]
             self.sensor_error_k = (

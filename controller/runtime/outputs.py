@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import can
 from cantools.database.can import Database, Message
 
-from controller.can_codec import EncodeFn, compile_encoder
-from controller.can_crc import crc8_sae_j1850
+from controller.can_codec import EncodeFn, compile_encoder, compile_encoder_int
+from controller.can_crc import with_crc8_in_byte7
 from controller.config.settings import Settings
 from controller.errors import ConfigError
 from controller.runtime.dbc import find_message
@@ -66,7 +66,7 @@ class OutputFrames:
             "DischargePowerLimit",
             "ChargePowerLimit",
         ]
-        self._power_enc = compile_encoder(
+        self._power_enc = compile_encoder_int(
             self.power.message,
             [*limits, "ActiveConstraint", "Status", "Counter"],
             toward_zero=limits,
@@ -89,7 +89,7 @@ class OutputFrames:
             self._motor_signals += [f"MotorCurrentLimit{n}"]
         for n in motor_names:
             self._motor_signals += [f"MotorConstraint{n}"]
-        self._motor_enc = compile_encoder(
+        self._motor_enc = compile_encoder_int(
             self.motor.message,
             [*self._motor_signals, "Counter"],
             toward_zero=self._motor_signals[: len(motor_names)],
@@ -141,20 +141,20 @@ class OutputFrames:
             max(1, round(refresh[settings.motor.units[k].inverter] / period))
             for k in self.inverter_units
         ]
-        self._since = [[1 << 30] * 4 for _ in self.inverter_frames]
+        #: Per inverter: the tick each command frame was last sent, and when one is next due.
+        self._tick = 0
+        self._sent_tick = [[-(1 << 30)] * 4 for _ in self.inverter_frames]
+        self._next_due = [0] * len(self.inverter_frames)
         self._last_values = [[math.nan] * 4 for _ in self.inverter_frames]
         self.slow_frames: list[can.Message] = [self.estimator.can_msg, self.energy.can_msg]
 
     def force_commands(self) -> None:
         """Send every command frame on the next encode (e.g. the shutdown frame)."""
-        for since in self._since:
-            since[:] = [1 << 30] * len(since)
+        for j, sent in enumerate(self._sent_tick):
+            sent[:] = [-(1 << 30)] * len(sent)
+            self._next_due[j] = 0
         for last in self._last_values:
             last[:] = [math.nan] * len(last)
-
-    @staticmethod
-    def _with_crc(payload: bytes) -> bytes:
-        return payload[:7] + bytes((crc8_sae_j1850(payload[:7]),))
 
     def encode_limits(
         self,
@@ -177,7 +177,7 @@ class OutputFrames:
         v[0], v[1], v[2], v[3] = discharge_a, charge_a, discharge_kw, charge_kw
         v[4], v[5], v[6] = reason, status, self._counter
         pm = self.power.can_msg
-        pm.data = bytearray(self._with_crc(self._power_enc(v)))
+        pm.data = bytearray(with_crc8_in_byte7(self._power_enc(v)))
         pm.timestamp = now_s
         mv = self._motor_values
         n_m = len(motor_a)
@@ -186,31 +186,34 @@ class OutputFrames:
             mv[n_m + k] = motor_reason[k]
         mv[-1] = self._counter
         mm = self.motor.can_msg
-        mm.data = bytearray(self._with_crc(self._motor_enc(mv)))
+        mm.data = bytearray(with_crc8_in_byte7(self._motor_enc(mv)))
         mm.timestamp = now_s
         frames = self.tick_frames
         del frames[2:]
+        tick = self._tick = self._tick + 1
         for j, k in enumerate(self.inverter_units):
             # A command goes out when its value changes (a decrease reaches the inverter at
             # once) and at least every command_refresh_s; an unchanged value is not re-encoded.
-            since = self._since[j]
             last = self._last_values[j]
+            dc, dcb, ac = inverter_dc_a[k], inverter_dc_brake_a[k], inverter_ac_peak_a[k]
+            if dc == last[0] and dcb == last[1] and ac == last[2] and tick < self._next_due[j]:
+                continue  # the usual tick: nothing changed, no refresh due
+            sent = self._sent_tick[j]
             every = self._refresh_ticks[j]
-            values = (inverter_dc_a[k], inverter_dc_brake_a[k], inverter_ac_peak_a[k],
-                      inverter_ac_peak_a[k])
             for i, frame in enumerate(self.inverter_frames[j]):
-                value = values[i]
-                since[i] += 1
-                if value == last[i] and since[i] < every:
+                value = dc if i == 0 else (dcb if i == 1 else ac)
+                due = tick - sent[i] >= every
+                if value == last[i] and not due:
                     continue
                 last[i] = value
                 data = frame.encode((frame.sign * value,))
                 msg = frame.can_msg
-                if data != msg.data or since[i] >= every:
+                if due or data != msg.data:
                     msg.data = bytearray(data)
                     msg.timestamp = now_s
-                    since[i] = 0
+                    sent[i] = tick
                     frames.append(msg)
+            self._next_due[j] = min(sent) + every
         return frames
 
     def encode_slow(
