@@ -23,6 +23,8 @@ from controller.battery.params import CellParameters
 
 _S_PER_H = 3600.0
 _ROOT_STEPS = 6
+#: A root is accepted when the bound holds with less than this margin [V, cell].
+_TOLERANCE_V = 1e-4
 _CACHE_SIZE = 16
 
 
@@ -160,8 +162,8 @@ class BatteryHorizonSolver:
         ``discharge``: keep ``V ≥ bound_v``; else charge (negative model current), keep
         ``V ≤ bound_v``. The result is at most ``cap_a``; 0 where the bound is already violated
         at zero current. Warm-started from the previous root of the same horizon and direction
-        (the state moves little in one tick): typically one evaluation when the voltage does not
-        bind, three or four when it does.
+        (the state moves little in one tick): one evaluation in the steady states (the cap when
+        the voltage did not bind last tick, the previous root when it did), a few while it moves.
         """
         sl = self.slice_at(temp_c)
         sign = 1.0 if discharge else -1.0
@@ -194,16 +196,30 @@ class BatteryHorizonSolver:
             )
             return sign * (v - bound_v)  # ≥ 0 means the bound holds
 
-        e_cap = excess(cap_a)
-        if e_cap >= 0.0:  # monotone: the bound holds for every current up to the cap
-            return cap_a, v_end
         key = (horizon_s, discharge)
-        guess = self._last_root.get(key, 0.5 * cap_a)
-        if not 0.0 < guess < cap_a:
+        guess = self._last_root.get(key, -1.0)
+        if 0.0 < guess < cap_a:
+            # Binding last tick: the previous root usually still holds to the tolerance, which
+            # settles the solve in one evaluation (monotone: every current above it violates).
+            e_g = excess(guess)
+            if 0.0 <= e_g < _TOLERANCE_V:
+                return guess, v_end
+            v_g = v_end
+            e_cap = e_g  # below zero already when e_g is (monotone); else evaluated now
+            if e_g >= 0.0:
+                e_cap = excess(cap_a)
+                if e_cap >= 0.0:  # monotone: the bound holds for every current up to the cap
+                    self._last_root[key] = -1.0  # not binding: test the cap first next tick
+                    return cap_a, v_end
+        else:
+            e_cap = excess(cap_a)
+            if e_cap >= 0.0:
+                return cap_a, v_end
             guess = 0.5 * cap_a
-        e_g = excess(guess)
+            e_g = excess(guess)
+            v_g = v_end
         if e_g >= 0.0:
-            lo, e_lo, v_lo = guess, e_g, v_end
+            lo, e_lo, v_lo = guess, e_g, v_g
             hi, e_hi = cap_a, e_cap
         else:
             hi, e_hi = guess, e_g
@@ -214,7 +230,7 @@ class BatteryHorizonSolver:
             lo, v_lo = 0.0, v_end
         side = 0
         for _ in range(_ROOT_STEPS):
-            if e_lo < 1e-4 or hi - lo < 1e-3:
+            if e_lo < _TOLERANCE_V or hi - lo < 1e-3:
                 break
             x = lo + (hi - lo) * e_lo / (e_lo - e_hi)
             ex = excess(x)

@@ -150,6 +150,8 @@ class PredictiveLimitCalculator:
         self._deadband_k = lim.derating_deadband_k
         self._held_t_hi = math.nan
         self._held_t_lo = math.nan
+        self._held_t_changed = True
+        self._derate = 0.0
 
     # ------------------------------------------------------------------ battery
     def _battery_limit(
@@ -253,13 +255,18 @@ class PredictiveLimitCalculator:
             t_hi, t_lo, band = pack.cell_temp_max_c, pack.cell_temp_min_c, self._deadband_k
             held = self._held_t_hi
             if not (held - band < t_hi <= held):
-                self._held_t_hi = held = t_hi
-            f_hi = self.derating.fraction(held)
+                self._held_t_hi = t_hi
+                self._held_t_changed = True
             held = self._held_t_lo
             if not (held <= t_lo < held + band):
-                self._held_t_lo = held = t_lo
-            f_lo = self.derating.fraction(held)
-            derate = f_hi if f_hi < f_lo else f_lo
+                self._held_t_lo = t_lo
+                self._held_t_changed = True
+            if self._held_t_changed:  # the fraction only moves with a held temperature
+                f_hi = self.derating.fraction(self._held_t_hi)
+                f_lo = self.derating.fraction(self._held_t_lo)
+                self._derate = f_hi if f_hi < f_lo else f_lo
+                self._held_t_changed = False
+            derate = self._derate
             dis_a, dis_v = self._battery_limit(
                 pack, h_pub, True, derate, out.discharge_candidates_a, self._dis_min
             )
