@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from tests.conftest import CONFIG_ET17
+from tests.conftest import CONFIG_ET17, REPO
 
 #: Extra slack on a CI runner (unknown machine, possibly shared).
 CI_FACTOR = 1.5 if os.environ.get("CI") else 1.0
@@ -112,13 +112,29 @@ def test_closed_loop_simulation_speed(tmp_path: Path) -> None:
     assert summary["sim_speed_x_realtime"] > SIM_X_MIN, summary["sim_speed_x_realtime"]
 
 
+def test_real_trace_control_step() -> None:
+    """The step on a real recorded bus (Align AR23): its frames, the DBC floor, the ratio."""
+    from sim_harness.bench.loop_body import bench_control_step_real_trace
+
+    r = bench_control_step_real_trace(REPO, repeats=2, duration_s=10.0)
+    if "skipped" in r:
+        pytest.skip(r["skipped"])
+    assert r["floor_frames"] == "dbc"
+    assert r["frames_per_tick"] > 8.0  # ≈ 11.5 frames per 10 ms on that car
+    assert r["mapped_frames_per_tick"] + r["unmapped_frames_per_tick"] == pytest.approx(
+        r["frames_per_tick"])
+    assert 0.0 < r["floor_frames_per_tick"] <= r["frames_per_tick"]
+    assert 0.3 < r["step_over_floor"]["min"] < STEP_OVER_FLOOR_MAX, r["step_over_floor"]
+
+
 def test_suite_record_has_the_required_figures(tmp_path: Path) -> None:
     """The JSON record: headline figures with median/p99/max, machine, load, versions; skipped
     sections give None with a reason."""
     from sim_harness.bench.suite import run_suite, table_lines
 
     r = run_suite(str(CONFIG_ET17), quick=True, work_dir=tmp_path,
-                  skip=("limits", "thermal", "ecm", "closed_loop", "replay", "lateness"))
+                  skip=("control_step_real_trace", "limits", "thermal", "ecm", "closed_loop",
+                        "replay", "lateness"))
     for name in ("control_step_us", "decode_floor_us", "step_over_floor", "ekf_over_filterpy"):
         assert {"median", "p99", "max"} <= set(r[name]), name
     for name in ("ecm_over_pybamm", "replay_x_realtime", "sim_x_realtime"):

@@ -11,8 +11,9 @@ from controller.commands import Command
 from controller.errors import InputError
 
 _REPO = Path(__file__).resolve().parents[2]
-_SECTIONS = ("control_step", "limits", "ekf", "thermal", "ecm", "closed_loop", "replay",
-             "lateness")
+# The section names (kept here so that --help does not import the suite's dependencies).
+_SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
+             "closed_loop", "replay", "lateness")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import gc
 import itertools
 import time
+from pathlib import Path
 from typing import Any
 
 import can
@@ -31,6 +32,7 @@ from cantools.database.can import Database, Message
 
 from controller.config.loader import load_settings
 from controller.config.settings import Settings
+from controller.errors import DataError
 from controller.runtime.bus_io import BusIO
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
@@ -48,17 +50,40 @@ _channels = itertools.count()
 
 def tick_frames(settings: Settings, duration_s: float, seed: int = 1) -> list[list[can.Message]]:
     """Synthetic frames grouped by the control tick that receives them (replay-engine grouping)."""
-    frames = list(generate_frames(settings, duration_s, seed=seed))
-    period = settings.loop.period_s
+    return group_ticks(list(generate_frames(settings, duration_s, seed=seed)),
+                       settings.loop.period_s)
+
+
+def group_ticks(frames: list[can.Message], period_s: float) -> list[list[can.Message]]:
+    """Frames (time-ordered) grouped by the control tick that receives them."""
     t0 = frames[0].timestamp
     ticks: list[list[can.Message]] = [[]]
     k = 0
     for f in frames:
-        while f.timestamp > t0 + k * period + _TICK_TOLERANCE_S:
+        while f.timestamp > t0 + k * period_s + _TICK_TOLERANCE_S:
             ticks.append([])
             k += 1
         ticks[-1].append(f)
     return ticks
+
+
+def trace_ticks(settings: Settings, path: Path, duration_s: float | None = None
+                ) -> list[list[can.Message]]:
+    """The frames of a recorded CAN trace (any format ``powerctl replay`` reads; its first
+    ``duration_s`` seconds when given) grouped by control tick."""
+    from sim_harness.replay.readers import read_frames
+
+    frames: list[can.Message] = []
+    t0: float | None = None
+    for t, arb, ext, data in read_frames(path):
+        if t0 is None:
+            t0 = t
+        if duration_s is not None and t - t0 > duration_s:
+            break
+        frames.append(can.Message(timestamp=t, arbitration_id=arb, is_extended_id=ext, data=data))
+    if not frames:
+        raise DataError(f"{path}: no data frames to time")
+    return group_ticks(frames, settings.loop.period_s)
 
 
 def tick_time_s(ticks: list[list[can.Message]], settings: Settings, k: int) -> float:
@@ -72,6 +97,11 @@ def virtual_bus_io() -> BusIO:
     return BusIO(lambda: can.Bus(interface="virtual", channel=channel, ignore_config=True))
 
 
+def dbc_messages(db: Database) -> dict[tuple[int, bool], Message]:
+    """The cantools message of every frame key (arbitration ID, extended) the DBCs define."""
+    return {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
+
+
 def cantools_messages(settings: Settings, db: Database, controller: Controller
                       ) -> dict[tuple[int, bool], Message]:
     """The cantools message of every mapped frame key (arbitration ID, extended)."""
@@ -83,11 +113,15 @@ def cantools_messages(settings: Settings, db: Database, controller: Controller
 
 
 def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
-                       ticks: list[list[can.Message]] | None = None) -> dict[str, Any]:
+                       ticks: list[list[can.Message]] | None = None,
+                       floor: str = "mapped") -> dict[str, Any]:
     """Time whole control ticks, per stage, and the cantools decode floor of the same frames.
 
     ``repeats`` runs, each with a fresh controller over the same ``duration_s`` of ticks; the
-    per-tick figures pool every run, the ratios are one value per run.
+    per-tick figures pool every run, the ratios are one value per run. ``floor``: ``"mapped"``
+    decodes the frames the controller maps (the synthetic drive carries nothing else);
+    ``"dbc"`` every frame the configured DBCs define (a recorded bus also carries messages the
+    controller ignores, which a decode-everything loop pays for).
     """
     settings = load_settings(config)
     db = load_settings_dbc(settings)
@@ -102,7 +136,7 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
     step_medians: list[float] = []
     floor_medians: list[float] = []
     n_floor_frames = 0
-    n_unmapped = 0
+    n_mapped = 0
     clock = time.perf_counter_ns
     cpu_clock = time.thread_time_ns
     gc_was = gc.isenabled()
@@ -110,7 +144,8 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
     try:
         for _ in range(repeats):
             controller = Controller(settings, db)
-            messages = cantools_messages(settings, db, controller)
+            messages = (dbc_messages(db) if floor == "dbc"
+                        else cantools_messages(settings, db, controller))
             lookup = [[messages.get((m.arbitration_id, m.is_extended_id)) for m in tick]
                       for tick in ticks]
             stages = [0] * 5
@@ -149,7 +184,9 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
             if gc_was:
                 gc.enable()
             n_floor_frames = sum(1 for row in lookup for x in row if x is not None)
-            n_unmapped = sum(1 for row in lookup for x in row if x is None)
+            mapped = controller.signal_map.message_for
+            n_mapped = sum(1 for tick in ticks for m in tick
+                           if mapped(m.arbitration_id, m.is_extended_id) is not None)
             s = summarize_us(run_step)["median"]
             f = summarize_us(run_floor)["median"]
             step_medians.append(s)
@@ -173,8 +210,9 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
         "control_step_median_by_run_us": summarize_runs(step_medians),
         "decode_floor_median_by_run_us": summarize_runs(floor_medians),
         "frames_per_tick": n_frames / len(ticks),
-        "mapped_frames_per_tick": n_floor_frames / len(ticks),
-        "unmapped_frames_per_tick": n_unmapped / len(ticks),
+        "mapped_frames_per_tick": n_mapped / len(ticks),
+        "unmapped_frames_per_tick": (n_frames - n_mapped) / len(ticks),
+        "floor_frames_per_tick": n_floor_frames / len(ticks),
         "frames_decoded_per_s": (n_frames / len(ticks) / decode_median_us * 1e6
                                  if decode_median_us > 0 else None),
         "frames_decoded_per_s_mean": (n_frames * repeats / decode_total_s) if decode_total_s
@@ -182,16 +220,42 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
         "ticks_per_run": len(ticks),
         "runs": repeats,
         "send": "BusIO.send on a python-can virtual bus with no listener",
+        "floor_frames": floor,
     }
+
+
+#: The recorded bus of the real-trace scenario (Align AR23, ../shared/reference; not copied).
+AR23_TRACE = Path("../shared/reference/can-logs/align-ar23/formatted_data.trc")
+
+
+def bench_control_step_real_trace(repo: Path, repeats: int = 3, duration_s: float | None = None
+                                  ) -> dict[str, Any]:
+    """The control step on a real car's recorded bus: the Align AR23 trace through
+    ``config/align_ar23.toml`` (one Cascadia inverter, an Orion BMS; stand-in cell and motor
+    models), floor = cantools decode of every frame its DBCs define. None-valued with the reason
+    where the reference folder is absent."""
+    config = repo / "config" / "align_ar23.toml"
+    trace = (repo / AR23_TRACE).resolve()
+    if not trace.is_file():
+        return {"skipped": f"{trace} not found (the reference traces live in ../shared)"}
+    settings = load_settings(str(config))
+    ticks = trace_ticks(settings, trace, duration_s)
+    result = bench_control_step(str(config), repeats=repeats, ticks=ticks, floor="dbc")
+    result["trace"] = str(trace)
+    result["config"] = str(config)
+    return result
 
 
 def main() -> None:
     """Print the loop-body figures (``python -m sim_harness.bench.loop_body``)."""
     import json
-    from pathlib import Path
+    import sys
 
     repo = Path(__file__).resolve().parents[2]
-    print(json.dumps(bench_control_step(str(repo / "config" / "et17.toml")), indent=2))
+    if "--real-trace" in sys.argv[1:]:
+        print(json.dumps(bench_control_step_real_trace(repo), indent=2))
+    else:
+        print(json.dumps(bench_control_step(str(repo / "config" / "et17.toml")), indent=2))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,8 @@ from typing import Any
 from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
-SECTIONS = ("control_step", "limits", "ekf", "thermal", "ecm", "closed_loop", "replay", "lateness")
+SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
+            "closed_loop", "replay", "lateness")
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,10 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
     if not skipped("control_step"):
         _section(result, "control_step", lambda: loop_body.bench_control_step(
             config, plan.control_step_s, plan.control_step_runs), progress)
+    if not skipped("control_step_real_trace"):
+        _section(result, "control_step_real_trace", lambda: loop_body.bench_control_step_real_trace(
+            Path(__file__).resolve().parents[2], plan.control_step_runs,
+            30.0 if quick else None), progress)
     if not skipped("limits"):
         _section(result, "limits", lambda: models.bench_limits(
             config, plan.limits_runs, plan.limits_s), progress)
@@ -228,6 +233,13 @@ def table_lines(result: dict[str, Any]) -> list[str]:
         row(f"  stage: {stage}", fig, "µs")
     row("decode floor (cantools Message.decode, same frames)", result.get("decode_floor_us"), "µs")
     row("step / floor (per run)", result.get("step_over_floor"), "×", verdict("step_over_floor"))
+    rt = sec.get("control_step_real_trace", {})
+    if rt.get("control_step_us"):
+        row(f"control step, real bus (AR23 trace, {rt.get('frames_per_tick', 0):.1f} frames/tick)",
+            rt.get("control_step_us"), "µs")
+        row(f"  decode floor (cantools, {rt.get('floor_frames_per_tick', 0):.1f} DBC frames/tick)",
+            rt.get("decode_floor_us"), "µs")
+        row("  step / floor, real bus (per run)", rt.get("step_over_floor"), "×")
     row("limit computation (published horizon)", result.get("limits_compute_us"), "µs",
         verdict("limits_compute_us"))
     lim = sec.get("limits", {})
