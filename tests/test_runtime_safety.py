@@ -157,3 +157,27 @@ def test_controller_never_starts_from_a_zero_volt_pack(et17_settings) -> None:
     rig.run(0.2)
     assert rig.controller.battery.ready
     assert rig.controller.battery.soc == pytest.approx(rig.pack.soc, abs=0.05)
+
+
+def test_stale_bms_current_is_counted_from_the_inverters(rig: SilRig, et17_settings) -> None:
+    """While the BMS pack frame is stale the EKF keeps counting charge with the inverters' DC
+    currents (limits stay at the safe values); with the inverters silent too it holds."""
+    b = et17_settings.battery
+    ekf = rig.controller.battery.ekf
+    assert ekf is not None
+    rig.plant.pack_current_a = 100.0
+    rig.run(0.2)
+    rig.switches.bms_pack = False
+    soc0 = ekf.soc
+    rig.run(10.0)
+    out = rig.tick()
+    assert out.status is Status.FAULT and out.discharge_reason is Reason.STALE_BMS_PACKSTATE
+    q_as = rig.controller.cell.capacity_ah(25.0) * 3600.0 * b.n_parallel
+    expected = 100.0 * 10.0 / q_as
+    assert soc0 - ekf.soc == pytest.approx(expected, rel=0.1)
+    for unit in et17_settings.motor.units:
+        rig.switches.inverters[unit.inverter] = False
+    rig.run(1.0)
+    soc1 = ekf.soc
+    rig.run(5.0)
+    assert ekf.soc == pytest.approx(soc1, abs=1e-9)

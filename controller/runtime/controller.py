@@ -214,7 +214,7 @@ class Controller:
         if pack_fault is Reason.NONE or self.battery.ready:
             try:
                 self.battery.update(
-                    current if pack_fault is Reason.NONE else 0.0,
+                    current if pack_fault is Reason.NONE else self._fallback_current_a(now_s),
                     voltage,
                     voltage_valid,
                     model_temp,
@@ -338,6 +338,19 @@ class Controller:
         if self._mismatch_since_s != self._mismatch_since_s:
             self._mismatch_since_s = now_s
         return now_s - self._mismatch_since_s >= self._mismatch_persist_s
+
+    def _fallback_current_a(self, now_s: float) -> float:
+        """The pack current [A] while the BMS's is stale: the sum of the inverters' DC currents
+        when every one is fresh (coulomb counting goes on; auxiliary loads are missed), else 0."""
+        stamps = self.snapshot.stamps_s
+        values = self.snapshot.values
+        total = 0.0
+        for i in self._i_dc_check:
+            v = values[i]
+            if not (now_s - stamps[i] < self._fresh_window_s and v == v):
+                return 0.0
+            total += v
+        return total
 
     def _speed_mps(self, now_s: float) -> float:
         """Vehicle speed [m/s]: the sensor node when fresh, else the motors' mean wheel speed."""
