@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -235,6 +236,23 @@ def test_shipped_panasonic_files(name: str) -> None:
     r = params.r0_ohm.values[8]
     assert np.all(np.diff(r) < 0.0)
     json.dumps(prov)
+    # The tester's sampling skew, identified on the HPPC pulse edges (same value in both files:
+    # always from the 2RC pulse fits), for this data set's records only.
+    chain = prov["measurement_chain"]
+    assert chain["dataset"] == "panasonic-18650pf"
+    assert 0.02 < chain["current_delay_s"] < 0.06
+    assert (
+        chain["edge_residual_rmse_mohm"]["with_delay"]
+        < chain["edge_residual_rmse_mohm"]["without_delay"]
+    )
+
+
+def test_shipped_files_share_one_measurement_chain() -> None:
+    chains = [
+        load_cell_parameters(REPO / "config" / "cells" / n).provenance["measurement_chain"]
+        for n in ("panasonic_18650pf_2rc.json", "panasonic_18650pf_1rc.json")
+    ]
+    assert chains[0]["current_delay_s"] == chains[1]["current_delay_s"]
 
 
 def test_real_ocv_branches_and_capacity() -> None:
@@ -259,3 +277,39 @@ def test_real_ocv_branches_and_capacity() -> None:
     assert len(sets) == 14
     rests = fit_rests(sets, curve, 25.0, 2.9)
     assert 2.8 < rests.capacity_ah < 2.9
+
+
+# ------------------------------------------------------------- tester sampling skew (pulse edges)
+@pytest.mark.parametrize("delay_s", [0.0, 0.035])
+def test_current_delay_recovered_from_pulse_edges(delay_s: float) -> None:
+    from sim_harness.datasets.measurement import delayed_current
+    from sim_harness.identify.skew import edge_windows, fit_current_delay
+
+    rec = synthetic_hppc(levels=(0.8, 0.5))
+    # The "tester": the voltage responds to the current of delay_s earlier than logged. Each
+    # level is simulated from its own start, as synthetic_hppc does.
+    levels = []
+    for soc, (a, b) in zip((0.8, 0.5), _level_bounds(rec), strict=True):
+        t = rec.time_s[a:b]
+        i = delayed_current(t, rec.current_a[a:b], delay_s)
+        levels.append(simulate(cell(), t - t[0], i, 25.0, soc).voltage_v)
+    skewed = CellRecord(**{**rec.__dict__, "voltage_v": np.concatenate(levels)})
+    ocv_table = Table2D(SOC, [25.0], OCV.reshape(-1, 1))
+    sets = find_pulse_sets(skewed)
+    fits = fit_hppc(skewed, ocv_table, Q_AH, n_rc=2, max_current_a=6.0, sets=sets)
+    windows = edge_windows(skewed, sets, fits, ocv_table, Q_AH)
+    assert len(windows) == 4 and all(len(w.edges) == 2 for w in windows)
+    fit = fit_current_delay({25.0: windows}, n_rc=2)
+    assert fit.current_delay_s == pytest.approx(delay_s, abs=0.004)
+    assert fit.edge_rmse_mohm_after <= fit.edge_rmse_mohm_before + 1e-9
+    prov = fit.to_provenance("synthetic")
+    assert prov["dataset"] == "synthetic" and prov["current_delay_s"] == round(
+        fit.current_delay_s, 5
+    )
+
+
+def _level_bounds(rec: CellRecord) -> list[tuple[int, int]]:
+    """Sample ranges of the SoC levels of ``synthetic_hppc`` (separated by 3000 s gaps)."""
+    cut = np.flatnonzero(np.diff(rec.time_s) > 1000.0) + 1
+    edges = [0, *cut.tolist(), rec.time_s.size]
+    return list(itertools.pairwise(edges))

@@ -191,13 +191,81 @@ def test_ekf_settings_from_runtime_config() -> None:
     assert s2.voltage_noise_v == 0.03 and s2.soc_process_noise == DEFAULT_EKF["soc_process_noise"]
 
 
+# ------------------------------------------------------------------ measurement chain (tester skew)
+def test_delayed_current_is_fractional_and_keeps_every_sample() -> None:
+    from sim_harness.datasets.measurement import delayed_current
+
+    t = np.arange(6) * 0.1
+    i = np.array([0.0, 0.0, 4.0, 4.0, 0.0, 0.0])
+    d = delayed_current(t, i, 0.025)
+    assert d.shape == i.shape
+    assert d.tolist() == pytest.approx([0.0, 0.0, 3.0, 4.0, 1.0, 0.0])
+    assert delayed_current(t, i, 0.0) is i
+
+
+def test_chain_applies_to_its_data_set_only(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from sim_harness.datasets.measurement import applies_to, apply_chain, chain_of
+
+    path = tmp_path / "synthetic.csv"
+    synthetic_csv(path, synthetic_cell())
+    record = load_csv_record(path)
+    chain = chain_of({"measurement_chain": {"dataset": "tester-a", "current_delay_s": 0.03}})
+    assert chain is not None and chain.current_delay_s == 0.03
+    assert chain_of({}) is None
+    assert not applies_to(chain, record)  # a CSV (no registered data set) is used as logged
+    assert apply_chain(record, chain) is record
+    other = replace(record, dataset="tester-b")
+    assert apply_chain(other, chain) is other
+    mine = replace(record, dataset="tester-a")
+    shifted = apply_chain(mine, chain)
+    assert len(shifted) == len(mine) and not np.array_equal(shifted.current_a, mine.current_a)
+    with pytest.raises(DataError, match="current_delay_s"):
+        chain_of({"measurement_chain": {"dataset": "tester-a"}})
+    with pytest.raises(DataError, match="implausible"):
+        chain_of({"measurement_chain": {"dataset": "tester-a", "current_delay_s": 5.0}})
+
+
+def test_validation_applies_the_chain_of_the_parameter_file(tmp_path: Path) -> None:
+    """A record whose voltage lags its logged current: the chain removes the edge spikes."""
+    from dataclasses import replace
+
+    from sim_harness.datasets.measurement import delayed_current
+
+    params = synthetic_cell()
+    path = tmp_path / "synthetic.csv"
+    synthetic_csv(path, params, noise_v=0.0)
+    logged = load_csv_record(path)
+    t = np.arange(logged.time_s.size) * 0.1  # 0.1 s samples, as the Panasonic tester
+    true = simulate(params, t, delayed_current(t, logged.current_a, 0.04), 25.0, 1.0).voltage_v
+    record = replace(logged, time_s=t, voltage_v=true, dataset="tester-a")
+    chained = replace(
+        params,
+        provenance={
+            **params.provenance,
+            "measurement_chain": {"dataset": "tester-a", "current_delay_s": 0.04},
+        },
+    )
+    settings = EkfSettings(1e-6, 1e-4, 0.005, 0.2, 0.02)
+    opts = ValidationOptions(settle_s=60.0, run_ekf=False)
+    with_chain = validate_record(chained, record, settings, opts).to_json()
+    as_logged = validate_record(
+        chained, record, settings, replace(opts, measurement_chain=False)
+    ).to_json()
+    assert with_chain["extra"]["current_delay_s"] == 0.04
+    assert as_logged["extra"]["current_delay_s"] == 0.0
+    assert with_chain["voltage_rmse_mv"] < 0.01 < as_logged["voltage_rmse_mv"]
+    assert with_chain["extra"]["n_samples"] == as_logged["extra"]["n_samples"] == len(record)
+
+
 # --------------------------------------------------------------------------- Panasonic regression
-#: Achieved with config/cells/panasonic_18650pf_2rc.json and the default EKF settings
-#: (``powerctl validate battery --params config/cells/panasonic_18650pf_2rc.json --drive-cycles``);
-#: the bounds are 20 % above these figures.
+#: Achieved with config/cells/panasonic_18650pf_2rc.json (its measurement chain applied) and the
+#: default EKF settings (``powerctl validate battery --params
+#: config/cells/panasonic_18650pf_2rc.json --drive-cycles``); the bounds are 20 % above these.
 ACHIEVED = {
-    "25degC_US06": {"voltage_rmse_mv": 29.82, "soc_rmse_pct": 0.82, "convergence_s": 52.09},
-    "n10degC_US06": {"voltage_rmse_mv": 75.63, "soc_rmse_pct": 3.98},
+    "25degC_US06": {"voltage_rmse_mv": 25.26, "soc_rmse_pct": 0.84, "convergence_s": 50.99},
+    "n10degC_US06": {"voltage_rmse_mv": 73.19, "soc_rmse_pct": 3.98},
 }
 
 
@@ -215,6 +283,9 @@ def test_panasonic_accuracy_regression(name: str) -> None:
     record = load_record(reg.verify(entry), reg)
     params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json")
     res = validate_record(params, record, make_settings(None, {})).to_json()
+    assert (
+        res["extra"]["current_delay_s"] == params.provenance["measurement_chain"]["current_delay_s"]
+    )
     for key, achieved in ACHIEVED[name].items():
         assert res[key] is not None and res[key] <= 1.2 * achieved, (key, res[key], achieved)
     assert res["voltage_max_mv"] is not None and res["voltage_max_mv"] > res["voltage_rmse_mv"]

@@ -37,6 +37,7 @@ class CellRecord:
     discharged_ah: np.ndarray | None = None  # tester's Ah counter, discharge positive
     soc: np.ndarray | None = None  # reference SoC fraction when the file carries one
     ambient_c: float | None = None  # nominal ambient (chamber) temperature when known
+    dataset: str | None = None  # registry data set (e.g. "panasonic-18650pf") when registered
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -62,6 +63,7 @@ class CellRecord:
             discharged_ah=None if self.discharged_ah is None else self.discharged_ah[s],
             soc=None if self.soc is None else self.soc[s],
             ambient_c=self.ambient_c,
+            dataset=self.dataset,
         )
 
 
@@ -93,7 +95,9 @@ def _mat_column(meas: np.void, field: str, path: Path) -> np.ndarray:
     return np.asarray(meas[field], dtype=float).ravel()
 
 
-def load_panasonic_mat(path: str | Path, ambient_c: float | None = None) -> CellRecord:
+def load_panasonic_mat(
+    path: str | Path, ambient_c: float | None = None, dataset: str | None = None
+) -> CellRecord:
     """Load a Panasonic 18650PF ``.mat`` (struct ``meas``), current made discharge-positive."""
     p = Path(path)
     if not p.is_file():
@@ -124,6 +128,7 @@ def load_panasonic_mat(path: str | Path, ambient_c: float | None = None) -> Cell
         temperature_c=temp,
         discharged_ah=-_mat_column(meas, "Ah", p),
         ambient_c=ambient_c,
+        dataset=dataset,
     )
     return _check_arrays(p, record)
 
@@ -192,7 +197,9 @@ def load_record(path: str | Path, registry: Registry | None = None) -> CellRecor
         entry = registry.lookup(p) if registry is not None else None
         if entry is not None:
             registry.verify(entry)  # type: ignore[union-attr]
-        return load_panasonic_mat(p, ambient_c=None if entry is None else entry.ambient_c)
+        if entry is None:
+            return load_panasonic_mat(p)
+        return load_panasonic_mat(p, ambient_c=entry.ambient_c, dataset=entry.dataset)
     if suffix == ".csv":
         return load_csv_record(p)
     raise DataError(f"{p}: unsupported data file type {suffix!r} (expected .mat or .csv)")

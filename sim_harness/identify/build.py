@@ -8,6 +8,9 @@ Pipeline (nothing from a drive cycle is used):
 3. Per pulse set: R0, R_k, τ_k from the pulses up to ``max_pulse_c_rate`` and their relaxations
    (:mod:`sim_harness.identify.hppc`), τ_k then held per temperature; sets without an accepted
    pulse are replaced by interpolation in SoC.
+3b. The tester's current-to-voltage sampling skew from the pulse edges left out in step 3
+   (:mod:`sim_harness.identify.skew`, always with the 2RC pulse fits), stored as
+   ``provenance.measurement_chain`` for validation on this data set's records.
 4. Tables on a common SoC grid × the HPPC tests' mean cell temperatures.
 """
 
@@ -28,6 +31,10 @@ from sim_harness.datasets.registry import PANASONIC, DatasetFile, Registry
 from sim_harness.identify.hppc import PulseFit, find_pulse_sets, fit_hppc
 from sim_harness.identify.ocv import OcvCurve, ocv_from_slow_cycle
 from sim_harness.identify.rests import RestFit, fit_rests
+from sim_harness.identify.skew import EdgeWindow, edge_windows, fit_current_delay
+
+#: Pulse model (RC branches) with which the tester's current-to-voltage skew is identified.
+DELAY_MODEL_N_RC = 2
 
 #: SoC levels of the Panasonic HPPC design (fractions) used as the R/τ table grid.
 HPPC_SOC_GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)
@@ -74,6 +81,7 @@ class HppcFitOptions:
     ocv_mode: str = "rests"  # "rests": OCV per temperature follows the relaxed HPPC voltages
     tau_per_temperature: bool = True  # second pass with τ_k fixed per temperature
     temperatures_c: tuple[float, ...] | None = None  # ambient temperatures to use (None: all)
+    fit_current_delay: bool = True  # tester's current-to-voltage skew from the pulse edges
 
 
 @dataclass(frozen=True)
@@ -85,6 +93,7 @@ class TemperatureFit:
     rests: RestFit
     pulses: tuple[PulseFit, ...]
     record: CellRecord
+    edges: tuple[EdgeWindow, ...] = ()  # accepted pulses for the sampling-skew fit
 
 
 def _load_verified(registry: Registry, entry: DatasetFile) -> CellRecord:
@@ -148,7 +157,25 @@ def fit_temperature(
     if sum(f.ok for f in fits) < 3:
         bad = "; ".join(f"SoC {f.soc:.2f}: {f.reason}" for f in fits if not f.ok)
         raise DataError(f"{record.source}: fewer than 3 pulse sets passed the checks ({bad})")
-    return TemperatureFit(entry.ambient_c, temperature_c, rests, tuple(fits), record), column
+    edges: tuple[EdgeWindow, ...] = ()
+    if options.fit_current_delay:
+        # The skew is a property of the tester, not of the model: it is always identified with
+        # the two-branch pulse fits (with one branch, R0 absorbs the first 0.1 s and the edge
+        # residual, 2.5x larger, pulls the delay to ~60 ms).
+        delay_fits = fits
+        if options.n_rc != DELAY_MODEL_N_RC:
+            delay_fits = fit_hppc(
+                record,
+                ocv_table,
+                rests.capacity_ah,
+                DELAY_MODEL_N_RC,
+                max_current,
+                sets,
+                tau_per_temperature=options.tau_per_temperature,
+            )
+        edges = tuple(edge_windows(record, sets, delay_fits, ocv_table, rests.capacity_ah))
+    fit = TemperatureFit(entry.ambient_c, temperature_c, rests, tuple(fits), record, edges)
+    return fit, column
 
 
 def build_parameters(
@@ -276,6 +303,9 @@ def fit_panasonic(
     }
     if command:
         provenance["command"] = command
+    if opts.fit_current_delay and any(f.edges for f in fits):
+        delay = fit_current_delay({f.temperature_c: list(f.edges) for f in fits}, DELAY_MODEL_N_RC)
+        provenance["measurement_chain"] = delay.to_provenance(PANASONIC)
     params = build_parameters(ocv25, fits, columns, ratings, opts, provenance)
     if not all(math.isfinite(float(v)) for v in params.r0_ohm.values.ravel()):
         raise DataError("fitted R0 table contains non-finite values")

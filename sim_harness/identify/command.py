@@ -55,6 +55,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="ambient temperatures (°C) of the HPPC tests to use (default: all)",
     )
+    hppc.add_argument(
+        "--no-current-delay",
+        action="store_true",
+        help="do not fit the tester's current-to-voltage sampling skew on the pulse edges "
+        "(default: fitted and stored as provenance.measurement_chain for validation)",
+    )
     drive = parser.add_argument_group("drive-record route")
     drive.add_argument("--drive", default=None, help="drive record CSV (time_s, current_a, ...)")
     drive.add_argument("--ocv", default=None, help="OCV CSV with columns soc (0..1), ocv_v")
@@ -90,6 +96,8 @@ def _command_line(args: argparse.Namespace) -> str:
         words += ["--max-pulse-c-rate", f"{args.max_pulse_c_rate:g}", "--ocv-mode", args.ocv_mode]
         if args.free_tau:
             words.append("--free-tau")
+        if args.no_current_delay:
+            words.append("--no-current-delay")
         if args.temperatures is not None:
             words += ["--temperatures", *(f"{t:g}" for t in args.temperatures)]
     if args.name:
@@ -160,6 +168,7 @@ def _run_hppc(args: argparse.Namespace) -> int:
         ocv_mode=args.ocv_mode,
         tau_per_temperature=not args.free_tau,
         temperatures_c=None if args.temperatures is None else tuple(args.temperatures),
+        fit_current_delay=not args.no_current_delay,
     )
     t0 = time.perf_counter()
     params, fits, _ = fit_panasonic(registry, options, command=_command_line(args))
@@ -176,6 +185,14 @@ def _run_hppc(args: argparse.Namespace) -> int:
         print(
             f" {f.temperature_c:9.1f}  {f.rests.capacity_ah:.3f}  {f.rests.rmse_v * 1e3:11.1f}"
             f"  {len(ok):5d}/{len(f.pulses):<5d}  {rm[len(rm) // 2]:.2f} / {rm[-1]:.2f}"
+        )
+    chain = params.provenance.get("measurement_chain")
+    if chain is not None:
+        res = chain["edge_residual_rmse_mohm"]
+        print(
+            f"current-to-voltage skew (HPPC pulse edges): current delayed by "
+            f"{chain['current_delay_s'] * 1e3:.1f} ms; edge residual {res['without_delay']:.1f} "
+            f"-> {res['with_delay']:.1f} mOhm over {chain['n_edge_samples']} edge samples"
         )
     print(f"fit time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -149,6 +149,8 @@ class PulseFit:
     reason: str = ""
     n_samples: int = 0
     extra: dict[str, float] = field(default_factory=dict)
+    # Accepted single-pulse fits: (pulse start index, x = [R0, (R_k, log τ_k)..., V_base]).
+    pulse_params: tuple[tuple[int, tuple[float, ...]], ...] = ()
 
 
 #: Parameter bounds (R in Ω, τ in s); branch k's τ range keeps the branches ordered fast → slow.
@@ -298,6 +300,7 @@ def fit_pulse_set(
             "no complete pulse below the current limit",
         )
     accepted: list[tuple[np.ndarray, float, float]] = []
+    starts: list[int] = []
     reasons = []
     n_samples = 0
     for p in pulses:
@@ -307,6 +310,7 @@ def fit_pulse_set(
             ok, msg = False, f"residual RMSE {rmse * 1e3:.1f} mV > {max_rmse_v * 1e3:.0f} mV"
         if ok:
             accepted.append((x, rmse, p.current_a))
+            starts.append(p.start)
             n_samples += int(np.count_nonzero(window.weight))
         else:
             reasons.append(f"{p.current_a:.2f} A pulse: {msg}")
@@ -338,6 +342,9 @@ def fit_pulse_set(
         extra={
             "r_total_10s_spread": float(np.ptp(xs[:, 0] + xs[:, 1 : 1 + 2 * n_rc : 2].sum(axis=1))),
         },
+        pulse_params=tuple(
+            (k, tuple(float(v) for v in a[0])) for k, a in zip(starts, accepted, strict=True)
+        ),
     )
 
 

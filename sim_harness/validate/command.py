@@ -47,6 +47,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-dir", default=None, help="data folder for the registry")
     parser.add_argument("--json", default=None, metavar="OUT", help="write the figures as JSON")
     parser.add_argument("--no-ekf", action="store_true", help="open loop only")
+    parser.add_argument(
+        "--no-measurement-chain",
+        action="store_true",
+        help="use the records as logged, without the tester's current-to-voltage skew stored "
+        "in the parameter file (provenance.measurement_chain)",
+    )
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes (2)")
     parser.add_argument(
         "--initial-soc",
@@ -133,10 +139,12 @@ def _run(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.measurement import chain_of
     from sim_harness.validate.runner import FileResult, ValidationOptions
     from sim_harness.validate.settings import make_settings
 
     params = load_cell_parameters(args.params)
+    chain_of(params.provenance)  # a malformed measurement chain fails here, once
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc must be a fraction 0..1, got {args.initial_soc}")
     if args.jobs < 1:
@@ -144,7 +152,10 @@ def _run(args: argparse.Namespace) -> int:
     settings = make_settings(args.ekf_settings, {k: getattr(args, k) for k in _EKF_HELP})
     files, registry = _collect_files(args)
     options = ValidationOptions(
-        settle_s=args.settle_s, initial_soc=args.initial_soc, run_ekf=not args.no_ekf
+        settle_s=args.settle_s,
+        initial_soc=args.initial_soc,
+        run_ekf=not args.no_ekf,
+        measurement_chain=not args.no_measurement_chain,
     )
     data_dir = None if registry is None else str(registry.root)
     jobs = [(str(args.params), str(f), asdict(settings), asdict(options), data_dir) for f in files]
@@ -187,6 +198,11 @@ def _run(args: argparse.Namespace) -> int:
                 **asdict(options),
                 "voltage_max_excludes": "samples next to a current step > step_c_rate x capacity",
                 "evaluation_mask": "samples at V <= V_min + limit_margin_v and limit_guard_s after",
+                "measurement_chain_applied": (
+                    None
+                    if not options.measurement_chain
+                    else params.provenance.get("measurement_chain")
+                ),
             },
             "seconds": round(elapsed, 1),
         }

@@ -4,6 +4,10 @@ Per record:
 * Reference SoC: coulomb count from the record's start (a full charge for the Panasonic drive
   cycles; for a CSV ``initial_soc`` or the OCV at its first, resting voltage) with the parameter
   file's capacity at the record's nominal temperature, or the record's own ``soc`` column.
+* Measurement chain: when the parameter file carries the tester's current-to-voltage skew
+  (``provenance.measurement_chain``, identified on the HPPC pulse edges) and the record belongs
+  to that data set, the record's current is delayed by it before anything else (no sample is
+  dropped); other records are used as logged.
 * Open loop: ``controller.battery.ecm.simulate`` from the reference initial SoC, measured cell
   temperature as input.
 * EKF (``controller.battery.ekf.SocEkf``): started at sample 0 and again mid-record (the first
@@ -25,6 +29,7 @@ from controller.battery.ekf import EkfSettings, SocEkf
 from controller.battery.params import CellParameters
 from controller.errors import DataError
 from sim_harness.datasets.loaders import CellRecord
+from sim_harness.datasets.measurement import applies_to, apply_chain, chain_of
 from sim_harness.validate import metrics
 
 
@@ -45,6 +50,9 @@ class ValidationOptions:
     # (the record is taken to start at rest; an error if it starts under load).
     initial_soc: float | None = None
     run_ekf: bool = True
+    # Apply the tester's measurement chain stored in the parameter file (provenance
+    # .measurement_chain: current-to-voltage sampling skew) to records of that data set.
+    measurement_chain: bool = True
 
 
 @dataclass
@@ -59,6 +67,7 @@ class FileResult:
     soc_open_loop_end_pct: float
     ekf: dict[str, Any] = field(default_factory=dict)
     nominal_voltage_v: float = math.nan
+    current_delay_s: float = 0.0  # measurement-chain skew applied to the record's current
 
     def to_json(self) -> dict[str, Any]:
         """The acceptance-check keys first, then extra figures."""
@@ -81,6 +90,7 @@ class FileResult:
             "voltage_max_raw_mv": _r(self.voltage.get("max_raw")),
             "voltage_mae_pct_nominal": _r(self.voltage["mae"] / 10.0 / self.nominal_voltage_v, 4),
             "voltage_rmse_pct_nominal": _r(self.voltage["rmse"] / 10.0 / self.nominal_voltage_v, 4),
+            "current_delay_s": self.current_delay_s,
             "ekf": {k: {kk: _r(vv) for kk, vv in v.items()} for k, v in self.ekf.items()},
         }
         return out
@@ -169,6 +179,9 @@ def validate_record(
 ) -> FileResult:
     """Open-loop and EKF figures of one record."""
     opt = options or ValidationOptions()
+    chain = chain_of(params.provenance) if opt.measurement_chain else None
+    delay_s = chain.current_delay_s if chain is not None and applies_to(chain, record) else 0.0
+    record = apply_chain(record, chain)
     t = record.time_s
     soc_ref = reference_soc(params, record, opt.initial_soc)
     mask = metrics.limit_mask(
@@ -193,6 +206,7 @@ def validate_record(
         voltage=voltage,
         soc_open_loop_end_pct=float(sim.soc[-1] * 100.0),
         nominal_voltage_v=nominal,
+        current_delay_s=delay_s,
     )
     if not opt.run_ekf:
         return result
