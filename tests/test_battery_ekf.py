@@ -18,12 +18,14 @@ from controller.battery import (
     simulate,
 )
 from controller.battery.bench import bench_ekf_step, drive_profile
-from controller.battery.ekf import measurement_tables
+from controller.battery.ekf import measurement_tables, open_loop_branches
 from controller.battery.filterpy_reference import FilterpySocEkf
 
 CELLS = Path(__file__).resolve().parents[1] / "config" / "cells"
 P50B = CELLS / "molicel_p50b.json"
 E50 = CELLS / "samsung_inr21700_50e.json"
+#: 3 RC branches, the third a slow-diffusion branch (τ 10⁴ s) that the EKF runs open loop
+DIAGNOSED = CELLS / "panasonic_18650pf_diagnosed.json"
 
 SETTINGS = EkfSettings(
     soc_process_noise=1e-5,
@@ -45,7 +47,7 @@ def measured_record(
     return current, temp, voltage
 
 
-@pytest.mark.parametrize("path", [P50B, E50])
+@pytest.mark.parametrize("path", [P50B, E50, DIAGNOSED])
 def test_ekf_matches_filterpy_to_1e9(path: Path) -> None:
     """Same model, noises and inputs: state, covariance and NIS agree with filterpy each step."""
     p = load_cell_parameters(path)
@@ -70,6 +72,25 @@ def test_ekf_matches_filterpy_to_1e9(path: Path) -> None:
             assert math.isnan(ours.nis) and math.isnan(ref.nis)
     assert worst < 1e-9
     assert abs(ours.soc - 0.7) < 0.2  # it did move towards the truth (not a frozen filter)
+
+
+def test_slow_branch_runs_open_loop() -> None:
+    """A branch with τ ≥ SLOW_BRANCH_TAU_S gets no Kalman gain: it equals the open-loop model's
+    branch voltage, whatever the SoC error, and its covariance stays zero."""
+    p = load_cell_parameters(DIAGNOSED)
+    assert open_loop_branches(p) == (False, False, True)
+    n, dt = 3000, 0.1
+    current, temp, voltage = measured_record(p, n, dt, soc0=0.7, noise_v=0.005, seed=3)
+    ekf = SocEkf(p, SETTINGS, 0.9)
+    cell = EcmCell(p, 0.7)
+    for k in range(n):
+        ekf.step(current[k], voltage[k], temp[k], dt)
+        cell.step(current[k], temp[k], dt)
+    assert ekf.v_rc_v[2] == pytest.approx(cell.v_rc_v[2], rel=1e-9, abs=1e-12)
+    assert abs(cell.v_rc_v[2]) > 1e-4  # the branch did charge
+    cov = np.asarray(ekf.p)
+    assert np.all(cov[3, :] == 0.0) and np.all(cov[:, 3] == 0.0)
+    assert abs(ekf.soc - 0.7) < 0.15  # the fast states and SoC are still fused
 
 
 def _consistency_run(

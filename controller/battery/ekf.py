@@ -24,6 +24,18 @@ from controller.errors import DataError
 
 _SECONDS_PER_HOUR = 3600.0
 
+#: An RC branch whose time constant is at least this everywhere in its table [s] is propagated
+#: open loop (zero initial and process covariance, hence zero Kalman gain): a slow-diffusion
+#: branch (τ 10³–10⁴ s) is a deterministic low-pass of the current history that the terminal
+#: voltage cannot separate from a SoC error within minutes, so fusing it would let it soak up the
+#: voltage offset of a wrong SoC for hours. It starts at 0 V (the cell rested before key-on).
+SLOW_BRANCH_TAU_S = 1000.0
+
+
+def open_loop_branches(params: CellParameters) -> tuple[bool, ...]:
+    """Per RC branch: whether the EKF propagates it open loop (see ``SLOW_BRANCH_TAU_S``)."""
+    return tuple(float(t.values.min()) >= SLOW_BRANCH_TAU_S for t in params.tau_rc_s)
+
 
 def measurement_tables(
     ocv_t: Table2D, r0_t: Table2D, soc: float, temp_c: float
@@ -86,8 +98,10 @@ class SocEkf:
     __slots__ = (
         "_cap",
         "_ext",
+        "_generic",
         "_n",
         "_ocv",
+        "_open_loop",
         "_pu",
         "_q_rc",
         "_q_soc",
@@ -127,6 +141,10 @@ class SocEkf:
         self._tau = params.tau_rc_s
         rc = self._r + self._tau
         self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
+        #: per state: True for an RC branch propagated open loop (never for SoC)
+        self._open_loop = (False, *open_loop_branches(params))
+        #: 3 branches or an open-loop branch: the looped filter (the unrolled paths fuse all)
+        self._generic = self._n == 4 or any(self._open_loop)
         self._temp_c = math.nan
         self._q_soc = settings.soc_process_noise**2
         self._q_rc = settings.rc_process_noise_v**2
@@ -144,7 +162,7 @@ class SocEkf:
         var_rc = s.initial_rc_sigma_v**2
         # upper triangle of P row by row (n = 2: 3 values, n = 3: 6, n = 4: 10)
         self._pu = [
-            (var_soc if i == 0 else var_rc) if i == j else 0.0
+            (var_soc if i == 0 else (0.0 if self._open_loop[i] else var_rc)) if i == j else 0.0
             for i in range(n)
             for j in range(i, n)
         ]
@@ -216,7 +234,7 @@ class SocEkf:
             return
         if voltage_valid and not math.isfinite(voltage_v):
             voltage_valid = False
-        if self._n == 4:
+        if self._generic:
             self._step_generic(current_a, voltage_v, temp_c, dt_s, voltage_valid)
             return
         x = self.x
@@ -345,7 +363,8 @@ class SocEkf:
                 p[i][j] *= f[i] * f[j]
         p[0][0] += self._q_soc * dt_s
         for i in range(1, n):
-            p[i][i] += self._q_rc * dt_s
+            if not self._open_loop[i]:
+                p[i][i] += self._q_rc * dt_s
         if voltage_valid:
             ocv, docv, r0, dr0, fo = measurement_tables(self._ocv, self._r0, x[0], temp_c)
             hs = docv - current_a * dr0

@@ -5,11 +5,15 @@ All are neutral at their defaults (the plain ECM). Cell level, discharge current
     i_cell   = gain · i_measured + offset                      (current sensor correction) [A]
     h[k]     = e^(−g) h[k−1] − (1 − e^(−g)) sign(i),  g = γ |i| Δt / (3600 Q)   (one-state
                hysteresis, Plett; h ∈ [−1, 1], −1 after discharge, +1 after charge)
-    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) − V_bv asinh(i / I_bv)
+    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) − V_bv s_bv asinh(i / I_bv)
+    s_bv     = R0(SoC, T) / R0_ref   when R0_ref = ``bv_r0_ref_ohm`` > 0, else 1
 
 and the terminal voltage is the n-RC model's voltage (with i_cell) plus ΔV. ``ρ_chg`` is the ratio
 of the charge-direction to the discharge-direction ohmic resistance; the Butler–Volmer-like term
-makes the resistance fall with current (its small-signal part V_bv/I_bv adds to R0).
+makes the resistance fall with current (its small-signal part V_bv/I_bv adds to R0); with
+``bv_r0_ref_ohm`` set, its magnitude follows the ohmic resistance table (the charge-transfer
+overpotential rises in the cold with the same Arrhenius-like law as R0), so one parameter set
+serves every temperature.
 ``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (plain floats, runtime) implement the
 same equations; a test checks they agree.
 """
@@ -39,6 +43,7 @@ class CellExtensions:
     bv_current_a: float = 1.0  # I_bv [A]
     current_gain: float = 1.0  # [-]
     current_offset_a: float = 0.0  # [A]
+    bv_r0_ref_ohm: float = 0.0  # R0_ref [Ω]; 0: V_bv constant, > 0: V_bv × R0(SoC, T) / R0_ref
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -47,8 +52,10 @@ class CellExtensions:
                 raise ValueError(f"extensions.{f.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ValueError(f"extensions.{f.name} must be finite, got {value!r}")
-        if self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0 or self.bv_voltage_v < 0.0:
-            raise ValueError("extensions: hysteresis_v, hysteresis_rate, bv_voltage_v must be ≥ 0")
+        if (self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0 or self.bv_voltage_v < 0.0
+                or self.bv_r0_ref_ohm < 0.0):
+            raise ValueError("extensions: hysteresis_v, hysteresis_rate, bv_voltage_v, "
+                             "bv_r0_ref_ohm must be ≥ 0")
         if self.charge_r0_ratio <= 0.0 or self.bv_current_a <= 0.0 or self.current_gain <= 0.0:
             raise ValueError("extensions: charge_r0_ratio, bv_current_a, current_gain must be > 0")
 
@@ -102,14 +109,16 @@ def extra_voltage_vectorised(
     if ext.charge_r0_ratio != 1.0:
         dv = dv - (ext.charge_r0_ratio - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
     if ext.bv_voltage_v > 0.0:
-        dv = dv - ext.bv_voltage_v * np.arcsinh(current_a / ext.bv_current_a)
+        v_bv = (ext.bv_voltage_v * r0_ohm / ext.bv_r0_ref_ohm if ext.bv_r0_ref_ohm > 0.0
+                else ext.bv_voltage_v)
+        dv = dv - v_bv * np.arcsinh(current_a / ext.bv_current_a)
     return np.asarray(dv, dtype=np.float64)
 
 
 class ExtensionState:
     """Runtime (plain float) form: hysteresis state ``h`` and the voltage term ΔV."""
 
-    __slots__ = ("_bv_i", "_bv_v", "_chg", "_gamma", "_m", "ext", "h")
+    __slots__ = ("_bv_i", "_bv_r0", "_bv_v", "_chg", "_gamma", "_m", "ext", "h")
 
     def __init__(self, ext: CellExtensions, h0: float = 0.0) -> None:
         self.ext = ext
@@ -119,6 +128,8 @@ class ExtensionState:
         self._chg = ext.charge_r0_ratio - 1.0
         self._bv_v = ext.bv_voltage_v
         self._bv_i = ext.bv_current_a
+        # V_bv per ohm of R0 when the term follows the R0 table, else 0
+        self._bv_r0 = ext.bv_voltage_v / ext.bv_r0_ref_ohm if ext.bv_r0_ref_ohm > 0.0 else 0.0
 
     def step(self, current_a: float, dt_s: float, capacity_ah: float) -> None:
         """Advance the hysteresis state with the cell current held over ``dt_s``."""
@@ -134,5 +145,6 @@ class ExtensionState:
         if current_a < 0.0:
             dv -= self._chg * r0_ohm * current_a
         if self._bv_v > 0.0:
-            dv -= self._bv_v * math.asinh(current_a / self._bv_i)
+            v_bv = self._bv_r0 * r0_ohm if self._bv_r0 > 0.0 else self._bv_v
+            dv -= v_bv * math.asinh(current_a / self._bv_i)
         return dv

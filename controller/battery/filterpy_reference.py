@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.battery.ekf import EkfSettings, measurement_tables
+from controller.battery.ekf import EkfSettings, measurement_tables, open_loop_branches
 from controller.battery.params import CellParameters
 
 
@@ -28,8 +28,10 @@ class FilterpySocEkf:
         self.kf: Any = ExtendedKalmanFilter(dim_x=n, dim_z=1)
         self.kf.x = np.zeros((n, 1))
         self.kf.x[0, 0] = soc0
+        self._closed = [0.0 if slow else 1.0 for slow in open_loop_branches(params)]
         self.kf.P = np.diag(
-            [settings.initial_soc_sigma**2] + [settings.initial_rc_sigma_v**2] * (n - 1)
+            [settings.initial_soc_sigma**2]
+            + [settings.initial_rc_sigma_v**2 * c for c in self._closed]
         )
         self.kf.R = np.array([[settings.voltage_noise_v**2]])
         self.nis = math.nan
@@ -86,7 +88,7 @@ class FilterpySocEkf:
         kf.B = b
         kf.Q = np.diag(
             [self.settings.soc_process_noise**2 * dt_s]
-            + [self.settings.rc_process_noise_v**2 * dt_s] * p.n_rc
+            + [self.settings.rc_process_noise_v**2 * dt_s * c for c in self._closed]
         )
         kf.predict(u=current_a)
         if not voltage_valid:

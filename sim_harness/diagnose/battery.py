@@ -21,15 +21,23 @@ capacity_error                 Q × f (capacity table)                          
 ocv_offset                     OCV + c                                                 c [V]
 =============================  =====================================================  ===========
 
-The start SoC of CAL is a fitted parameter (initialised from the OCV at the first sample); the
-start SoC of VAL is estimated, for each structure, from the rest at its start (the first
+CAL and VAL may each be several records (e.g. one drive cycle per ambient temperature): every
+record is simulated on its own and the residuals are concatenated. The start SoC of each CAL
+record is a fitted parameter (initialised from the OCV at its first sample); the start SoC of
+each VAL record is estimated, for each structure, from the rest at its start (the first
 ``REST_WINDOW_S`` before the current first exceeds C/50; the first ``REST_WINDOW_S`` under load when
 the record does not start at rest), the model parameters fixed.
+
+When the CAL records span more than ``MULTI_TEMP_SPAN_K`` of temperature, the added RC branches
+(``second_rc``, ``slow_diffusion``) carry an Arrhenius law of their own, R(T) = R exp(θ (1/T −
+1/T_ref)) (one more parameter θ, ``TEMP_LAWS``), written as a table over ``TEMP_GRID_C``; from one
+temperature θ is not identifiable and the branch is one constant.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -60,6 +68,8 @@ CANDIDATES = (
 TEMP_GRID_C = tuple(float(t) for t in range(-30, 65, 5))
 REST_WINDOW_S = 120.0
 KELVIN = 273.15
+#: CAL records whose mean temperatures span more than this get the branches' temperature laws [K].
+MULTI_TEMP_SPAN_K = 10.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +105,12 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "current_sensor_gain": (ParamSpec("current_gain", 1.0, 0.5, 1.5),),
     "capacity_error": (ParamSpec("capacity_factor", 1.0, 0.5, 1.5),),
     "ocv_offset": (ParamSpec("ocv_offset_v", 0.0, -0.2, 0.2),),
+}
+
+#: Extra parameters of an effect when CAL spans several temperatures (module docstring).
+TEMP_LAWS: dict[str, tuple[ParamSpec, ...]] = {
+    "second_rc": (ParamSpec("r2_activation_k", 1000.0, -3000.0, 10000.0),),
+    "slow_diffusion": (ParamSpec("r_slow_activation_k", 1000.0, -3000.0, 10000.0),),
 }
 
 EFFECT_REGRESSOR = {
@@ -140,6 +156,7 @@ class BatteryFit:
     soc0_val: float
     cal_rmse_v: float
     extra: dict[str, Any] = field(default_factory=dict)
+    soc0_vals: tuple[float, ...] = ()  # start SoC of every VAL record (first = soc0_val)
 
 
 def _ocv_slope(ocv: Table2D, soc: FloatArray, temp_c: FloatArray) -> FloatArray:
@@ -153,17 +170,27 @@ class BatteryProblem:
     unit = "mV"
     scale = 1e3
 
-    def __init__(self, cal: CellData, val: CellData, ocv_soc: FloatArray | None,
-                 ocv_v: FloatArray | None, capacity_ah: float,
+    def __init__(self, cal: CellData | Sequence[CellData], val: CellData | Sequence[CellData],
+                 ocv_soc: FloatArray | None, ocv_v: FloatArray | None, capacity_ah: float,
                  base_params: CellParameters | None = None,
-                 candidates: tuple[str, ...] = CANDIDATES) -> None:
-        self.cal, self.val = cal, val
+                 candidates: tuple[str, ...] = CANDIDATES,
+                 initial_soc: float | None = None) -> None:
+        self.cals = (cal,) if isinstance(cal, CellData) else tuple(cal)
+        self.vals = (val,) if isinstance(val, CellData) else tuple(val)
+        if not self.cals or not self.vals:
+            raise DataError("diagnose battery: at least one calibration and one validation record")
+        self.cal, self.val = self.cals[0], self.vals[0]
         self.capacity_ah = float(capacity_ah)
         self.base_params = base_params
         self._candidates = candidates
+        # known start SoC of every record (e.g. 1.0 after a full charge): then not estimated
+        self.initial_soc = initial_soc
         # reference of the temperature effects: the given model's identification temperature
         # when it has one (single temperature column), else the CAL mean
-        self.t_ref_c = float(round(np.mean(cal.temperature_c)))
+        cal_temps = np.concatenate([c.temperature_c for c in self.cals])
+        self.t_ref_c = float(round(np.mean(cal_temps)))
+        means = [float(np.mean(c.temperature_c)) for c in self.cals]
+        self.multi_temp = max(means) - min(means) > MULTI_TEMP_SPAN_K
         if base_params is not None and base_params.r0_ohm.temp_grid_c.size == 1:
             self.t_ref_c = float(base_params.r0_ohm.temp_grid_c[0])
         self.model_name = ("battery ECM: " + ("given parameter file" if base_params is not None
@@ -181,7 +208,24 @@ class BatteryProblem:
         out: list[ParamSpec] = [] if self.base_params is not None else list(BASE_PARAMS)
         for e in effects:
             out.extend(PARAMS[e])
+            if self.multi_temp:
+                out.extend(TEMP_LAWS.get(e, ()))
         return out
+
+    def _r0_ref_ohm(self, r0: Table2D) -> float:
+        """R0 at 50 % SoC and the reference temperature [Ω]."""
+        return float(r0.evaluate(np.asarray([0.5]), np.asarray([self.t_ref_c]))[0])
+
+    def _branch(self, r_ohm: float, tau_s: float,
+                activation_k: float | None) -> tuple[Table2D, Table2D]:
+        """An added RC branch: constant, or R over ``TEMP_GRID_C`` by its Arrhenius law."""
+        if activation_k is None:
+            return (Table2D([0.5], [self.t_ref_c], [[r_ohm]]),
+                    Table2D([0.5], [self.t_ref_c], [[tau_s]]))
+        grid = np.asarray(TEMP_GRID_C)
+        r = r_ohm * np.exp(activation_k * (1.0 / (grid + KELVIN) - 1.0 / (self.t_ref_c + KELVIN)))
+        return (Table2D([0.5], grid, r.reshape(1, -1)),
+                Table2D([0.5], grid, np.full((1, grid.size), tau_s)))
 
     def build(self, effects: tuple[str, ...], v: dict[str, float]) -> CellParameters:
         """CellParameters (+ extensions) of a structure with parameter values ``v``."""
@@ -209,11 +253,14 @@ class BatteryProblem:
             imax_d, imax_c = bp.max_discharge_current_a, bp.max_charge_current_a
             vnom = bp.nominal_voltage_v
         if "second_rc" in effects:
-            r_rc.append(Table2D([0.5], [self.t_ref_c], [[v["r2_ohm"]]]))
-            tau_rc.append(Table2D([0.5], [self.t_ref_c], [[v["tau2_s"]]]))
+            r_t, tau_t = self._branch(v["r2_ohm"], v["tau2_s"], v.get("r2_activation_k"))
+            r_rc.append(r_t)
+            tau_rc.append(tau_t)
         if "slow_diffusion" in effects:
-            r_rc.append(Table2D([0.5], [self.t_ref_c], [[v["r_slow_ohm"]]]))
-            tau_rc.append(Table2D([0.5], [self.t_ref_c], [[v["tau_slow_s"]]]))
+            r_t, tau_t = self._branch(v["r_slow_ohm"], v["tau_slow_s"],
+                                      v.get("r_slow_activation_k"))
+            r_rc.append(r_t)
+            tau_rc.append(tau_t)
         if "temperature_dependence" in effects:
             factor = np.exp(v["r_activation_k"] * (1.0 / (temp_grid + KELVIN) - 1.0 / t_ref_k))
 
@@ -226,8 +273,9 @@ class BatteryProblem:
         if "ocv_temperature" in effects or "ocv_offset" in effects:
             k = v.get("docv_dt_v_per_k", 0.0)
             c = v.get("ocv_offset_v", 0.0)
-            grid_t = (np.asarray([temp_grid[0], temp_grid[-1]]) if "ocv_temperature" in effects
-                      else ocv.temp_grid_c)
+            # the base's own columns are kept (its OCV may already vary with temperature)
+            grid_t = (np.union1d([temp_grid[0], temp_grid[-1]], ocv.temp_grid_c)
+                      if "ocv_temperature" in effects else ocv.temp_grid_c)
             s, tt = np.meshgrid(ocv.soc_grid, grid_t, indexing="ij")
             ocv = Table2D(ocv.soc_grid, grid_t,
                           ocv.evaluate(s, tt) + c + k * (tt - self.t_ref_c))
@@ -242,6 +290,8 @@ class BatteryProblem:
         if "current_dependent_resistance" in effects:
             ext_kw["bv_voltage_v"] = v["bv_voltage_v"]
             ext_kw["bv_current_a"] = v["bv_current_a"]
+            if self.multi_temp:  # one term for every temperature: it follows the R0 table
+                ext_kw["bv_r0_ref_ohm"] = self._r0_ref_ohm(r0)
         if "current_sensor_offset" in effects:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:
@@ -276,6 +326,8 @@ class BatteryProblem:
         """Start SoC of ``data`` for a fixed model (module docstring)."""
         from scipy.optimize import least_squares
 
+        if self.initial_soc is not None:
+            return self.initial_soc
         w = self._start_window(data)
         t, i, temp, vm = (data.time_s[w], data.current_a[w], data.temperature_c[w],
                           data.voltage_v[w])
@@ -288,12 +340,28 @@ class BatteryProblem:
         return float(sol.x[0])
 
     # ------------------------------------------------------------------ fitting
+    def _soc0_names(self) -> list[str]:
+        """Names of the fitted CAL start SoCs: ``soc0_cal`` (first record), ``soc0_cal_2`` …;
+        none when the start SoC is given."""
+        if self.initial_soc is not None:
+            return []
+        return ["soc0_cal"] + [f"soc0_cal_{k + 1}" for k in range(1, len(self.cals))]
+
     def _unpack(self, specs: list[ParamSpec], x: FloatArray) -> dict[str, float]:
         out = {}
-        for s, xv in zip(specs, x[:-1], strict=True):
+        names = self._soc0_names()
+        n_struct = len(x) - len(names)
+        for s, xv in zip(specs, x[:n_struct], strict=True):
             out[s.name] = float(math.exp(xv)) if s.log else float(xv)
-        out["soc0_cal"] = float(x[-1])
+        for name, xv in zip(names, x[n_struct:], strict=True):
+            out[name] = float(xv)
         return out
+
+    def _cal_soc0(self, v: dict[str, float]) -> list[float]:
+        """Start SoC of every CAL record (fitted, or the given one)."""
+        if self.initial_soc is not None:
+            return [self.initial_soc] * len(self.cals)
+        return [v[name] for name in self._soc0_names()]
 
     def fit(self, effects: tuple[str, ...], start: BatteryFit | None) -> BatteryFit:
         """Least squares (trf) on CAL: structure parameters and the CAL start SoC."""
@@ -309,18 +377,23 @@ class BatteryProblem:
             x0.append(min(max(xv, a + 1e-9), b - 1e-9))
             lo.append(a)
             hi.append(b)
-        soc0 = prev.get("soc0_cal", self.initial_soc_guess(self.cal))
-        x0.append(min(max(soc0, -0.05), 1.15))
-        lo.append(-0.1)
-        hi.append(1.2)
-        cal = self.cal
-        m = cal.mask
+        soc_names = self._soc0_names()
+        for name, rec in zip(soc_names, self.cals[:len(soc_names)], strict=True):
+            soc0 = prev.get(name, self.initial_soc_guess(rec))
+            x0.append(min(max(soc0, -0.05), 1.15))
+            lo.append(-0.1)
+            hi.append(1.2)
+        cals = self.cals
+        n_mask = sum(int(c.mask.sum()) for c in cals)
 
         def residual(x: FloatArray) -> FloatArray:
             v = self._unpack(specs, x)
             p = self.build(effects, v)
-            sim = simulate(p, cal.time_s, cal.current_a, cal.temperature_c, v["soc0_cal"])
-            return (sim.voltage_v - cal.voltage_v)[m]
+            parts = []
+            for soc0, cal in zip(self._cal_soc0(v), cals, strict=True):
+                sim = simulate(p, cal.time_s, cal.current_a, cal.temperature_c, soc0)
+                parts.append((sim.voltage_v - cal.voltage_v)[cal.mask])
+            return np.concatenate(parts)
 
         best_x, best_cost = np.asarray(x0), math.inf
         starts = [np.asarray(x0)]
@@ -330,6 +403,10 @@ class BatteryProblem:
                 alt = np.asarray(x0).copy()
                 alt[k] = 0.5 * (lo[k] + hi[k])
                 starts.append(alt)
+        if not x0:  # nothing to fit (given model, given start SoC): score it as it is
+            r = residual(np.zeros(0))
+            best_cost, starts = 0.5 * float(np.dot(r, r)), []
+            best_x = np.zeros(0)
         for xs in starts:
             sol = least_squares(residual, xs, bounds=(lo, hi), method="trf", x_scale="jac",
                                 tr_solver="lsmr" if len(xs) > 2 else "exact",
@@ -338,31 +415,37 @@ class BatteryProblem:
                 best_x, best_cost = sol.x, sol.cost
         values = self._unpack(specs, best_x)
         params = self.build(effects, values)
-        soc0_val = self.estimate_soc0(params, self.val)
-        rmse = float(np.sqrt(2.0 * best_cost / max(1, int(m.sum()))))
-        return BatteryFit(effects=effects, values=values, n_params=len(specs) + 1,
-                          params=params, soc0_val=soc0_val, cal_rmse_v=rmse)
+        soc0_vals = tuple(self.estimate_soc0(params, rec) for rec in self.vals)
+        rmse = float(np.sqrt(2.0 * best_cost / max(1, n_mask)))
+        return BatteryFit(effects=effects, values=values, n_params=len(specs) + len(soc_names),
+                          params=params, soc0_val=soc0_vals[0], cal_rmse_v=rmse,
+                          soc0_vals=soc0_vals)
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
         """The effect library (fixed vocabulary)."""
         return self._candidates
 
-    def simulate_val(self, fitted: BatteryFit) -> Any:
-        """Model run on VAL."""
-        val = self.val
-        return simulate(fitted.params, val.time_s, val.current_a, val.temperature_c,
-                        fitted.soc0_val)
+    def simulate_val(self, fitted: BatteryFit) -> list[Any]:
+        """Model run on every VAL record."""
+        soc0s = fitted.soc0_vals or (fitted.soc0_val,)
+        return [simulate(fitted.params, val.time_s, val.current_a, val.temperature_c, s0)
+                for val, s0 in zip(self.vals, soc0s, strict=True)]
 
     def residual(self, fitted: BatteryFit) -> FloatArray:
-        """measured − model on the VAL evaluation mask [V]."""
-        sim = self.simulate_val(fitted)
-        return np.asarray((self.val.voltage_v - sim.voltage_v)[self.val.mask], dtype=float)
+        """measured − model on the VAL evaluation masks [V] (records concatenated)."""
+        sims = self.simulate_val(fitted)
+        return np.concatenate([np.asarray((val.voltage_v - sim.voltage_v)[val.mask], dtype=float)
+                               for val, sim in zip(self.vals, sims, strict=True)])
 
     def regressors(self, fitted: BatteryFit) -> dict[str, FloatArray]:
-        """Candidate regressors on VAL (evaluation mask applied)."""
-        val = self.val
-        sim = self.simulate_val(fitted)
+        """Candidate regressors on VAL (evaluation masks applied, records concatenated)."""
+        sims = self.simulate_val(fitted)
+        per = [self._regressors_of(fitted, val, sim)
+               for val, sim in zip(self.vals, sims, strict=True)]
+        return {k: np.concatenate([p[k] for p in per]) for k in per[0]}
+
+    def _regressors_of(self, fitted: BatteryFit, val: CellData, sim: Any) -> dict[str, FloatArray]:
         t, i, temp = val.time_s, val.current_a, val.temperature_c
         dt = np.diff(t, prepend=t[0])
         q = self.capacity_ah
@@ -397,13 +480,16 @@ class BatteryProblem:
 
     def controls(self, fitted: BatteryFit) -> list[FloatArray]:
         """The baseline's own sensitivities: I (R0) and I low-passed at τ1 (R1)."""
-        val = self.val
-        t, i = val.time_s, val.current_a
-        dt = np.diff(t, prepend=t[0])
         tau1 = float(fitted.params.tau_rc_s[0].values.mean())
-        g = dt / tau1
-        lp = first_order_recursion(g, -np.expm1(-g) * i, 0.0)
-        return [i[val.mask], lp[val.mask]]
+        cur, low = [], []
+        for val in self.vals:
+            t, i = val.time_s, val.current_a
+            dt = np.diff(t, prepend=t[0])
+            g = dt / tau1
+            lp = first_order_recursion(g, -np.expm1(-g) * i, 0.0)
+            cur.append(i[val.mask])
+            low.append(lp[val.mask])
+        return [np.concatenate(cur), np.concatenate(low)]
 
     def effect_regressor(self, effect: str) -> str:
         """The regressor an effect's evidence is read from."""
@@ -418,10 +504,23 @@ class BatteryProblem:
         return {
             "values": {k: round(v, 9) for k, v in fitted.values.items()},
             "soc0_validation": round(fitted.soc0_val, 6),
+            "soc0_validation_records": [round(s, 6) for s in
+                                        (fitted.soc0_vals or (fitted.soc0_val,))],
+            "calibration_records": [c.name for c in self.cals],
+            "validation_records": [v.name for v in self.vals],
+            "validation_records_rmse_mv": self._record_rmse_mv(fitted),
             "reference_temp_c": self.t_ref_c,
             "cal_rmse_mv": round(1e3 * fitted.cal_rmse_v, 4),
             "cell_parameters": parameters_to_dict(fitted.params),
         }
+
+    def _record_rmse_mv(self, fitted: BatteryFit) -> list[float]:
+        """Validation RMSE of each VAL record [mV] (evaluation mask)."""
+        out = []
+        for val, sim in zip(self.vals, self.simulate_val(fitted), strict=True):
+            r = (val.voltage_v - sim.voltage_v)[val.mask]
+            out.append(round(1e3 * float(np.sqrt(np.mean(r**2))), 3))
+        return out
 
     def sample_period_s(self) -> float:
         """Median VAL sample period [s]."""

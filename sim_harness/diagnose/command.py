@@ -2,8 +2,9 @@
 
 Contract (keep stable; acceptance checks use it)::
 
-    powerctl diagnose battery --data CAL.csv --validate VAL.csv --ocv OCV.csv --capacity-ah Q
-        [--params P] --json OUT.json [--plots DIR]
+    powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
+        --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
+        [--plots DIR] [--save-params FINAL.json]
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
@@ -43,13 +44,16 @@ def _common(parser: argparse.ArgumentParser, many: bool = False) -> None:
 
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
-    _common(parser)
+    _common(parser, many=True)
     parser.add_argument("--ocv", required=True, help="OCV CSV: soc (0..1), ocv_v")
     parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
     parser.add_argument("--params", default=None,
                         help="baseline cell parameter file (default: 1RC fitted on CAL)")
     parser.add_argument("--save-params", default=None,
                         help="write the final cell parameter file (controller format) here")
+    parser.add_argument("--initial-soc", type=float, default=None,
+                        help="known start SoC (0..1) of every record, e.g. 1.0 after a full "
+                        "charge (default: estimated per record)")
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -126,9 +130,16 @@ def _run_battery(args: argparse.Namespace) -> int:
     ocv = load_ocv_csv(args.ocv)
     base = load_cell_parameters(args.params) if args.params else None
     v_min = base.voltage_min_v if base is not None else float(min(2.5, ocv.ocv_v.min()))
-    cal = load_cell_csv(args.data, q, v_min)
-    val = load_cell_csv(args.validate, q, v_min)
-    problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base)
+    cal = [load_cell_csv(p, q, v_min) for p in args.data]
+    val = [load_cell_csv(p, q, v_min) for p in args.validate]
+    if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
+        raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
+    problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
+                             initial_soc=args.initial_soc)
+
+    def one_or_list(items: list[str]) -> str | list[str]:
+        return items[0] if len(items) == 1 else items
+
     result = run_loop(problem, **_loop_kwargs(args))
     if args.save_params:
         params = result.final.params
@@ -137,18 +148,20 @@ def _run_battery(args: argparse.Namespace) -> int:
         prov = {"source": "powerctl diagnose battery",
                 "method": "residual loop (docs/diagnose.md): baseline + "
                           + (", ".join(result.final.effects) or "no effect"),
-                "calibration_file": str(args.data),
-                "calibration_sha256": sha256_of(Path(args.data)),
-                "validation_file": str(args.validate),
-                "validation_sha256": sha256_of(Path(args.validate)),
+                "calibration_file": one_or_list([str(p) for p in args.data]),
+                "calibration_sha256": one_or_list([sha256_of(Path(p)) for p in args.data]),
+                "validation_file": one_or_list([str(p) for p in args.validate]),
+                "validation_sha256": one_or_list([sha256_of(Path(p)) for p in args.validate]),
                 "ocv_file": str(args.ocv), "ocv_sha256": ocv.sha256,
                 "base_params": args.params,
                 "fitted_values": {k: round(v, 9) for k, v in result.final.values.items()},
                 "validation_rmse_mv": round(result.final_char.stats.rmse, 3)}
         save_cell_parameters(replace(params, provenance=prov), args.save_params)
-    return _finish(args, problem, result, {"data": args.data, "validate": args.validate,
+    return _finish(args, problem, result, {"data": one_or_list(args.data),
+                                           "validate": one_or_list(args.validate),
                                            "ocv": args.ocv, "capacity_ah": q,
-                                           "params": args.params})
+                                           "params": args.params,
+                                           "initial_soc": args.initial_soc})
 
 
 def _run_thermal(args: argparse.Namespace) -> int:

@@ -2,6 +2,7 @@
 
     .venv/bin/python -m sim_harness.diagnose.realdata panasonic --out OUT [--data-dir D]
     .venv/bin/python -m sim_harness.diagnose.realdata bmw --out OUT [--data-dir D]
+    .venv/bin/python -m sim_harness.diagnose.realdata panasonic-multi --out OUT [--data-dir D]
 
 ``panasonic``: writes the generic CSVs (1 s block means) and the OCV CSV (25 °C C/20, discharge
 and charge branches each normalised by its own Ah, averaged), then runs
@@ -9,6 +10,11 @@ and charge branches each normalised by its own Ah, averaged), then runs
 the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 °C and on −10 °C
 (CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with seed 001's
 baseline fitted on the calibration trips of docs/vehicle.md, validated on its validation trips.
+``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
+(``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
+CAL = Cycle_1 at 25, 0 and −10 °C, VAL = LA92 at the same temperatures, start SoC 1.0 (every
+drive cycle starts after a full charge), up to 5 steps; writes
+``OUT/panasonic_18650pf_diagnosed.json`` (shipped as ``config/cells/``).
 """
 
 from __future__ import annotations
@@ -35,6 +41,15 @@ PANASONIC_CYCLES = {
     "n10C_LA92": "n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat",
 }
 # The split and the mass of docs/vehicle.md (the vehicle fit), so the figures compare.
+# panasonic-multi: CAL and VAL records per temperature (never the same cycle in both)
+PANASONIC_MULTI_CAL = {
+    "25C_Cycle_1": "25degC/drive_cycles/03-18-17_02.17 25degC_Cycle_1_Pan18650PF.mat",
+    "0C_Cycle_1": "0degC/drive_cycles/05-30-17_12.56 0degC_Cycle_1_Pan18650PF.mat",
+    "n10C_Cycle_1": "n10degC/drive_cycles/06-10-17_11.25 n10degC_Cycle_1_Pan18650PF.mat",
+}
+PANASONIC_MULTI_VAL = ("25C_LA92", "0C_LA92", "n10C_LA92")
+PANASONIC_2RC = Path(__file__).resolve().parents[2] / "config" / "cells" / \
+    "panasonic_18650pf_2rc.json"
 BMW_CAL = ["TripA01", "TripA03", "TripA05", "TripA07", "TripA09", "TripB02", "TripB05",
            "TripB11", "TripB16"]
 BMW_VAL = ["TripA02", "TripA04", "TripA06", "TripA08", "TripA10", "TripB03", "TripB06",
@@ -51,8 +66,10 @@ def _write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
             w.writerow([f"{row[0]:.3f}", f"{row[1]:.5f}", f"{row[2]:.5f}", f"{row[3]:.3f}"])
 
 
-def panasonic_inputs(data_dir: Path, out: Path) -> dict[str, Path]:
-    """Generic CSVs of the cycles used and ocv.csv; returns name → path."""
+def panasonic_inputs(data_dir: Path, out: Path,
+                     cycles: dict[str, str] | None = None) -> dict[str, Path]:
+    """Generic CSVs of the cycles used (default ``PANASONIC_CYCLES``) and ocv.csv; returns
+    name → path."""
     from sim_harness.datasets.loaders import load_panasonic_mat
     from sim_harness.diagnose.battery_data import FIT_PERIOD_S, decimate
     from sim_harness.identify.ocv import ocv_from_slow_cycle
@@ -67,7 +84,7 @@ def panasonic_inputs(data_dir: Path, out: Path) -> dict[str, Path]:
         for s, v in zip(ocv.soc, ocv.ocv_v, strict=True):
             w.writerow([f"{s:.4f}", f"{v:.5f}"])
     paths["ocv"] = p
-    for name, rel in PANASONIC_CYCLES.items():
+    for name, rel in (cycles or PANASONIC_CYCLES).items():
         rec = load_panasonic_mat(root / rel)
         t, (i, v, temp) = decimate(rec.time_s, [rec.current_a, rec.voltage_v,
                                                 rec.temperature_c], FIT_PERIOD_S)
@@ -115,6 +132,42 @@ def run_panasonic(data_dir: Path, out: Path, params25: str | None = None) -> dic
     return results
 
 
+def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
+    """One diagnosis over three temperatures from the issue-3 model (module docstring)."""
+    f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL})
+    j = out / "diag_multi.json"
+    _powerctl(["diagnose", "battery", "--data", *[str(f[k]) for k in PANASONIC_MULTI_CAL],
+               "--validate", *[str(f[k]) for k in PANASONIC_MULTI_VAL], "--ocv", str(f["ocv"]),
+               "--capacity-ah", str(CAPACITY_AH), "--params", str(PANASONIC_2RC),
+               "--initial-soc", "1.0", "--max-steps", "5", "--quiet", "--json", str(j),
+               "--save-params", str(out / "panasonic_18650pf_diagnosed.json"),
+               "--plots", str(out / "plots_multi")])
+    _name_shipped_file(data_dir, out / "panasonic_18650pf_diagnosed.json")
+    return {"multi": _summary(j)}
+
+
+def _name_shipped_file(data_dir: Path, path: Path) -> None:
+    """Name the saved file and add the measured records it came from (path and sha256)."""
+    from dataclasses import replace
+
+    from controller.battery.params import load_cell_parameters, save_cell_parameters
+    from sim_harness.datasets.registry import sha256_of
+
+    root = data_dir / "panasonic-18650pf"
+    params = load_cell_parameters(path)
+    prov = dict(params.provenance)
+    prov["command"] = ("python -m sim_harness.diagnose.realdata panasonic-multi --out OUT "
+                       "(docs/diagnose.md)")
+    prov["calibration_records"] = {rel: sha256_of(root / rel)
+                                   for rel in PANASONIC_MULTI_CAL.values()}
+    prov["validation_records"] = {PANASONIC_CYCLES[k]: sha256_of(root / PANASONIC_CYCLES[k])
+                                  for k in PANASONIC_MULTI_VAL}
+    prov["ocv_record"] = {PANASONIC_C20: sha256_of(root / PANASONIC_C20)}
+    prov["base_params_sha256"] = sha256_of(PANASONIC_2RC)
+    save_cell_parameters(replace(params, name="panasonic_18650pf_diagnosed", provenance=prov),
+                         path)
+
+
 def run_bmw(data_dir: Path, out: Path) -> dict[str, object]:
     """Seed 001's baseline on the calibration trips, scored on the validation trips."""
     root = data_dir / "bmw-i3-real-driving"
@@ -134,7 +187,7 @@ def run_bmw(data_dir: Path, out: Path) -> dict[str, object]:
 def main(argv: list[str] | None = None) -> int:
     """Command line (module docstring)."""
     ap = argparse.ArgumentParser(prog="python -m sim_harness.diagnose.realdata")
-    ap.add_argument("dataset", choices=("panasonic", "bmw"))
+    ap.add_argument("dataset", choices=("panasonic", "panasonic-multi", "bmw"))
     ap.add_argument("--out", required=True)
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--params25", default=None,
@@ -146,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         if args.dataset == "panasonic":
             res = run_panasonic(data_dir, out, args.params25)
+        elif args.dataset == "panasonic-multi":
+            res = run_panasonic_multi(data_dir, out)
         else:
             res = run_bmw(data_dir, out)
     except InputError as exc:

@@ -1,0 +1,197 @@
+"""powerctl diagnose battery on several records (one per temperature): the branches' temperature
+laws, the R0-following Butler–Volmer-like term, the CLI with several --data/--validate files and
+a known start SoC, and the shipped Panasonic file on its validation cycles (docs/diagnose.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.battery.ecm import EcmCell, simulate
+from controller.battery.params import load_cell_parameters
+from controller.cli import main
+from sim_harness.diagnose.battery import BatteryProblem, CellData
+from sim_harness.diagnose.core import run_loop
+from sim_harness.diagnose.synthetic import (
+    CAPACITY_AH,
+    SOC_GRID,
+    TRUE_BASE,
+    battery_pair,
+    current_profile,
+    ocv_curve,
+    ocv_table,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
+TRUE_SLOW = {"r_slow_ohm": 0.03, "tau_slow_s": 3000.0, "r_slow_activation_k": 3000.0}
+RECORD_TEMPS_C = (25.0, 0.0)
+
+
+def _record(rng: np.random.Generator, params: object, temp_c: float, soc0: float,
+            name: str, duration_s: float = 1600.0) -> CellData:
+    t, i = current_profile(rng, duration_s)
+    temp = temp_c + 1.0 * np.sin(2 * np.pi * t / t[-1])
+    sim = simulate(params, t, i, temp, soc0)  # type: ignore[arg-type]
+    v = np.round((sim.voltage_v + rng.normal(0.0, 1.5e-3, t.size)) / 1e-3) * 1e-3
+    i_obs = np.round((i + rng.normal(0.0, 5e-3, t.size)) / 0.01) * 0.01
+    return CellData(name, t, i_obs, v, np.round(temp, 1), np.ones(t.size, dtype=bool))
+
+
+def _multi_temperature_records(seed: int, soc0_val: float = 0.85
+                               ) -> tuple[list[CellData], list[CellData], object]:
+    """CAL and VAL at 25 and 0 °C from a 1RC cell whose slow branch follows Arrhenius."""
+    rng = np.random.default_rng(seed)
+    dummy = [CellData(f"d{k}", np.arange(3.0), np.zeros(3), np.full(3, 3.7), np.full(3, t),
+                      np.ones(3, dtype=bool)) for k, t in enumerate(RECORD_TEMPS_C)]
+    prob = BatteryProblem(dummy, dummy, SOC_GRID, ocv_curve(SOC_GRID), CAPACITY_AH)
+    assert prob.multi_temp
+    truth = prob.build(("slow_diffusion",), {**TRUE_BASE, **TRUE_SLOW})
+    cal = [_record(rng, truth, t, 0.9, f"cal{t:g}") for t in RECORD_TEMPS_C]
+    val = [_record(rng, truth, t, soc0_val, f"val{t:g}") for t in RECORD_TEMPS_C]
+    return cal, val, truth
+
+
+def test_slow_branch_temperature_law_found_from_several_records() -> None:
+    cal, val, _ = _multi_temperature_records(seed=21)
+    soc, ocv = ocv_table()
+    prob = BatteryProblem(cal, val, soc, ocv, CAPACITY_AH)
+    assert prob.t_ref_c == pytest.approx(12.0, abs=1.5)
+    res = run_loop(prob, max_steps=1)
+    assert [s.effect for s in res.steps] == ["slow_diffusion"]
+    assert res.steps[0].rmse_after <= 0.5 * res.baseline_stats.rmse
+    vals = res.final.values
+    assert set(vals) >= {"r_slow_activation_k", "soc0_cal", "soc0_cal_2"}
+    assert vals["r_slow_activation_k"] == pytest.approx(3000.0, rel=0.3)
+    # the slow branch of the file is a table over temperature: R(0 °C) / R(25 °C) as the law
+    r_slow = res.final.params.r_rc_ohm[-1]
+    ratio = float(r_slow.evaluate(np.asarray([0.5]), np.asarray([0.0]))[0]
+                  / r_slow.evaluate(np.asarray([0.5]), np.asarray([25.0]))[0])
+    assert ratio == pytest.approx(np.exp(vals["r_slow_activation_k"]
+                                         * (1 / 273.15 - 1 / 298.15)), rel=1e-6)
+    assert len(res.final.soc0_vals) == 2
+
+
+def test_single_temperature_records_keep_one_constant_branch() -> None:
+    pair = battery_pair(seed=11, hidden=("slow_diffusion",))
+    soc, ocv = ocv_table()
+    prob = BatteryProblem([pair.cal], [pair.val], soc, ocv, CAPACITY_AH)
+    assert not prob.multi_temp
+    assert "r_slow_activation_k" not in [s.name for s in prob.specs(("slow_diffusion",))]
+
+
+def test_given_start_soc_is_not_fitted() -> None:
+    cal, val, _ = _multi_temperature_records(seed=22)
+    soc, ocv = ocv_table()
+    prob = BatteryProblem(cal, val, soc, ocv, CAPACITY_AH, initial_soc=0.9)
+    fit = prob.fit((), None)
+    assert not any(k.startswith("soc0") for k in fit.values)
+    assert fit.soc0_vals == (0.9, 0.9)
+
+
+def test_bv_term_following_r0_runtime_matches_vectorised() -> None:
+    pair = battery_pair(seed=3, hidden=("temperature_dependence", "current_dependent_resistance"),
+                        duration_s=600.0)
+    assert pair.truth.extensions is not None
+    ext = replace(pair.truth.extensions, bv_r0_ref_ohm=0.02)
+    p = replace(pair.truth, extensions=ext)
+    d = pair.cal
+    sim = simulate(p, d.time_s, d.current_a, d.temperature_c, 0.8)
+    cell = EcmCell(p, 0.8)
+    v = [cell.terminal_voltage(float(d.current_a[0]), float(d.temperature_c[0]))]
+    for k in range(1, d.n):
+        cell.step(float(d.current_a[k]), float(d.temperature_c[k]),
+                  float(d.time_s[k] - d.time_s[k - 1]))
+        v.append(cell.terminal_voltage(float(d.current_a[k]), float(d.temperature_c[k])))
+    np.testing.assert_allclose(v, sim.voltage_v, atol=1e-9)
+    # against the constant term: the difference is V_bv asinh(i/I_bv) (1 − R0/R0_ref)
+    plain = simulate(pair.truth, d.time_s, d.current_a, d.temperature_c, 0.8)
+    r0 = p.r0_ohm.evaluate(sim.soc, d.temperature_c)
+    expect = ext.bv_voltage_v * np.arcsinh(d.current_a / ext.bv_current_a) * (1 - r0 / 0.02)
+    np.testing.assert_allclose(sim.voltage_v - plain.voltage_v, expect, atol=1e-9)
+    assert np.ptp(r0) > 0.005  # the temperature swing moves R0, so the scaling matters
+
+
+def _write(path: Path, d: CellData) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
+        for row in zip(d.time_s, d.current_a, d.voltage_v, d.temperature_c, strict=True):
+            w.writerow([f"{x:.6g}" for x in row])
+
+
+def test_cli_takes_several_files_and_a_start_soc(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    cal, val, _ = _multi_temperature_records(seed=23, soc0_val=0.9)
+    paths: dict[str, list[str]] = {"cal": [], "val": []}
+    for kind, recs in (("cal", cal), ("val", val)):
+        for r in recs:
+            p = tmp_path / f"{r.name}.csv"
+            _write(p, r)
+            paths[kind].append(str(p))
+    ocv = tmp_path / "ocv.csv"
+    with ocv.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["soc", "ocv_v"])
+        for s, v in zip(*ocv_table(), strict=True):
+            w.writerow([f"{s:.6g}", f"{v:.6g}"])
+    out, params = tmp_path / "out.json", tmp_path / "final.json"
+    rc = main(["diagnose", "battery", "--data", *paths["cal"], "--validate", *paths["val"],
+               "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH), "--initial-soc", "0.9",
+               "--max-steps", "1", "--quiet", "--json", str(out), "--save-params", str(params)])
+    assert rc == 0
+    rep = json.loads(out.read_text())
+    assert [s["effect"] for s in rep["steps"]] == ["slow_diffusion"]
+    model = rep["final"]["model"]
+    assert len(model["calibration_records"]) == 2 and len(model["validation_records"]) == 2
+    per = rep["baseline_model"]["validation_records_rmse_mv"]
+    assert len(per) == 2 and max(per) >= rep["baseline"]["rmse"] >= min(per)
+    assert rep["inputs"]["initial_soc"] == 0.9 and len(rep["inputs"]["data"]) == 2
+    saved = load_cell_parameters(params)
+    assert saved.n_rc == 2 and len(saved.provenance["calibration_file"]) == 2
+    assert main(["diagnose", "battery", "--data", *paths["cal"], "--validate", paths["val"][0],
+                 "--ocv", str(ocv), "--capacity-ah", "2", "--initial-soc", "1.5",
+                 "--json", str(out)]) == 2
+    assert "--initial-soc 1.5" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- real data
+def _data_dir() -> Path | None:
+    env = os.environ.get("POWERCTL_DATA")
+    d = Path(env) if env else REPO.parent / "shared" / "data"
+    return d if (d / "panasonic-18650pf").is_dir() else None
+
+
+#: cycles the file was not calibrated on (CAL: Cycle_1 at 25, 0, −10 °C; the loop scored LA92;
+#: Cycle_3/Cycle_4 were unseen) and bounds 20 % above the open-loop RMSE achieved
+#: (docs/diagnose.md, Real data (c))
+REAL_CASES = [
+    ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 23.6 * 1.2),
+    ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 30.8 * 1.2),
+    ("25degC/drive_cycles/03-21-17_09.38 25degC_LA92_Pan18650PF.mat", 14.0 * 1.2),
+    ("0degC/drive_cycles/06-01-17_15.36 0degC_Cycle_3_Pan18650PF.mat", 24.7 * 1.2),
+    ("n10degC/drive_cycles/06-11-17_08.42 n10degC_Cycle_4_Pan18650PF.mat", 40.2 * 1.2),
+]
+
+
+@pytest.mark.parametrize(("rel", "bound_mv"), REAL_CASES)
+def test_shipped_panasonic_file_on_validation_cycles(rel: str, bound_mv: float) -> None:
+    data = _data_dir()
+    if data is None:
+        pytest.skip("Panasonic 18650PF data not found (set POWERCTL_DATA or ../shared/data)")
+    from controller.battery.ekf import EkfSettings
+    from sim_harness.datasets.loaders import load_panasonic_mat
+    from sim_harness.validate.runner import ValidationOptions, validate_record
+
+    params = load_cell_parameters(SHIPPED)
+    rec = load_panasonic_mat(data / "panasonic-18650pf" / rel)
+    settings = EkfSettings(soc_process_noise=1e-6, rc_process_noise_v=1e-4, voltage_noise_v=0.02,
+                           initial_soc_sigma=0.2, initial_rc_sigma_v=0.02)
+    res = validate_record(params, rec, settings, ValidationOptions(run_ekf=False))
+    assert res.voltage["rmse"] <= bound_mv, res.voltage
