@@ -5,11 +5,18 @@ millions of lines. These do the same format with plain string operations: the wr
 byte-identical to python-can's ``CanutilsLogWriter`` for classic CAN frames (a test checks), and
 the reader yields ``(timestamp_s, arbitration_id, is_extended, data)`` tuples without building a
 ``can.Message`` per frame.
+
+Speed (the endurance log, 1.44 M lines): the reader reads the file in 1 MB blocks of lines,
+parses a timestamp once per distinct stamp (a tick's frames share one) and an identifier once
+per distinct ID; ``bytes.fromhex`` is the only per-line parse (remote, FD and malformed payloads
+fail it and take the careful path). The writer formats a timestamp once per distinct value, keeps
+the ``" channel ID#"`` head and the ``" R"``/``" T"`` tail per (ID, direction, channel), and writes
+in blocks of lines.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TextIO
 
@@ -20,6 +27,37 @@ from controller.errors import DataError
 RawFrame = tuple[float, int, bool, bytes]
 
 _CAN_ERR_FLAG = 0x20000000
+#: Lines read per block (bytes hint of ``readlines``) and lines buffered per write.
+_READ_HINT_BYTES = 1 << 20
+_WRITE_LINES = 2048
+#: Distinct identifier fields remembered by the reader (cleared when full).
+_MAX_IDENTS = 4096
+
+
+def _bad_line(path: Path, lineno: int, line: str) -> DataError:
+    return DataError(
+        f"{path}:{lineno}: not a candump frame line '(time) channel ID#DATA'"
+        f" (got {line.strip()[:60]!r})"
+    )
+
+
+def _parse_ident(ident: str) -> tuple[int, bool, bool]:
+    """(arbitration ID, extended, error frame) of an ID field; ValueError if not hex."""
+    arb = int(ident, 16)
+    if arb < 0:
+        raise ValueError(ident)
+    ext = len(ident) == 8
+    return arb, ext, bool(arb & _CAN_ERR_FLAG) and ext
+
+
+def _parse_payload(payload: str) -> bytes | None:
+    """Data of a payload field that ``bytes.fromhex`` refused: None for a remote frame, the
+    data of a CAN FD payload (``#<flags><data>``); ValueError otherwise."""
+    if payload[:1] in ("R", "r"):
+        return None
+    if payload.startswith("#"):
+        return bytes.fromhex(payload[2:])
+    raise ValueError(payload)
 
 
 def read_candump(path: str | Path) -> Iterator[RawFrame]:
@@ -29,32 +67,49 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
     (``ID##<flags><data>``) are read with their data.
     """
     p = Path(path)
+    fromhex = bytes.fromhex
+    idents: dict[str, tuple[int, bool, bool]] = {}
+    last_stamp = ""
+    ts = 0.0
+    base = 0  # lines before the current block
     with p.open("r", encoding="ascii", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip() or line.lstrip().startswith("#"):
-                continue
-            try:
-                stamp, _channel, frame, *_rest = line.split()
-                if stamp[0] != "(" or stamp[-1] != ")":
-                    raise ValueError
-                ts = float(stamp[1:-1])
-                ident, sep, payload = frame.partition("#")
-                arb = int(ident, 16)
-                if not sep or arb < 0:
-                    raise ValueError
-                if arb & _CAN_ERR_FLAG and len(ident) == 8:
-                    continue  # error frame
-                if payload[:1] in ("R", "r"):
-                    continue  # remote frame
-                if payload.startswith("#"):
-                    payload = payload[2:]  # CAN FD: "#<flags>" precedes the data
-                data = bytes.fromhex(payload)
-            except ValueError:
-                raise DataError(
-                    f"{p}:{lineno}: not a candump frame line '(time) channel ID#DATA'"
-                    f" (got {line.strip()[:60]!r})"
-                ) from None
-            yield ts, arb, len(ident) == 8, data
+        while True:
+            lines = f.readlines(_READ_HINT_BYTES)
+            if not lines:
+                return
+            for line in lines:
+                parts = line.split()
+                if not parts or parts[0][0] == "#":
+                    continue  # blank or comment
+                try:
+                    stamp = parts[0]
+                    if stamp != last_stamp:
+                        if stamp[0] != "(" or stamp[-1] != ")":
+                            raise ValueError(stamp)
+                        ts = float(stamp[1:-1])
+                        last_stamp = stamp
+                    ident, sep, payload = parts[2].partition("#")
+                    hit = idents.get(ident)
+                    if hit is None:
+                        if len(idents) >= _MAX_IDENTS:
+                            idents.clear()
+                        hit = idents[ident] = _parse_ident(ident)
+                    if not sep:
+                        raise ValueError(parts[2])
+                    if hit[2]:
+                        continue  # error frame
+                    try:
+                        data = fromhex(payload)
+                    except ValueError:
+                        fd = _parse_payload(payload)
+                        if fd is None:
+                            continue  # remote frame
+                        data = fd
+                except (ValueError, IndexError):
+                    # a malformed line fails here the first time it occurs, so index() finds it
+                    raise _bad_line(p, base + lines.index(line) + 1, line) from None
+                yield ts, hit[0], hit[1], data
+            base += len(lines)
 
 
 class CandumpWriter:
@@ -64,39 +119,115 @@ class CandumpWriter:
         self.path = Path(path)
         self._file: TextIO = self.path.open("w", encoding="ascii")
         self.channel = channel
-        self._last_ts: float | None = None
-        self._write = self._file.write
+        #: python-can's floor: a timestamp below the first frame's is written as the first's.
+        self._first_ts: float | None = None
+        self._stamp_ts: float | None = None
+        self._stamp_value = 0.0
+        self._stamp = ""
+        #: (id, extended, is_rx, channel) -> (" channel ID#", " R\n" or " T\n")
+        self._heads: dict[tuple[int, bool, bool, object], tuple[str, str]] = {}
+        self._buf: list[str] = []
 
     def on_message_received(self, msg: can.Message) -> None:
         """Write one frame; like python-can's writer, a timestamp below the first frame's is
         written as the first frame's."""
         ts = msg.timestamp
-        first = self._last_ts
+        if ts != self._stamp_ts or ts is None:
+            self._set_stamp(ts)
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+            self._buf.append(_python_can_line(msg, self._stamp_value, self._channel(msg.channel)))
+            return
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_rx, msg.channel)
+        head = self._heads.get(key)
+        if head is None:
+            head = self._head(key)
+        buf = self._buf
+        buf.append(self._stamp + head[0] + msg.data.hex().upper() + head[1])
+        if len(buf) >= _WRITE_LINES:
+            self._file.write("".join(buf))
+            buf.clear()
+
+    def write_raw(self, ts: float, arbitration_id: int, is_extended: bool,
+                  data: bytes | bytearray, is_rx: bool = True) -> None:
+        """Write one classic data frame given as fields (the writer's default channel); the
+        same line :meth:`on_message_received` writes for the equivalent message."""
+        self.write_frames(ts, ((arbitration_id, is_extended, data),), is_rx)
+
+    def write_frames(self, ts: float, frames: Iterable[tuple[int, bool, bytes | bytearray]],
+                     is_rx: bool = True) -> None:
+        """Write classic data frames ``(arbitration_id, is_extended, data)`` stamped ``ts``
+        (the writer's default channel), in order."""
+        if ts != self._stamp_ts:
+            self._set_stamp(ts)
+        stamp = self._stamp
+        heads = self._heads
+        buf = self._buf
+        for arb, ext, data in frames:
+            key = (arb, ext, is_rx, None)
+            head = heads.get(key)
+            if head is None:
+                head = self._head(key)
+            buf.append(stamp + head[0] + data.hex().upper() + head[1])
+        if len(buf) >= _WRITE_LINES:
+            self._file.write("".join(buf))
+            buf.clear()
+
+    def write_messages(self, messages: Iterable[can.Message]) -> None:
+        """:meth:`on_message_received` for each message, in order."""
+        heads = self._heads
+        buf = self._buf
+        for msg in messages:
+            ts = msg.timestamp
+            if ts != self._stamp_ts or ts is None:
+                self._set_stamp(ts)
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+                buf.append(_python_can_line(msg, self._stamp_value, self._channel(msg.channel)))
+                continue
+            key = (msg.arbitration_id, msg.is_extended_id, msg.is_rx, msg.channel)
+            head = heads.get(key)
+            if head is None:
+                head = self._head(key)
+            buf.append(self._stamp + head[0] + msg.data.hex().upper() + head[1])
+        if len(buf) >= _WRITE_LINES:
+            self._file.write("".join(buf))
+            buf.clear()
+
+    def _set_stamp(self, ts: float | None) -> None:
+        first = self._first_ts
         if first is None:
-            first = self._last_ts = ts or 0.0
-        if ts is None or ts < first:
-            ts = first
-        ch = msg.channel if msg.channel is not None else self.channel
+            first = self._first_ts = ts or 0.0
+        self._stamp_ts = ts
+        value = first if ts is None or ts < first else ts
+        self._stamp_value = value
+        self._stamp = f"({value:f}) "
+
+    def _channel(self, ch: object) -> str:
+        if ch is None:
+            ch = self.channel
         if isinstance(ch, int) or (isinstance(ch, str) and ch.isdigit()):
             ch = f"can{ch}"
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
-            line = _python_can_line(msg, ts, str(ch))
-        elif msg.is_extended_id:
-            line = (
-                f"({ts:f}) {ch} {msg.arbitration_id:08X}#{msg.data.hex().upper()}"
-                f"{' R' if msg.is_rx else ' T'}\n"
-            )
-        else:
-            line = (
-                f"({ts:f}) {ch} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
-                f"{' R' if msg.is_rx else ' T'}\n"
-            )
-        self._write(line)
+        return str(ch)
+
+    def _head(self, key: tuple[int, bool, bool, object]) -> tuple[str, str]:
+        arb, ext, rx, ch = key
+        name = self._channel(ch)
+        head = (f"{name} {arb:08X}#" if ext else f"{name} {arb:03X}#", " R\n" if rx else " T\n")
+        self._heads[key] = head
+        return head
 
     def stop(self) -> None:
         """Flush and close."""
         if not self._file.closed:
+            self._file.write("".join(self._buf))
+            self._buf.clear()
             self._file.close()
+
+    def __del__(self) -> None:
+        # lines are buffered here, not only in the file object: a writer dropped without
+        # stop() still writes them, as a dropped file object flushes its buffer
+        file = getattr(self, "_file", None)
+        if file is not None and not file.closed:
+            self.stop()
 
     def __enter__(self) -> CandumpWriter:
         return self

@@ -21,6 +21,10 @@ from controller.runtime.controller import Controller
 from controller.runtime.loop import LoopStats
 from sim_harness.replay.candump import RawFrame
 
+#: Names of the reason and status codes (``Reason(code).name`` without the enum call per tick).
+_REASON_NAMES: dict[int, str] = {int(r): r.name for r in Reason}
+_STATUS_NAMES: dict[int, str] = {int(s): s.name for s in Status}
+
 
 @dataclass
 class LimitSummary:
@@ -45,16 +49,29 @@ class LimitSummary:
             return
         self.ticks += 1
         self.duration_s += dt_s
-        r = Reason(out.discharge_reason).name
-        self.time_by_reason_s[r] = self.time_by_reason_s.get(r, 0.0) + dt_s
-        st = Status(out.status).name
-        self.time_by_status_s[st] = self.time_by_status_s.get(st, 0.0) + dt_s
-        self.discharge_min_a = min(self.discharge_min_a, out.discharge_current_a)
-        self.discharge_max_a = max(self.discharge_max_a, out.discharge_current_a)
-        self.charge_min_a = min(self.charge_min_a, out.charge_current_a)
-        self.charge_max_a = max(self.charge_max_a, out.charge_current_a)
+        reason = out.discharge_reason
+        r = _REASON_NAMES.get(reason) or Reason(reason).name
+        by_reason = self.time_by_reason_s
+        by_reason[r] = by_reason.get(r, 0.0) + dt_s
+        status = out.status
+        st = _STATUS_NAMES.get(status) or Status(status).name
+        by_status = self.time_by_status_s
+        by_status[st] = by_status.get(st, 0.0) + dt_s
+        # the same results as min()/max() (the first argument wins ties and NaN)
+        x = out.discharge_current_a
+        if x < self.discharge_min_a:
+            self.discharge_min_a = x
+        if x > self.discharge_max_a:
+            self.discharge_max_a = x
+        x = out.charge_current_a
+        if x < self.charge_min_a:
+            self.charge_min_a = x
+        if x > self.charge_max_a:
+            self.charge_max_a = x
         if out.motor_current_a:
-            self.motor_min_a = min(self.motor_min_a, min(out.motor_current_a))
+            x = min(out.motor_current_a)
+            if x < self.motor_min_a:
+                self.motor_min_a = x
 
     def lines(self) -> list[str]:
         """A short human-readable report."""
@@ -99,44 +116,61 @@ def replay_stepped(
     """
     summary = summary or LimitSummary()
     period = controller.settings.loop.period_s
+    ingest = controller.signal_map.ingest
+    step = controller.step
+    add = summary.add
+    max_age_s = math.inf if duration_s is None else duration_s
+    it = iter(frames)
     t0: float | None = None
     k = 0
     tick_s = 0.0
-    ingest = controller.signal_map.ingest
-
-    def run_tick(t: float) -> None:
-        for msg in controller.step(t):
-            on_output(msg)
-            summary.frames_out += 1
-        summary.add(controller, period)
-        if on_tick is not None:
-            on_tick(t)
-
-    for item in frames:
-        if isinstance(item, can.Message):
-            if item.is_error_frame or item.is_remote_frame:
-                continue
-            ts, arb, ext, data = (
-                item.timestamp,
-                item.arbitration_id,
-                item.is_extended_id,
-                item.data,
-            )
-        else:
-            ts, arb, ext, data = item  # type: ignore[assignment]
-        if t0 is None:
-            t0 = ts
-            tick_s = t0
-        if duration_s is not None and ts - t0 > duration_s:
-            break
-        while ts > tick_s + TICK_TOLERANCE_S:
-            run_tick(tick_s)
-            k += 1
-            tick_s = t0 + k * period
-        summary.frames_in += 1
-        ingest(arb, ext, data, tick_s)
-    if t0 is not None:
-        run_tick(tick_s)  # the tick that consumes the last frames
+    limit_s = 0.0  # tick_s + TICK_TOLERANCE_S: frames stamped above it belong to a later tick
+    n_in = n_out = 0
+    data: bytes | bytearray
+    try:
+        for item in it:
+            if type(item) is tuple:
+                ts, arb, ext, data = item
+            elif isinstance(item, can.Message):
+                if item.is_error_frame or item.is_remote_frame:
+                    continue
+                ts, arb, ext, data = (
+                    item.timestamp,
+                    item.arbitration_id,
+                    item.is_extended_id,
+                    item.data,
+                )
+            else:
+                ts, arb, ext, data = item
+            if t0 is None:
+                t0 = tick_s = ts
+                limit_s = tick_s + TICK_TOLERANCE_S
+            if ts - t0 > max_age_s:
+                break
+            while ts > limit_s:
+                out = step(tick_s)
+                for msg in out:
+                    on_output(msg)
+                n_out += len(out)
+                add(controller, period)
+                if on_tick is not None:
+                    on_tick(tick_s)
+                k += 1
+                tick_s = t0 + k * period
+                limit_s = tick_s + TICK_TOLERANCE_S
+            n_in += 1
+            ingest(arb, ext, data, tick_s)
+        if t0 is not None:  # the tick that consumes the last frames
+            out = step(tick_s)
+            for msg in out:
+                on_output(msg)
+            n_out += len(out)
+            add(controller, period)
+            if on_tick is not None:
+                on_tick(tick_s)
+    finally:
+        summary.frames_in += n_in
+        summary.frames_out += n_out
     return summary
 
 

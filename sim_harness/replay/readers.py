@@ -99,19 +99,22 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
 def read_frames(path: str | Path) -> Iterator[RawFrame]:
     """``(timestamp_s, arbitration_id, is_extended, data)`` of every data frame of a log.
 
-    candump ``.log`` files take the fast reader; other formats go through python-can. Error and
-    remote frames carry no signal values and are left out.
+    candump ``.log`` files take the fast reader (returned directly: no generator layer per
+    frame); other formats go through python-can. Error and remote frames carry no signal values
+    and are left out. A missing file raises DataError here, at the call.
     """
     p = Path(path)
     if not p.is_file():
         raise DataError(f"{p}: log file not found")
     suffix = p.suffix.lower()
     if suffix == ".log":
-        yield from read_candump(p)
-        return
+        return read_candump(p)
     if suffix == ".trc" and is_ms_text_trace(p):
-        yield from ms_trace_frames(p)
-        return
+        return ms_trace_frames(p)
+    return _message_frames(p)
+
+
+def _message_frames(p: Path) -> Iterator[RawFrame]:
     for msg in read_log(p):
         if not (msg.is_error_frame or msg.is_remote_frame):
             yield msg.timestamp, msg.arbitration_id, msg.is_extended_id, bytes(msg.data)

@@ -62,6 +62,34 @@ def _normalised(rng: np.random.Generator, n: int, sigma: float, mean: float,
     return np.maximum(x, lo)
 
 
+class SocSlice:
+    """A :class:`Table2D` with one temperature node, evaluated at many SoC values (clamped to
+    [0, 1] and to the grid): the arithmetic of ``Table2D.evaluate`` — segment i, weight
+    w = (x − s_i)/(s_(i+1) − s_i), value v_i + w (v_(i+1) − v_i) — with the per-segment arrays
+    precomputed, so the values are the same to the bit (a test checks)."""
+
+    def __init__(self, table: Table2D) -> None:
+        grid = np.asarray(table.soc_grid)
+        if table.temp_grid_c.size != 1 or grid.size < 2:
+            raise ValueError("SocSlice needs a table with one temperature and >= 2 SoC nodes")
+        col = np.asarray(table.values)[:, 0]
+        self._lo = max(0.0, float(grid[0]))
+        self._hi = min(1.0, float(grid[-1]))
+        if self._lo > self._hi:
+            raise ValueError("SocSlice: the SoC grid lies outside [0, 1]")
+        self._inner = grid[1:-1].copy()  # searchsorted here = the clamped segment index
+        # per segment: start node, length, start value, value step (one row per segment)
+        self._seg = np.stack([grid[:-1], grid[1:] - grid[:-1], col[:-1], col[1:] - col[:-1]],
+                             axis=1)
+
+    def __call__(self, soc: FloatArray) -> FloatArray:
+        """Values at ``soc`` (fractions; an array)."""
+        x = np.minimum(np.maximum(soc, self._lo), self._hi)  # np.clip, without its wrapper
+        s0, ds, v0, dv = self._seg[np.searchsorted(self._inner, x, side="right")].T
+        out: FloatArray = v0 + (x - s0) / ds * dv
+        return out
+
+
 class TruthPack:
     """Mean cell + per-series-group spread (see the module docstring). Discharge current +."""
 
@@ -89,7 +117,18 @@ class TruthPack:
         self.group_soc_min = self.soc0
         self.heat_w = 0.0
         self._r0_cache = 0.0
-        self._r0_state = (math.nan, math.nan)
+        self._r0_soc = self._r0_temp = math.nan
+        self._r0_table = self.params.r0_ohm
+        self._ocv_table = self.params.ocv_v
+        self._soc_base = self.soc0 + self.soc_offset
+        # min and max of T_g = T_amb + h_g (T − T_amb) sit at the extreme h_g (float rounding is
+        # monotone), so the BMS-rate refresh needs no temperature vector on a 1-D OCV table
+        self._h_min = float(self.cooling_factor.min())
+        self._h_max = float(self.cooling_factor.max())
+        try:
+            self._ocv_slice: SocSlice | None = SocSlice(self.params.ocv_v)
+        except ValueError:
+            self._ocv_slice = None  # OCV depends on temperature: the general evaluate
         self.refresh_groups(0.0)
         self.voltage_v = self.terminal_voltage_v(0.0)
 
@@ -103,9 +142,11 @@ class TruthPack:
         """(E [V], R [Ω]) of the pack seen by the DC link now: V = E − R·I."""
         c = self.cell
         t = self.temp_c
-        r0 = self._r0_cache = self.params.r0_ohm(c.soc, t)
-        self._r0_state = (c.soc, t)
-        e = self.ns * (c.ocv(t) - sum(c.v_rc_v)) + self.delta_ocv_v
+        soc = c.soc
+        r0 = self._r0_cache = self._r0_table.value_slope(soc, t)[0]  # params.r0_ohm(soc, t)
+        self._r0_soc, self._r0_temp = soc, t
+        e = self.ns * (self._ocv_table.value_slope(soc, t)[0] - sum(c.v_rc_v)) + \
+            self.delta_ocv_v  # c.ocv(t)
         return e, self.ns * r0 / self.np_
 
     def step(self, pack_current_a: float, dt_s: float) -> None:
@@ -113,7 +154,9 @@ class TruthPack:
         c = self.cell
         i = pack_current_a / self.np_
         t = self.temp_c
-        r0 = self._r0_cache if self._r0_state == (c.soc, t) else self.params.r0_ohm(c.soc, t)
+        soc = c.soc
+        r0 = self._r0_cache if self._r0_soc == soc and self._r0_temp == t else \
+            self._r0_table.value_slope(soc, t)[0]
         self.heat_w = i * (r0 * i + sum(c.v_rc_v))
         c.step(i, t, dt_s)
         self.temp_c = t + dt_s * self._c_inv * (self.heat_w - self._g * (t - self.ambient_c))
@@ -128,9 +171,14 @@ class TruthPack:
     def refresh_groups(self, pack_current_a: float) -> None:
         """Group SoC, temperatures and voltages; updates ΔOCV and the min/max the BMS reports."""
         c = self.cell
-        soc_g = self.soc0 + self.soc_offset - (self.soc0 - c.soc) / self.capacity_factor
-        t_g = self.ambient_c + self.cooling_factor * (self.temp_c - self.ambient_c)
-        ocv_g = self.params.ocv_v.evaluate(np.clip(soc_g, 0.0, 1.0), t_g)
+        amb = self.ambient_c
+        d_t = self.temp_c - amb
+        soc_g = self._soc_base - (self.soc0 - c.soc) / self.capacity_factor
+        if self._ocv_slice is not None:
+            ocv_g = self._ocv_slice(soc_g)
+        else:
+            t_g = amb + self.cooling_factor * d_t
+            ocv_g = self.params.ocv_v.evaluate(np.clip(soc_g, 0.0, 1.0), t_g)
         ocv_mean = c.ocv(self.temp_c)
         self.delta_ocv_v = float(ocv_g.sum()) - self.ns * ocv_mean
         i = pack_current_a / self.np_
@@ -138,8 +186,9 @@ class TruthPack:
         v_g = ocv_g - self.resistance_factor * drop
         self.cell_v_min = float(v_g.min())
         self.cell_v_max = float(v_g.max())
-        self.cell_t_min = float(t_g.min())
-        self.cell_t_max = float(t_g.max())
+        t_lo = amb + self._h_min * d_t
+        t_hi = amb + self._h_max * d_t
+        self.cell_t_min, self.cell_t_max = (t_lo, t_hi) if d_t >= 0.0 else (t_hi, t_lo)
         self.group_soc_min = float(soc_g.min())
 
     def pack_current_for_power_a(self, power_w: float) -> float:

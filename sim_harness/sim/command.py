@@ -26,12 +26,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--laps", type=int, help="stop after this many laps (system-check lap incl.)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
+    p.add_argument("--stage-times", action="store_true",
+                   help="also record the CPU time per loop stage (plant, frames, controller,"
+                        " log) in summary.json's tick_stage_cpu_us (the run is slower)")
 
 
 def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
                   seed: int | None = None, duration_s: float | None = None,
-                  laps: int | None = None, plots: bool = True, progress: bool = True
-                  ) -> dict[str, Any]:
+                  laps: int | None = None, plots: bool = True, progress: bool = True,
+                  stage_times: bool = False) -> dict[str, Any]:
     """Run, write can.log, signals.csv, summary.json and plots into ``out``; return the summary."""
     import time
 
@@ -53,7 +56,8 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out {out_dir}: cannot create directory ({exc.strerror})") from None
-    result = run_closed_loop(settings, sim, out_dir, seed, duration_s, laps, progress)
+    result = run_closed_loop(settings, sim, out_dir, seed, duration_s, laps, progress,
+                             stage_times=stage_times)
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
     plot_paths = write_plots(out_dir, result.rows) if plots and sim.output.plots else []
@@ -94,12 +98,16 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
         f" controller tick {summary['controller_tick_us']['mean']} µs mean,"
         f" {summary['overruns']} ticks over the period",
     ]
+    stages = summary.get("tick_stage_cpu_us")
+    if stages:
+        lines.append("CPU µs per tick: " + ", ".join(f"{k} {v}" for k, v in stages.items()))
     return lines
 
 
 def _run(args: argparse.Namespace) -> int:
     summary = run_endurance(args.config, args.sim_config, args.out, args.seed, args.duration,
-                            args.laps, plots=not args.no_plots, progress=not args.quiet)
+                            args.laps, plots=not args.no_plots, progress=not args.quiet,
+                            stage_times=args.stage_times)
     if not args.quiet:
         for line in format_summary(summary):
             print(line)

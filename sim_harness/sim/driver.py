@@ -63,6 +63,12 @@ class Driver:
         self.lap_pace = cfg.pace
         #: k · m of the plant's cornering drag [kg] (the driver feels it; set by the plant).
         self.k_corner_n = 0.0
+        # per-tick lookups on plain lists (the track's arrays, same values)
+        self._ds = track.ds_m
+        self._n_grid = track.n
+        self._speed = track.speed_profile_mps.tolist()
+        self._grade = track.grade_sin.tolist()
+        self._curv = track.curvature_per_m.tolist()
 
     def lap_finished(self) -> None:
         """Called when the car crosses the line (a lap completed)."""
@@ -74,16 +80,29 @@ class Driver:
         elif self.laps_done in self.stops_after:
             self.phase, self.phase_t_s = Phase.STOP, 0.0
 
-    def command(self, t_s: float, dt_s: float, s_m: float, v_mps: float
-                ) -> tuple[float, float]:
-        """(torque request per motor [N·m], wanted braking force [N] ≥ 0) for this tick."""
+    def resistance_n(self, s_m: float, v_mps: float) -> tuple[float, float, float]:
+        """(road load, grade force, cornering drag) [N] at distance ``s_m`` and speed ``v_mps``
+        — the resistance the driver compensates (the plant's, with the same arithmetic)."""
+        j = int(s_m / self._ds) % self._n_grid
+        return (road_load_force_n(self.vehicle, v_mps, self.ambient_c),
+                grade_force_n(self.vehicle, self._grade[j]),
+                self.k_corner_n * v_mps * v_mps * abs(self._curv[j]))
+
+    def command(self, t_s: float, dt_s: float, s_m: float, v_mps: float,
+                resistance_n: tuple[float, float, float] | None = None) -> tuple[float, float]:
+        """(torque request per motor [N·m], wanted braking force [N] ≥ 0) for this tick.
+
+        ``resistance_n``: :meth:`resistance_n` at (``s_m``, ``v_mps``) when the caller has it.
+        """
         cfg = self.cfg
         self.phase_t_s += dt_s
-        if self.phase is Phase.HOLD and self.phase_t_s >= self.sc.start_hold_s:
-            self.phase, self.phase_t_s = Phase.DRIVE, 0.0
-        if self.phase is not Phase.DRIVE:
+        phase = self.phase
+        if phase is Phase.HOLD and self.phase_t_s >= self.sc.start_hold_s:
+            phase = self.phase = Phase.DRIVE
+            self.phase_t_s = 0.0
+        if phase is not Phase.DRIVE:
             self.target_mps = 0.0
-            if self.phase is Phase.STOP:
+            if phase is Phase.STOP:
                 if v_mps < 0.05:
                     self.stopped_s += dt_s
                     if self.stopped_s >= self.sc.driver_change_s:
@@ -96,15 +115,12 @@ class Driver:
             self.force_cmd_n = -self._brake_n
             return 0.0, self._brake_n if v_mps > 0.0 else 0.0
         pace = cfg.check_lap_pace if self.laps_done < self.sc.check_laps else self.lap_pace
-        i = self.track.index(s_m + v_mps * cfg.preview_s)
-        v_t = pace * float(self.track.speed_profile_mps[i])
+        i = int((s_m + v_mps * cfg.preview_s) / self._ds) % self._n_grid
+        v_t = pace * self._speed[i]
         self.target_mps = v_t
-        j = self.track.index(s_m)
-        grade = float(self.track.grade_sin[j])
-        f = self._m_eq * cfg.speed_gain_per_s * (v_t - v_mps) \
-            + road_load_force_n(self.vehicle, v_mps, self.ambient_c) \
-            + grade_force_n(self.vehicle, grade) \
-            + self.k_corner_n * v_mps * v_mps * abs(float(self.track.curvature_per_m[j]))
+        road, grade, corner = resistance_n if resistance_n is not None else \
+            self.resistance_n(s_m, v_mps)
+        f = self._m_eq * cfg.speed_gain_per_s * (v_t - v_mps) + road + grade + corner
         self.force_cmd_n = f
         return self._split(f, v_mps)
 

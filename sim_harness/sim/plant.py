@@ -25,7 +25,6 @@ from controller.battery.params import load_cell_parameters
 from controller.config.settings import Settings
 from controller.thermal.model import MotorThermalModel, MotorThermalPair
 from controller.thermal.params import Calibration, load_motor_thermal_parameters
-from controller.vehicle.dynamics import grade_force_n, road_load_force_n
 from controller.vehicle.params import VehicleParameters
 from sim_harness.sim.battery import TruthPack
 from sim_harness.sim.config import SimSettings
@@ -96,6 +95,18 @@ class Plant:
         self.bms_dcl_a = 0.0
         self.bms_ccl_a = 0.0
         self.view = PlantView(n)
+        #: Hottest winding section of each truth motor [°C] (kept by advance()).
+        self.winding_temp_c = [m.winding_temp_c for m in self.motors]
+        # per-tick constants
+        self._inv_eta = 1.0 / self._eta
+        self._lap_len_m = self.track.length_m
+        c = sim.coolant
+        self._ua_w_per_k = c.radiator_ua_w_per_k
+        self._ua_per_mps_w_per_k = c.radiator_ua_per_mps_w_per_k
+        self._coolant_capacity_j_per_k = c.heat_capacity_j_per_k
+        self._soc_offset_pct = sim.bms.soc_offset_pct
+        self._inv_rise_k = sim.powertrain.inverter_temp_rise_k
+        self._i_max_a = settings.motor.max_current_a
         self.lap_crossings_s: list[float] = []
         self.stopped_total_s = 0.0
         self.refresh_bms()
@@ -119,21 +130,23 @@ class Plant:
         v, p, pt = self.view, self.pack, self.powertrain
         v.pack_current_a = pt.pack_current_a
         v.pack_voltage_v = p.voltage_v
-        v.bms_soc_pct = 100.0 * p.soc + self.sim.bms.soc_offset_pct
+        v.bms_soc_pct = 100.0 * p.soc + self._soc_offset_pct
         v.bms_dcl_a, v.bms_ccl_a = self.bms_dcl_a, self.bms_ccl_a
         v.cell_temp_max_c, v.cell_temp_min_c = p.cell_t_max, p.cell_t_min
         v.cell_v_min, v.cell_v_max = p.cell_v_min, p.cell_v_max
         v.cell_v_mean = p.voltage_v / p.ns
         v.motor_rpm = pt.speed_rpm
-        rise = self.sim.powertrain.inverter_temp_rise_k
-        i_max = self.settings.motor.max_current_a
+        rise = self._inv_rise_k
+        i_max = self._i_max_a
+        coolant = self.coolant_c
+        i_rms, torque, i_dc = pt.i_rms_a, pt.torque_nm, pt.i_dc_a
+        peak_to_rms = pt.peak_to_rms
         for k in range(self.n):
-            v.phase_peak_a[k] = math.copysign(pt.i_rms_a[k], pt.torque_nm[k]) / \
-                pt.peak_to_rms
-            v.inverter_dc_a[k] = pt.i_dc_a[k]
-            v.inverter_temp_c[k] = self.coolant_c + rise * pt.i_rms_a[k] / i_max
+            v.phase_peak_a[k] = math.copysign(i_rms[k], torque[k]) / peak_to_rms
+            v.inverter_dc_a[k] = i_dc[k]
+            v.inverter_temp_c[k] = coolant + rise * i_rms[k] / i_max
             v.motor_sensor_temp_c[k] = self.motors[k].sensor_temp_c
-        v.coolant_temp_c = self.coolant_c
+        v.coolant_temp_c = coolant
         v.ambient_temp_c = self.ambient_c
         v.speed_mps = self.speed_mps
 
@@ -142,10 +155,13 @@ class Plant:
         """One period with the limits the controller published at its start."""
         d, pt, pack = self.driver, self.powertrain, self.pack
         v0 = self.speed_mps
-        t_req, brake_wanted = d.command(self.t_s, dt_s, self.distance_m, v0)
+        s0 = self.distance_m
+        # road load, grade and cornering drag at (s0, v0): the driver compensates them and the
+        # vehicle feels them (computed once for both; the driver's k_corner_n is the plant's)
+        resistance = d.resistance_n(s0, v0)
+        t_req, brake_wanted = d.command(self.t_s, dt_s, s0, v0, resistance)
         self.torque_request_nm = t_req
-        winding = [m.winding_temp_c for m in self.motors]
-        pt.drive(t_req, v0, pack, lim, winding, charge_reason)
+        pt.drive(t_req, v0, pack, lim, self.winding_temp_c, charge_reason)
         i_pack = pt.pack_current_a
         pack.step(i_pack, dt_s)
         e = pack.voltage_v * i_pack * dt_s
@@ -156,47 +172,48 @@ class Plant:
         # vehicle (force domain)
         f_trac = 0.0
         t_mean = 0.0
+        n = self.n
+        n_per_nm, eta, inv_eta = self._n_per_nm, self._eta, self._inv_eta
         for tk in pt.torque_nm:
-            f_trac += tk * self._n_per_nm * (self._eta if tk > 0.0 else 1.0 / self._eta)
-            t_mean += tk / self.n
+            f_trac += tk * n_per_nm * (eta if tk > 0.0 else inv_eta)
+            t_mean += tk / n
         brake = d.brake_force_n(brake_wanted, t_mean)
         self.brake_force_n = brake
-        idx = self.track.index(self.distance_m)
-        grade = float(self.track.grade_sin[idx])
-        f_res = road_load_force_n(self.vehicle, v0, self.ambient_c) + \
-            grade_force_n(self.vehicle, grade) + \
-            self._k_corner * v0 * v0 * abs(float(self.track.curvature_per_m[idx]))
+        road, grade, corner = resistance
+        f_res = road + grade + corner
         v1 = v0 + dt_s * (f_trac - f_res - brake) / self._m_eq
         if v1 < 0.0 or (v0 == 0.0 and f_trac <= f_res and f_trac < 0.5):
             v1 = 0.0  # brakes/rolling resistance hold the car; it never rolls back
         self.speed_mps = v1
-        s0 = self.distance_m
-        self.distance_m = s0 + 0.5 * (v0 + v1) * dt_s
+        s1 = self.distance_m = s0 + 0.5 * (v0 + v1) * dt_s
         self.t_s += dt_s
         if d.phase is Phase.STOP:
             self.stopped_total_s += dt_s
-        lap_len = self.track.length_m
-        if int(self.distance_m / lap_len) > int(s0 / lap_len):
-            frac = (math.floor(self.distance_m / lap_len) * lap_len - s0) / \
-                max(self.distance_m - s0, 1e-12)
+        lap_len = self._lap_len_m
+        if int(s1 / lap_len) > int(s0 / lap_len):
+            frac = (math.floor(s1 / lap_len) * lap_len - s0) / max(s1 - s0, 1e-12)
             self.lap_crossings_s.append(self.t_s - dt_s + frac * dt_s)
             d.lap_finished()
         # motor thermal truth + coolant
-        q = 0.0
         p_fe = pt.iron_loss_w
-        i_eq = [0.0] * self.n
-        for k in range(self.n):
-            i_eq[k] = math.sqrt(pt.i_rms_a[k] ** 2 + p_fe / self._r20)
-            q += pt.loss_w[k]
+        r20 = self._r20
+        i_rms, loss = pt.i_rms_a, pt.loss_w
+        coolant = self.coolant_c
+        q = 0.0
+        for k in range(n):
+            q += loss[k]
         if self._pair is not None:
-            self._pair.step(i_eq[0], self.coolant_c, i_eq[1], self.coolant_c)
+            self._pair.step(math.sqrt(i_rms[0] ** 2 + p_fe / r20), coolant,
+                            math.sqrt(i_rms[1] ** 2 + p_fe / r20), coolant)
         else:
             for k, m in enumerate(self.motors):
-                m.step(i_eq[k], self.coolant_c)
-        c = self.sim.coolant
-        ua = c.radiator_ua_w_per_k + c.radiator_ua_per_mps_w_per_k * v1
-        self.coolant_c += dt_s * (q - ua * (self.coolant_c - self.ambient_c)) / \
-            c.heat_capacity_j_per_k
+                m.step(math.sqrt(i_rms[k] ** 2 + p_fe / r20), coolant)
+        winding = self.winding_temp_c
+        for k, m in enumerate(self.motors):
+            winding[k] = m.winding_temp_c
+        ua = self._ua_w_per_k + self._ua_per_mps_w_per_k * v1
+        self.coolant_c = coolant + dt_s * (q - ua * (coolant - self.ambient_c)) / \
+            self._coolant_capacity_j_per_k
         self._update_view()
 
     @property

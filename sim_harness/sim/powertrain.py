@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import can
 from cantools.database.can import Database
 
-from controller.can_codec import compile_decoder
+from controller.can_codec import DecodeFn, compile_decoder
 from controller.config.settings import Settings
 from controller.limits.reasons import Reason
 from controller.runtime.dbc import find_message
@@ -61,8 +61,28 @@ class PlantLimits:
     inverter_ac_brake_peak_a: list[float] = field(default_factory=list)
 
 
+_KIND_POWER = 4
+_KIND_MOTOR = 5
+_EXTENDED_KEY = 1 << 31
+
+
+def _signal_bits(decode: DecodeFn, length: int) -> int:
+    """Mask (payload read as a little-endian integer) of the bits ``decode`` reads: a bit is in
+    it when setting it alone changes a decoded value (every bit of a signal field does)."""
+    zero = decode(bytes(length))
+    mask = 0
+    for bit in range(8 * length):
+        if decode((1 << bit).to_bytes(length, "little")) != zero:
+            mask |= 1 << bit
+    return mask
+
+
 class LimitDecoder:
-    """Decodes the controller's output frames into a :class:`PlantLimits` (compiled decoders)."""
+    """Decodes the controller's output frames into a :class:`PlantLimits` (compiled decoders).
+
+    A frame whose decoded signal bits equal the previous frame's of the same ID is not decoded
+    again (the rolling counter and CRC change every tick, the limits rarely): the same values.
+    """
 
     def __init__(self, settings: Settings, db: Database) -> None:
         n = len(settings.motor.units)
@@ -71,58 +91,67 @@ class LimitDecoder:
             inverter_dc_a=[0.0] * n, inverter_dc_brake_a=[0.0] * n,
             inverter_ac_peak_a=[0.0] * n, inverter_ac_brake_peak_a=[0.0] * n)
         src = settings.source
-        self._handlers: dict[int, tuple[int, int, object]] = {}
+        #: frame key (bit 31 = extended) -> (kind, motor index, decoder, signal-bit mask, DLC)
+        self._handlers: dict[int, tuple[int, int, DecodeFn, int, int]] = {}
         pm = find_message(db, "PowerLimits", src, "sim PowerLimits")
-        self._power_id = pm.frame_id
-        self._power = compile_decoder(pm, ["DischargeCurrentLimit", "ChargeCurrentLimit",
-                                           "DischargePowerLimit", "ChargePowerLimit",
-                                           "ActiveConstraint", "Status"])
+        power = compile_decoder(pm, ["DischargeCurrentLimit", "ChargeCurrentLimit",
+                                     "DischargePowerLimit", "ChargePowerLimit",
+                                     "ActiveConstraint", "Status"])
+        self._add(pm.frame_id, bool(pm.is_extended_frame), _KIND_POWER, 0, power, pm.length)
         mm = find_message(db, "MotorLimits", src, "sim MotorLimits")
         names = [u.name for u in settings.motor.units]
-        self._motor_id = mm.frame_id
-        self._motor = compile_decoder(mm, [f"MotorCurrentLimit{x}" for x in names]
-                                      + [f"MotorConstraint{x}" for x in names])
+        motor = compile_decoder(mm, [f"MotorCurrentLimit{x}" for x in names]
+                                + [f"MotorConstraint{x}" for x in names])
+        self._add(mm.frame_id, bool(mm.is_extended_frame), _KIND_MOTOR, 0, motor, mm.length)
         node = {inv.name: inv.node_id for inv in settings.inverters}
-        self._inv: dict[int, tuple[int, int]] = {}
-        self._inv_dec = []
         for kind, name in enumerate(("SetMaxDcCurrent", "SetMaxDcBrakeCurrent",
                                      "SetMaxAcCurrent", "SetMaxAcBrakeCurrent")):
             m = find_message(db, name, src, f"sim {name}")
-            self._inv_dec.append(compile_decoder(m, [m.signals[0].name]))
+            dec = compile_decoder(m, [m.signals[0].name])
             for k, unit in enumerate(settings.motor.units):
-                self._inv[m.frame_id | node[unit.inverter]] = (kind, k)
+                self._add(m.frame_id | node[unit.inverter], True, kind, k, dec, m.length)
         self._n = n
-        #: Last payload per frame key (bit 31 = extended): unchanged frames are not decoded.
-        self._last: dict[int, bytes] = {}
+        #: Last decoded signal bits per frame key: frames with the same bits are not decoded.
+        self._last: dict[int, int] = {}
+
+    def _add(self, frame_id: int, extended: bool, kind: int, k: int, decode: DecodeFn,
+             length: int) -> None:
+        key = frame_id | _EXTENDED_KEY if extended else frame_id
+        self._handlers[key] = (kind, k, decode, _signal_bits(decode, length), length)
 
     def update(self, frames: list[can.Message]) -> None:
         """Apply every recognised frame of this tick (others are ignored)."""
         lim = self.limits
         last = self._last
+        handlers = self._handlers
         for f in frames:
             fid = f.arbitration_id
+            key = fid | _EXTENDED_KEY if f.is_extended_id else fid
+            h = handlers.get(key)
+            if h is None:
+                continue
+            kind, k, decode, mask, length = h
             data = f.data
-            key = fid | (1 << 31) if f.is_extended_id else fid
-            if last.get(key) == data:
-                continue  # same payload as last tick: nothing changes
-            last[key] = bytes(data)
-            if fid == self._power_id and not f.is_extended_id:
-                d, c, pd, pc, r, s = self._power(bytes(f.data))
+            if len(data) == length:
+                bits = int.from_bytes(data, "little") & mask
+                if last.get(key) == bits:
+                    continue  # the same signal values as the last frame of this ID
+                last[key] = bits
+            else:
+                last.pop(key, None)
+            values = decode(bytes(data))
+            if kind == _KIND_POWER:
+                d, c, pd, pc, r, st = values
                 lim.discharge_a, lim.charge_a = d, c
                 lim.discharge_w, lim.charge_w = pd * 1000.0, pc * 1000.0
-                lim.reason, lim.status = int(r), int(s)
-            elif fid == self._motor_id and not f.is_extended_id:
-                v = self._motor(bytes(f.data))
+                lim.reason, lim.status = int(r), int(st)
+            elif kind == _KIND_MOTOR:
                 n = self._n
-                for k in range(n):
-                    lim.motor_rms_a[k] = v[k]
-                    lim.motor_reason[k] = int(v[n + k])
-            elif f.is_extended_id:
-                hit = self._inv.get(fid)
-                if hit is None:
-                    continue
-                kind, k = hit
-                value = abs(self._inv_dec[kind](bytes(f.data))[0])
+                for j in range(n):
+                    lim.motor_rms_a[j] = values[j]
+                    lim.motor_reason[j] = int(values[n + j])
+            else:
+                value = abs(values[0])
                 if kind == 0:
                     lim.inverter_dc_a[k] = value
                 elif kind == 1:
@@ -156,6 +185,8 @@ class Powertrain:
         self.speed_rpm = 0.0
         #: Why the delivered torque is below the (envelope-clipped) request: reason code or −1.
         self.cut = [CUT_NONE] * n_motors
+        self._cs = [0.0] * n_motors  # per-tick scratch: copper-loss coefficient, clipped flag
+        self._fixed = [False] * n_motors
 
     def envelope_nm(self, v_mps: float) -> float:
         """Largest |torque| [N·m] the motor can give at this speed."""
@@ -185,74 +216,112 @@ class Powertrain:
 
         ``cut[k]``: the reason code of the limit that reduced motor k's torque (+CUT_REGEN on the
         charge side; the MotorLimits reason for the RMS limit), CUT_NONE if none did.
+        (Per tick: the helpers are inlined and min()/max() written as comparisons with the same
+        results — the first argument wins ties — so the arithmetic is that of the helpers.)
         """
         n = self.n
+        cfg = self.cfg
         charge_cut = CUT_REGEN + charge_reason
         w = v_mps * self._w_per_mps
-        self.speed_rpm = w * 30.0 / math.pi
-        p_fe = self.cfg.iron_loss_w_per_krpm2 * (self.speed_rpm / 1000.0) ** 2
+        rpm = w * 30.0 / math.pi
+        self.speed_rpm = rpm
+        p_fe = cfg.iron_loss_w_per_krpm2 * (rpm / 1000.0) ** 2
         self.iron_loss_w = p_fe
-        env = self.envelope_nm(v_mps)
-        t_req = max(-env, min(env, torque_request_nm))
+        # envelope_nm(v_mps), clipped request
+        t_max = cfg.max_torque_nm
+        if w >= self._w_max:
+            env = 0.0
+        elif w > 1e-6:
+            q = self._p_max / w
+            env = q if q < t_max else t_max
+        else:
+            env = t_max
+        t_req = torque_request_nm if torque_request_nm < env else env
+        if not t_req > -env:
+            t_req = -env
         motoring = t_req >= 0.0
         p_share_dis = lim.discharge_w / n
         p_share_chg = lim.charge_w / n
-        cs = [0.0] * n
+        ac = lim.inverter_ac_peak_a if motoring else lim.inverter_ac_brake_peak_a
+        rms = lim.motor_rms_a
+        kt = self._kt
+        kt2 = kt * kt
+        eta = self._eta
+        r_ph, alpha = cfg.phase_resistance_ohm, cfg.resistance_alpha_per_k
+        peak_to_rms = self.peak_to_rms
+        cs = self._cs
         p = self.p_dc_w
         t = self.torque_nm
         cut = self.cut
         for k in range(n):
-            c = cs[k] = self._c(winding_c[k])
-            i_ac = (lim.inverter_ac_peak_a[k] if motoring else lim.inverter_ac_brake_peak_a[k]) \
-                * self.peak_to_rms
-            i_lim = min(lim.motor_rms_a[k], i_ac)
-            tk, cut[k] = t_req, CUT_NONE
-            if abs(tk) > self._kt * i_lim:
-                tk = math.copysign(self._kt * i_lim, tk)
-                cut[k] = lim.motor_reason[k]
-            pk = self._power(tk, w, c, p_fe)
+            c = cs[k] = 3.0 * (r_ph * (1.0 + alpha * (winding_c[k] - 20.0))) / kt2  # _c()
+            i_ac = ac[k] * peak_to_rms
+            i_lim = rms[k]
+            if i_ac < i_lim:
+                i_lim = i_ac
+            tk, ck = t_req, CUT_NONE
+            t_lim = kt * i_lim
+            if abs(tk) > t_lim:
+                tk = math.copysign(t_lim, tk)
+                ck = lim.motor_reason[k]
+            mech = tk * w + c * tk * tk + p_fe  # _power()
+            pk = mech / eta if mech >= 0.0 else mech * eta
             if pk > p_share_dis:
-                pk, cut[k] = p_share_dis, lim.reason
+                pk, ck = p_share_dis, lim.reason
                 tk = self._torque(pk, w, c, p_fe)
             elif pk < -p_share_chg:
-                pk, cut[k] = -p_share_chg, charge_cut
+                pk, ck = -p_share_chg, charge_cut
                 tk = self._torque(pk, w, c, p_fe)
-            t[k], p[k] = tk, pk
+            t[k], p[k], cut[k] = tk, pk, ck
         # DC link: V = E − R ΣI, I_k = P_k / V; clip the inverter currents.
         e, r = pack.emf_and_resistance()
         p_tot = sum(p)
         disc = e * e - 4.0 * r * p_tot
         v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
-        caps = [min(lim.inverter_dc_a[k], lim.discharge_a / n) for k in range(n)]
-        bcaps = [min(lim.inverter_dc_brake_a[k], lim.charge_a / n) for k in range(n)]
-        fixed = [False] * n
+        cap_dis = lim.discharge_a / n
+        cap_chg = lim.charge_a / n
+        inv_dc, inv_dcb = lim.inverter_dc_a, lim.inverter_dc_brake_a
+        i_dc = self.i_dc_a
+        fixed = self._fixed
+        any_fixed = False
         i_fixed = 0.0
         for k in range(n):
+            fixed[k] = False
             ik = p[k] / v
-            if ik > caps[k]:
-                fixed[k], i_fixed = True, i_fixed + caps[k]
-                self.i_dc_a[k] = caps[k]
+            cap = inv_dc[k]
+            if cap_dis < cap:
+                cap = cap_dis
+            bcap = inv_dcb[k]
+            if cap_chg < bcap:
+                bcap = cap_chg
+            if ik > cap:
+                fixed[k], i_fixed, any_fixed = True, i_fixed + cap, True
+                i_dc[k] = cap
                 cut[k] = lim.reason
-            elif ik < -bcaps[k]:
-                fixed[k], i_fixed = True, i_fixed - bcaps[k]
-                self.i_dc_a[k] = -bcaps[k]
+            elif ik < -bcap:
+                fixed[k], i_fixed, any_fixed = True, i_fixed - bcap, True
+                i_dc[k] = -bcap
                 cut[k] = charge_cut
-        if any(fixed):
-            p_free = sum(p[k] for k in range(n) if not fixed[k])
+        if any_fixed:
+            p_free: float = 0  # sum() of the free powers, as sum() adds them
+            for k in range(n):
+                if not fixed[k]:
+                    p_free = p_free + p[k]
             b = e - r * i_fixed
             disc = b * b - 4.0 * r * p_free
             v = 0.5 * (b + math.sqrt(disc)) if disc > 0.0 else 0.5 * b
             for k in range(n):
                 if fixed[k]:
-                    p[k] = v * self.i_dc_a[k]
+                    p[k] = v * i_dc[k]
                     t[k] = self._torque(p[k], w, cs[k], p_fe)
         i_tot = 0.0
+        i_rms = self.i_rms_a
+        loss = self.loss_w
         for k in range(n):
             if not fixed[k]:
-                self.i_dc_a[k] = p[k] / v
-            i_tot += self.i_dc_a[k]
-            i_rms = abs(t[k]) / self._kt
-            self.i_rms_a[k] = i_rms
-            mech = t[k] * w
-            self.loss_w[k] = abs(p[k] - mech)
+                i_dc[k] = p[k] / v
+            i_tot += i_dc[k]
+            tk = t[k]
+            i_rms[k] = abs(tk) / kt
+            loss[k] = abs(p[k] - tk * w)
         self.pack_current_a = i_tot

@@ -23,9 +23,13 @@ from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.replay.candump import CandumpWriter
 from sim_harness.sim.config import SimSettings
+from sim_harness.sim.driver import Phase
 from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder, cut_name
 from sim_harness.sim.sensors import SensorFrames
+from sim_harness.sim.stage_times import StageTimer
+
+FINISHED = Phase.FINISHED
 
 #: Signal-table columns (SI units in the names; reason/status are the CAN codes).
 COLUMNS: tuple[str, ...] = (
@@ -41,7 +45,7 @@ COLUMNS: tuple[str, ...] = (
 #: summary.json keys whose values depend on the wall clock (excluded from determinism checks).
 WALL_CLOCK_KEYS: tuple[str, ...] = ("sim_speed_x_realtime", "wall_time_s", "overruns",
                                     "controller_tick_us", "output_write_s", "cpu_time_s",
-                                    "sim_speed_x_cpu")
+                                    "sim_speed_x_cpu", "tick_stage_cpu_us")
 
 
 @dataclass
@@ -90,8 +94,13 @@ def _percentile(values: array[float], q: float) -> float:
 def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     seed: int | None = None, duration_s: float | None = None,
                     laps: int | None = None, progress: bool = True,
-                    csv_every_n_ticks: int | None = None) -> RunResult:
-    """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc."""
+                    csv_every_n_ticks: int | None = None, stage_times: bool = False
+                    ) -> RunResult:
+    """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc.
+
+    ``stage_times``: also time every stage of the loop in CPU time (slower;
+    :mod:`sim_harness.sim.stage_times`) into the summary's ``tick_stage_cpu_us``.
+    """
     seed = sim.seed if seed is None else seed
     db = load_settings_dbc(settings)
     controller = Controller(settings, db)
@@ -111,14 +120,16 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
         log_path = out_dir / "can.log"
         # the project's candump writer: same bytes as python-can's CanutilsLogWriter, faster
         logger = CandumpWriter(log_path, channel=settings.bus.channel)
-    log = logger.on_message_received if logger is not None else None
-    receive, step = controller.receive, controller.step
+    # the frames of a tick in order: the plant's (received), then the controller's (sent)
+    log_in = logger.write_frames if logger is not None else None
+    log_out = logger.write_messages if logger is not None else None
+    ingest, step = controller.signal_map.ingest, controller.step
     perf = time.perf_counter
     tick_us = array("d")
     rows: list[tuple[float, ...]] = []
     limited: dict[str, float] = {}
-    excess = {"discharge_a": -math.inf, "charge_a": -math.inf, "discharge_kw": -math.inf,
-              "motor_rms_a": -math.inf}
+    # compliance excess (max over the run of current/power minus the published limit)
+    ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
     max_wind = max_cell = max_hot = max_coolant = -math.inf
     min_soc = min_group_soc = math.inf
     n_motors = plant.n
@@ -126,53 +137,90 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     max_t if math.isfinite(max_t) and duration_s is not None else None)
     pt = plant.powertrain
     motors = plant.motors
+    winding = plant.winding_temp_c
     pack = plant.pack
+    view = plant.view
+    build_raw = sensors.build_raw
+    div_slow = sensors.div_slow
+    advance = plant.advance
+    update_limits = decoder.update
+    refresh_bms = plant.refresh_bms
+    driver = plant.driver
+    timer = StageTimer() if stage_times else None
+    if timer is not None:
+        refresh_bms = timer.wrap("bms_refresh", refresh_bms)
+        build_raw = timer.wrap("sensor_frames", build_raw)
+        ingest = timer.wrap("controller_receive", ingest)
+        step = timer.wrap("controller_step", step)
+        log_in = timer.wrap("can_log", log_in) if log_in is not None else None
+        log_out = timer.wrap("can_log", log_out) if log_out is not None else None
+        update_limits = timer.wrap("limit_decode", update_limits)
+        advance = timer.wrap("plant_advance", advance)
+    i_rms = pt.i_rms_a
+    cuts = pt.cut
     started = perf()
     cpu_started = time.process_time()
     k = 0
     try:
         while k <= n_ticks_max:
             t = t0 + k * period
-            if sensors.slow_due(k):
-                plant.refresh_bms()
-            frames = sensors.build(k, t, plant.view)
-            for f in frames:
-                receive(f, t)
-                if log is not None:
-                    log(f)
+            if k % div_slow == 0:
+                refresh_bms()
+            frames = build_raw(k, view)
+            for arb, ext, data in frames:
+                ingest(arb, ext, data, t)
+            if log_in is not None:
+                log_in(t, frames)
             c0 = perf()
             out = step(t)
             tick_us.append((perf() - c0) * 1e6)
-            if log is not None:
-                for f in out:
-                    log(f)
-            decoder.update(out)
-            if plant.finished or k == n_ticks_max:
+            if log_out is not None:
+                log_out(out)
+            update_limits(out)
+            if driver.phase is FINISHED or k == n_ticks_max:  # plant.finished
                 break
             lo = controller.last_output
             charge_reason = int(lo.charge_reason) if lo is not None else int(Reason.NONE)
-            plant.advance(period, lim, charge_reason)
+            advance(period, lim, charge_reason)
             # compliance of the interval just simulated with the limits published at t_k
+            # (comparisons, not max()/min(): the same results, the first value wins ties)
             i = pt.pack_current_a
-            excess["discharge_a"] = max(excess["discharge_a"], i - lim.discharge_a)
-            excess["charge_a"] = max(excess["charge_a"], -i - lim.charge_a)
-            p_kw = i * pack.voltage_v / 1000.0
-            excess["discharge_kw"] = max(excess["discharge_kw"], p_kw - lim.discharge_w / 1000.0)
+            x = i - lim.discharge_a
+            if x > ex_dis_a:
+                ex_dis_a = x
+            x = -i - lim.charge_a
+            if x > ex_chg_a:
+                ex_chg_a = x
+            x = i * pack.voltage_v / 1000.0 - lim.discharge_w / 1000.0
+            if x > ex_dis_kw:
+                ex_dis_kw = x
             for m in range(n_motors):
-                excess["motor_rms_a"] = max(excess["motor_rms_a"],
-                                            pt.i_rms_a[m] - lim.motor_rms_a[m])
-            cut = pt.cut[0] if pt.cut[0] != CUT_NONE else pt.cut[-1]
+                x = i_rms[m] - lim.motor_rms_a[m]
+                if x > ex_motor_a:
+                    ex_motor_a = x
+            cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
             if cut != CUT_NONE:
                 name = cut_name(cut)
                 limited[name] = limited.get(name, 0.0) + period
-            soc = pack.soc
-            min_soc = min(min_soc, soc)
-            min_group_soc = min(min_group_soc, pack.group_soc_min)
+            x = pack.soc
+            if x < min_soc:
+                min_soc = x
+            x = pack.group_soc_min
+            if x < min_group_soc:
+                min_group_soc = x
+            for x in winding:
+                if x > max_wind:
+                    max_wind = x
             for mm in motors:
-                max_wind = max(max_wind, mm.winding_temp_c)
-                max_hot = max(max_hot, mm.hottest_temp_c)
-            max_cell = max(max_cell, pack.cell_t_max)
-            max_coolant = max(max_coolant, plant.coolant_c)
+                x = mm.hottest_temp_c
+                if x > max_hot:
+                    max_hot = x
+            x = pack.cell_t_max
+            if x > max_cell:
+                max_cell = x
+            x = plant.coolant_c
+            if x > max_coolant:
+                max_coolant = x
             if k % every == 0:
                 rows.append(_row(plant, controller, lim, t + period, cut))
             k += 1
@@ -181,6 +229,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     finally:
         if logger is not None:
             logger.stop()
+    excess = {"discharge_a": ex_dis_a, "charge_a": ex_chg_a, "discharge_kw": ex_dis_kw,
+              "motor_rms_a": ex_motor_a}
     wall = perf() - started
     cpu = time.process_time() - cpu_started
     bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
@@ -191,6 +241,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     # CPU time of this process: the speed on an unshared core (the wall clock counts the
     # time other processes held the CPU)
     summary["cpu_time_s"] = round(cpu, 2)
+    if timer is not None:
+        summary["tick_stage_cpu_us"] = timer.per_tick_us(k + 1, cpu)
     summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
     return RunResult(summary=summary, rows=rows, can_log=log_path)
 

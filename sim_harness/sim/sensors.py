@@ -2,14 +2,15 @@
 
 Encoding is the compiled encoder of :mod:`controller.can_codec` (same bytes as
 :class:`sim_harness.frames.FrameFactory`: every signal of the message, rounded to its raw step and
-saturated at the DBC range, Orion checksum in byte 7; a test checks both agree). One preallocated
-:class:`can.Message` per frame source is refilled when it is due: every consumer (controller,
-logger) reads a frame before the next tick refills it.
+saturated at the DBC range, Orion checksum in byte 7; a test checks both agree). The closed loop
+takes the frames of a tick as ``(arbitration_id, is_extended, data)``
+(:meth:`SensorFrames.build_raw`: no :class:`can.Message` per frame; the controller ingests and
+the candump writer writes the fields) with the tick's noise draws reserved in one call.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import can
 import numpy as np
@@ -20,28 +21,62 @@ from controller.can_crc import orion_checksum
 from controller.config.settings import Settings
 from controller.errors import ConfigError
 from sim_harness.sim.config import SensorSim
+from sim_harness.sim.struct_encoder import PositionalEncodeFn, compile_struct_encoder
+
+#: A frame to send: ``(arbitration_id, is_extended, data)``.
+RawTx = tuple[int, bool, bytes | bytearray]
 
 
 class Encoder:
-    """One DBC message (all signals, DBC order) → a reusable :class:`can.Message`."""
+    """One DBC message (all signals, DBC order) → payload bytes or a reusable message.
 
-    def __init__(self, db: Database, name: str, node_id: int = 0, channel: str = "can0") -> None:
+    ``constants``: signals the simulator always sends with one value; :attr:`encode_varying`
+    takes the others positionally (:func:`compile_struct_encoder`, the per-tick path).
+    """
+
+    def __init__(self, db: Database, name: str, node_id: int = 0, channel: str = "can0",
+                 constants: Mapping[str, float] | None = None) -> None:
         m = db.get_message_by_name(name)
         self.names = [s.name for s in m.signals]
         self.frame_id = m.frame_id | node_id
+        self.is_extended = bool(m.is_extended_frame)
         self._encode: EncodeFn = compile_encoder(m, self.names)
         self._orion = "BMS_Checksum" in self.names
+        consts = dict(constants or {})
+        if self._orion:
+            consts.setdefault("BMS_Checksum", 0.0)  # byte 7 is set after encoding
+        self.varying = [n for n in self.names if n not in consts]
+        self.encode_varying: PositionalEncodeFn = compile_struct_encoder(m, self.varying, consts)
         self.message = can.Message(arbitration_id=self.frame_id,
-                                   is_extended_id=bool(m.is_extended_frame),
+                                   is_extended_id=self.is_extended,
                                    data=bytes(m.length), channel=channel)
+
+    def payload(self, values: Sequence[float]) -> bytes | bytearray:
+        """The data bytes of ``values`` (physical, in ``names`` order; Orion checksum set)."""
+        data = self._encode(values)
+        if self._orion:
+            buf = bytearray(data)
+            buf[-1] = orion_checksum(self.frame_id, buf)
+            return buf
+        return data
+
+    def raw(self, values: Sequence[float]) -> RawTx:
+        """``(arbitration_id, is_extended, data)`` of ``values`` (all signals, names order)."""
+        return self.frame_id, self.is_extended, self.payload(values)
+
+    def raw_varying(self, *values: float) -> RawTx:
+        """``(arbitration_id, is_extended, data)`` of the varying signals' ``values``."""
+        data = self.encode_varying(*values)
+        if self._orion:
+            buf = bytearray(data)
+            buf[-1] = orion_checksum(self.frame_id, buf)
+            return self.frame_id, self.is_extended, buf
+        return self.frame_id, self.is_extended, data
 
     def fill(self, t_s: float, values: Sequence[float]) -> can.Message:
         """Encode ``values`` (physical, in ``names`` order) at ``t_s``; return the message."""
-        data = bytearray(self._encode(values))
-        if self._orion:
-            data[-1] = orion_checksum(self.frame_id, data)
         msg = self.message
-        msg.data = data
+        msg.data = bytearray(self.payload(values))
         msg.timestamp = t_s
         return msg
 
@@ -64,6 +99,20 @@ class Noise:
         self._i = i + 1
         return mu + sigma * self._buf[i]
 
+    def take(self, n: int) -> tuple[list[float], int]:
+        """Reserve the next ``n`` standard-normal draws: ``(buf, i)`` with them in
+        ``buf[i:i + n]`` — the same sequence ``gauss`` would give, one call per tick."""
+        i = self._i
+        buf = self._buf
+        if i + n > len(buf):
+            buf = buf[i:]
+            while len(buf) < n:
+                buf += self._rng.standard_normal(self._block).tolist()
+            self._buf = buf
+            i = 0
+        self._i = i + n
+        return buf, i
+
 
 def _divider(rate_hz: float, period_s: float) -> int:
     return max(1, round(1.0 / (rate_hz * period_s)))
@@ -77,14 +126,16 @@ class SensorFrames:
         ch = settings.bus.channel
         self.cfg = cfg
         self.rng = Noise(seed)
-        self.pack = Encoder(db, "BMS_PackState", channel=ch)
+        self.pack = Encoder(db, "BMS_PackState", channel=ch, constants={"Relay_State": 1.0})
         self.limits = Encoder(db, "BMS_Limits", channel=ch)
         self.cells = Encoder(db, "BMS_CellVoltages", channel=ch)
         self.sensors = Encoder(db, "VehicleSensors", channel=ch)
         node = {inv.name: inv.node_id for inv in settings.inverters}
-        self.inv = [(Encoder(db, "ERPM_Duty_InputVoltage", node[u.inverter], ch),
+        self.inv = [(Encoder(db, "ERPM_Duty_InputVoltage", node[u.inverter], ch,
+                             constants={"Duty": 0.0}),
                      Encoder(db, "AC_DC_Current", node[u.inverter], ch),
-                     Encoder(db, "Temperatures_Fault", node[u.inverter], ch))
+                     Encoder(db, "Temperatures_Fault", node[u.inverter], ch,
+                             constants={"Fault_Code": 0.0}))
                     for u in settings.motor.units]
         self.div_pack = _divider(cfg.bms_pack_hz, period)
         self.div_slow = _divider(cfg.bms_slow_hz, period)
@@ -93,6 +144,7 @@ class SensorFrames:
         self.div_sens = _divider(cfg.vehicle_sensors_hz, period)
         self.pole_pairs = settings.motor.pole_pairs
         self.frames: list[can.Message] = []
+        self.raw_frames: list[RawTx] = []
         # build() fills the signals positionally: the DBCs must have this layout.
         layout = {
             self.pack: ["Pack_Current", "Pack_Inst_Voltage", "Pack_SOC", "Relay_State",
@@ -111,49 +163,87 @@ class SensorFrames:
             if enc.names != names:
                 raise ConfigError(f"{settings.source}: DBC message with signals {enc.names}"
                                   f" does not have the layout the simulator sends ({names})")
+        # per inverter: (frame ID, extended, varying-signal encoder) of its three messages
+        # (no checksum on them: the tuples are built in build_raw without a method call)
+        self._inv_raw = [tuple((e.frame_id, e.is_extended, e.encode_varying) for e in encs)
+                         for encs in self.inv]
+        if any(e._orion for encs in self.inv for e in encs):
+            raise ConfigError(f"{settings.source}: inverter messages with an Orion checksum"
+                              " are not supported by the simulator")
 
     def slow_due(self, k: int) -> bool:
         """Whether tick ``k`` sends the BMS limit / cell-voltage frames."""
         return k % self.div_slow == 0
 
-    def build(self, k: int, t_s: float, plant: PlantView) -> list[can.Message]:
-        """The frames of tick ``k`` (same list object every call)."""
-        cfg, g = self.cfg, self.rng.gauss
-        out = self.frames
+    def build_raw(self, k: int, plant: PlantView) -> list[RawTx]:
+        """The frames of tick ``k`` as ``(arbitration_id, is_extended, data)`` (same list object
+        every call): the closed loop's path, no :class:`can.Message` per frame."""
+        cfg = self.cfg
+        out = self.raw_frames
         out.clear()
-        if k % self.div_pack == 0:
-            out.append(self.pack.fill(t_s, (
-                plant.pack_current_a + cfg.pack_current_offset_a + g(0.0, cfg.pack_current_noise_a),
-                plant.pack_voltage_v + cfg.pack_voltage_offset_v + g(0.0, cfg.pack_voltage_noise_v),
-                plant.bms_soc_pct, 1.0, 0.0)))
-        if k % self.div_slow == 0:
-            out.append(self.limits.fill(t_s, (
-                plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + g(0.0, cfg.temp_noise_c),
-                plant.cell_temp_min_c + g(0.0, cfg.temp_noise_c), 0.0)))
-            lo = plant.cell_v_min + g(0.0, cfg.cell_voltage_noise_v)
-            hi = plant.cell_v_max + g(0.0, cfg.cell_voltage_noise_v)
-            out.append(self.cells.fill(t_s, (lo, hi, plant.cell_v_mean, 0.0)))
+        pack = k % self.div_pack == 0
+        slow = k % self.div_slow == 0
         fast = k % self.div_inv == 0
         temps = k % self.div_inv_t == 0
-        for m, (spd, cur, tmp) in enumerate(self.inv):
-            if fast:
-                erpm = plant.motor_rpm * self.pole_pairs
-                out.append(spd.fill(t_s, (erpm, 0.0, plant.pack_voltage_v)))
-                out.append(cur.fill(t_s, (
-                    plant.phase_peak_a[m] + g(0.0, cfg.phase_current_noise_a),
-                    plant.inverter_dc_a[m] + g(0.0, cfg.dc_current_noise_a))))
-            if temps:
-                out.append(tmp.fill(t_s, (
-                    plant.inverter_temp_c[m] + g(0.0, cfg.temp_noise_c),
-                    plant.motor_sensor_temp_c[m] + cfg.motor_temp_offset_c
-                    + g(0.0, cfg.temp_noise_c), 0.0)))
-        if k % self.div_sens == 0:
+        sens = k % self.div_sens == 0
+        n_draws = 2 * pack + 4 * slow + (2 * fast + 2 * temps) * len(self.inv) + 4 * sens
+        if n_draws == 0:
+            return out
+        z, i = self.rng.take(n_draws)
+        # the noise draws in the order of the fields below (the order gauss() was called in)
+        if pack:
+            out.append(self.pack.raw_varying(
+                plant.pack_current_a + cfg.pack_current_offset_a
+                + cfg.pack_current_noise_a * z[i],
+                plant.pack_voltage_v + cfg.pack_voltage_offset_v
+                + cfg.pack_voltage_noise_v * z[i + 1],
+                plant.bms_soc_pct))
+            i += 2
+        if slow:
+            tn = cfg.temp_noise_c
+            out.append(self.limits.raw_varying(
+                plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + tn * z[i],
+                plant.cell_temp_min_c + tn * z[i + 1]))
+            cn = cfg.cell_voltage_noise_v
+            out.append(self.cells.raw_varying(plant.cell_v_min + cn * z[i + 2],
+                                              plant.cell_v_max + cn * z[i + 3],
+                                              plant.cell_v_mean))
+            i += 4
+        if fast or temps:
+            erpm = plant.motor_rpm * self.pole_pairs
+            for m, ((s_id, s_ext, spd), (c_id, c_ext, cur), (t_id, t_ext, tmp)) in \
+                    enumerate(self._inv_raw):
+                if fast:
+                    out.append((s_id, s_ext, spd(erpm, plant.pack_voltage_v)))
+                    out.append((c_id, c_ext, cur(
+                        plant.phase_peak_a[m] + cfg.phase_current_noise_a * z[i],
+                        plant.inverter_dc_a[m] + cfg.dc_current_noise_a * z[i + 1])))
+                    i += 2
+                if temps:
+                    tn = cfg.temp_noise_c
+                    out.append((t_id, t_ext, tmp(
+                        plant.inverter_temp_c[m] + tn * z[i],
+                        plant.motor_sensor_temp_c[m] + cfg.motor_temp_offset_c + tn * z[i + 1])))
+                    i += 2
+        if sens:
             c = plant.coolant_temp_c
-            out.append(self.sensors.fill(t_s, (
-                c + cfg.coolant_offset_rl_c + g(0.0, cfg.temp_noise_c),
-                c + cfg.coolant_offset_rr_c + g(0.0, cfg.temp_noise_c),
-                plant.ambient_temp_c + g(0.0, cfg.temp_noise_c),
-                max(0.0, plant.speed_mps + g(0.0, cfg.speed_noise_mps)))))
+            tn = cfg.temp_noise_c
+            out.append(self.sensors.raw_varying(
+                c + cfg.coolant_offset_rl_c + tn * z[i],
+                c + cfg.coolant_offset_rr_c + tn * z[i + 1],
+                plant.ambient_temp_c + tn * z[i + 2],
+                max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3])))
+        return out
+
+    def build(self, k: int, t_s: float, plant: PlantView) -> list[can.Message]:
+        """The frames of tick ``k`` stamped ``t_s`` (same list object every call; a fresh
+        :class:`can.Message` per frame: the frames of :meth:`build_raw`)."""
+        out = self.frames
+        out.clear()
+        ch = self.pack.message.channel
+        for arb, ext, data in self.build_raw(k, plant):
+            out.append(can.Message(timestamp=t_s, arbitration_id=arb, is_extended_id=ext,
+                                   data=bytearray(data), channel=ch))
         return out
 
 
