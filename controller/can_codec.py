@@ -30,7 +30,7 @@ class NotCompilable(ValueError):
 
 
 @dataclass(frozen=True)
-class _Field:
+class FieldLayout:
     """Where a signal's raw bits sit in the frame read as one integer."""
 
     big_endian: bool
@@ -43,7 +43,9 @@ class _Field:
     raw_max: int
 
 
-def _field(message: Message, signal: Signal) -> _Field:
+def field_layout(message: Message, signal: Signal) -> FieldLayout:
+    """The bit layout, range and scaling of ``signal`` in ``message`` (raises NotCompilable for
+    float, multiplexed or out-of-frame signals)."""
     if signal.is_float:
         raise NotCompilable(f"{message.name}.{signal.name} is an IEEE float signal")
     if signal.multiplexer_ids or signal.is_multiplexer:
@@ -72,7 +74,8 @@ def _field(message: Message, signal: Signal) -> _Field:
         hi = min(hi, math.floor((float(signal.maximum) - offset) / scale + 1e-9))
     if lo > hi:  # a DBC range outside what the bits can hold: saturate to the bits
         lo, hi = bit_lo, bit_hi
-    return _Field(big, shift, signal.length, bool(signal.is_signed), scale, offset, lo, hi)
+    return FieldLayout(big, shift, signal.length, bool(signal.is_signed), scale, offset, lo, hi)
+
 
 
 def compile_decoder(message: Message, signal_names: Sequence[str]) -> DecodeFn:
@@ -82,7 +85,7 @@ def compile_decoder(message: Message, signal_names: Sequence[str]) -> DecodeFn:
     :class:`NotCompilable` when the compiled function would disagree with cantools (e.g.
     overlapping signals): callers then decode with cantools.
     """
-    fields = [_field(message, message.get_signal_by_name(name)) for name in signal_names]
+    fields = [field_layout(message, message.get_signal_by_name(name)) for name in signal_names]
     lines = ["def decode(data):"]
     if any(not f.big_endian for f in fields):
         lines.append("    le = int.from_bytes(data, 'little')")
@@ -133,7 +136,7 @@ def compile_encoder_int(
 def _compile_encoder(
     message: Message, names: list[str], toward_zero: Sequence[str], as_int: bool
 ) -> object:
-    fields = [_field(message, message.get_signal_by_name(name)) for name in names]
+    fields = [field_layout(message, message.get_signal_by_name(name)) for name in names]
     n = message.length
     has_be = any(f.big_endian for f in fields)
     lines = ["def encode(values):", "    le = 0"]
@@ -170,7 +173,7 @@ def _probe_values(message: Message, names: Sequence[str]) -> list[list[float]]:
     for frac in (0.0, 0.37, 1.0):
         values = []
         for name in names:
-            f = _field(message, message.get_signal_by_name(name))
+            f = field_layout(message, message.get_signal_by_name(name))
             raw = f.raw_min + round((f.raw_max - f.raw_min) * frac)
             values.append(raw * f.scale + f.offset)
         sets.append(values)

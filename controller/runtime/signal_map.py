@@ -15,7 +15,7 @@ from typing import cast
 
 from cantools.database.can import Database, Message
 
-from controller.can_codec import NotCompilable, _field, compile_decoder
+from controller.can_codec import NotCompilable, compile_decoder, field_layout
 from controller.can_crc import orion_checksum
 from controller.config.settings import Settings
 from controller.errors import ConfigError
@@ -273,7 +273,7 @@ class SignalMap:
         scaling, finiteness, plausibility, counter, store — the generic path of :meth:`ingest`
         fused, with every constant inlined. Same semantics (a property test compares them)."""
         idx = mapped.message_index
-        fields = [_field(message, message.get_signal_by_name(n)) for n in decoded]
+        fields = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
         lines = ["def fast(data, now):"]
 
         def reject(reason: str) -> str:

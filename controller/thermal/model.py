@@ -17,6 +17,7 @@ second column of ``B_b``. A network without them is stepped by the original copp
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -204,6 +205,7 @@ class MotorThermalModel:
         self.ambient_default_c = float(lo.ambient_temp_c)
         self._sensor = self.network.index(self.network.sensor_node)
         self._winding = tuple(i for i, s in enumerate(self.network.loss_share) if s > 0.0)
+        self._winding_get = operator.itemgetter(*self._winding)
         self._a, self._b = (
             tuple(float(v) for v in arr) for arr in self.network.copper_coefficients()
         )
@@ -294,7 +296,9 @@ class MotorThermalModel:
     @property
     def winding_temp_c(self) -> float:
         """Hottest winding section [°C] (the insulation limit applies to it)."""
-        return max(self.x[i] for i in self._winding)
+        if len(self._winding) == 1:
+            return self.x[self._winding[0]]
+        return max(self._winding_get(self.x))
 
     @property
     def winding_mean_temp_c(self) -> float:

@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 from cantools.database.can import Message
 
-from controller.can_codec import _field, compile_encoder
+from controller.can_codec import compile_encoder, field_layout
 
 #: ``encode(*values) -> payload`` with the values of the non-constant signals, in order.
 PositionalEncodeFn = Callable[..., bytes]
@@ -40,7 +40,7 @@ def _struct_source(message: Message, names: Sequence[str],
                    constants: Mapping[str, float]) -> tuple[str, str] | None:
     """(function source, struct format) or None when the layout needs the compiled encoder."""
     n = message.length
-    fields = {s.name: _field(message, s) for s in message.signals}
+    fields = {s.name: field_layout(message, s) for s in message.signals}
     if set(names) | set(constants) != set(fields) or set(names) & set(constants):
         return None
     orders = {f.big_endian for f in fields.values()}
@@ -89,7 +89,7 @@ def _probes(message: Message, names: Sequence[str]) -> list[list[float]]:
     """Per signal: both range ends, just outside them, half-step rounding cases, NaN, ±inf."""
     per_signal = []
     for name in names:
-        f = _field(message, message.get_signal_by_name(name))
+        f = field_layout(message, message.get_signal_by_name(name))
         lo = f.raw_min * f.scale + f.offset
         hi = f.raw_max * f.scale + f.offset
         mid = (f.raw_min + (f.raw_max - f.raw_min) // 3) * f.scale + f.offset

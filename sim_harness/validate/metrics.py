@@ -17,6 +17,7 @@ Conventions (stated in docs/battery.md):
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import numpy as np
 
@@ -72,6 +73,31 @@ def voltage_errors(err_v: np.ndarray, mask: np.ndarray, spike_free: np.ndarray) 
         "max_raw": float(np.max(np.abs(e))) * 1e3,
         "mean": float(np.mean(e)) * 1e3,
     }
+
+
+#: Reference-SoC bands (fractions, descending) of the per-band mean voltage error.
+SOC_BAND_EDGES = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05, 0.0)
+
+
+def mean_error_by_soc(
+    err_v: np.ndarray,
+    soc: np.ndarray,
+    mask: np.ndarray,
+    edges: tuple[float, ...] = SOC_BAND_EDGES,
+    min_samples: int = 100,
+) -> list[dict[str, float | int | None]]:
+    """Mean voltage error (mV) of the masked samples in each reference-SoC band ``(lo, hi]``.
+
+    A slow, SoC-dependent model bias shows here (and is what a mid-record EKF start follows);
+    bands with fewer than ``min_samples`` masked samples give ``mean_mv`` None.
+    """
+    out: list[dict[str, float | int | None]] = []
+    for hi, lo in pairwise(edges):
+        m = mask & (soc <= hi) & (soc > lo)
+        n = int(np.count_nonzero(m))
+        mean = round(float(np.mean(err_v[m])) * 1e3, 2) if n >= min_samples else None
+        out.append({"soc_lo": lo, "soc_hi": hi, "n": n, "mean_mv": mean})
+    return out
 
 
 def soc_errors(err: np.ndarray, mask: np.ndarray) -> dict[str, float]:

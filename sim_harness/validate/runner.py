@@ -68,6 +68,7 @@ class FileResult:
     ekf: dict[str, Any] = field(default_factory=dict)
     nominal_voltage_v: float = math.nan
     current_delay_s: float = 0.0  # measurement-chain skew applied to the record's current
+    error_by_soc: list[dict[str, Any]] = field(default_factory=list)  # mean error per SoC band
 
     def to_json(self) -> dict[str, Any]:
         """The acceptance-check keys first, then extra figures."""
@@ -91,6 +92,7 @@ class FileResult:
             "voltage_mae_pct_nominal": _r(self.voltage["mae"] / 10.0 / self.nominal_voltage_v, 4),
             "voltage_rmse_pct_nominal": _r(self.voltage["rmse"] / 10.0 / self.nominal_voltage_v, 4),
             "current_delay_s": self.current_delay_s,
+            "voltage_mean_error_by_soc_mv": self.error_by_soc,
             "ekf": {k: {kk: _r(vv) for kk, vv in v.items()} for k, v in self.ekf.items()},
         }
         return out
@@ -207,6 +209,7 @@ def validate_record(
         soc_open_loop_end_pct=float(sim.soc[-1] * 100.0),
         nominal_voltage_v=nominal,
         current_delay_s=delay_s,
+        error_by_soc=metrics.mean_error_by_soc(sim.voltage_v - record.voltage_v, soc_ref, mask),
     )
     if not opt.run_ekf:
         return result
