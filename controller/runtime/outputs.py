@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import can
 from cantools.database.can import Database, Message
 
-from controller.can_codec import EncodeFn, compile_encoder, compile_encoder_int
+from controller.can_codec import EncodeFn, compile_encoder, compile_encoder_int, field_layout
 from controller.can_crc import with_crc8_in_byte7
 from controller.config.settings import Settings
 from controller.errors import ConfigError
@@ -89,11 +89,20 @@ class OutputFrames:
             self._motor_signals += [f"MotorCurrentLimit{n}"]
         for n in motor_names:
             self._motor_signals += [f"MotorConstraint{n}"]
+        # The motor limits rarely change between ticks: their payload is cached and only the
+        # rolling counter (a little-endian unsigned field) is OR-ed in each tick.
+        counter = field_layout(self.motor.message, self.motor.message.get_signal_by_name("Counter"))
+        if counter.big_endian or counter.signed or counter.length != 4:
+            raise ConfigError(
+                f"{src}: MotorLimits.Counter must be a 4-bit little-endian unsigned signal"
+            )
+        self._motor_counter_shift = counter.shift
         self._motor_enc = compile_encoder_int(
             self.motor.message,
-            [*self._motor_signals, "Counter"],
+            self._motor_signals,
             toward_zero=self._motor_signals[: len(motor_names)],
         )
+        self._motor_payload = -1  # not encoded yet
         est_names = ["SocEstimate", "SocSigma", "OcvEstimate", "ModelHealth"]
         for n in motor_names:
             est_names += [f"WindingTemp{n}", f"ThermalMargin{n}"]
@@ -130,7 +139,7 @@ class OutputFrames:
             self.inverter_frames.append(frames)  # type: ignore[arg-type]
         self._counter = 0
         self._values8 = [0.0] * 7
-        self._motor_values = [0.0] * (len(self._motor_signals) + 1)
+        self._motor_values = [math.nan] * len(self._motor_signals)
         self._est_values = [0.0] * len(est_names)
         self.tick_frames: list[can.Message] = [self.power.can_msg, self.motor.can_msg]
         refresh = {inv.name: inv.command_refresh_s for inv in settings.inverters}
@@ -181,12 +190,19 @@ class OutputFrames:
         pm.timestamp = now_s
         mv = self._motor_values
         n_m = len(motor_a)
+        changed = self._motor_payload < 0
         for k in range(n_m):
-            mv[k] = motor_a[k]
-            mv[n_m + k] = motor_reason[k]
-        mv[-1] = self._counter
+            a, r = motor_a[k], motor_reason[k]
+            if a != mv[k] or r != mv[n_m + k]:  # NaN always counts as changed
+                mv[k] = a
+                mv[n_m + k] = r
+                changed = True
+        if changed:
+            self._motor_payload = self._motor_enc(mv)
         mm = self.motor.can_msg
-        mm.data = bytearray(with_crc8_in_byte7(self._motor_enc(mv)))
+        mm.data = bytearray(
+            with_crc8_in_byte7(self._motor_payload | (self._counter << self._motor_counter_shift))
+        )
         mm.timestamp = now_s
         frames = self.tick_frames
         del frames[2:]
