@@ -64,13 +64,7 @@ class BatteryEstimator:
             return
         if cell_i != cell_i:
             cell_i = 0.0
-        ekf.step(
-            cell_i,
-            cell_v if voltage_valid else math.nan,
-            self.temp_c,
-            dt_s,
-            voltage_valid=voltage_valid,
-        )
+        ekf.step(cell_i, cell_v if voltage_valid else math.nan, self.temp_c, dt_s, voltage_valid)
 
     @property
     def soc(self) -> float:

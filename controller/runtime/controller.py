@@ -230,14 +230,14 @@ class Controller:
             self.counters.implausible_ticks += 1
         pack.fault = pack_fault
         pack.degraded = Reason.NONE if voltage_valid else Reason.VOLTAGE_NOT_VALID
-        if self.battery.ready:
-            ekf = self.battery.ekf
-            assert ekf is not None
-            pack.soc = ekf.soc
+        ekf = self.battery.ekf
+        if ekf is not None:
+            x = ekf.x  # [soc, v_rc_1, ...]
+            pack.soc = x[0]
             pack.soc_sigma = ekf.soc_sigma
-            vr = ekf.v_rc_v
-            for k in range(len(pack.v_rc_v)):
-                pack.v_rc_v[k] = vr[k]
+            vr = pack.v_rc_v
+            for k in range(len(vr)):
+                vr[k] = x[k + 1]
         else:
             pack.soc = math.nan
         pack.model_temp_c = self.battery.temp_c
