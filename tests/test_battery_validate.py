@@ -108,6 +108,17 @@ def test_voltage_errors_spike_free_max() -> None:
     assert out["rmse"] == pytest.approx(np.sqrt(np.mean(err**2)) * 1e3)
 
 
+def test_mean_error_by_soc_bands() -> None:
+    soc = np.linspace(1.0, 0.0, 1001)
+    err = np.where(soc > 0.5, 0.004, -0.010)  # +4 mV above SoC 0.5, -10 mV below
+    mask = soc > 0.05  # the last band is masked out
+    bands = metrics.mean_error_by_soc(err, soc, mask, edges=(1.0, 0.5, 0.05, 0.0), min_samples=10)
+    assert [(b["soc_hi"], b["soc_lo"]) for b in bands] == [(1.0, 0.5), (0.5, 0.05), (0.05, 0.0)]
+    assert bands[0]["mean_mv"] == pytest.approx(4.0)
+    assert bands[1]["mean_mv"] == pytest.approx(-10.0)
+    assert bands[2]["n"] == 0 and bands[2]["mean_mv"] is None
+
+
 def test_validate_record_on_model_data(tmp_path: Path) -> None:
     params = synthetic_cell()
     path = tmp_path / "synthetic.csv"
@@ -122,6 +133,9 @@ def test_validate_record_on_model_data(tmp_path: Path) -> None:
     assert row["convergence_s"] is not None and row["convergence_s"] < 120.0
     minus = row["extra"]["ekf"]["mid_minus"]
     assert minus["convergence_s"] is not None and minus["rmse"] < 1.0
+    bands = row["extra"]["voltage_mean_error_by_soc_mv"]
+    assert sum(b["n"] for b in bands) > 0
+    assert all(b["mean_mv"] is None or abs(b["mean_mv"]) < 2.0 for b in bands)  # no model bias
 
 
 def test_csv_initial_soc_from_resting_voltage(tmp_path: Path) -> None:
