@@ -22,16 +22,17 @@ from tests.conftest import CONFIG_ET17, REPO
 #: Extra slack on a CI runner (unknown machine, possibly shared).
 CI_FACTOR = 1.5 if os.environ.get("CI") else 1.0
 
-# Figures when written (2 shared AMD EPYC cores, load 4-10): step median 72-78 µs, step/floor
-# 7.3-7.8, limits 23-25 µs, EKF/filterpy 0.12, decode/floor ≈ 1.0, replay of the synthetic log
-# (end to end) ≈ 60-70×, closed-loop sim 20-40×.
-STEP_MEDIAN_MAX_US = 180.0 * CI_FACTOR          # 3 × the 60 µs budget
-STEP_OVER_FLOOR_MAX = 12.0 * CI_FACTOR          # budget 2.5; today ≈ 7.5, so 2.5 × 3 would fail
-DECODE_OVER_FLOOR_MAX = 2.5 * CI_FACTOR         # our mapped-signal decode vs cantools
-LIMITS_MEDIAN_MAX_US = 80.0 * CI_FACTOR         # 4 × the 20 µs target
-EKF_OVER_FILTERPY_MAX = 0.5 * CI_FACTOR         # ours must stay well ahead of filterpy
-REPLAY_X_MIN = 20.0 / CI_FACTOR                 # budget 200×; today ≈ 60× on this log
-SIM_X_MIN = 8.0 / CI_FACTOR                     # budget 100×; today ≈ 20-40×
+# Figures when written (2 AMD EPYC cores, quiet: docs/performance.md): step median 45-49 µs,
+# step/floor 4.7-4.9 (real AR23 bus 1.5), limits 11.4 µs, EKF/filterpy 0.12, decode/floor ≈ 0.7,
+# replay of the endurance log 119-148× end to end, closed-loop sim 89×. The 2026-12-12 morning
+# figures at load 4-10 were 72-78 µs and 7.3-7.8: the bounds keep that margin.
+STEP_MEDIAN_MAX_US = 120.0 * CI_FACTOR          # 2 × the 60 µs budget; today ≈ 47
+STEP_OVER_FLOOR_MAX = 9.0 * CI_FACTOR           # budget 2.5; today ≈ 4.8
+DECODE_OVER_FLOOR_MAX = 2.5 * CI_FACTOR         # our mapped-signal decode vs cantools (≈ 0.7)
+LIMITS_MEDIAN_MAX_US = 40.0 * CI_FACTOR         # 2 × the 20 µs target; today ≈ 11.4
+EKF_OVER_FILTERPY_MAX = 0.5 * CI_FACTOR         # ours must stay well ahead of filterpy (0.12)
+REPLAY_X_MIN = 20.0 / CI_FACTOR                 # budget 200×; a 30 s synthetic log, see the test
+SIM_X_MIN = 8.0 / CI_FACTOR                     # budget 100×; a 30 s run (start-up dominates)
 
 
 @pytest.fixture(scope="module")
