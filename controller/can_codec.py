@@ -77,7 +77,6 @@ def field_layout(message: Message, signal: Signal) -> FieldLayout:
     return FieldLayout(big, shift, signal.length, bool(signal.is_signed), scale, offset, lo, hi)
 
 
-
 def compile_decoder(message: Message, signal_names: Sequence[str]) -> DecodeFn:
     """Return ``decode(data) -> (physical values...)`` for ``signal_names`` of ``message``.
 
@@ -117,7 +116,7 @@ def compile_encoder(
     computed one) and saturated to the DBC range; NaN becomes the range minimum.
     """
     names = [s.name for s in message.signals] if signal_names is None else list(signal_names)
-    encode: EncodeFn = _compile_encoder(message, names, toward_zero, as_int=False)  # type: ignore[assignment]
+    encode = cast(EncodeFn, _compile_encoder(message, names, toward_zero, as_int=False))
     _verify_encoder(message, names, encode)
     return encode
 
@@ -127,7 +126,7 @@ def compile_encoder_int(
 ) -> EncodeIntFn:
     """:func:`compile_encoder` returning the payload as a little-endian integer."""
     names = list(signal_names)
-    encode: EncodeIntFn = _compile_encoder(message, names, toward_zero, as_int=True)  # type: ignore[assignment]
+    encode = cast(EncodeIntFn, _compile_encoder(message, names, toward_zero, as_int=True))
     n = message.length
     _verify_encoder(message, names, lambda values: encode(values).to_bytes(n, "little"))
     return encode

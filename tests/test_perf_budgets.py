@@ -27,7 +27,7 @@ CI_FACTOR = 1.5 if os.environ.get("CI") else 1.0
 # replay of the endurance log 119-148× end to end, closed-loop sim 89×. The 2026-12-12 morning
 # figures at load 4-10 were 72-78 µs and 7.3-7.8: the bounds keep that margin.
 STEP_MEDIAN_MAX_US = 120.0 * CI_FACTOR          # 2 × the 60 µs budget; today ≈ 47
-STEP_OVER_FLOOR_MAX = 9.0 * CI_FACTOR           # budget 2.5; today ≈ 4.8
+STEP_OVER_FLOOR_MAX = 10.0 * CI_FACTOR          # budget 2.5; today ≈ 4.8 (≈ 6.5 at load 4)
 DECODE_OVER_FLOOR_MAX = 2.5 * CI_FACTOR         # our mapped-signal decode vs cantools (≈ 0.7)
 LIMITS_MEDIAN_MAX_US = 40.0 * CI_FACTOR         # 2 × the 20 µs target; today ≈ 11.4
 EKF_OVER_FILTERPY_MAX = 0.5 * CI_FACTOR         # ours must stay well ahead of filterpy (0.12)

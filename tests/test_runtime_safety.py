@@ -181,3 +181,46 @@ def test_stale_bms_current_is_counted_from_the_inverters(rig: SilRig, et17_setti
     soc1 = ekf.soc
     rig.run(5.0)
     assert ekf.soc == pytest.approx(soc1, abs=1e-9)
+
+
+def test_fresh_bms_current_is_counted_while_another_bms_frame_is_stale(
+    rig: SilRig, et17_settings
+) -> None:
+    """BMS_Limits stale faults the pack limits, but the pack current's own frame is fresh: the
+    EKF counts the measured current (not a stand-in), even with the inverters silent."""
+    b = et17_settings.battery
+    ekf = rig.controller.battery.ekf
+    assert ekf is not None
+    rig.plant.pack_current_a = 100.0
+    rig.switches.bms_limits = False
+    for unit in et17_settings.motor.units:
+        rig.switches.inverters[unit.inverter] = False
+    rig.run(1.0)
+    assert rig.tick().status is Status.FAULT
+    soc0 = ekf.soc
+    rig.run(10.0)
+    q_as = rig.controller.cell.capacity_ah(25.0) * 3600.0 * b.n_parallel
+    assert soc0 - ekf.soc == pytest.approx(100.0 * 10.0 / q_as, rel=0.1)
+
+
+def test_stand_in_current_widens_the_soc_sigma(rig: SilRig, et17_settings) -> None:
+    """Counting with a stand-in current (inverter sum, or 0 A) widens σ_SoC by its bias bound:
+    by current_mismatch_a × Δt / Q with the inverters, by the pack maximum without them."""
+    b = et17_settings.battery
+    ekf = rig.controller.battery.ekf
+    assert ekf is not None
+    q_as = rig.controller.cell.capacity_ah(25.0) * 3600.0 * b.n_parallel
+    rig.switches.bms_pack = False
+    rig.run(1.0)  # past the timeout
+    s0 = ekf.soc_sigma
+    rig.run(10.0)
+    grown = ekf.soc_sigma - s0
+    aux = et17_settings.plausibility.current_mismatch_a * 10.0 / q_as
+    assert grown == pytest.approx(aux, rel=0.1)
+    for unit in et17_settings.motor.units:
+        rig.switches.inverters[unit.inverter] = False
+    rig.run(1.0)
+    s1 = ekf.soc_sigma
+    rig.run(1.0)
+    unknown = et17_settings.limits.pack_discharge_max_a * 1.0 / q_as
+    assert ekf.soc_sigma - s1 == pytest.approx(unknown, rel=0.1)

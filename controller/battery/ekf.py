@@ -192,6 +192,14 @@ class SocEkf:
         """SoC standard deviation [fraction]."""
         return math.sqrt(self._pu[0])
 
+    def widen_soc_sigma(self, delta_soc: float) -> None:
+        """Add ``delta_soc`` [fraction, ≥ 0] to the SoC standard deviation: the prediction used a
+        current known only to within a bias (e.g. a stand-in for a stale measurement), whose
+        effect on SoC grows linearly with time rather than as a random walk."""
+        if delta_soc > 0.0:
+            sigma = math.sqrt(self._pu[0]) + delta_soc
+            self._pu[0] = sigma * sigma
+
     @property
     def p(self) -> list[list[float]]:
         """State covariance as a full (symmetric) list of rows (a copy)."""
@@ -339,7 +347,8 @@ class SocEkf:
     def _step_generic(
         self, current_a: float, voltage_v: float, temp_c: float, dt_s: float, voltage_valid: bool
     ) -> None:
-        """The same filter for any n_rc (used for 3 branches): loops instead of unrolled terms."""
+        """The same filter for any n_rc, with open-loop branches (used for 3 branches and for any
+        file with a slow branch): loops instead of unrolled terms."""
         x = self.x
         n = self._n
         soc = x[0]

@@ -77,6 +77,8 @@ class BatteryHorizonSolver:
         self._n_rc = params.n_rc
         self._cache: dict[float, _Slice] = {}
         self._last_root: dict[tuple[float, bool], float] = {}
+        #: whether the voltage bound bound last time, per (horizon, direction)
+        self._binding: dict[tuple[float, bool], bool] = {}
         self._r_now = [0.0] * params.n_rc
         self._tau_now = [0.0] * params.n_rc
         self._last_temp_c = math.nan
@@ -197,27 +199,30 @@ class BatteryHorizonSolver:
             return sign * (v - bound_v)  # ≥ 0 means the bound holds
 
         key = (horizon_s, discharge)
-        guess = self._last_root.get(key, -1.0)
-        if 0.0 < guess < cap_a:
+        guess = self._last_root.get(key, 0.5 * cap_a)
+        if not 0.0 < guess < cap_a:
+            guess = 0.5 * cap_a
+        if self._binding.get(key, False):
             # Binding last tick: the previous root usually still holds to the tolerance, which
-            # settles the solve in one evaluation (monotone: every current above it violates).
+            # settles the solve in one evaluation (it is returned only where the bound holds).
             e_g = excess(guess)
             if 0.0 <= e_g < _TOLERANCE_V:
                 return guess, v_end
             v_g = v_end
-            e_cap = e_g  # below zero already when e_g is (monotone); else evaluated now
-            if e_g >= 0.0:
+            if e_g < 0.0:
+                e_cap = e_g  # monotone: the cap violates the bound at least as much
+            else:
                 e_cap = excess(cap_a)
                 if e_cap >= 0.0:  # monotone: the bound holds for every current up to the cap
-                    self._last_root[key] = -1.0  # not binding: test the cap first next tick
+                    self._binding[key] = False
                     return cap_a, v_end
         else:
             e_cap = excess(cap_a)
             if e_cap >= 0.0:
                 return cap_a, v_end
-            guess = 0.5 * cap_a
             e_g = excess(guess)
             v_g = v_end
+        self._binding[key] = True
         if e_g >= 0.0:
             lo, e_lo, v_lo = guess, e_g, v_g
             hi, e_hi = cap_a, e_cap

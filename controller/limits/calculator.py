@@ -112,7 +112,7 @@ class PredictiveLimitCalculator:
         self.cell_v_min = max(b.pack_voltage_min_v / b.n_series, cell.voltage_min_v)
         self.cell_v_max = min(b.pack_voltage_max_v / b.n_series, cell.voltage_max_v)
         self.solver = BatteryHorizonSolver(cell)
-        self.derating = Derating(lim.derating)
+        self._derating = Derating(lim.derating)
         self.horizons_s = list(lim.horizons_s)
         self.published_index = self.horizons_s.index(lim.published_horizon_s)
         self.motor_t_max_c = settings.motor.t_max_c
@@ -262,8 +262,8 @@ class PredictiveLimitCalculator:
                 self._held_t_lo = t_lo
                 self._held_t_changed = True
             if self._held_t_changed:  # the fraction only moves with a held temperature
-                f_hi = self.derating.fraction(self._held_t_hi)
-                f_lo = self.derating.fraction(self._held_t_lo)
+                f_hi = self._derating.fraction(self._held_t_hi)
+                f_lo = self._derating.fraction(self._held_t_lo)
                 self._derate = f_hi if f_hi < f_lo else f_lo
                 self._held_t_changed = False
             derate = self._derate

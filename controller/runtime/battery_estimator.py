@@ -66,6 +66,15 @@ class BatteryEstimator:
             cell_i = 0.0
         ekf.step(cell_i, cell_v if voltage_valid else math.nan, self.temp_c, dt_s, voltage_valid)
 
+    def widen_for_current_bias(self, pack_current_sigma_a: float, dt_s: float) -> None:
+        """Widen the SoC σ for a step predicted with a pack current known only to within
+        ``pack_current_sigma_a`` [A] (a bias, so σ grows by σ_I·Δt/Q per step)."""
+        ekf = self.ekf
+        if ekf is None or not (pack_current_sigma_a > 0.0 and dt_s > 0.0):
+            return
+        q_as = self.cell.capacity_ah(self.temp_c) * 3600.0
+        ekf.widen_soc_sigma(pack_current_sigma_a / self.n_parallel * dt_s / q_as)
+
     @property
     def soc(self) -> float:
         """SoC estimate [fraction]; NaN before the first valid voltage."""

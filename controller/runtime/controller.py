@@ -132,6 +132,17 @@ class Controller:
         self._voltage_mismatch_v = p.voltage_mismatch_v
         self._cell_sum_mismatch_v = p.cell_sum_mismatch_v
         self._mismatch_persist_s = p.persist_s
+        # Stand-ins for a stale BMS current: the inputs' own message timeouts.
+        inputs, messages = settings.inputs, settings.messages
+        self._current_timeout_s = (
+            messages[inputs["pack_current_a"].message].timeout_s
+            if "pack_current_a" in inputs
+            else 0.0
+        )
+        self._dc_inputs = [
+            (i, messages[inputs[s.names[i]].message].timeout_s) for i in self._i_dc_check
+        ]
+        self._unknown_current_sigma_a = settings.limits.pack_discharge_max_a
         self._motor_pair = (
             MotorThermalPair(self.motors[0].model, self.motors[1].model)
             if len(self.motors) == 2
@@ -212,14 +223,17 @@ class Controller:
         t_min = values[self._i_tmin] if self._i_tmin >= 0 else t_max
         model_temp = 0.5 * (t_max + t_min)
         if pack_fault is Reason.NONE or self.battery.ready:
+            current_sigma_a = 0.0
+            model_current = current
+            if pack_fault is not Reason.NONE and not (
+                now_s - self.snapshot.stamps_s[self._i_current] <= self._current_timeout_s
+                and current == current
+            ):
+                model_current, current_sigma_a = self._fallback_current_a(now_s)
             try:
-                self.battery.update(
-                    current if pack_fault is Reason.NONE else self._fallback_current_a(now_s),
-                    voltage,
-                    voltage_valid,
-                    model_temp,
-                    dt,
-                )
+                self.battery.update(model_current, voltage, voltage_valid, model_temp, dt)
+                if current_sigma_a > 0.0:
+                    self.battery.widen_for_current_bias(current_sigma_a, dt)
             except (ValueError, ZeroDivisionError, OverflowError):
                 self.counters.estimator_errors += 1
                 pack_fault = Reason.CONTROLLER_FAULT
@@ -339,18 +353,22 @@ class Controller:
             self._mismatch_since_s = now_s
         return now_s - self._mismatch_since_s >= self._mismatch_persist_s
 
-    def _fallback_current_a(self, now_s: float) -> float:
-        """The pack current [A] while the BMS's is stale: the sum of the inverters' DC currents
-        when every one is fresh (coulomb counting goes on; auxiliary loads are missed), else 0."""
+    def _fallback_current_a(self, now_s: float) -> tuple[float, float]:
+        """(pack current [A], its bias bound [A]) while the BMS's own current is stale: the sum
+        of the inverters' DC currents when every one is fresh (by its own message's timeout),
+        known to within ``plausibility.current_mismatch_a`` (auxiliary loads, sensor error);
+        else 0 A, known only to within the pack's hardware discharge maximum."""
         stamps = self.snapshot.stamps_s
         values = self.snapshot.values
         total = 0.0
-        for i in self._i_dc_check:
+        for i, timeout_s in self._dc_inputs:
             v = values[i]
-            if not (now_s - stamps[i] < self._fresh_window_s and v == v):
-                return 0.0
+            if not (now_s - stamps[i] <= timeout_s and v == v):
+                return 0.0, self._unknown_current_sigma_a
             total += v
-        return total
+        if not self._dc_inputs:
+            return 0.0, self._unknown_current_sigma_a
+        return total, self._current_mismatch_a
 
     def _speed_mps(self, now_s: float) -> float:
         """Vehicle speed [m/s]: the sensor node when fresh, else the motors' mean wheel speed."""

@@ -51,6 +51,34 @@ def _frame(
     return _Frame(message, can_msg, encode, names, sign)
 
 
+def _check_sealed_layout(message: Message, source: str) -> None:
+    """The layout the per-tick sealing assumes (``with_crc8_in_byte7`` and the counter OR): 8
+    bytes, ``Checksum`` = byte 7 (little-endian, 8 bits), ``Counter`` a raw 4-bit little-endian
+    unsigned field with scale 1 and offset 0, and no other signal reaching into byte 7."""
+    names = {sg.name for sg in message.signals}
+    if message.length != 8 or not {"Checksum", "Counter"} <= names:
+        raise ConfigError(f"{source}: dbc output {message.name} must be 8 bytes with Counter and"
+                          f" Checksum signals (the powerctl frame layout, docs/can.md)")
+    crc = field_layout(message, message.get_signal_by_name("Checksum"))
+    counter = field_layout(message, message.get_signal_by_name("Counter"))
+    if crc.big_endian or crc.shift != 56 or crc.length != 8:
+        raise ConfigError(f"{source}: {message.name}.Checksum must be byte 7 (start bit 56, 8 bits,"
+                          f" little-endian)")
+    if (counter.big_endian or counter.signed or counter.length != 4 or counter.scale != 1.0
+            or counter.offset != 0.0 or counter.raw_min != 0 or counter.raw_max != 15):
+        raise ConfigError(f"{source}: {message.name}.Counter must be a raw 4-bit little-endian"
+                          f" unsigned signal (scale 1, offset 0, range 0..15)")
+    for sg in message.signals:
+        if sg.name == "Checksum":
+            continue
+        f = field_layout(message, sg)
+        # the highest byte index the field touches (big-endian: bit 0 of the integer is byte 7)
+        top_byte = (f.shift + f.length - 1) // 8 if not f.big_endian else 7 - f.shift // 8
+        if top_byte >= 7:
+            raise ConfigError(f"{source}: {message.name}.{sg.name} reaches into byte 7, which"
+                              f" carries the checksum")
+
+
 class OutputFrames:
     """Builds this tick's output frames from the published values."""
 
@@ -89,13 +117,11 @@ class OutputFrames:
             self._motor_signals += [f"MotorCurrentLimit{n}"]
         for n in motor_names:
             self._motor_signals += [f"MotorConstraint{n}"]
+        for frame in (self.power, self.motor):
+            _check_sealed_layout(frame.message, src)
         # The motor limits rarely change between ticks: their payload is cached and only the
         # rolling counter (a little-endian unsigned field) is OR-ed in each tick.
         counter = field_layout(self.motor.message, self.motor.message.get_signal_by_name("Counter"))
-        if counter.big_endian or counter.signed or counter.length != 4:
-            raise ConfigError(
-                f"{src}: MotorLimits.Counter must be a 4-bit little-endian unsigned signal"
-            )
         self._motor_counter_shift = counter.shift
         self._motor_enc = compile_encoder_int(
             self.motor.message,
