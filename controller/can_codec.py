@@ -77,6 +77,24 @@ def field_layout(message: Message, signal: Signal) -> FieldLayout:
     return FieldLayout(big, shift, signal.length, bool(signal.is_signed), scale, offset, lo, hi)
 
 
+def raw_value_lines(f: FieldLayout, value: str, target: str, rounding: str = "round"
+                    ) -> list[str]:
+    """Generated-code lines (4-space indent) setting ``target`` to the raw value of the physical
+    expression ``value``: (value − offset) / scale (no-op terms left out), rounded with
+    ``rounding`` ("round" or "int", toward zero) and saturated to the field's range; NaN → the
+    range minimum. Shared by every generated encoder, so they cannot disagree."""
+    expr = value
+    if f.offset != 0.0:
+        expr = f"({expr} - {f.offset!r})"
+    if f.scale != 1.0:
+        expr = f"{expr} / {f.scale!r}"
+    return [
+        f"    x = {expr}",
+        f"    {target} = {f.raw_min} if x != x or x <= {f.raw_min} else"
+        f" ({f.raw_max} if x >= {f.raw_max} else {rounding}(x))",
+    ]
+
+
 def compile_decoder(message: Message, signal_names: Sequence[str]) -> DecodeFn:
     """Return ``decode(data) -> (physical values...)`` for ``signal_names`` of ``message``.
 
@@ -143,17 +161,7 @@ def _compile_encoder(
         lines.append("    be = 0")
     for i, f in enumerate(fields):
         rounding = "int" if names[i] in toward_zero else "round"
-        # Same arithmetic as (value - offset) / scale, without the no-op terms.
-        expr = f"values[{i}]"
-        if f.offset != 0.0:
-            expr = f"({expr} - {f.offset!r})"
-        if f.scale != 1.0:
-            expr = f"{expr} / {f.scale!r}"
-        lines.append(f"    x = {expr}")
-        lines.append(
-            f"    r = {f.raw_min} if x != x or x <= {f.raw_min} else"
-            f" ({f.raw_max} if x >= {f.raw_max} else {rounding}(x))"
-        )
+        lines += raw_value_lines(f, f"values[{i}]", "r", rounding)
         dest = "be" if f.big_endian else "le"
         # A raw value in [0, 2^length) needs no mask (only a negative raw does).
         raw = f"(r & {(1 << f.length) - 1})" if f.raw_min < 0 else "r"

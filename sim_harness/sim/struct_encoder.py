@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 from cantools.database.can import Message
 
-from controller.can_codec import compile_encoder, field_layout
+from controller.can_codec import compile_encoder, field_layout, raw_value_lines
 
 #: ``encode(*values) -> payload`` with the values of the non-constant signals, in order.
 PositionalEncodeFn = Callable[..., bytes]
@@ -72,15 +72,7 @@ def _struct_source(message: Message, names: Sequence[str],
     args = ", ".join(f"v{i}" for i in range(len(names)))
     lines = [f"def encode({args}):"]
     for i, name in enumerate(names):
-        f = fields[name]
-        expr = f"v{i}"
-        if f.offset != 0.0:
-            expr = f"({expr} - {f.offset!r})"
-        if f.scale != 1.0:
-            expr = f"{expr} / {f.scale!r}"
-        lines.append(f"    x = {expr}")
-        lines.append(f"    r{i} = {f.raw_min} if x != x or x <= {f.raw_min} else"
-                     f" ({f.raw_max} if x >= {f.raw_max} else round(x))")
+        lines += raw_value_lines(fields[name], f"v{i}", f"r{i}")
     lines.append(f"    return pack({', '.join(e for _, _, e in slots)})")
     return "\n".join(lines), fmt
 
