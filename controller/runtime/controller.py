@@ -143,6 +143,11 @@ class Controller:
             (i, messages[inputs[s.names[i]].message].timeout_s) for i in self._i_dc_check
         ]
         self._unknown_current_sigma_a = settings.limits.pack_discharge_max_a
+        # the inverters' sum misses the auxiliary loads: the cross-check tolerance bounds that
+        # (with the check disabled nothing bounds it: the stand-in counts as unknown)
+        self._inverter_sum_sigma_a = (
+            p.current_mismatch_a if p.current_mismatch_a > 0.0 else self._unknown_current_sigma_a
+        )
         self._motor_pair = (
             MotorThermalPair(self.motors[0].model, self.motors[1].model)
             if len(self.motors) == 2
@@ -356,8 +361,9 @@ class Controller:
     def _fallback_current_a(self, now_s: float) -> tuple[float, float]:
         """(pack current [A], its bias bound [A]) while the BMS's own current is stale: the sum
         of the inverters' DC currents when every one is fresh (by its own message's timeout),
-        known to within ``plausibility.current_mismatch_a`` (auxiliary loads, sensor error);
-        else 0 A, known only to within the pack's hardware discharge maximum."""
+        known to within ``plausibility.current_mismatch_a`` (auxiliary loads, sensor error; the
+        pack maximum when that check is off); else 0 A, known only to within the pack's hardware
+        discharge maximum."""
         stamps = self.snapshot.stamps_s
         values = self.snapshot.values
         total = 0.0
@@ -368,7 +374,7 @@ class Controller:
             total += v
         if not self._dc_inputs:
             return 0.0, self._unknown_current_sigma_a
-        return total, self._current_mismatch_a
+        return total, self._inverter_sum_sigma_a
 
     def _speed_mps(self, now_s: float) -> float:
         """Vehicle speed [m/s]: the sensor node when fresh, else the motors' mean wheel speed."""
