@@ -183,30 +183,8 @@ class Table2D:
         return s[j] + wt * (s[j + 1] - s[j])
 
     def value_slope(self, soc: float, temp_c: float) -> tuple[float, float, bool]:
-        """(value, d_dsoc, extrapolating) in one call (inlined ``locate``/``at``/``slope_at``)."""
-        flag = False
-        g = self._soc
-        n = len(g)
-        if n == 1:
-            i, ws = 0, 0.0
-        elif soc <= g[0]:
-            i, ws, flag = 0, 0.0, soc < g[0]
-        elif soc >= g[-1]:
-            i, ws, flag = n - 2, 1.0, soc > g[-1]
-        else:
-            i = bisect_right(g, soc) - 1
-            ws = (soc - g[i]) / (g[i + 1] - g[i])
-        g = self._temp
-        n = len(g)
-        if n == 1:
-            j, wt = 0, 0.0
-        elif temp_c <= g[0]:
-            j, wt, flag = 0, 0.0, flag or temp_c < g[0]
-        elif temp_c >= g[-1]:
-            j, wt, flag = n - 2, 1.0, flag or temp_c > g[-1]
-        else:
-            j = bisect_right(g, temp_c) - 1
-            wt = (temp_c - g[j]) / (g[j + 1] - g[j])
+        """(value, d_dsoc, extrapolating) in one call (``at`` and ``slope_at`` inlined)."""
+        i, ws, j, wt, flag = self.locate(soc, temp_c)
         r0 = self._v[i]
         r1 = self._v[i + 1]
         lo = r0[j] + wt * (r0[j + 1] - r0[j])
@@ -301,15 +279,13 @@ class Table2D:
 class TableStack:
     """Several Table2D on identical grids evaluated with one locate (runtime hot path)."""
 
-    __slots__ = ("_m", "_soc", "_temp", "_v", "tables")
+    __slots__ = ("_first", "_m", "_v", "tables")
 
     def __init__(self, tables: Sequence[Table2D]) -> None:
         if not tables or len({t.grid_key for t in tables}) != 1:
             raise ValueError("TableStack needs at least one table and identical grids")
         self.tables = tuple(tables)
-        first = self.tables[0]
-        self._soc = list(first._soc)
-        self._temp = list(first._temp)
+        first = self._first = self.tables[0]
         self._m = len(self.tables)
         rows, cols = first._d.shape
         # node (i, j) -> tuple of the m table values
@@ -319,29 +295,7 @@ class TableStack:
 
     def lookup(self, soc: float, temp_c: float) -> tuple[list[float], bool]:
         """([value of each table], extrapolating) — bilinear, clamped."""
-        flag = False
-        g = self._soc
-        n = len(g)
-        if n == 1:
-            i, ws = 0, 0.0
-        elif soc <= g[0]:
-            i, ws, flag = 0, 0.0, soc < g[0]
-        elif soc >= g[-1]:
-            i, ws, flag = n - 2, 1.0, soc > g[-1]
-        else:
-            i = bisect_right(g, soc) - 1
-            ws = (soc - g[i]) / (g[i + 1] - g[i])
-        g = self._temp
-        n = len(g)
-        if n == 1:
-            j, wt = 0, 0.0
-        elif temp_c <= g[0]:
-            j, wt, flag = 0, 0.0, flag or temp_c < g[0]
-        elif temp_c >= g[-1]:
-            j, wt, flag = n - 2, 1.0, flag or temp_c > g[-1]
-        else:
-            j = bisect_right(g, temp_c) - 1
-            wt = (temp_c - g[j]) / (g[j + 1] - g[j])
+        i, ws, j, wt, flag = self._first.locate(soc, temp_c)  # every table has these grids
         row0 = self._v[i]
         row1 = self._v[i + 1]
         a, b, c, d = row0[j], row0[j + 1], row1[j], row1[j + 1]
