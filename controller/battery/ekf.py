@@ -304,12 +304,7 @@ class SocEkf:
             self.extrapolating = flag
             return
         # ---- update with the scalar measurement, H = (dOCV/dSoC − i dR0/dSoC, −1[, −1])
-        ocv, docv, r0, dr0, fo = measurement_tables(self._ocv, self._r0, x[0], temp_c)
-        h = docv - current_a * dr0
-        if ext is not None:
-            ocv += ext.extra_voltage(current_a, r0)
-            if current_a < 0.0:
-                h -= (ext.ext.charge_r0_ratio - 1.0) * dr0 * current_a
+        ocv, h, r0, fo = self._measurement(x[0], current_a, temp_c)
         if self._n == 2:
             p00, p01, p11 = pu
             y = voltage_v - (ocv - r0 * current_a - x[1])
@@ -344,6 +339,19 @@ class SocEkf:
         self._temp_c = temp_c
         self.extrapolating = flag or fo
 
+    def _measurement(
+        self, soc: float, current_a: float, temp_c: float
+    ) -> tuple[float, float, float, bool]:
+        """(OCV + extension ΔV [V], ∂h/∂SoC [V], R0 [Ω], extrapolating) at the prior SoC."""
+        ocv, docv, r0, dr0, flag = measurement_tables(self._ocv, self._r0, soc, temp_c)
+        h = docv - current_a * dr0
+        ext = self._ext
+        if ext is not None:
+            ocv += ext.extra_voltage(current_a, r0)
+            if current_a < 0.0:
+                h -= (ext.ext.charge_r0_ratio - 1.0) * dr0 * current_a
+        return ocv, h, r0, flag
+
     def _step_generic(
         self, current_a: float, voltage_v: float, temp_c: float, dt_s: float, voltage_valid: bool
     ) -> None:
@@ -375,12 +383,7 @@ class SocEkf:
             if not self._open_loop[i]:
                 p[i][i] += self._q_rc * dt_s
         if voltage_valid:
-            ocv, docv, r0, dr0, fo = measurement_tables(self._ocv, self._r0, x[0], temp_c)
-            hs = docv - current_a * dr0
-            if ext is not None:
-                ocv += ext.extra_voltage(current_a, r0)
-                if current_a < 0.0:
-                    hs -= (ext.ext.charge_r0_ratio - 1.0) * dr0 * current_a
+            ocv, hs, r0, fo = self._measurement(x[0], current_a, temp_c)
             h = [hs] + [-1.0] * (n - 1)
             y = voltage_v - (ocv - r0 * current_a - sum(x[1:]))
             ph = [sum(p[i][j] * h[j] for j in range(n)) for i in range(n)]
