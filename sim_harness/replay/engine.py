@@ -127,6 +127,17 @@ def replay_stepped(
     limit_s = 0.0  # tick_s + TICK_TOLERANCE_S: frames stamped above it belong to a later tick
     n_in = n_out = 0
     data: bytes | bytearray
+
+    def run_tick(t_s: float) -> int:
+        """One control tick at ``t_s``: outputs to the sink, summary, hook; frames sent."""
+        out = step(t_s)
+        for msg in out:
+            on_output(msg)
+        add(controller, period)
+        if on_tick is not None:
+            on_tick(t_s)
+        return len(out)
+
     try:
         for item in it:
             if type(item) is tuple:
@@ -148,26 +159,14 @@ def replay_stepped(
             if ts - t0 > max_age_s:
                 break
             while ts > limit_s:
-                out = step(tick_s)
-                for msg in out:
-                    on_output(msg)
-                n_out += len(out)
-                add(controller, period)
-                if on_tick is not None:
-                    on_tick(tick_s)
+                n_out += run_tick(tick_s)
                 k += 1
                 tick_s = t0 + k * period
                 limit_s = tick_s + TICK_TOLERANCE_S
             n_in += 1
             ingest(arb, ext, data, tick_s)
         if t0 is not None:  # the tick that consumes the last frames
-            out = step(tick_s)
-            for msg in out:
-                on_output(msg)
-            n_out += len(out)
-            add(controller, period)
-            if on_tick is not None:
-                on_tick(tick_s)
+            n_out += run_tick(tick_s)
     finally:
         summary.frames_in += n_in
         summary.frames_out += n_out
