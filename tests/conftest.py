@@ -10,6 +10,9 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_ET17 = REPO / "config" / "et17.toml"
 
+#: the simulator tests' ``settings`` and ``sim`` fixtures
+pytest_plugins = ["tests.sim_fixtures"]
+
 
 def shared_dir(name: str) -> Path:
     """``../shared/<name>`` beside the repository (data: overridable by POWERCTL_DATA)."""

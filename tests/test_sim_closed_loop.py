@@ -11,7 +11,6 @@ from typing import Any, cast
 import can
 import pytest
 
-from controller.config.loader import load_settings
 from controller.errors import InputError
 from controller.limits.reasons import Reason
 from controller.runtime.controller import Controller
@@ -19,23 +18,12 @@ from controller.runtime.dbc import load_settings_dbc
 from controller.runtime.motor_estimator import HEALTH_TOLERANCE_K
 from sim_harness.replay.engine import replay_stepped
 from sim_harness.sim.command import run_endurance
-from sim_harness.sim.config import load_sim_settings
 from sim_harness.sim.run import COLUMNS, WALL_CLOCK_KEYS, RunResult, run_closed_loop
+from tests.sim_fixtures import SIM_CONFIG
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "et17.toml"
-SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
 TOL_A = 0.01  # float rounding of the DC-link solution [A]
-
-
-@pytest.fixture(scope="module")
-def settings():  # type: ignore[no-untyped-def]
-    return load_settings(CONFIG)
-
-
-@pytest.fixture(scope="module")
-def sim():  # type: ignore[no-untyped-def]
-    return load_sim_settings(SIM_CONFIG)
 
 
 @pytest.fixture(scope="module")

@@ -15,27 +15,11 @@ import numpy as np
 import pytest
 
 from controller.battery.tables import Table2D
-from controller.config.loader import load_settings
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.sim.battery import SocSlice
-from sim_harness.sim.config import load_sim_settings
 from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, PlantLimits, Powertrain
 from sim_harness.sim.sensors import Noise, PlantView, SensorFrames
-
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / "config" / "et17.toml"
-SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
-
-
-@pytest.fixture(scope="module")
-def settings():  # type: ignore[no-untyped-def]
-    return load_settings(CONFIG)
-
-
-@pytest.fixture(scope="module")
-def sim():  # type: ignore[no-untyped-def]
-    return load_sim_settings(SIM_CONFIG)
 
 
 def test_noise_take_is_the_gauss_sequence_across_blocks() -> None:

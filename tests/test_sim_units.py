@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.config.loader import load_settings
 from controller.errors import ConfigError
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.frames import FrameFactory
@@ -18,10 +17,9 @@ from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import PlantLimits
 from sim_harness.sim.sensors import Encoder
 from sim_harness.sim.track import build_track
+from tests.conftest import REPO
+from tests.sim_fixtures import SIM_CONFIG
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / "config" / "et17.toml"
-SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
 VEHICLE_FILE = REPO / "config" / "vehicles" / "et17_vehicle.toml"
 
 
@@ -29,16 +27,6 @@ def _sim_text() -> str:
     """The default sim config with its vehicle file as an absolute path (for copies in tmp)."""
     return SIM_CONFIG.read_text(encoding="utf-8").replace(
         '"../vehicles/et17_vehicle.toml"', f'"{VEHICLE_FILE.as_posix()}"')
-
-
-@pytest.fixture(scope="module")
-def settings():  # type: ignore[no-untyped-def]
-    return load_settings(CONFIG)
-
-
-@pytest.fixture(scope="module")
-def sim():  # type: ignore[no-untyped-def]
-    return load_sim_settings(SIM_CONFIG)
 
 
 def test_unknown_key_is_one_line_config_error(tmp_path: Path) -> None:
