@@ -60,42 +60,38 @@ def write_plots(out_dir: Path, rows: Sequence[tuple[float, ...]]) -> list[Path]:
         plt.close(fig)
         paths.append(p)
 
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, col["target_speed_mps"] * 3.6, lw=0.6, color="0.6", label="driver target")
-    ax.plot(t, col["speed_mps"] * 3.6, lw=0.8, label="speed")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("speed [km/h]")
-    ax.legend(loc="upper right")
-    save(fig, "speed.png")
-
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, col["pack_power_kw"], lw=0.6, label="battery power")
-    ax.plot(t, col["discharge_limit_kw"], lw=0.8, label="published discharge power limit")
-    ax.plot(t, -col["charge_limit_kw"], lw=0.8, label="published charge power limit (−)")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("power [kW]")
-    ax.legend(loc="upper right")
-    save(fig, "power.png")
-
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, col["soc_pct"], label="truth SoC (pack mean)")
-    ax.plot(t, col["group_soc_min_pct"], lw=0.8, label="truth SoC (weakest group)")
-    ax.plot(t, col["ekf_soc_pct"], lw=0.8, ls="--", label="controller EKF SoC")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("SoC [%]")
-    ax.legend(loc="upper right")
-    save(fig, "soc.png")
-
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, col["winding_rl_c"], label="winding RL (truth)")
-    ax.plot(t, col["winding_rr_c"], label="winding RR (truth)")
-    ax.plot(t, col["est_winding_rl_c"], ls="--", label="hottest node RL (controller)")
-    ax.plot(t, col["cell_temp_max_c"], label="hottest cell group (truth)")
-    ax.plot(t, col["coolant_c"], label="coolant")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("temperature [°C]")
-    ax.legend(loc="upper left")
-    save(fig, "temperatures.png")
+    # (file, y label, legend corner, [(series, scale, label, plot style)])
+    panels: list[tuple[str, str, Any, list[tuple[str, float, str, dict[str, Any]]]]] = [
+        ("speed.png", "speed [km/h]", "upper right", [
+            ("target_speed_mps", 3.6, "driver target", {"lw": 0.6, "color": "0.6"}),
+            ("speed_mps", 3.6, "speed", {"lw": 0.8}),
+        ]),
+        ("power.png", "power [kW]", "upper right", [
+            ("pack_power_kw", 1.0, "battery power", {"lw": 0.6}),
+            ("discharge_limit_kw", 1.0, "published discharge power limit", {"lw": 0.8}),
+            ("charge_limit_kw", -1.0, "published charge power limit (−)", {"lw": 0.8}),
+        ]),
+        ("soc.png", "SoC [%]", "upper right", [
+            ("soc_pct", 1.0, "truth SoC (pack mean)", {}),
+            ("group_soc_min_pct", 1.0, "truth SoC (weakest group)", {"lw": 0.8}),
+            ("ekf_soc_pct", 1.0, "controller EKF SoC", {"lw": 0.8, "ls": "--"}),
+        ]),
+        ("temperatures.png", "temperature [°C]", "upper left", [
+            ("winding_rl_c", 1.0, "winding RL (truth)", {}),
+            ("winding_rr_c", 1.0, "winding RR (truth)", {}),
+            ("est_winding_rl_c", 1.0, "hottest node RL (controller)", {"ls": "--"}),
+            ("cell_temp_max_c", 1.0, "hottest cell group (truth)", {}),
+            ("coolant_c", 1.0, "coolant", {}),
+        ]),
+    ]
+    for name, ylabel, corner, series in panels:
+        fig, ax = plt.subplots(figsize=(11, 4))
+        for key, scale, label, style in series:
+            ax.plot(t, col[key] * scale, label=label, **style)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(ylabel)
+        ax.legend(loc=corner)
+        save(fig, name)
 
     codes = col["reason"].astype(int)
     used = sorted(set(codes.tolist()))
