@@ -21,6 +21,21 @@ def shared_dir(name: str) -> Path:
     return REPO.parent / "shared" / name
 
 
+def stepped_cell_voltage(params, data, soc0: float):  # type: ignore[no-untyped-def]
+    """(terminal voltage [V] per sample, the cell) of ``EcmCell`` stepped sample by sample over a
+    record (``time_s``, ``current_a``, ``temperature_c``): the per-tick path, to compare with
+    ``ecm.simulate``."""
+    from controller.battery.ecm import EcmCell
+
+    cell = EcmCell(params, soc0)
+    v = [cell.terminal_voltage(float(data.current_a[0]), float(data.temperature_c[0]))]
+    for k in range(1, data.n):
+        cell.step(float(data.current_a[k]), float(data.temperature_c[k]),
+                  float(data.time_s[k] - data.time_s[k - 1]))
+        v.append(cell.terminal_voltage(float(data.current_a[k]), float(data.temperature_c[k])))
+    return v, cell
+
+
 @pytest.fixture(scope="session")
 def et17_settings():  # type: ignore[no-untyped-def]
     from controller.config.loader import load_settings

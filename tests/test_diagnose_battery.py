@@ -18,6 +18,7 @@ from controller.cli import main
 from sim_harness.diagnose.battery import CANDIDATES, BatteryProblem, CellData
 from sim_harness.diagnose.core import run_loop
 from sim_harness.diagnose.synthetic import CAPACITY_AH, HIDDEN, battery_pair, ocv_table
+from tests.conftest import stepped_cell_voltage
 
 #: A gain error of the current sensor and a capacity error give the same terminal voltage once
 #: the resistances are refitted (both scale ∫I dt / Q; R absorbs the gain): not identifiable
@@ -182,12 +183,7 @@ def test_extensions_runtime_matches_vectorised_and_round_trip(tmp_path: Path) ->
     assert p.n_rc == 3 and p.extensions is not None
     d = pair.cal
     sim = simulate(p, d.time_s, d.current_a, d.temperature_c, 0.8)
-    cell = EcmCell(p, 0.8)
-    v = [cell.terminal_voltage(float(d.current_a[0]), float(d.temperature_c[0]))]
-    for k in range(1, d.n):
-        cell.step(float(d.current_a[k]), float(d.temperature_c[k]),
-                  float(d.time_s[k] - d.time_s[k - 1]))
-        v.append(cell.terminal_voltage(float(d.current_a[k]), float(d.temperature_c[k])))
+    v, cell = stepped_cell_voltage(p, d, 0.8)
     np.testing.assert_allclose(v, sim.voltage_v, atol=1e-9)
     assert sim.hysteresis is not None and abs(cell.hysteresis_state - sim.hysteresis[-1]) < 1e-9
     assert np.all(np.abs(sim.hysteresis) <= 1.0) and np.ptp(sim.hysteresis) > 0.5

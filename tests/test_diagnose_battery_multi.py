@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.battery.ecm import EcmCell, simulate
+from controller.battery.ecm import simulate
 from controller.battery.params import load_cell_parameters
 from controller.cli import main
 from sim_harness.diagnose.battery import BatteryProblem, CellData
@@ -27,6 +27,7 @@ from sim_harness.diagnose.synthetic import (
     ocv_curve,
     ocv_table,
 )
+from tests.conftest import stepped_cell_voltage
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
@@ -103,12 +104,7 @@ def test_bv_term_following_r0_runtime_matches_vectorised() -> None:
     p = replace(pair.truth, extensions=ext)
     d = pair.cal
     sim = simulate(p, d.time_s, d.current_a, d.temperature_c, 0.8)
-    cell = EcmCell(p, 0.8)
-    v = [cell.terminal_voltage(float(d.current_a[0]), float(d.temperature_c[0]))]
-    for k in range(1, d.n):
-        cell.step(float(d.current_a[k]), float(d.temperature_c[k]),
-                  float(d.time_s[k] - d.time_s[k - 1]))
-        v.append(cell.terminal_voltage(float(d.current_a[k]), float(d.temperature_c[k])))
+    v, _ = stepped_cell_voltage(p, d, 0.8)
     np.testing.assert_allclose(v, sim.voltage_v, atol=1e-9)
     # against the constant term: the difference is V_bv asinh(i/I_bv) (1 − R0/R0_ref)
     plain = simulate(pair.truth, d.time_s, d.current_a, d.temperature_c, 0.8)
