@@ -214,7 +214,7 @@ class Controller:
             n = round(dt / period)
             if n >= 1 and abs(dt - n * period) < 1e-6:
                 dt = n * period
-        self._elapsed_periods += max(1, round(dt / period)) if dt > 0.0 else 0
+            self._elapsed_periods += max(1, n)
         self._last_step_s = now_s
         self.counters.ticks += 1
         values = self.snapshot.values
