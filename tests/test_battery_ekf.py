@@ -251,3 +251,18 @@ def test_bench_ekf_step_reports_both_filters() -> None:
     for key in ("socekf_median_us", "socekf_p99_us", "filterpy_median_us", "filterpy_p99_us"):
         assert out[key] > 0.0
     assert out["max_soc_difference"] < 1e-9
+
+
+def test_slow_branch_threshold_comes_from_the_settings() -> None:
+    """``slow_branch_tau_s`` (config ``ekf.slow_branch_tau_s``) decides which branches run open
+    loop; it must be > 0."""
+    import dataclasses
+
+    p = load_cell_parameters(DIAGNOSED)
+    assert open_loop_branches(p, 1e5) == (False, False, False)
+    low = dataclasses.replace(SETTINGS, slow_branch_tau_s=1e5)
+    ekf = SocEkf(p, low, 0.7)
+    ekf.step(1.0, 3.6, 25.0, 0.1)
+    assert np.asarray(ekf.p)[3, 3] > 0.0  # estimated like the fast branches now
+    with pytest.raises(ValueError, match="slow_branch_tau_s"):
+        dataclasses.replace(SETTINGS, slow_branch_tau_s=0.0)

@@ -24,17 +24,20 @@ from controller.errors import DataError
 
 _SECONDS_PER_HOUR = 3600.0
 
-#: An RC branch whose time constant is at least this everywhere in its table [s] is propagated
-#: open loop (zero initial and process covariance, hence zero Kalman gain): a slow-diffusion
-#: branch (τ 10³–10⁴ s) is a deterministic low-pass of the current history that the terminal
-#: voltage cannot separate from a SoC error within minutes, so fusing it would let it soak up the
-#: voltage offset of a wrong SoC for hours. It starts at 0 V (the cell rested before key-on).
+#: Default of ``EkfSettings.slow_branch_tau_s`` [s]: an RC branch whose time constant is at least
+#: this everywhere in its table is propagated open loop (zero initial and process covariance,
+#: hence zero Kalman gain): a slow-diffusion branch (τ 10³–10⁴ s) is a deterministic low-pass of
+#: the current history that the terminal voltage cannot separate from a SoC error within minutes,
+#: so fusing it would let it soak up the voltage offset of a wrong SoC for hours. It starts at 0 V
+#: (the cell rested before key-on).
 SLOW_BRANCH_TAU_S = 1000.0
 
 
-def open_loop_branches(params: CellParameters) -> tuple[bool, ...]:
-    """Per RC branch: whether the EKF propagates it open loop (see ``SLOW_BRANCH_TAU_S``)."""
-    return tuple(float(t.values.min()) >= SLOW_BRANCH_TAU_S for t in params.tau_rc_s)
+def open_loop_branches(
+    params: CellParameters, slow_branch_tau_s: float = SLOW_BRANCH_TAU_S
+) -> tuple[bool, ...]:
+    """Per RC branch: whether the EKF propagates it open loop (τ ≥ ``slow_branch_tau_s``)."""
+    return tuple(float(t.values.min()) >= slow_branch_tau_s for t in params.tau_rc_s)
 
 
 def measurement_tables(
@@ -75,13 +78,14 @@ class EkfSettings:
     voltage_noise_v: float
     initial_soc_sigma: float
     initial_rc_sigma_v: float
+    slow_branch_tau_s: float = SLOW_BRANCH_TAU_S
 
     def __post_init__(self) -> None:
         for key in ("soc_process_noise", "rc_process_noise_v", "initial_rc_sigma_v"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
-        for key in ("voltage_noise_v", "initial_soc_sigma"):
+        for key in ("voltage_noise_v", "initial_soc_sigma", "slow_branch_tau_s"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
@@ -142,7 +146,7 @@ class SocEkf:
         rc = self._r + self._tau
         self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
         #: per state: True for an RC branch propagated open loop (never for SoC)
-        self._open_loop = (False, *open_loop_branches(params))
+        self._open_loop = (False, *open_loop_branches(params, settings.slow_branch_tau_s))
         #: 3 branches or an open-loop branch: the looped filter (the unrolled paths fuse all)
         self._generic = self._n == 4 or any(self._open_loop)
         self._temp_c = math.nan

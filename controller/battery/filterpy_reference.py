@@ -28,7 +28,8 @@ class FilterpySocEkf:
         self.kf: Any = ExtendedKalmanFilter(dim_x=n, dim_z=1)
         self.kf.x = np.zeros((n, 1))
         self.kf.x[0, 0] = soc0
-        self._closed = [0.0 if slow else 1.0 for slow in open_loop_branches(params)]
+        slow = open_loop_branches(params, settings.slow_branch_tau_s)
+        self._closed = [0.0 if s else 1.0 for s in slow]
         self.kf.P = np.diag(
             [settings.initial_soc_sigma**2]
             + [settings.initial_rc_sigma_v**2 * c for c in self._closed]

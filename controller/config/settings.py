@@ -160,6 +160,8 @@ class EkfSettingsToml:
     voltage_noise_v: float = field(default=0.01, metadata=bounds(0.0, 10.0, min_exclusive=True))
     initial_soc_sigma: float = field(default=0.1, metadata=bounds(0.0, 1.0, min_exclusive=True))
     initial_rc_sigma_v: float = field(default=0.01, metadata=bounds(0.0, 1.0))
+    #: RC branches with τ ≥ this everywhere run open loop (no Kalman gain) [s]
+    slow_branch_tau_s: float = field(default=1000.0, metadata=bounds(0.0, 1e9, min_exclusive=True))
 
 
 @dataclass(frozen=True)

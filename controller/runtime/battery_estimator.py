@@ -29,6 +29,7 @@ class BatteryEstimator:
             voltage_noise_v=e.voltage_noise_v,
             initial_soc_sigma=e.initial_soc_sigma,
             initial_rc_sigma_v=e.initial_rc_sigma_v,
+            slow_branch_tau_s=e.slow_branch_tau_s,
         )
         self.ekf: SocEkf | None = None
         self.temp_c = 25.0

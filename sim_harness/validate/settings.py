@@ -1,7 +1,7 @@
 """EKF noise settings for validation: documented defaults, a TOML/JSON file, CLI overrides.
 
 The file may be the runtime config itself (its ``[ekf]`` table is used) or a small file with the
-same five keys at the top level or under ``ekf``.
+same six keys at the top level or under ``ekf``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from controller.battery.ekf import EkfSettings
+from controller.battery.ekf import SLOW_BRANCH_TAU_S, EkfSettings
 from controller.errors import ConfigError
 
 #: Defaults: SoC random walk 1e-6 /√s (coulomb counting with a well-known current sensor), RC
@@ -24,12 +24,13 @@ DEFAULT_EKF = {
     "voltage_noise_v": 0.02,
     "initial_soc_sigma": 0.2,
     "initial_rc_sigma_v": 0.02,
+    "slow_branch_tau_s": SLOW_BRANCH_TAU_S,
 }
 KEYS = tuple(DEFAULT_EKF)
 
 
 def load_ekf_file(path: str | Path) -> dict[str, float]:
-    """The five EKF keys from a TOML or JSON file (``[ekf]`` table or top level)."""
+    """The six EKF keys from a TOML or JSON file (``[ekf]`` table or top level)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
