@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench clean
+.PHONY: demo test lint typecheck bench compile clean-compiled clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,16 +13,29 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	$(PY) tools/compile_hot_path.py --if-possible
 	$(PY) -m sim_harness.sim.demo
 
+# The suite runs twice: on the mypyc-compiled hot path (what `make compile` ships; skipped, with
+# a message, where there is no C compiler) and on the same modules' Python source.
 test: $(STAMP)
+	$(PY) tools/compile_hot_path.py --if-possible
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+	POWERCTL_PURE_PYTHON=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+
+# The per-tick modules (controller/_compiled.py: HOT_PATH_MODULES) compiled in place by mypyc.
+compile: $(STAMP)
+	$(PY) tools/compile_hot_path.py
+
+clean-compiled:
+	$(PYTHON) tools/compile_hot_path.py --clean
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check controller sim_harness tests
+	$(VENV)/bin/ruff check controller sim_harness tests tools
 	$(VENV)/bin/mypy
+	$(VENV)/bin/mypy tools
 
-bench: $(STAMP) .venv-bench/.installed
+bench: compile .venv-bench/.installed
 	$(VENV)/bin/powerctl bench --json bench.json
 
 # PyBaMM only in the benchmark environment (the ECM cross-check), never in .venv.
@@ -31,5 +44,5 @@ bench: $(STAMP) .venv-bench/.installed
 	.venv-bench/bin/pip install --quiet -e . pybamm
 	touch $@
 
-clean:
+clean: clean-compiled
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

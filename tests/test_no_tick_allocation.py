@@ -5,7 +5,10 @@ frames again and again on an advancing clock, so every input value recurs). 2000
 (estimator ready, every lazily built table and cache in place), then tracemalloc traces 20000 more.
 What is still allocated at the end must not have grown beyond a small constant — neither what
 controller/ code allocated (innermost frame in ``controller/``) nor anything at all: a leak of one
-object per tick would show as 20000 blocks.
+object per tick would show as 20000 blocks. Compiled by mypyc (``make compile``), the hot path has
+no Python frames of its own, so tracemalloc charges what it allocates to the Python frame that
+called it (this file's driver loop): the "anywhere" count is the one that sees it then, and the
+leak check uses it.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import tracemalloc
 from typing import Any
 
 import pytest
+
+from controller._compiled import hot_path_is_compiled
 
 WARMUP_TICKS = 2000
 MEASURED_TICKS = 20000
@@ -39,6 +44,7 @@ class _Driver:
         from controller.runtime.controller import Controller
 
         self.controller = Controller(settings, db)
+        self.step = self.controller.step
         self.ticks = ticks
         self.t0 = ticks[0][0].timestamp
         self.period = settings.loop.period_s
@@ -46,12 +52,12 @@ class _Driver:
         self.sent = 0
 
     def run(self, n: int) -> None:
-        c, ticks, n_pat = self.controller, self.ticks, len(self.ticks)
+        c, step, ticks, n_pat = self.controller, self.step, self.ticks, len(self.ticks)
         for k in range(self.k, self.k + n):
             t = self.t0 + k * self.period
             for m in ticks[k % n_pat]:
                 c.receive(m, t)
-            self.sent += len(c.step(t))
+            self.sent += len(step(t))
         self.k += n
 
 
@@ -75,7 +81,7 @@ def _traced_run(driver: _Driver, n: int) -> tuple[tracemalloc.Snapshot, tracemal
         after = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
-    own = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, __file__)]
+    own = [tracemalloc.Filter(False, tracemalloc.__file__)]
     return before.filter_traces(own), after.filter_traces(own)
 
 
@@ -104,14 +110,14 @@ def test_growth_check_detects_a_leak(et17_settings: Any, et17_db: Any,
     driver.run(200)
     kept: list[object] = []
     sm = driver.controller.signal_map
-    original = driver.controller.step
+    original = driver.step
 
     def leaky_step(now_s: float) -> Any:
         kept.append(sm.stale_messages(now_s))  # a list allocated inside controller/ code
         return original(now_s)
 
-    driver.controller.step = leaky_step  # type: ignore[method-assign]
+    driver.step = leaky_step
     before, after = _traced_run(driver, 2000)
-    blocks, _, _ = _growth(before, after, _CONTROLLER)
+    blocks, _, _ = _growth(before, after, None if hot_path_is_compiled() else _CONTROLLER)
     assert len(kept) == 2000
     assert blocks >= 1000, f"a leak of one object per tick went unseen ({blocks} blocks)"

@@ -36,6 +36,7 @@ from controller.errors import DataError
 from controller.runtime.bus_io import BusIO
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
+from sim_harness.bench.machine import hot_path_build
 from sim_harness.bench.stats import summarize_runs, summarize_us
 from sim_harness.synthetic import generate_frames
 
@@ -221,6 +222,7 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
         "runs": repeats,
         "send": "BusIO.send on a python-can virtual bus with no listener",
         "floor_frames": floor,
+        "hot_path": hot_path_build(),
     }
 
 

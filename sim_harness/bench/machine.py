@@ -59,7 +59,17 @@ def machine() -> dict[str, Any]:
         "usable_cores": usable,
         "platform": platform.platform(),
         "python_executable": sys.executable,
+        "hot_path": hot_path_build(),
     }
+
+
+def hot_path_build() -> dict[str, Any]:
+    """Whether the controller's hot path runs mypyc-compiled (``make compile``) or as Python."""
+    from controller._compiled import HOT_PATH_MODULES, compiled_modules, hot_path_is_compiled
+
+    compiled = hot_path_is_compiled()
+    return {"compiled": compiled, "compiled_modules": compiled_modules() if compiled else [],
+            "of": len(HOT_PATH_MODULES)}
 
 
 def git_state(repo: Path) -> dict[str, Any]:

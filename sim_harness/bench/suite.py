@@ -207,6 +207,13 @@ def _fmt(x: Any, digits: int = 2) -> str:
     return "—"
 
 
+def _hot_path_line(hot: dict[str, Any]) -> str:
+    if hot.get("compiled"):
+        return (f"hot path: compiled with mypyc ({len(hot.get('compiled_modules', []))} of"
+                f" {hot.get('of')} modules; make compile)")
+    return "hot path: pure Python (not compiled: make compile, or POWERCTL_PURE_PYTHON was set)"
+
+
 def table_lines(result: dict[str, Any]) -> list[str]:
     """The benchmark table (text) with machine, load and budget verdicts."""
     m = result["machine"]
@@ -274,6 +281,7 @@ def table_lines(result: dict[str, Any]) -> list[str]:
         f"{' + uncommitted changes' if (result.get('git') or {}).get('dirty') else ''}",
         f"machine: {m.get('cpu_model')}, {m.get('cores')} cores ({m.get('usable_cores')} usable);"
         f" load average start {m.get('load_average_start')}, end {m.get('load_average_end')}",
+        _hot_path_line(m.get("hot_path") or {}),
         "versions: " + ", ".join(f"{k} {val}" for k, val in v.items() if val is not None),
         "",
         f"{'figure':<56} {'median':>10} {'p99':>10} {'max':>10}  {'unit':<12} budget",
