@@ -44,6 +44,7 @@ HOT_PATH_MODULES: tuple[str, ...] = (
     "controller.runtime.motor_estimator",
     "controller.runtime.outputs",
     "controller.runtime.signal_map",
+    "controller.thermal.kernel",
     "controller.vehicle.range_estimator",
 )
 

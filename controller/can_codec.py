@@ -150,9 +150,94 @@ def compile_encoder_int(
     return encode
 
 
+#: True when this module runs compiled (mypyc): the encoders are then bound methods of native
+#: :class:`_PackedFields` objects, faster than generated functions, which ``exec`` builds and
+#: which always run interpreted; interpreted, the generated functions are the faster ones.
+RUNS_COMPILED = not __file__.endswith(".py")
+
+
+@dataclass(frozen=True)
+class _EncodeField:
+    """One encoded signal: where its raw bits go and how a physical value becomes them."""
+
+    big_endian: bool
+    shift: int
+    #: the bits of a field that can hold a negative raw value (0: no mask needed)
+    mask: int
+    scale: float
+    offset: float
+    raw_min: int
+    raw_max: int
+    toward_zero: bool
+
+
+class _PackedFields:
+    """The native encoder: the same arithmetic as the generated one (:func:`raw_value_lines`),
+    term by term, in a loop over the fields."""
+
+    def __init__(self, fields: list[_EncodeField], length: int) -> None:
+        self.fields = fields
+        self.length = length
+        self.has_big_endian = any(f.big_endian for f in fields)
+
+    def payload(self, values: Sequence[float]) -> int:
+        """The payload as a little-endian integer."""
+        le = 0
+        be = 0
+        for i, f in enumerate(self.fields):
+            x: float = values[i]
+            if f.offset != 0.0:
+                x = x - f.offset
+            if f.scale != 1.0:
+                x = x / f.scale
+            if x != x or x <= f.raw_min:
+                r = f.raw_min
+            elif x >= f.raw_max:
+                r = f.raw_max
+            elif f.toward_zero:
+                r = int(x)
+            else:
+                r = round(x)
+            if f.mask:
+                r &= f.mask
+            if f.big_endian:
+                be |= r << f.shift
+            else:
+                le |= r << f.shift
+        if self.has_big_endian:
+            le |= int.from_bytes(be.to_bytes(self.length, "big"), "little")
+        return le
+
+
+    def frame(self, values: Sequence[float]) -> bytes:
+        """The payload as the frame's bytes."""
+        return self.payload(values).to_bytes(self.length, "little")
+
+
 def _compile_encoder(
     message: Message, names: list[str], toward_zero: Sequence[str], as_int: bool
 ) -> object:
+    if RUNS_COMPILED:
+        return native_encoder(message, names, toward_zero, as_int)
+    return generated_encoder(message, names, toward_zero, as_int)
+
+
+def native_encoder(message: Message, names: list[str], toward_zero: Sequence[str], as_int: bool
+                   ) -> EncodeFn | EncodeIntFn:
+    """The encoder as a native object (the choice when this module runs compiled)."""
+    fields = [field_layout(message, message.get_signal_by_name(name)) for name in names]
+    native = [_EncodeField(f.big_endian, f.shift, (1 << f.length) - 1 if f.raw_min < 0 else 0,
+                           f.scale, f.offset, f.raw_min, f.raw_max, name in toward_zero)
+              for f, name in zip(fields, names, strict=True)]
+    n = message.length
+    packed = _PackedFields(native, n)
+    return packed.payload if as_int else packed.frame
+
+
+def generated_encoder(
+    message: Message, names: list[str], toward_zero: Sequence[str], as_int: bool
+) -> object:
+    """The encoder as a generated straight-line function (the choice when interpreted)."""
     fields = [field_layout(message, message.get_signal_by_name(name)) for name in names]
     n = message.length
     has_be = any(f.big_endian for f in fields)

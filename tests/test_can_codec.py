@@ -84,3 +84,28 @@ def test_reference_dbcs_decode_like_cantools(reference_dir: Path) -> None:
             checked += 1
     assert checked > 100, (checked, skipped)
     assert shared_dir("reference").is_dir()
+
+
+@pytest.mark.parametrize("message", list(_messages(OUR_DBCS)))
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_native_and_generated_encoders_agree_bit_for_bit(message, data) -> None:  # type: ignore[no-untyped-def]
+    """The two encoder forms (native when compiled, generated when interpreted) give the same
+    payload on any input: half-steps, out of range, NaN, ±inf, ints."""
+    from controller.can_codec import generated_encoder, native_encoder
+
+    names = [s.name for s in message.signals]
+    toward_zero = names[::2]
+    values = []
+    for s in message.signals:
+        step = float(s.scale)
+        lo = float(s.minimum if s.minimum is not None else -1e6)
+        hi = float(s.maximum if s.maximum is not None else 1e6)
+        half = st.integers(-3, 3).map(lambda k, lo=lo, step=step: lo + (k + 0.5) * step)
+        values.append(data.draw(st.one_of(
+            st.floats(lo - 10 * step, hi + 10 * step), half, st.integers(-5, 5),
+            st.sampled_from([float("nan"), float("inf"), -float("inf"), -0.0]))))
+    for as_int in (False, True):
+        gen = generated_encoder(message, names, toward_zero, as_int)
+        nat = native_encoder(message, names, toward_zero, as_int)
+        assert nat(values) == gen(values)  # type: ignore[operator]

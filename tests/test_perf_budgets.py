@@ -17,19 +17,30 @@ from typing import Any
 
 import pytest
 
+from controller._compiled import hot_path_is_compiled
 from tests.conftest import CONFIG_ET17, REPO
 
 #: Extra slack on a CI runner (unknown machine, possibly shared).
 CI_FACTOR = 1.5 if os.environ.get("CI") else 1.0
 
-# Figures when written (2 AMD EPYC cores, quiet: docs/performance.md): step median 45-49 µs,
-# step/floor 4.7-4.9 (real AR23 bus 1.5), limits 11.4 µs, EKF/filterpy 0.12, decode/floor ≈ 0.7,
-# replay of the endurance log 119-148× end to end, closed-loop sim 89×. The 2026-12-12 morning
-# figures at load 4-10 were 72-78 µs and 7.3-7.8: the bounds keep that margin.
-STEP_MEDIAN_MAX_US = 120.0 * CI_FACTOR          # 2 × the 60 µs budget; today ≈ 47
-STEP_OVER_FLOOR_MAX = 10.0 * CI_FACTOR          # budget 2.5; today ≈ 4.8 (≈ 6.5 at load 4)
+#: The suite runs on both builds (``make test``): the compiled hot path (``make compile``, what the
+#: benchmark reports) and its Python source (``POWERCTL_PURE_PYTHON=1``). Each has its own bounds.
+COMPILED = hot_path_is_compiled()
+
+# Figures when written (2 AMD EPYC cores, quiet: docs/performance.md). Compiled: step median
+# 15 µs, step/floor 1.6-1.7, limits ≈ 3 µs. Python source: step median 45-49 µs, step/floor
+# 4.7-4.9 (real AR23 bus 1.5), limits 11.4 µs; EKF/filterpy 0.12, decode/floor ≈ 0.7 (0.45
+# compiled), replay of the endurance log 119-148× end to end, closed-loop sim 89× (source). The
+# 2026-12-12 morning figures at load 4-10 were 72-78 µs and 7.3-7.8: the bounds keep that margin.
+if COMPILED:
+    STEP_MEDIAN_MAX_US = 60.0 * CI_FACTOR       # the 60 µs budget; today ≈ 15
+    STEP_OVER_FLOOR_MAX = 5.0 * CI_FACTOR       # 2 × the 2.5 budget; today ≈ 1.65
+    LIMITS_MEDIAN_MAX_US = 20.0 * CI_FACTOR     # the 20 µs target; today ≈ 3
+else:
+    STEP_MEDIAN_MAX_US = 120.0 * CI_FACTOR      # 2 × the 60 µs budget; today ≈ 47
+    STEP_OVER_FLOOR_MAX = 10.0 * CI_FACTOR      # budget 2.5; today ≈ 4.8 (≈ 6.5 at load 4)
+    LIMITS_MEDIAN_MAX_US = 40.0 * CI_FACTOR     # 2 × the 20 µs target; today ≈ 11.4
 DECODE_OVER_FLOOR_MAX = 2.5 * CI_FACTOR         # our mapped-signal decode vs cantools (≈ 0.7)
-LIMITS_MEDIAN_MAX_US = 40.0 * CI_FACTOR         # 2 × the 20 µs target; today ≈ 11.4
 EKF_OVER_FILTERPY_MAX = 0.5 * CI_FACTOR         # ours must stay well ahead of filterpy (0.12)
 REPLAY_X_MIN = 20.0 / CI_FACTOR                 # budget 200×; a 30 s synthetic log, see the test
 SIM_X_MIN = 8.0 / CI_FACTOR                     # budget 100×; a 30 s run (start-up dominates)

@@ -15,7 +15,7 @@ from typing import cast
 
 from cantools.database.can import Database, Message
 
-from controller.can_codec import NotCompilable, compile_decoder, field_layout
+from controller.can_codec import FieldLayout, NotCompilable, compile_decoder, field_layout
 from controller.can_crc import orion_checksum
 from controller.config.settings import Settings
 from controller.errors import ConfigError
@@ -97,12 +97,46 @@ class MappedMessage:
     last_counter: int = -1
     #: fused decode-check-store function (None: the generic path); see _compile_ingest
     fast: Callable[[bytes | bytearray, float], bool] | None = None
+    #: bit fields of the decoded signals for the generic path (None: ``decode``, i.e. cantools)
+    fields: list[_Field] | None = None
+    has_little_endian: bool = False
+    has_big_endian: bool = False
+
+
+@dataclass
+class _Field:
+    """One decoded signal's bits in the frame read as one integer, and its DBC scaling."""
+
+    big_endian: bool
+    shift: int
+    mask: int
+    #: the sign bit of a signed field (0: unsigned) and the value subtracted when it is set
+    sign_bit: int
+    span: int
+    scale: float
+    offset: float
+
+    @classmethod
+    def of(cls, layout: FieldLayout) -> _Field:
+        signed = layout.signed
+        return cls(layout.big_endian, layout.shift, (1 << layout.length) - 1,
+                   1 << (layout.length - 1) if signed else 0, 1 << layout.length if signed else 0,
+                   layout.scale, layout.offset)
+
+
+#: True when this module runs compiled (mypyc): its generic path, native code, then beats the
+#: generated per-message functions, which ``exec`` builds and which always run interpreted.
+RUNS_COMPILED = not __file__.endswith(".py")
 
 
 class SignalMap:
     """Decode mapped frames into a :class:`Snapshot` and track each message's age."""
 
-    def __init__(self, settings: Settings, db: Database, compiled: bool = True) -> None:
+    def __init__(self, settings: Settings, db: Database, compiled: bool | None = None) -> None:
+        """``compiled``: generate a fused function per message (default: only when this module
+        runs interpreted, see :data:`RUNS_COMPILED`)."""
+        if compiled is None:
+            compiled = not RUNS_COMPILED
         self.snapshot = Snapshot(list(settings.inputs))
         self.counters = FrameCounters()
         self.messages: list[MappedMessage] = []
@@ -194,12 +228,21 @@ class SignalMap:
             self.messages.append(mapped)
             self.message_stamps_s.append(-math.inf)
             self.message_rejected_s.append(-math.inf)
+            try:
+                layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
+            except NotCompilable:
+                layouts = []
+            if layouts:
+                mapped.fields = [_Field.of(f) for f in layouts]
+                mapped.has_little_endian = any(not f.big_endian for f in layouts)
+                mapped.has_big_endian = any(f.big_endian for f in layouts)
             if compiled:
                 try:
                     mapped.fast = self._compile_ingest(message, mapped, decoded)
                 except NotCompilable:
                     mapped.fast = None
         self._scratch = [0.0] * max((len(m.targets) for m in self.messages), default=0)
+        self._raw = [0.0] * max((len(m.fields or ()) for m in self.messages), default=0)
 
     def message_for(self, arbitration_id: int, is_extended: bool) -> MappedMessage | None:
         """The mapped message of a frame, or None."""
@@ -222,11 +265,26 @@ class SignalMap:
         elif mapped.orion_checksum and orion_checksum(arbitration_id, data) != data[-1]:
             reason = "bad_checksum"
         else:
-            try:
-                raw_values = mapped.decode(data)
-            except Exception:  # a corrupt frame must never stop the loop
-                reason = "decode_error"
+            raw_values: list[float]
+            fields = mapped.fields
+            if fields is not None:
+                raw_values = self._raw
+                le = int.from_bytes(data, "little") if mapped.has_little_endian else 0
+                be = int.from_bytes(data, "big") if mapped.has_big_endian else 0
+                for j, f in enumerate(fields):
+                    r = ((be if f.big_endian else le) >> f.shift) & f.mask
+                    if r & f.sign_bit:
+                        r -= f.span
+                    raw_values[j] = r * f.scale + f.offset
+                decoded_ok = True
             else:
+                try:
+                    raw_values = list(mapped.decode(data))
+                    decoded_ok = True
+                except Exception:  # a corrupt frame must never stop the loop
+                    reason = "decode_error"
+                    decoded_ok = False
+            if decoded_ok:
                 scratch = self._scratch
                 for i, t in enumerate(mapped.targets):
                     v = raw_values[i]

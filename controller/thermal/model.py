@@ -22,6 +22,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from controller.errors import ConfigError
+from controller.thermal.kernel import RUNS_COMPILED as KERNEL_RUNS_COMPILED
+from controller.thermal.kernel import CopperKernel, CopperPair
 from controller.thermal.losses import build_motor_network
 from controller.thermal.lptn import DiscreteNetwork, ThermalNetwork, discretise
 from controller.thermal.params import MotorThermalParameters
@@ -93,10 +95,26 @@ def is_copper_only(network: ThermalNetwork) -> bool:
     return len(network.boundary_names) == 1 and not network.losses.speed_dependent
 
 
-def compile_step(network: ThermalNetwork, discrete: DiscreteNetwork) -> StepFn:
-    """``f(temps, i_rms^2, coolant_c) -> temps'`` for one network (generated straight-line code)."""
+def copper_kernel(network: ThermalNetwork, discrete: DiscreteNetwork) -> CopperKernel:
+    """The copper-only step as a native kernel (:mod:`controller.thermal.kernel`)."""
+    n = network.n_nodes
+    a, b = network.copper_coefficients()
+    heated = [i for i in range(n) if network.loss_share[i] > 0.0]
+    return CopperKernel(
+        [[float(discrete.ad[i, j]) for j in range(n)] for i in range(n)],
+        [[float(discrete.bq[i, h]) for h in heated] for i in range(n)],
+        [float(discrete.bb[i, 0]) for i in range(n)],
+        heated, [float(a[h]) for h in heated], [float(b[h]) for h in heated])
+
+
+def compile_step(network: ThermalNetwork, discrete: DiscreteNetwork,
+                 native: bool = KERNEL_RUNS_COMPILED) -> StepFn:
+    """``f(temps, i_rms^2, coolant_c) -> temps'`` for one network: generated straight-line code,
+    or (``native``, the default where the kernel module runs compiled) the native kernel."""
     if len(network.boundary_names) != 1:
         raise ConfigError("thermal model: the runtime step supports exactly one boundary (coolant)")
+    if native:
+        return copper_kernel(network, discrete).step
     lines, expr = _Kernel(network, discrete).lines("", "x", "i2", "tc")
     src = "\n".join(["def step(x, i2, tc):", *lines, f"    return {expr}", ""])
     fn = _compile(src, "step")
@@ -160,8 +178,13 @@ def compile_lossy_step(model: MotorThermalModel) -> LossyStepFn:
     return make(model)  # type: ignore[operator]
 
 
-def compile_pair_step(a: MotorThermalModel, b: MotorThermalModel) -> PairFn:
-    """One generated function that steps two models (e.g. RL and RR) in a single call."""
+def compile_pair_step(a: MotorThermalModel, b: MotorThermalModel,
+                      native: bool = KERNEL_RUNS_COMPILED) -> PairFn:
+    """One call that steps two copper-only models (e.g. RL and RR): a generated function, or
+    (``native``) the native kernels' pair."""
+    if native:
+        return CopperPair(copper_kernel(a.network, a.discrete),
+                          copper_kernel(b.network, b.discrete)).step
     la, ea = _Kernel(a.network, a.discrete).lines("a", "xa", "ia2", "tca")
     lb, eb = _Kernel(b.network, b.discrete).lines("b", "xb", "ib2", "tcb")
     src = "\n".join(
