@@ -171,12 +171,23 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
 
 
+def compiled_modules_running() -> list[str]:
+    """The hot-path modules that run compiled in this process (imported here, at start-up)."""
+    from controller._compiled import compiled_modules, hot_path_is_compiled
+
+    return compiled_modules() if hot_path_is_compiled() else []
+
+
 def _run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     settings = load_settings(args.config)
+    compiled = compiled_modules_running()
+    logging.getLogger("powerctl").info(
+        "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
+        else "pure Python (make compile builds the compiled hot path)")
     for warning in apply_realtime(
         settings.loop.sched_fifo_priority, settings.loop.lock_memory, settings.loop.cpu_affinity
     ):

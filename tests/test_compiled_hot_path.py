@@ -69,3 +69,11 @@ def test_built_hot_path_is_what_runs() -> None:
                POWERCTL_PURE_PYTHON="0")
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[0] == "True"
+
+
+def test_service_reports_the_build() -> None:
+    from controller.service import compiled_modules_running
+
+    running = compiled_modules_running()
+    assert bool(running) == compiled.hot_path_is_compiled()
+    assert set(running) <= set(HOT_PATH_MODULES)
