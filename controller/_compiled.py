@@ -27,7 +27,8 @@ from typing import Any
 #: The modules of the per-tick path, compiled together by mypyc (one build, one shared library).
 #: Not listed: modules that rebind methods on instances or generate code at run time in ways
 #: mypyc's native classes do not allow (``controller.thermal.model``), numpy-bound ones
-#: (``controller.thermal.horizon``) and everything that runs only at start-up or offline.
+#: (``controller.thermal.horizon``; its scalar root find is ``crossing``) and everything that
+#: runs only at start-up or offline.
 HOT_PATH_MODULES: tuple[str, ...] = (
     "controller.can_codec",
     "controller.can_crc",
@@ -44,7 +45,9 @@ HOT_PATH_MODULES: tuple[str, ...] = (
     "controller.runtime.motor_estimator",
     "controller.runtime.outputs",
     "controller.runtime.signal_map",
+    "controller.thermal.crossing",
     "controller.thermal.kernel",
+    "controller.thermal.roots",
     "controller.vehicle.range_estimator",
 )
 

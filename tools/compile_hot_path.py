@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import importlib.machinery
 import json
 import os
 import shutil
@@ -49,9 +50,10 @@ def _is_current() -> bool:
 
 
 def clean() -> None:
-    """Remove every compiled artefact of the hot path."""
-    for module in HOT_PATH_MODULES:
-        for path in extension_paths(module):
+    """Remove every compiled artefact of the hot path (also of modules no longer listed)."""
+    suffixes = tuple(importlib.machinery.EXTENSION_SUFFIXES)
+    for path in (ROOT / "controller").rglob("*"):
+        if path.name.endswith(suffixes):
             path.unlink()
     for path in _shared_libraries():
         path.unlink()

@@ -36,8 +36,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from controller.errors import ConfigError
+from controller.thermal.crossing import lagrange_weights, scalar_crossing
 from controller.thermal.lptn import FloatArray, ThermalNetwork, modal_decomposition
-from controller.thermal.roots import largest_below
 
 #: Instants checked over the horizon, as fractions of H (the peak need not be at the end).
 N_INSTANTS = 24
@@ -89,18 +89,6 @@ def exact_coefficients(network: ThermalNetwork, i2_a2: float, times_s: FloatArra
             out[:, :, n + nb + 1] = gam @ (c_inv * np.asarray(share))
     out[~np.isfinite(out)] = np.inf
     return out
-
-
-def _lagrange_weights(nodes: Sequence[float], s: float) -> tuple[float, float, float, float]:
-    """Cubic Lagrange weights of the 4 ``nodes`` at ``s``."""
-    s0, s1, s2, s3 = nodes
-    d0, d1, d2, d3 = s - s0, s - s1, s - s2, s - s3
-    return (
-        d1 * d2 * d3 / ((s0 - s1) * (s0 - s2) * (s0 - s3)),
-        d0 * d2 * d3 / ((s1 - s0) * (s1 - s2) * (s1 - s3)),
-        d0 * d1 * d3 / ((s2 - s0) * (s2 - s1) * (s2 - s3)),
-        d0 * d1 * d2 / ((s3 - s0) * (s3 - s1) * (s3 - s2)),
-    )
 
 
 class HorizonTable:
@@ -181,7 +169,7 @@ class HorizonTable:
 
     def _interp(self, s_pts: list[float], k_pts: list[FloatArray], k: int, s: float) -> FloatArray:
         st = min(max(k - 1, 0), len(s_pts) - 4)
-        w = _lagrange_weights(s_pts[st : st + 4], s)
+        w = lagrange_weights(s_pts[st : st + 4], s)
         return w[0] * k_pts[st] + w[1] * k_pts[st + 1] + w[2] * k_pts[st + 2] + w[3] * k_pts[st + 3]
 
     def _build(self) -> tuple[list[float], list[FloatArray]]:
@@ -239,7 +227,7 @@ class HorizonTable:
             raise ConfigError(f"thermal predictor: I^2 = {i2_a2:g} A^2 is outside the table")
         k = min(int(np.searchsorted(self.s_a2, i2_a2, side="right")) - 1, self._m - 2)
         st = self._stencil[k]
-        w = _lagrange_weights(self.s_a2[st : st + 4], i2_a2)
+        w = lagrange_weights(self.s_a2[st : st + 4], i2_a2)
         block = self._full[st : st + 4]
         out = w[0] * block[0] + w[1] * block[1] + w[2] * block[2] + w[3] * block[3]
         return np.asarray(out.reshape(self.times_s.size, self.n, -1), dtype=float)
@@ -327,27 +315,10 @@ class HorizonTable:
         for _ in range(4 * jn):
             r = int(row_hi.argmax())
             v = (float(y[0, r]), float(y[1, r]), float(y[2, r]), float(y[3, r]))
-            s_root = _scalar_crossing(nodes, v, lo, hi, t_max_c)
-            w = np.array(_lagrange_weights(nodes, s_root))
+            s_root = scalar_crossing(nodes, v, lo, hi, t_max_c)
+            w = np.array(lagrange_weights(nodes, s_root))
             row_hi = w @ y
             if float(row_hi.max()) <= t_max_c + 1e-3:
                 return s_root
             hi = s_root
         return lo  # pragma: no cover - the loop always settles well before this
-
-
-def _scalar_crossing(
-    nodes: Sequence[float], values: Sequence[float], lo: float, hi: float, level: float
-) -> float:
-    """Largest s in [lo, hi] below the crossing of the cubic through (nodes, values) with ``level``
-    (Illinois iterations; the cubic is <= level at lo and > level at hi)."""
-    v0, v1, v2, v3 = values
-
-    def f(s: float) -> float:
-        w0, w1, w2, w3 = _lagrange_weights(nodes, s)
-        return w0 * v0 + w1 * v1 + w2 * v2 + w3 * v3 - level
-
-    f_lo, f_hi = f(lo), f(hi)
-    if f_lo > 0.0:
-        return lo
-    return largest_below(f, lo, hi, f_lo, f_hi, tol=1e-5, rel_width=1e-13, max_iter=60)
