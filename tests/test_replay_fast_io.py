@@ -127,3 +127,31 @@ def test_stepped_replay_of_tuples_equals_replay_of_messages(tmp_path: Path) -> N
     assert a.frames_out == len(out_a) and a.ticks == len(ticks_a)
     assert 2.9 < a.duration_s < 3.2 and a.frames_in > 0
     assert set(a.time_by_reason_s) and abs(sum(a.time_by_reason_s.values()) - a.duration_s) < 1e-9
+
+
+def test_stepped_replay_writes_a_candump_sink_per_tick_with_the_same_bytes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``replay_stepped`` hands a CandumpWriter's frames over once a tick (write_messages);
+    any other sink gets them one by one: both files are the same bytes."""
+    from sim_harness.replay import engine
+
+    monkeypatch.setattr(candump, "_WRITE_LINES", 5)  # flushes inside and between ticks
+    settings = load_settings(CONFIG)
+    db = load_settings_dbc(settings)
+    paths = []
+    for batched in (True, False):
+        path = tmp_path / f"out_{batched}.log"
+        w = CandumpWriter(path, settings.bus.channel)
+        assert engine._tick_writer(w.on_message_received) is not None
+
+        def per_frame(m: can.Message, w: CandumpWriter = w) -> None:  # not recognised
+            w.on_message_received(m)
+
+        assert engine._tick_writer(per_frame) is None
+        sink = w.on_message_received if batched else per_frame
+        s = replay_stepped(Controller(settings, db), read_frames(GOLDEN_IN), sink,
+                           LimitSummary(), duration_s=3.0)
+        w.stop()
+        assert s.frames_out > 100
+        paths.append(path)
+    assert paths[0].read_bytes() == paths[1].read_bytes()

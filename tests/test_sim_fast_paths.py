@@ -218,7 +218,7 @@ def test_drive_matches_the_plain_code(sim) -> None:  # type: ignore[no-untyped-d
         winding = [rng.uniform(20.0, 140.0) for _ in range(2)]
         reason = rng.randint(0, 20)
         want = _reference_drive(pt, t_req, v, e, r, lim, winding, reason)
-        pt.drive(t_req, v, _FixedPack(e, r), lim, winding, reason)  # type: ignore[arg-type]
+        pt.drive(t_req, v, _FixedPack(e, r), lim, winding, reason)
         got = (pt.torque_nm, pt.p_dc_w, pt.i_dc_a, pt.i_rms_a, pt.loss_w,
                [float(c) for c in pt.cut], [pt.pack_current_a, pt.iron_loss_w, pt.speed_rpm])
         assert [list(x) for x in got] == [list(x) for x in want]

@@ -79,11 +79,13 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
                 return
             for line in lines:
                 parts = line.split()
-                if not parts or parts[0][0] == "#":
-                    continue  # blank or comment
+                if not parts:
+                    continue  # blank
                 try:
                     stamp = parts[0]
-                    if stamp != last_stamp:
+                    if stamp != last_stamp:  # (a stamp equal to the last one is valid)
+                        if stamp[0] == "#":
+                            continue  # comment
                         if stamp[0] != "(" or stamp[-1] != ")":
                             raise ValueError(stamp)
                         ts = float(stamp[1:-1])
@@ -96,8 +98,9 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
                         hit = idents[ident] = _parse_ident(ident)
                     if not sep:
                         raise ValueError(parts[2])
-                    if hit[2]:
-                        continue  # error frame
+                    arb, ext, error_frame = hit
+                    if error_frame:
+                        continue
                     try:
                         data = fromhex(payload)
                     except ValueError:
@@ -108,7 +111,7 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
                 except (ValueError, IndexError):
                     # a malformed line fails here the first time it occurs, so index() finds it
                     raise _bad_line(p, base + lines.index(line) + 1, line) from None
-                yield ts, hit[0], hit[1], data
+                yield ts, arb, ext, data
             base += len(lines)
 
 
@@ -142,7 +145,7 @@ class CandumpWriter:
         if head is None:
             head = self._head(key)
         buf = self._buf
-        buf.append(self._stamp + head[0] + msg.data.hex().upper() + head[1])
+        buf.append(f"{self._stamp}{head[0]}{msg.data.hex().upper()}{head[1]}")
         if len(buf) >= _WRITE_LINES:
             self._file.write("".join(buf))
             buf.clear()
@@ -167,7 +170,7 @@ class CandumpWriter:
             head = heads.get(key)
             if head is None:
                 head = self._head(key)
-            buf.append(stamp + head[0] + data.hex().upper() + head[1])
+            buf.append(f"{stamp}{head[0]}{data.hex().upper()}{head[1]}")
         if len(buf) >= _WRITE_LINES:
             self._file.write("".join(buf))
             buf.clear()
@@ -187,7 +190,7 @@ class CandumpWriter:
             head = heads.get(key)
             if head is None:
                 head = self._head(key)
-            buf.append(self._stamp + head[0] + msg.data.hex().upper() + head[1])
+            buf.append(f"{self._stamp}{head[0]}{msg.data.hex().upper()}{head[1]}")
         if len(buf) >= _WRITE_LINES:
             self._file.write("".join(buf))
             buf.clear()

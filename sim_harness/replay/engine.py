@@ -19,7 +19,7 @@ import can
 from controller.limits.reasons import Reason, Status
 from controller.runtime.controller import Controller
 from controller.runtime.loop import LoopStats
-from sim_harness.replay.candump import RawFrame
+from sim_harness.replay.candump import CandumpWriter, RawFrame
 
 #: Names of the reason and status codes (``Reason(code).name`` without the enum call per tick).
 _REASON_NAMES: dict[int, str] = {int(r): r.name for r in Reason}
@@ -101,6 +101,16 @@ OutputSink = Callable[[can.Message], None]
 TICK_TOLERANCE_S = 20e-6
 
 
+def _tick_writer(on_output: OutputSink) -> Callable[[list[can.Message]], None] | None:
+    """``writer.write_messages`` when ``on_output`` is ``writer.on_message_received`` of a
+    :class:`CandumpWriter` (one call per tick for all its frames: the same lines, in the same
+    order), else None (the sink is called per frame)."""
+    owner = getattr(on_output, "__self__", None)
+    if type(owner) is CandumpWriter and on_output == owner.on_message_received:
+        return owner.write_messages
+    return None
+
+
 def replay_stepped(
     controller: Controller,
     frames: Iterable[can.Message | RawFrame],
@@ -128,11 +138,16 @@ def replay_stepped(
     n_in = n_out = 0
     data: bytes | bytearray
 
+    write_tick = _tick_writer(on_output)
+
     def run_tick(t_s: float) -> int:
         """One control tick at ``t_s``: outputs to the sink, summary, hook; frames sent."""
         out = step(t_s)
-        for msg in out:
-            on_output(msg)
+        if write_tick is not None:
+            write_tick(out)
+        else:
+            for msg in out:
+                on_output(msg)
         add(controller, period)
         if on_tick is not None:
             on_tick(t_s)

@@ -30,6 +30,11 @@ class Phase(IntEnum):
     FINISHED = 3
 
 
+# the members as module constants: a module global is read in a fraction of the time an enum
+# member is looked up on its class (per tick, in the comparisons below)
+HOLD, DRIVE, STOP, FINISHED = Phase.HOLD, Phase.DRIVE, Phase.STOP, Phase.FINISHED
+
+
 class Driver:
     """State machine + speed follower (see the module docstring)."""
 
@@ -76,9 +81,9 @@ class Driver:
         self.lap_pace = min(1.0, self.cfg.pace * (1.0 + self._rng.gauss(0.0,
                                                                        self.cfg.pace_lap_sigma)))
         if self.laps_done >= self.planned_laps:
-            self.phase = Phase.FINISHED
+            self.phase = FINISHED
         elif self.laps_done in self.stops_after:
-            self.phase, self.phase_t_s = Phase.STOP, 0.0
+            self.phase, self.phase_t_s = STOP, 0.0
 
     def resistance_n(self, s_m: float, v_mps: float) -> tuple[float, float, float]:
         """(road load, grade force, cornering drag) [N] at distance ``s_m`` and speed ``v_mps``
@@ -97,16 +102,16 @@ class Driver:
         cfg = self.cfg
         self.phase_t_s += dt_s
         phase = self.phase
-        if phase is Phase.HOLD and self.phase_t_s >= self.sc.start_hold_s:
-            phase = self.phase = Phase.DRIVE
+        if phase is HOLD and self.phase_t_s >= self.sc.start_hold_s:
+            phase = self.phase = DRIVE
             self.phase_t_s = 0.0
-        if phase is not Phase.DRIVE:
+        if phase is not DRIVE:
             self.target_mps = 0.0
-            if phase is Phase.STOP:
+            if phase is STOP:
                 if v_mps < 0.05:
                     self.stopped_s += dt_s
                     if self.stopped_s >= self.sc.driver_change_s:
-                        self.phase, self.phase_t_s, self.stopped_s = Phase.DRIVE, 0.0, 0.0
+                        self.phase, self.phase_t_s, self.stopped_s = DRIVE, 0.0, 0.0
                 else:
                     # brake the car to a halt at the profile's braking rate (regen first)
                     f = -min(self._brake_n, self._m_eq * cfg.speed_gain_per_s * v_mps + 1.0)

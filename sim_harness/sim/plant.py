@@ -28,7 +28,7 @@ from controller.thermal.params import Calibration, load_motor_thermal_parameters
 from controller.vehicle.params import VehicleParameters
 from sim_harness.sim.battery import TruthPack
 from sim_harness.sim.config import SimSettings
-from sim_harness.sim.driver import Driver, Phase
+from sim_harness.sim.driver import FINISHED, STOP, Driver
 from sim_harness.sim.powertrain import PlantLimits, Powertrain
 from sim_harness.sim.sensors import PlantView
 from sim_harness.sim.track import Track, build_track
@@ -187,7 +187,7 @@ class Plant:
         self.speed_mps = v1
         s1 = self.distance_m = s0 + 0.5 * (v0 + v1) * dt_s
         self.t_s += dt_s
-        if d.phase is Phase.STOP:
+        if d.phase is STOP:
             self.stopped_total_s += dt_s
         lap_len = self._lap_len_m
         if int(s1 / lap_len) > int(s0 / lap_len):
@@ -219,4 +219,4 @@ class Plant:
     @property
     def finished(self) -> bool:
         """The scenario is over (last lap completed)."""
-        return self.driver.phase is Phase.FINISHED
+        return self.driver.phase is FINISHED

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 from cantools.database.can import Database
@@ -27,8 +28,16 @@ from controller.can_codec import DecodeFn, compile_decoder
 from controller.config.settings import Settings
 from controller.limits.reasons import Reason
 from controller.runtime.dbc import find_message
-from sim_harness.sim.battery import TruthPack
 from sim_harness.sim.config import PowertrainSim
+
+
+class DcSource(Protocol):
+    """What the DC link needs of the pack (:class:`sim_harness.sim.battery.TruthPack`)."""
+
+    def emf_and_resistance(self) -> tuple[float, float]:
+        """(E [V], R [Ω]) seen by the DC link now: V = E − R·I."""
+        ...
+
 
 #: Cause codes of a torque cut that are not a controller reason (negative: never on the bus).
 CUT_NONE = -1
@@ -210,7 +219,7 @@ class Powertrain:
         disc = w * w - 4.0 * c * (p_fe - x)
         return (-w + math.sqrt(max(disc, 0.0))) / (2.0 * c)
 
-    def drive(self, torque_request_nm: float, v_mps: float, pack: TruthPack, lim: PlantLimits,
+    def drive(self, torque_request_nm: float, v_mps: float, pack: DcSource, lim: PlantLimits,
               winding_c: list[float], charge_reason: int) -> None:
         """Deliver what the limits allow of ``torque_request_nm`` per motor (results in attrs).
 
@@ -303,7 +312,7 @@ class Powertrain:
                 i_dc[k] = -bcap
                 cut[k] = charge_cut
         if any_fixed:
-            p_free: float = 0  # sum() of the free powers, as sum() adds them
+            p_free = 0.0  # sum() of the free powers (0 + x == 0.0 + x for every float x)
             for k in range(n):
                 if not fixed[k]:
                     p_free = p_free + p[k]

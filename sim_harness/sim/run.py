@@ -128,6 +128,7 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     tick_us = array("d")
     rows: list[tuple[float, ...]] = []
     limited: dict[str, float] = {}
+    cut_names: dict[int, str] = {}  # cut code -> cut_name(code), looked up once per code
     # compliance excess (max over the run of current/power minus the published limit)
     ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
     max_wind = max_cell = max_hot = max_coolant = -math.inf
@@ -200,7 +201,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     ex_motor_a = x
             cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
             if cut != CUT_NONE:
-                name = cut_name(cut)
+                name = cut_names.get(cut)
+                if name is None:
+                    name = cut_names[cut] = cut_name(cut)
                 limited[name] = limited.get(name, 0.0) + period
             x = pack.soc
             if x < min_soc:

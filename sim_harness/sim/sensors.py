@@ -170,6 +170,11 @@ class SensorFrames:
         if any(e._orion for encs in self.inv for e in encs):
             raise ConfigError(f"{settings.source}: inverter messages with an Orion checksum"
                               " are not supported by the simulator")
+        # the BMS and sensor-node messages the same way: (frame ID, extended, encoder, Orion)
+        # (build_raw sets the Orion checksum itself: Encoder.raw_varying without the call)
+        self._pack_raw, self._limits_raw, self._cells_raw, self._sensors_raw = (
+            (e.frame_id, e.is_extended, e.encode_varying, e._orion)
+            for e in (self.pack, self.limits, self.cells, self.sensors))
 
     def slow_due(self, k: int) -> bool:
         """Whether tick ``k`` sends the BMS limit / cell-voltage frames."""
@@ -190,31 +195,45 @@ class SensorFrames:
         if n_draws == 0:
             return out
         z, i = self.rng.take(n_draws)
+        data: bytes | bytearray
         # the noise draws in the order of the fields below (the order gauss() was called in)
         if pack:
-            out.append(self.pack.raw_varying(
+            p_id, p_ext, p_enc, p_orion = self._pack_raw
+            data = p_enc(
                 plant.pack_current_a + cfg.pack_current_offset_a
                 + cfg.pack_current_noise_a * z[i],
                 plant.pack_voltage_v + cfg.pack_voltage_offset_v
                 + cfg.pack_voltage_noise_v * z[i + 1],
-                plant.bms_soc_pct))
+                plant.bms_soc_pct)
+            if p_orion:
+                data = bytearray(data)
+                data[-1] = orion_checksum(p_id, data)
+            out.append((p_id, p_ext, data))
             i += 2
         if slow:
+            l_id, l_ext, l_enc, l_orion = self._limits_raw
+            v_id, v_ext, v_enc, v_orion = self._cells_raw
             tn = cfg.temp_noise_c
-            out.append(self.limits.raw_varying(
-                plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + tn * z[i],
-                plant.cell_temp_min_c + tn * z[i + 1]))
+            data = l_enc(plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + tn * z[i],
+                         plant.cell_temp_min_c + tn * z[i + 1])
+            if l_orion:
+                data = bytearray(data)
+                data[-1] = orion_checksum(l_id, data)
+            out.append((l_id, l_ext, data))
             cn = cfg.cell_voltage_noise_v
-            out.append(self.cells.raw_varying(plant.cell_v_min + cn * z[i + 2],
-                                              plant.cell_v_max + cn * z[i + 3],
-                                              plant.cell_v_mean))
+            data = v_enc(plant.cell_v_min + cn * z[i + 2], plant.cell_v_max + cn * z[i + 3],
+                         plant.cell_v_mean)
+            if v_orion:
+                data = bytearray(data)
+                data[-1] = orion_checksum(v_id, data)
+            out.append((v_id, v_ext, data))
             i += 4
         if fast or temps:
             erpm = plant.motor_rpm * self.pole_pairs
-            for m, ((s_id, s_ext, spd), (c_id, c_ext, cur), (t_id, t_ext, tmp)) in \
+            for m, ((a_id, a_ext, spd), (c_id, c_ext, cur), (t_id, t_ext, tmp)) in \
                     enumerate(self._inv_raw):
                 if fast:
-                    out.append((s_id, s_ext, spd(erpm, plant.pack_voltage_v)))
+                    out.append((a_id, a_ext, spd(erpm, plant.pack_voltage_v)))
                     out.append((c_id, c_ext, cur(
                         plant.phase_peak_a[m] + cfg.phase_current_noise_a * z[i],
                         plant.inverter_dc_a[m] + cfg.dc_current_noise_a * z[i + 1])))
@@ -226,13 +245,18 @@ class SensorFrames:
                         plant.motor_sensor_temp_c[m] + cfg.motor_temp_offset_c + tn * z[i + 1])))
                     i += 2
         if sens:
+            s_id, s_ext, s_enc, s_orion = self._sensors_raw
             c = plant.coolant_temp_c
             tn = cfg.temp_noise_c
-            out.append(self.sensors.raw_varying(
+            data = s_enc(
                 c + cfg.coolant_offset_rl_c + tn * z[i],
                 c + cfg.coolant_offset_rr_c + tn * z[i + 1],
                 plant.ambient_temp_c + tn * z[i + 2],
-                max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3])))
+                max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3]))
+            if s_orion:
+                data = bytearray(data)
+                data[-1] = orion_checksum(s_id, data)
+            out.append((s_id, s_ext, data))
         return out
 
     def build(self, k: int, t_s: float, plant: PlantView) -> list[can.Message]:
