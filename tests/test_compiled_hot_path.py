@@ -77,3 +77,20 @@ def test_service_reports_the_build() -> None:
     running = compiled_modules_running()
     assert bool(running) == compiled.hot_path_is_compiled()
     assert set(running) <= set(HOT_PATH_MODULES)
+
+
+def test_both_builds_give_the_same_closed_loop_bytes(tmp_path: Path) -> None:
+    """30 s of the closed-loop endurance on the compiled build and on the Python source: the CAN
+    log (every frame the controller sent and received) and the signal trace are identical."""
+    if not all(extension_paths(m) for m in HOT_PATH_MODULES) or compiled.stale_sources():
+        pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
+    outputs = []
+    for pure in ("0", "1"):
+        out = tmp_path / f"pure{pure}"
+        res = _run("from controller.cli import main; raise SystemExit(main(['sim', 'endurance',"
+                   f" '--duration', '30', '--no-plots', '--quiet', '--out', {str(out)!r}]))",
+                   POWERCTL_PURE_PYTHON=pure)
+        assert res.returncode == 0, res.stderr
+        outputs.append(((out / "can.log").read_bytes(), (out / "signals.csv").read_bytes()))
+    assert len(outputs[0][0]) > 100_000
+    assert outputs[0] == outputs[1]
