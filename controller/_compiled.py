@@ -1,13 +1,14 @@
 """The compiled hot path: which modules mypyc compiles, and the guard against a stale build.
 
 ``make compile`` (``tools/compile_hot_path.py``) compiles :data:`HOT_PATH_MODULES` with mypyc into
-extension modules beside their sources and records each source's sha256 in
-``controller/_compiled_manifest.json``. Python prefers an extension module over the ``.py`` of the
-same name, so a build left behind after a source was edited would run old code. This module runs
-first in ``import controller``: where any compiled module's source no longer matches the manifest
-(or no manifest vouches for an extension), or ``POWERCTL_PURE_PYTHON=1`` is set, every module of
-the list is imported from its Python source instead (all of them: compiled modules of one build
-call each other's native classes directly, so they are never mixed with sources).
+extension modules beside their sources and records the list and the sha256 of every ``.py`` of the
+package in ``controller/_compiled_manifest.json``. Python prefers an extension module over the
+``.py`` of the same name, so a build left behind after an edit would run old code. This module
+runs first in ``import controller``: unless the manifest vouches for exactly the extensions present
+and no source of the package changed (:func:`build_problem`), or when ``POWERCTL_PURE_PYTHON=1``
+is set, every listed and every compiled module is imported from its Python source instead (all of
+them: compiled modules of one build call each other's native classes directly, so they are never
+mixed with sources).
 """
 
 from __future__ import annotations
@@ -69,9 +70,24 @@ def extension_paths(module: str) -> list[Path]:
             if (p := src.with_name(src.stem + suffix)).is_file()]
 
 
-def source_sha256(module: str) -> str:
-    """sha256 of a module's source file (hex)."""
-    return hashlib.sha256(source_path(module).read_bytes()).hexdigest()
+def package_sources() -> dict[str, str]:
+    """sha256 (hex) of every ``.py`` file of the package, by path relative to it: compiled code
+    also embeds what it assumed of the modules it imports (attribute types, signatures), so an
+    edit anywhere in the package invalidates the build."""
+    return {p.relative_to(PACKAGE_DIR).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(PACKAGE_DIR.rglob("*.py"))}
+
+
+def extension_modules() -> list[str]:
+    """Every module of the package with an extension file beside its source, listed or not."""
+    names = []
+    for p in sorted(PACKAGE_DIR.rglob("*.py")):
+        parts = p.relative_to(PACKAGE_DIR).with_suffix("").parts
+        if parts[-1] != "__init__":
+            name = ".".join(("controller", *parts))
+            if extension_paths(name):
+                names.append(name)
+    return names
 
 
 def read_manifest() -> dict[str, Any]:
@@ -83,15 +99,37 @@ def read_manifest() -> dict[str, Any]:
     return manifest if isinstance(manifest, dict) else {}
 
 
+def build_problem(modules: Sequence[str] = HOT_PATH_MODULES,
+                  compiled: Sequence[str] | None = None) -> str | None:
+    """Why the compiled extensions present must not run (None: they are the current build).
+
+    They run only when the manifest vouches for exactly ``modules``, every one of them has its
+    extension and no other module has one, and no ``.py`` of the package changed since."""
+    present = extension_modules() if compiled is None else list(compiled)
+    if not present:
+        return None
+    manifest = read_manifest()
+    recorded = manifest.get("package_sha256")
+    if not isinstance(recorded, dict) or manifest.get("modules") != list(modules):
+        return "no manifest of this build's module list"
+    if set(present) != set(modules):
+        missing = sorted(set(modules) - set(present))
+        extra = sorted(set(present) - set(modules))
+        return ("extensions missing for " + ", ".join(missing) if missing
+                else "extensions of unlisted modules: " + ", ".join(extra))
+    current = package_sources()
+    changed = sorted(k for k in recorded.keys() | current.keys()
+                     if recorded.get(k) != current.get(k))
+    if changed:
+        more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+        return f"controller/{changed[0]}{more} changed since `make compile`"
+    return None
+
+
 def stale_sources(modules: Sequence[str] = HOT_PATH_MODULES) -> list[str]:
-    """Modules whose extension exists but whose source the manifest does not vouch for."""
-    compiled = [m for m in modules if extension_paths(m)]
-    if not compiled:
-        return []
-    recorded = read_manifest().get("sources_sha256")
-    if not isinstance(recorded, dict):
-        return compiled
-    return [m for m in compiled if recorded.get(m) != source_sha256(m)]
+    """Compiled modules that must not run: all of them when :func:`build_problem` finds one."""
+    present = extension_modules()
+    return present if build_problem(modules, present) else []
 
 
 def _load_shared_library() -> None:
@@ -123,17 +161,19 @@ class _SourceFinder:
 
 
 def _install_guard() -> None:
+    present = extension_modules()
+    if not present:
+        return  # nothing compiled: the sources run as they are
     forced = os.environ.get(PURE_PYTHON_ENV, "") not in ("", "0")
-    stale = [] if forced else stale_sources()
-    if forced or stale:
-        sys.meta_path.insert(0, _SourceFinder(HOT_PATH_MODULES))
-    elif any(extension_paths(m) for m in HOT_PATH_MODULES[:1]):
-        _load_shared_library()
-    if stale:
-        first = source_path(stale[0]).relative_to(PACKAGE_DIR.parent)
-        more = f" (and {len(stale) - 1} more)" if len(stale) > 1 else ""
-        print(f"powerctl: {first}{more} changed since `make compile`: running the Python source "
-              "of the whole hot path (run `make compile` to rebuild it)", file=sys.stderr)
+    problem = None if forced else build_problem(HOT_PATH_MODULES, present)
+    if forced or problem:
+        # every listed and every compiled module from source: never a mix of the two
+        sys.meta_path.insert(0, _SourceFinder((*HOT_PATH_MODULES, *present)))
+        if problem:
+            print(f"powerctl: {problem}: running the Python source of the whole hot path"
+                  " (run `make compile` to rebuild it)", file=sys.stderr)
+        return
+    _load_shared_library()
 
 
 def compiled_modules() -> list[str]:

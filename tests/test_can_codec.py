@@ -91,7 +91,7 @@ def test_reference_dbcs_decode_like_cantools(reference_dir: Path) -> None:
 @given(data=st.data())
 def test_native_and_generated_encoders_agree_bit_for_bit(message, data) -> None:  # type: ignore[no-untyped-def]
     """The two encoder forms (native when compiled, generated when interpreted) give the same
-    payload on any input: half-steps, out of range, NaN, ±inf, ints."""
+    payload on any float input (and ints up to 2^53): half-steps, out of range, NaN, ±inf."""
     from controller.can_codec import generated_encoder, native_encoder
 
     names = [s.name for s in message.signals]

@@ -8,8 +8,9 @@
 The modules are ``controller._compiled.HOT_PATH_MODULES``; mypyc (shipped with mypy, a dev
 dependency) type-checks them with the project's mypy settings and emits C that setuptools builds
 with the system compiler. The extension modules land beside their sources, the shared runtime
-library in the repository root, the C sources in ``build/``; ``controller/_compiled_manifest.json``
-records each source's sha256 so that ``import controller`` never runs a stale build.
+library moved into ``controller/``, the C sources in ``build/``;
+``controller/_compiled_manifest.json`` records the list and the sha256 of every ``.py`` of the
+package (taken before the build) so that ``import controller`` never runs a stale build.
 """
 
 from __future__ import annotations
@@ -32,10 +33,11 @@ os.environ["POWERCTL_PURE_PYTHON"] = "1"  # this tool reads the sources; it neve
 from controller._compiled import (  # noqa: E402  (the repository's own package, by path)
     HOT_PATH_MODULES,
     MANIFEST_PATH,
+    build_problem,
+    extension_modules,
     extension_paths,
+    package_sources,
     source_path,
-    source_sha256,
-    stale_sources,
 )
 
 
@@ -45,7 +47,7 @@ def _shared_libraries() -> list[Path]:
 
 
 def _is_current() -> bool:
-    return (all(extension_paths(m) for m in HOT_PATH_MODULES) and not stale_sources()
+    return (bool(extension_modules()) and build_problem() is None
             and bool(_shared_libraries()))
 
 
@@ -79,8 +81,14 @@ def build(if_possible: bool) -> int:
     log_path = ROOT / "build" / "mypyc.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     started = dt.datetime.now(dt.UTC)
+    # hashed before the build: a file saved while mypyc runs is never vouched for
+    sources_before = package_sources()
+    # no FMA contraction (GCC's default where the target has FMA, e.g. aarch64): compiled float
+    # arithmetic then rounds exactly like the interpreter's, which the bit-for-bit tests check
+    cflags = (os.environ.get("CFLAGS", "") + " -ffp-contract=off").strip()
     with log_path.open("w", encoding="utf-8") as log:
         result = subprocess.run([sys.executable, "-m", "mypyc", *sources], cwd=ROOT,
+                                env={**os.environ, "CFLAGS": cflags},
                                 stdout=log, stderr=subprocess.STDOUT, check=False)
     if result.returncode != 0:
         tail = log_path.read_text(encoding="utf-8").strip().splitlines()[-1:]
@@ -96,6 +104,10 @@ def build(if_possible: bool) -> int:
               file=sys.stderr)
         clean_keep_log(log_path)
         return 1
+    if package_sources() != sources_before:
+        print("compile: a source changed during the build; run it again", file=sys.stderr)
+        clean_keep_log(log_path)
+        return 1
     shared = built[0].rename(ROOT / "controller" / built[0].name)
     manifest = {
         "built_utc": started.isoformat(timespec="seconds"),
@@ -103,7 +115,9 @@ def build(if_possible: bool) -> int:
         "python": sys.version.split()[0],
         "shared_library": shared.name.split(".")[0],
         "shared_library_file": shared.name,
-        "sources_sha256": {m: source_sha256(m) for m in HOT_PATH_MODULES},
+        "cflags": cflags,
+        "modules": list(HOT_PATH_MODULES),
+        "package_sha256": sources_before,
     }
     MANIFEST_PATH.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     took = (dt.datetime.now(dt.UTC) - started).total_seconds()
@@ -122,10 +136,10 @@ def clean_keep_log(log_path: Path) -> None:
 def status() -> int:
     """Print which modules are compiled and whether the build is current."""
     compiled = [m for m in HOT_PATH_MODULES if extension_paths(m)]
-    stale = stale_sources()
-    state = "current" if compiled and not stale else ("stale" if compiled else "not compiled")
-    print(f"compile: {len(compiled)}/{len(HOT_PATH_MODULES)} hot-path modules compiled, {state}"
-          + (f" (changed: {', '.join(stale)})" if stale else ""))
+    problem = build_problem()
+    state = ("not compiled" if not extension_modules()
+             else "current" if problem is None else f"not used: {problem}")
+    print(f"compile: {len(compiled)}/{len(HOT_PATH_MODULES)} hot-path modules compiled, {state}")
     return 0
 
 

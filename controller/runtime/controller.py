@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from time import perf_counter_ns
+from typing import Any
 
 import can
 from cantools.database.can import Database
@@ -178,10 +179,22 @@ class Controller:
 
     # ------------------------------------------------------------------ receive
     def receive(self, msg: can.Message, now_s: float) -> None:
-        """Decode one received frame (unmapped frames are counted and ignored)."""
-        if msg.is_error_frame or msg.is_remote_frame:
-            return
-        self.signal_map.ingest(msg.arbitration_id, msg.is_extended_id, msg.data, now_s)
+        """Decode one received frame (unmapped frames are counted and ignored).
+
+        python-can does not enforce its field types: an interface or a reader may hand over 0/1
+        for the flags, numpy integers for the ID, ``bytes``, a ``memoryview`` or a list for the
+        data. They are coerced here; a frame whose fields cannot be is counted as a decode error
+        and dropped, never an exception out of the loop (the compiled build checks types)."""
+        m: Any = msg
+        try:
+            if m.is_error_frame or m.is_remote_frame:
+                return
+            data = m.data
+            if not isinstance(data, (bytes, bytearray)):
+                data = bytes(data)
+            self.signal_map.ingest(int(m.arbitration_id), bool(m.is_extended_id), data, now_s)
+        except (TypeError, ValueError, OverflowError):
+            self.signal_map.counters.decode_error += 1
 
     # ------------------------------------------------------------------ health
     def _group_fault(self, group: tuple[tuple[int, float, Reason], ...], now_s: float) -> Reason:

@@ -229,6 +229,9 @@ class SignalMap:
             self.message_stamps_s.append(-math.inf)
             self.message_rejected_s.append(-math.inf)
             try:
+                # the bit layouts, checked against cantools (compile_decoder verifies them): a
+                # message whose layout would disagree is decoded by cantools, by every path
+                compile_decoder(message, decoded)
                 layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
             except NotCompilable:
                 layouts = []
@@ -236,7 +239,7 @@ class SignalMap:
                 mapped.fields = [_Field.of(f) for f in layouts]
                 mapped.has_little_endian = any(not f.big_endian for f in layouts)
                 mapped.has_big_endian = any(f.big_endian for f in layouts)
-            if compiled:
+            if compiled and layouts:
                 try:
                     mapped.fast = self._compile_ingest(message, mapped, decoded)
                 except NotCompilable:
