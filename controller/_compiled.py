@@ -126,6 +126,12 @@ def build_problem(modules: Sequence[str] = HOT_PATH_MODULES,
     return None
 
 
+def build_is_current(modules: Sequence[str] = HOT_PATH_MODULES) -> bool:
+    """True when extensions are present and :func:`build_problem` finds nothing against them."""
+    present = extension_modules()
+    return bool(present) and build_problem(modules, present) is None
+
+
 def stale_sources(modules: Sequence[str] = HOT_PATH_MODULES) -> list[str]:
     """Compiled modules that must not run: all of them when :func:`build_problem` finds one."""
     present = extension_modules()

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 import controller._compiled as compiled
-from controller._compiled import HOT_PATH_MODULES, extension_paths, source_path
+from controller._compiled import HOT_PATH_MODULES, source_path
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -81,10 +81,9 @@ def test_source_finder_loads_the_py_file() -> None:
 
 
 def test_built_hot_path_is_what_runs() -> None:
-    if not all(extension_paths(m) for m in HOT_PATH_MODULES):
-        pytest.skip("the hot path is not compiled here (make compile; needs a C compiler)")
-    if compiled.stale_sources():
-        pytest.skip("the build is stale (a source changed since make compile): sources run")
+    if not compiled.build_is_current():
+        pytest.skip(f"no current compiled build here ({compiled.build_problem() or 'not built'};"
+                    " make compile needs a C compiler): the sources run")
     out = _run("import controller._compiled as c; print(c.hot_path_is_compiled());"
                "import controller.runtime.controller; print(len(c.compiled_modules()))",
                POWERCTL_PURE_PYTHON="0")
@@ -94,7 +93,7 @@ def test_built_hot_path_is_what_runs() -> None:
 
 def test_service_reports_the_build() -> None:
     """`powerctl run -v` says at start which build runs; the pure switch is reported as such."""
-    built = bool(compiled.extension_modules()) and compiled.build_problem() is None
+    built = compiled.build_is_current()
     expected = {"0": "compiled with mypyc" if built else "pure Python", "1": "pure Python"}
     for pure, words in expected.items():
         out = _run("from controller.cli import main; raise SystemExit(main(['run', '--config',"
@@ -109,7 +108,7 @@ def test_both_builds_give_the_same_closed_loop_bytes(tmp_path: Path) -> None:
     log (every frame the controller sent and received) and the signal trace are identical."""
     if os.environ.get("POWERCTL_PURE_PYTHON", "") not in ("", "0"):
         pytest.skip("the suite's compiled pass runs this comparison of both builds")
-    if not all(extension_paths(m) for m in HOT_PATH_MODULES) or compiled.stale_sources():
+    if not compiled.build_is_current():
         pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
     outputs = []
     for pure in ("0", "1"):

@@ -33,6 +33,7 @@ os.environ["POWERCTL_PURE_PYTHON"] = "1"  # this tool reads the sources; it neve
 from controller._compiled import (  # noqa: E402  (the repository's own package, by path)
     HOT_PATH_MODULES,
     MANIFEST_PATH,
+    build_is_current,
     build_problem,
     extension_modules,
     extension_paths,
@@ -47,8 +48,7 @@ def _shared_libraries() -> list[Path]:
 
 
 def _is_current() -> bool:
-    return (bool(extension_modules()) and build_problem() is None
-            and bool(_shared_libraries()))
+    return build_is_current() and bool(_shared_libraries())
 
 
 def clean() -> None:

@@ -185,6 +185,13 @@ class SignalMap:
                         f"{settings.source}: 'inputs.{n}.signal' = '{wanted}' is not a signal of"
                         f" {dbc_name} (signals: {known})"
                     )
+            # the bit layouts, checked against cantools (compile_decoder verifies them): a message
+            # whose layout would disagree is decoded by cantools, by every path
+            try:
+                decode = compile_decoder(message, decoded)
+                layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
+            except NotCompilable:
+                decode, layouts = _cantools_decoder(message, decoded), []
             mapped = MappedMessage(
                 name=msg_name,
                 message_index=len(self.messages),
@@ -193,7 +200,7 @@ class SignalMap:
                 length=message.length,
                 timeout_s=msg_cfg.timeout_s,
                 stale_reason=Reason[msg_cfg.stale_reason],
-                decode=_decoder(message, decoded),
+                decode=decode,
                 orion_checksum=msg_cfg.checksum == "orion",
                 counter_modulus=counter_modulus,
                 counter_index=counter_index,
@@ -228,13 +235,6 @@ class SignalMap:
             self.messages.append(mapped)
             self.message_stamps_s.append(-math.inf)
             self.message_rejected_s.append(-math.inf)
-            try:
-                # the bit layouts, checked against cantools (compile_decoder verifies them): a
-                # message whose layout would disagree is decoded by cantools, by every path
-                compile_decoder(message, decoded)
-                layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
-            except NotCompilable:
-                layouts = []
             if layouts:
                 mapped.fields = [_Field.of(f) for f in layouts]
                 mapped.has_little_endian = any(not f.big_endian for f in layouts)
@@ -279,15 +279,12 @@ class SignalMap:
                     if r & f.sign_bit:
                         r -= f.span
                     raw_values[j] = r * f.scale + f.offset
-                decoded_ok = True
             else:
                 try:
                     raw_values = list(mapped.decode(data))
-                    decoded_ok = True
                 except Exception:  # a corrupt frame must never stop the loop
                     reason = "decode_error"
-                    decoded_ok = False
-            if decoded_ok:
+            if reason is _ok:
                 scratch = self._scratch
                 for i, t in enumerate(mapped.targets):
                     v = raw_values[i]
@@ -424,17 +421,15 @@ def _as_signed(value: float, t: _Target) -> float:
     return raw * t.dbc_scale + t.dbc_offset
 
 
-def _decoder(
+def _cantools_decoder(
     message: Message, signals: list[str]
 ) -> Callable[[bytes | bytearray], tuple[float, ...]]:
-    try:
-        return compile_decoder(message, signals)
-    except NotCompilable:
+    """cantools' decode of ``signals``: for messages the compiled codec does not handle."""
 
-        def decode(data: bytes | bytearray) -> tuple[float, ...]:
-            decoded = cast(
-                dict[str, float], message.decode(bytes(data), decode_choices=False, scaling=True)
-            )
-            return tuple(float(decoded[s]) for s in signals)
+    def decode(data: bytes | bytearray) -> tuple[float, ...]:
+        decoded = cast(
+            dict[str, float], message.decode(bytes(data), decode_choices=False, scaling=True)
+        )
+        return tuple(float(decoded[s]) for s in signals)
 
-        return decode
+    return decode
