@@ -134,21 +134,7 @@ class CandumpWriter:
     def on_message_received(self, msg: can.Message) -> None:
         """Write one frame; like python-can's writer, a timestamp below the first frame's is
         written as the first frame's."""
-        ts = msg.timestamp
-        if ts != self._stamp_ts or ts is None:
-            self._set_stamp(ts)
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
-            self._buf.append(_python_can_line(msg, self._stamp_value, self._channel(msg.channel)))
-            return
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_rx, msg.channel)
-        head = self._heads.get(key)
-        if head is None:
-            head = self._head(key)
-        buf = self._buf
-        buf.append(f"{self._stamp}{head[0]}{msg.data.hex().upper()}{head[1]}")
-        if len(buf) >= _WRITE_LINES:
-            self._file.write("".join(buf))
-            buf.clear()
+        self.write_messages((msg,))
 
     def write_raw(self, ts: float, arbitration_id: int, is_extended: bool,
                   data: bytes | bytearray, is_rx: bool = True) -> None:
@@ -167,16 +153,13 @@ class CandumpWriter:
         buf = self._buf
         for arb, ext, data in frames:
             key = (arb, ext, is_rx, None)
-            head = heads.get(key)
-            if head is None:
-                head = self._head(key)
+            head = heads.get(key) or self._head(key)
             buf.append(f"{stamp}{head[0]}{data.hex().upper()}{head[1]}")
-        if len(buf) >= _WRITE_LINES:
-            self._file.write("".join(buf))
-            buf.clear()
+        self._write_if_full()
 
     def write_messages(self, messages: Iterable[can.Message]) -> None:
-        """:meth:`on_message_received` for each message, in order."""
+        """Write each message's line, in order (remote, error and FD frames as python-can writes
+        them; a timestamp below the first frame's is written as the first frame's)."""
         heads = self._heads
         buf = self._buf
         for msg in messages:
@@ -187,10 +170,13 @@ class CandumpWriter:
                 buf.append(_python_can_line(msg, self._stamp_value, self._channel(msg.channel)))
                 continue
             key = (msg.arbitration_id, msg.is_extended_id, msg.is_rx, msg.channel)
-            head = heads.get(key)
-            if head is None:
-                head = self._head(key)
+            head = heads.get(key) or self._head(key)
             buf.append(f"{self._stamp}{head[0]}{msg.data.hex().upper()}{head[1]}")
+        self._write_if_full()
+
+    def _write_if_full(self) -> None:
+        """Write the buffered lines out once there are enough of them (block writes)."""
+        buf = self._buf
         if len(buf) >= _WRITE_LINES:
             self._file.write("".join(buf))
             buf.clear()

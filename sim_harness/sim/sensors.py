@@ -27,6 +27,13 @@ from sim_harness.sim.struct_encoder import PositionalEncodeFn, compile_struct_en
 RawTx = tuple[int, bool, bytes | bytearray]
 
 
+
+def orion_sealed(frame_id: int, data: bytes | bytearray) -> bytearray:
+    """A copy of ``data`` with the Orion BMS checksum in its last byte."""
+    buf = bytearray(data)
+    buf[-1] = orion_checksum(frame_id, buf)
+    return buf
+
 class Encoder:
     """One DBC message (all signals, DBC order) → payload bytes or a reusable message.
 
@@ -54,11 +61,7 @@ class Encoder:
     def payload(self, values: Sequence[float]) -> bytes | bytearray:
         """The data bytes of ``values`` (physical, in ``names`` order; Orion checksum set)."""
         data = self._encode(values)
-        if self._orion:
-            buf = bytearray(data)
-            buf[-1] = orion_checksum(self.frame_id, buf)
-            return buf
-        return data
+        return orion_sealed(self.frame_id, data) if self._orion else data
 
     def raw(self, values: Sequence[float]) -> RawTx:
         """``(arbitration_id, is_extended, data)`` of ``values`` (all signals, names order)."""
@@ -67,11 +70,8 @@ class Encoder:
     def raw_varying(self, *values: float) -> RawTx:
         """``(arbitration_id, is_extended, data)`` of the varying signals' ``values``."""
         data = self.encode_varying(*values)
-        if self._orion:
-            buf = bytearray(data)
-            buf[-1] = orion_checksum(self.frame_id, buf)
-            return self.frame_id, self.is_extended, buf
-        return self.frame_id, self.is_extended, data
+        return (self.frame_id, self.is_extended,
+                orion_sealed(self.frame_id, data) if self._orion else data)
 
     def fill(self, t_s: float, values: Sequence[float]) -> can.Message:
         """Encode ``values`` (physical, in ``names`` order) at ``t_s``; return the message."""
@@ -206,8 +206,7 @@ class SensorFrames:
                 + cfg.pack_voltage_noise_v * z[i + 1],
                 plant.bms_soc_pct)
             if p_orion:
-                data = bytearray(data)
-                data[-1] = orion_checksum(p_id, data)
+                data = orion_sealed(p_id, data)
             out.append((p_id, p_ext, data))
             i += 2
         if slow:
@@ -217,15 +216,13 @@ class SensorFrames:
             data = l_enc(plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + tn * z[i],
                          plant.cell_temp_min_c + tn * z[i + 1])
             if l_orion:
-                data = bytearray(data)
-                data[-1] = orion_checksum(l_id, data)
+                data = orion_sealed(l_id, data)
             out.append((l_id, l_ext, data))
             cn = cfg.cell_voltage_noise_v
             data = v_enc(plant.cell_v_min + cn * z[i + 2], plant.cell_v_max + cn * z[i + 3],
                          plant.cell_v_mean)
             if v_orion:
-                data = bytearray(data)
-                data[-1] = orion_checksum(v_id, data)
+                data = orion_sealed(v_id, data)
             out.append((v_id, v_ext, data))
             i += 4
         if fast or temps:
@@ -254,8 +251,7 @@ class SensorFrames:
                 plant.ambient_temp_c + tn * z[i + 2],
                 max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3]))
             if s_orion:
-                data = bytearray(data)
-                data[-1] = orion_checksum(s_id, data)
+                data = orion_sealed(s_id, data)
             out.append((s_id, s_ext, data))
         return out
 
