@@ -191,3 +191,16 @@ def test_shipped_panasonic_file_on_validation_cycles(rel: str, bound_mv: float) 
                            initial_soc_sigma=0.2, initial_rc_sigma_v=0.02)
     res = validate_record(params, rec, settings, ValidationOptions(run_ekf=False))
     assert res.voltage["rmse"] <= bound_mv, res.voltage
+
+
+def test_shipped_file_carries_the_base_files_measurement_chain() -> None:
+    """The loop's records had the tester's current delay applied (realdata panasonic-multi), so
+    the saved file must carry it too, or ``validate battery`` scores it on the records as
+    logged (a 1.7 mV worse 25 °C mean for the same tables)."""
+    from sim_harness.datasets.measurement import chain_of
+
+    base = chain_of(load_cell_parameters(REPO / "config" / "cells" /
+                                         "panasonic_18650pf_2rc.json").provenance)
+    shipped = chain_of(load_cell_parameters(SHIPPED).provenance)
+    assert base is not None and shipped is not None
+    assert shipped == base

@@ -66,11 +66,14 @@ def _write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
             w.writerow([f"{row[0]:.3f}", f"{row[1]:.5f}", f"{row[2]:.5f}", f"{row[3]:.3f}"])
 
 
-def panasonic_inputs(data_dir: Path, out: Path,
-                     cycles: dict[str, str] | None = None) -> dict[str, Path]:
+def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = None,
+                     current_delay_s: float = 0.0) -> dict[str, Path]:
     """Generic CSVs of the cycles used (default ``PANASONIC_CYCLES``) and ocv.csv; returns
-    name → path."""
+    name → path. ``current_delay_s`` [s]: the tester's current-to-voltage skew (the issue-3
+    file's measurement chain), applied to each record's current before the 1 s block means,
+    as ``powerctl validate battery`` applies it to the same records."""
     from sim_harness.datasets.loaders import load_panasonic_mat
+    from sim_harness.datasets.measurement import delayed_current
     from sim_harness.diagnose.battery_data import FIT_PERIOD_S, decimate
     from sim_harness.identify.ocv import ocv_from_slow_cycle
 
@@ -86,7 +89,8 @@ def panasonic_inputs(data_dir: Path, out: Path,
     paths["ocv"] = p
     for name, rel in (cycles or PANASONIC_CYCLES).items():
         rec = load_panasonic_mat(root / rel)
-        t, (i, v, temp) = decimate(rec.time_s, [rec.current_a, rec.voltage_v,
+        current_a = delayed_current(rec.time_s, rec.current_a, current_delay_s)
+        t, (i, v, temp) = decimate(rec.time_s, [current_a, rec.voltage_v,
                                                 rec.temperature_c], FIT_PERIOD_S)
         p = out / f"panasonic_{name}.csv"
         _write_cell_csv(p, t - t[0], i, v, temp)
@@ -133,8 +137,15 @@ def run_panasonic(data_dir: Path, out: Path, params25: str | None = None) -> dic
 
 
 def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
-    """One diagnosis over three temperatures from the issue-3 model (module docstring)."""
-    f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL})
+    """One diagnosis over three temperatures from the issue-3 model (module docstring); the
+    records get the issue-3 file's measurement chain (its current delay), and so does the saved
+    file (``_name_shipped_file``), so the loop fits what ``validate battery`` later scores."""
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.measurement import chain_of
+
+    chain = chain_of(load_cell_parameters(PANASONIC_2RC).provenance)
+    f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL},
+                         0.0 if chain is None else chain.current_delay_s)
     j = out / "diag_multi.json"
     _powerctl(["diagnose", "battery", "--data", *[str(f[k]) for k in PANASONIC_MULTI_CAL],
                "--validate", *[str(f[k]) for k in PANASONIC_MULTI_VAL], "--ocv", str(f["ocv"]),
@@ -147,15 +158,20 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
 
 
 def _name_shipped_file(data_dir: Path, path: Path) -> None:
-    """Name the saved file and add the measured records it came from (path and sha256)."""
+    """Name the saved file, add the measured records it came from (path and sha256) and the
+    base file's measurement chain (the same tester's skew, applied to the loop's records)."""
     from dataclasses import replace
 
     from controller.battery.params import load_cell_parameters, save_cell_parameters
+    from sim_harness.datasets.measurement import PROVENANCE_KEY
     from sim_harness.datasets.registry import sha256_of
 
     root = data_dir / "panasonic-18650pf"
     params = load_cell_parameters(path)
     prov = dict(params.provenance)
+    base_chain = load_cell_parameters(PANASONIC_2RC).provenance.get(PROVENANCE_KEY)
+    if base_chain is not None:
+        prov[PROVENANCE_KEY] = {**base_chain, "inherited_from": PANASONIC_2RC.name}
     prov["command"] = ("python -m sim_harness.diagnose.realdata panasonic-multi --out OUT "
                        "(docs/diagnose.md)")
     prov["calibration_records"] = {rel: sha256_of(root / rel)

@@ -1,0 +1,229 @@
+"""Issue 3, fourth pass: two rejected ideas for the 25 °C low-SoC bias (docs/battery.md).
+
+    python tools/experiments/hwfet_bias.py third-branch --columns 25 --out P.json
+    powerctl validate battery --params P.json --drive-cycles --temperatures 25 \\
+        --ekf-settings tools/experiments/ekf_slow600.toml --jobs 1
+    python tools/experiments/hwfet_bias.py bias-state --sigma-v 0.01 --temperature 25
+
+``third-branch`` adds to the shipped HPPC 2RC file a third RC branch sized from the 25 °C C/20
+discharge (HPPC + C/20 only): in steady state at C/20 the terminal voltage is
+OCV − I (R0 + R1 + R2 + R3), so R3(SoC) = (OCV(SoC) − V_C20,dis(SoC)) / I_C20 − (R0 + R1 + R2),
+clipped at 1 µΩ (tables must be > 0), held at its SoC-0.05 value below 0.05 (the branch ends at
+2.5 V); τ3 = 655 s (the 25 °C rest relaxation after the HPPC test's 0.3 C SoC steps). With
+``--columns 25`` only the 25.8 °C column carries R3, with ``all`` every column. The EKF settings
+file propagates the branch open loop (``slow_branch_tau_s`` 600 s < τ3).
+
+``bias-state`` runs validate's EKF protocol (start at sample 0 and mid-record, 20 points high and
+low) with the shipped file and one more EKF state: a Gauss–Markov slow polarisation b
+(b ← e^(−Δt/τ) b + w, Var w = σ² (1 − e^(−2Δt/τ)), terminal voltage − b), i.e. "what the tables
+miss, as coloured noise with the rests' time constant".
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("POWERCTL_PURE_PYTHON", "1")  # SocEkf is subclassed (native when compiled)
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from controller.battery.ekf import EkfSettings, SocEkf  # noqa: E402
+from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
+
+SHIPPED = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
+CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "LA92", "NN")
+
+
+class BiasStateEkf(SocEkf):
+    """``SocEkf`` (generic path) plus one Gauss–Markov voltage state b [V]."""
+
+    def __init__(
+        self, params: CellParameters, settings: EkfSettings, soc0: float, tau_s: float,
+        sigma_v: float,
+    ) -> None:
+        self.tau_b_s = tau_s
+        self.sigma_b_v = sigma_v
+        self.b_v = 0.0
+        self.full_p: list[list[float]] = []
+        super().__init__(params, settings, soc0)
+
+    def reset(self, soc0: float) -> None:
+        """Base reset plus b = 0 with its stationary variance."""
+        super().reset(soc0)
+        n = self._n
+        self.full_p = [[*row, 0.0] for row in self.p] + [[0.0] * (n + 1)]
+        self.full_p[n][n] = self.sigma_b_v**2
+        self.b_v = 0.0
+
+    def step(
+        self, current_a: float, voltage_v: float, temp_c: float, dt_s: float,
+        voltage_valid: bool = True,
+    ) -> None:
+        """Predict and fuse as ``SocEkf._step_generic`` with the extra state."""
+        x = self.x
+        n = self._n
+        m = n + 1
+        soc = x[0]
+        q_ah, _ = self._cap.lookup(temp_c)
+        x[0] = soc - dt_s / (3600.0 * q_ah) * current_a
+        f = [1.0] * m
+        for k in range(n - 1):
+            r, _ = self._r[k].lookup(soc, temp_c)
+            tau, _ = self._tau[k].lookup(soc, temp_c)
+            g = -dt_s / tau
+            f[k + 1] = math.exp(g)
+            x[k + 1] = f[k + 1] * x[k + 1] - r * math.expm1(g) * current_a
+        a_b = math.exp(-dt_s / self.tau_b_s)
+        f[n] = a_b
+        self.b_v *= a_b
+        p = self.full_p
+        for i in range(m):
+            for j in range(m):
+                p[i][j] *= f[i] * f[j]
+        p[0][0] += self._q_soc * dt_s
+        for i in range(1, n):
+            if not self._open_loop[i]:
+                p[i][i] += self._q_rc * dt_s
+        p[n][n] += self.sigma_b_v**2 * (1.0 - a_b * a_b)
+        if not voltage_valid:
+            return
+        ocv, hs, r0, _ = self._measurement(x[0], current_a, temp_c)
+        h = [hs] + [-1.0] * (m - 1)
+        y = voltage_v - (ocv - r0 * current_a - sum(x[1:]) - self.b_v)
+        ph = [sum(p[i][j] * h[j] for j in range(m)) for i in range(m)]
+        s = sum(h[i] * ph[i] for i in range(m)) + self._r_meas
+        for i in range(n):
+            x[i] += ph[i] / s * y
+        self.b_v += ph[n] / s * y
+        for i in range(m):
+            for j in range(m):
+                p[i][j] -= ph[i] * ph[j] / s
+        self.nis = y * y / s
+
+
+def third_branch(columns: str, tau_s: float, out: Path) -> None:
+    """Write the shipped file plus the C/20-sized third branch (module docstring)."""
+    from sim_harness.datasets.loaders import load_record
+    from sim_harness.datasets.registry import PANASONIC, load_registry
+    from sim_harness.identify.ocv import ocv_from_slow_cycle
+
+    params = load_cell_parameters(SHIPPED)
+    data: dict[str, Any] = json.loads(SHIPPED.read_text(encoding="utf-8"))
+    reg = load_registry()
+    entry = reg.one(dataset=PANASONIC, test="c20_ocv_and_capacity", contains="C20")
+    c20 = load_record(reg.path_of(entry), reg)
+    curve = ocv_from_slow_cycle(c20)
+    i_c20_a = float(np.mean(c20.current_a[c20.current_a > 0.01]))
+    soc = np.asarray(data["r0_ohm"]["soc_grid"], dtype=float)
+    temps = list(data["r0_ohm"]["temp_grid_c"])
+    t25 = np.full(soc.size, 25.8)
+    gap_v = params.ocv_v.evaluate(soc, t25) - np.interp(soc, curve.soc, curve.discharge_v)
+    r_sum = params.r0_ohm.evaluate(soc, t25) + sum(r.evaluate(soc, t25) for r in params.r_rc_ohm)
+    r3 = np.clip(gap_v / i_c20_a - r_sum, 1e-6, None)
+    r3[soc < 0.05] = r3[np.argmin(np.abs(soc - 0.05))]
+    print("soc    OCV − V_C20 mV   R0+R1+R2 mΩ   R3 mΩ")
+    for s, g, rs, r in zip(soc, gap_v, r_sum, r3, strict=True):
+        print(f"{s:4.2f}  {g * 1e3:12.1f}  {rs * 1e3:12.1f}  {r * 1e3:7.1f}")
+    values = [[float(r) if (columns == "all" or t == 25.8) else 1e-6 for t in temps] for r in r3]
+    data["n_rc"] = 3
+    data["name"] = f"experiment_third_branch_c20_{columns}"
+    data["r_rc_ohm"].append({"soc_grid": soc.tolist(), "temp_grid_c": temps, "values": values})
+    data["tau_rc_s"].append({"soc_grid": soc.tolist(), "temp_grid_c": temps,
+                             "values": [[tau_s] * len(temps) for _ in soc]})
+    data["provenance"]["experiment"] = {
+        "tool": "tools/experiments/hwfet_bias.py third-branch",
+        "formula": "R3 = (OCV - V_C20dis)/I_C20 - (R0+R1+R2) at 25.8 °C, clipped",
+        "columns": columns, "tau3_s": tau_s, "i_c20_a": i_c20_a, "c20_file": entry.name,
+        "c20_sha256": entry.sha256,
+    }
+    out.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    print(f"wrote {out} (I_C20 {i_c20_a:.4f} A, τ3 {tau_s:.0f} s, columns {columns})")
+
+
+def bias_state(temperature_c: float, tau_s: float, sigma_v: float) -> None:
+    """Validate's EKF protocol with ``BiasStateEkf`` on every drive cycle at one temperature."""
+    from sim_harness.datasets.loaders import load_record
+    from sim_harness.datasets.measurement import apply_chain, chain_of
+    from sim_harness.datasets.registry import PANASONIC, load_registry
+    from sim_harness.validate import metrics
+    from sim_harness.validate.runner import ValidationOptions, mid_start_index, reference_soc
+    from sim_harness.validate.settings import make_settings
+
+    params = load_cell_parameters(SHIPPED)
+    settings = make_settings(None, {})
+    opt = ValidationOptions()
+    chain = chain_of(params.provenance)
+    reg = load_registry()
+    print(f"bias state τ {tau_s:.0f} s, σ {sigma_v * 1e3:.1f} mV, {temperature_c:g} °C: SoC RMSE "
+          "pts (from 120 s) and mid-record convergence s (+20 / −20)")
+    starts: list[float] = []
+    misses = 0
+    for e in reg.select(dataset=PANASONIC, test="drive_cycles", ambient_kind="chamber"):
+        if "LA92_NN" in e.name or e.ambient_c != temperature_c:
+            continue
+        rec = apply_chain(load_record(reg.path_of(e), reg), chain)
+        soc_ref = reference_soc(params, rec, opt.initial_soc)
+        t = rec.time_s
+        mask = metrics.limit_mask(t, rec.voltage_v, params.voltage_min_v, opt.limit_margin_v,
+                                  opt.limit_guard_s, rec.current_a, opt.hold_gap_s)
+        mid = mid_start_index(rec, mask, opt.load_current_a)
+        cells = []
+        for start, sign in ((0, 1.0), (mid, 1.0), (mid, -1.0)):
+            ekf = BiasStateEkf(params, settings, float(soc_ref[start]) + sign * opt.soc_offset,
+                               tau_s, sigma_v)
+            est = np.full(t.size, np.nan)
+            prev = float(t[start])
+            for k in range(start, t.size):
+                ekf.step(float(rec.current_a[k]), float(rec.voltage_v[k]),
+                         float(rec.temperature_c[k]), float(t[k]) - prev)
+                prev = float(t[k])
+                est[k] = ekf.soc
+            err = est - soc_ref
+            settled = mask & (t >= t[start] + opt.settle_s)
+            settled[:start] = False
+            if start == 0:
+                rmse = metrics.soc_errors(err, settled)["rmse"]
+                starts.append(rmse)
+                cells.append(f"{rmse:5.2f}")
+            else:
+                conv = metrics.convergence_time(t, err, mask, start, opt.converge_threshold)
+                misses += conv is None or conv > 120.0
+                cells.append("never" if conv is None else f"{conv:5.0f}")
+        name = next((c for c in CYCLES if c in e.name), e.name)
+        print(f"  {name:8s} {'  '.join(cells)}")
+    print(f"mean SoC RMSE (start +20) {np.mean(starts):.2f} pts; mid-record runs not converged "
+          f"within 120 s: {misses} of {2 * len(starts)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    tb = sub.add_parser("third-branch", help="write the shipped file plus a C/20-sized 3rd RC")
+    tb.add_argument("--columns", choices=("25", "all"), default="25")
+    tb.add_argument("--tau-s", type=float, default=655.0)
+    tb.add_argument("--out", type=Path, required=True)
+    bs = sub.add_parser("bias-state", help="validate's EKF runs with a Gauss–Markov bias state")
+    bs.add_argument("--temperature", type=float, default=25.0)
+    bs.add_argument("--tau-s", type=float, default=655.0)
+    bs.add_argument("--sigma-v", type=float, default=0.01)
+    args = ap.parse_args(argv)
+    if args.cmd == "third-branch":
+        third_branch(args.columns, args.tau_s, args.out)
+    else:
+        bias_state(args.temperature, args.tau_s, args.sigma_v)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
