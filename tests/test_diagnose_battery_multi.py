@@ -165,14 +165,14 @@ def _data_dir() -> Path | None:
 
 
 #: cycles the file was not calibrated on (CAL: Cycle_1 at 25, 0, −10 °C; the loop scored LA92;
-#: Cycle_3/Cycle_4 were unseen) and bounds 20 % above the open-loop RMSE achieved
-#: (docs/diagnose.md, Real data (c))
+#: Cycle_3/Cycle_4 were unseen) and bounds 20 % above the open-loop RMSE achieved with the
+#: file's measurement chain, as ``validate battery`` scores them (docs/diagnose.md, Real data (c))
 REAL_CASES = [
-    ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 23.6 * 1.2),
-    ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 30.8 * 1.2),
-    ("25degC/drive_cycles/03-21-17_09.38 25degC_LA92_Pan18650PF.mat", 14.0 * 1.2),
-    ("0degC/drive_cycles/06-01-17_15.36 0degC_Cycle_3_Pan18650PF.mat", 24.7 * 1.2),
-    ("n10degC/drive_cycles/06-11-17_08.42 n10degC_Cycle_4_Pan18650PF.mat", 40.2 * 1.2),
+    ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 21.3 * 1.2),
+    ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 28.8 * 1.2),
+    ("25degC/drive_cycles/03-21-17_09.38 25degC_LA92_Pan18650PF.mat", 12.2 * 1.2),
+    ("0degC/drive_cycles/06-01-17_15.36 0degC_Cycle_3_Pan18650PF.mat", 22.5 * 1.2),
+    ("n10degC/drive_cycles/06-11-17_08.42 n10degC_Cycle_4_Pan18650PF.mat", 38.8 * 1.2),
 ]
 
 
@@ -183,13 +183,16 @@ def test_shipped_panasonic_file_on_validation_cycles(rel: str, bound_mv: float) 
         pytest.skip("Panasonic 18650PF data not found (set POWERCTL_DATA or ../shared/data)")
     from controller.battery.ekf import EkfSettings
     from sim_harness.datasets.loaders import load_panasonic_mat
+    from sim_harness.datasets.registry import PANASONIC
     from sim_harness.validate.runner import ValidationOptions, validate_record
 
     params = load_cell_parameters(SHIPPED)
-    rec = load_panasonic_mat(data / "panasonic-18650pf" / rel)
+    # tagged with its data set, so the file's measurement chain applies, as in validate
+    rec = load_panasonic_mat(data / "panasonic-18650pf" / rel, dataset=PANASONIC)
     settings = EkfSettings(soc_process_noise=1e-6, rc_process_noise_v=1e-4, voltage_noise_v=0.02,
                            initial_soc_sigma=0.2, initial_rc_sigma_v=0.02)
     res = validate_record(params, rec, settings, ValidationOptions(run_ekf=False))
+    assert res.current_delay_s > 0.0
     assert res.voltage["rmse"] <= bound_mv, res.voltage
 
 
@@ -204,3 +207,22 @@ def test_shipped_file_carries_the_base_files_measurement_chain() -> None:
     shipped = chain_of(load_cell_parameters(SHIPPED).provenance)
     assert base is not None and shipped is not None
     assert shipped == base
+
+
+def test_loop_records_get_the_current_delay(tmp_path: Path) -> None:
+    """``panasonic_inputs`` delays the current before the 1 s block means: with δ the current
+    column changes (only where the current changes within a block), voltage and time do not."""
+    data = _data_dir()
+    if data is None:
+        pytest.skip("Panasonic 18650PF data not found (set POWERCTL_DATA or ../shared/data)")
+    from sim_harness.diagnose.realdata import PANASONIC_CYCLES, panasonic_inputs
+
+    cycle = {"la92": PANASONIC_CYCLES["25C_LA92"]}
+    plain = np.loadtxt(panasonic_inputs(data, tmp_path, cycle)["la92"], delimiter=",",
+                       skiprows=1)
+    (tmp_path / "d").mkdir()
+    delayed = np.loadtxt(panasonic_inputs(data, tmp_path / "d", cycle, 0.0377)["la92"],
+                         delimiter=",", skiprows=1)
+    assert np.array_equal(plain[:, [0, 2, 3]], delayed[:, [0, 2, 3]])
+    changed = np.abs(delayed[:, 1] - plain[:, 1]) > 1e-4
+    assert 0.01 < changed.mean() < 0.9

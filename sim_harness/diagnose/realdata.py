@@ -13,7 +13,9 @@ baseline fitted on the calibration trips of docs/vehicle.md, validated on its va
 ``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 0 and −10 °C, VAL = LA92 at the same temperatures, start SoC 1.0 (every
-drive cycle starts after a full charge), up to 5 steps; writes
+drive cycle starts after a full charge), up to 5 steps; the records' current is delayed by that
+file's measurement chain (the tester's 37.7 ms current-to-voltage skew, as ``validate battery``
+applies it), and the saved file carries the same chain; writes
 ``OUT/panasonic_18650pf_diagnosed.json`` (shipped as ``config/cells/``).
 """
 
@@ -141,11 +143,14 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
     records get the issue-3 file's measurement chain (its current delay), and so does the saved
     file (``_name_shipped_file``), so the loop fits what ``validate battery`` later scores."""
     from controller.battery.params import load_cell_parameters
-    from sim_harness.datasets.measurement import chain_of
+    from sim_harness.datasets.measurement import PROVENANCE_KEY, chain_of
+    from sim_harness.datasets.registry import PANASONIC
 
-    chain = chain_of(load_cell_parameters(PANASONIC_2RC).provenance)
+    base_prov = load_cell_parameters(PANASONIC_2RC).provenance
+    chain = chain_of(base_prov)
+    applied = chain is not None and chain.dataset == PANASONIC  # validate's applies_to test
     f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL},
-                         0.0 if chain is None else chain.current_delay_s)
+                         chain.current_delay_s if applied and chain is not None else 0.0)
     j = out / "diag_multi.json"
     _powerctl(["diagnose", "battery", "--data", *[str(f[k]) for k in PANASONIC_MULTI_CAL],
                "--validate", *[str(f[k]) for k in PANASONIC_MULTI_VAL], "--ocv", str(f["ocv"]),
@@ -153,13 +158,15 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
                "--initial-soc", "1.0", "--max-steps", "5", "--quiet", "--json", str(j),
                "--save-params", str(out / "panasonic_18650pf_diagnosed.json"),
                "--plots", str(out / "plots_multi")])
-    _name_shipped_file(data_dir, out / "panasonic_18650pf_diagnosed.json")
+    _name_shipped_file(data_dir, out / "panasonic_18650pf_diagnosed.json",
+                       base_prov[PROVENANCE_KEY] if applied else None)
     return {"multi": _summary(j)}
 
 
-def _name_shipped_file(data_dir: Path, path: Path) -> None:
-    """Name the saved file, add the measured records it came from (path and sha256) and the
-    base file's measurement chain (the same tester's skew, applied to the loop's records)."""
+def _name_shipped_file(data_dir: Path, path: Path,
+                       chain_block: dict[str, object] | None) -> None:
+    """Name the saved file, add the measured records it came from (path and sha256) and
+    ``chain_block``, the measurement chain applied to the loop's records (None: none was)."""
     from dataclasses import replace
 
     from controller.battery.params import load_cell_parameters, save_cell_parameters
@@ -169,9 +176,8 @@ def _name_shipped_file(data_dir: Path, path: Path) -> None:
     root = data_dir / "panasonic-18650pf"
     params = load_cell_parameters(path)
     prov = dict(params.provenance)
-    base_chain = load_cell_parameters(PANASONIC_2RC).provenance.get(PROVENANCE_KEY)
-    if base_chain is not None:
-        prov[PROVENANCE_KEY] = {**base_chain, "inherited_from": PANASONIC_2RC.name}
+    if chain_block is not None:
+        prov[PROVENANCE_KEY] = {**chain_block, "inherited_from": PANASONIC_2RC.name}
     prov["command"] = ("python -m sim_harness.diagnose.realdata panasonic-multi --out OUT "
                        "(docs/diagnose.md)")
     prov["calibration_records"] = {rel: sha256_of(root / rel)

@@ -77,7 +77,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--" + key.replace("_", "-"), type=float, default=None, help=text)
 
 
-def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
+def collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
+    """The files to validate (``--data`` and, with ``--drive-cycles``, the registered cycles
+    at the chosen ambients) and the data registry (None without one)."""
     from sim_harness.datasets.registry import PANASONIC, default_data_dir, load_registry
 
     registry = None
@@ -150,7 +152,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
     settings = make_settings(args.ekf_settings, {k: getattr(args, k) for k in _EKF_HELP})
-    files, registry = _collect_files(args)
+    files, registry = collect_files(args)
     options = ValidationOptions(
         settle_s=args.settle_s,
         initial_soc=args.initial_soc,
@@ -181,7 +183,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{_fmt(s['voltage_mae_pct_nominal']['mean'], 5, 3)} % of nominal  SoC RMSE mean "
             f"{_fmt(soc['mean'], 4, 2)} median {_fmt(soc['median'], 4, 2)} pts  "
             f"convergence median {_fmt(s['convergence_s']['median'], 5, 0)} s "
-            f"(not converged: {s['n_not_converged']})"
+            f"(not converged: {'-' if s['n_not_converged'] is None else s['n_not_converged']})"
         )
     print(
         f"{len(rows)} files in {elapsed:.1f} s; SoC errors from {options.settle_s:g} s after each "
@@ -262,7 +264,12 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "soc_rmse_pct": stats([r["soc_rmse_pct"] for r in group]),
                 "soc_max_pct": stats([r["soc_max_pct"] for r in group]),
                 "convergence_s": stats([r["convergence_s"] for r in group]),
-                "n_not_converged": sum(1 for r in group if r["convergence_s"] is None),
+                # None when no EKF ran (open loop only: nothing to converge)
+                "n_not_converged": (
+                    sum(1 for r in group if r["convergence_s"] is None)
+                    if any(r["soc_rmse_pct"] is not None for r in group)
+                    else None
+                ),
             }
         )
     return out

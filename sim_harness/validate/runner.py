@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.battery.ecm import simulate
+from controller.battery.ecm import SimulationResult, simulate
 from controller.battery.ekf import EkfSettings, SocEkf
 from controller.battery.params import CellParameters
 from controller.errors import DataError
@@ -173,13 +173,28 @@ def mid_start_index(record: CellRecord, mask: np.ndarray, load_current_a: float)
     return k0 + int(loaded[0]) if loaded.size else k0
 
 
-def validate_record(
-    params: CellParameters,
-    record: CellRecord,
-    settings: EkfSettings,
-    options: ValidationOptions | None = None,
-) -> FileResult:
-    """Open-loop and EKF figures of one record."""
+@dataclass(frozen=True)
+class OpenLoop:
+    """The open-loop run of one record under the protocol: the record with the parameter
+    file's measurement chain applied (``current_delay_s`` [s], 0 when it does not apply), the
+    reference SoC [fraction], the evaluation (limit) mask and the simulation."""
+
+    record: CellRecord
+    current_delay_s: float
+    soc_ref: np.ndarray
+    mask: np.ndarray
+    sim: SimulationResult
+
+    @property
+    def error_v(self) -> np.ndarray:
+        """Model − measured terminal voltage [V] per sample."""
+        return np.asarray(self.sim.voltage_v - self.record.voltage_v)
+
+
+def open_loop(
+    params: CellParameters, record: CellRecord, options: ValidationOptions | None = None
+) -> OpenLoop:
+    """Chain, reference SoC, mask and the model run open loop from the reference start SoC."""
     opt = options or ValidationOptions()
     chain = chain_of(params.provenance) if opt.measurement_chain else None
     delay_s = chain.current_delay_s if chain is not None and applies_to(chain, record) else 0.0
@@ -195,10 +210,25 @@ def validate_record(
         record.current_a,
         opt.hold_gap_s,
     )
+    sim = simulate(params, t, record.current_a, record.temperature_c, float(soc_ref[0]))
+    return OpenLoop(record, delay_s, soc_ref, mask, sim)
+
+
+def validate_record(
+    params: CellParameters,
+    record: CellRecord,
+    settings: EkfSettings,
+    options: ValidationOptions | None = None,
+) -> FileResult:
+    """Open-loop and EKF figures of one record."""
+    opt = options or ValidationOptions()
+    run = open_loop(params, record, opt)
+    record, soc_ref, mask = run.record, run.soc_ref, run.mask
+    t = record.time_s
+    err_v = run.error_v
     step_a = opt.step_c_rate * params.capacity_ah(record.nominal_temperature_c)
     spike_free = metrics.step_mask(record.current_a, step_a)
-    sim = simulate(params, t, record.current_a, record.temperature_c, float(soc_ref[0]))
-    voltage = metrics.voltage_errors(sim.voltage_v - record.voltage_v, mask, spike_free)
+    voltage = metrics.voltage_errors(err_v, mask, spike_free)
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
     result = FileResult(
         file=record.source.name,
@@ -206,10 +236,10 @@ def validate_record(
         n_samples=len(record),
         evaluated_fraction=float(mask.mean()),
         voltage=voltage,
-        soc_open_loop_end_pct=float(sim.soc[-1] * 100.0),
+        soc_open_loop_end_pct=float(run.sim.soc[-1] * 100.0),
         nominal_voltage_v=nominal,
-        current_delay_s=delay_s,
-        error_by_soc=metrics.mean_error_by_soc(sim.voltage_v - record.voltage_v, soc_ref, mask),
+        current_delay_s=run.current_delay_s,
+        error_by_soc=metrics.mean_error_by_soc(err_v, soc_ref, mask),
     )
     if not opt.run_ekf:
         return result

@@ -1,34 +1,48 @@
 """Issue 3, fourth pass: two rejected ideas for the 25 °C low-SoC bias (docs/battery.md).
 
-    python tools/experiments/hwfet_bias.py third-branch --columns 25 --out P.json
-    powerctl validate battery --params P.json --drive-cycles --temperatures 25 \\
-        --ekf-settings tools/experiments/ekf_slow600.toml --jobs 1
+    python tools/experiments/hwfet_bias.py third-branch --columns all --out P.json
+    powerctl validate battery --params P.json --drive-cycles \\
+        --ekf-settings tools/experiments/ekf_slow600.toml --jobs 1 --json V.json
+    python tools/experiments/hwfet_bias.py mid-trajectory --params P.json \\
+        --ekf-settings tools/experiments/ekf_slow600.toml --cycle US06
+    python tools/experiments/hwfet_bias.py third-branch --columns 25 --out P25.json  # likewise
     python tools/experiments/hwfet_bias.py bias-state --sigma-v 0.01 --temperature 25
 
-``third-branch`` adds to the shipped HPPC 2RC file a third RC branch sized from the 25 °C C/20
+``third-branch`` adds to the issue-3 HPPC 2RC file a third RC branch sized from the 25 °C C/20
 discharge (HPPC + C/20 only): in steady state at C/20 the terminal voltage is
 OCV − I (R0 + R1 + R2 + R3), so R3(SoC) = (OCV(SoC) − V_C20,dis(SoC)) / I_C20 − (R0 + R1 + R2),
 clipped at 1 µΩ (tables must be > 0), held at its SoC-0.05 value below 0.05 (the branch ends at
 2.5 V); τ3 = 655 s (the 25 °C rest relaxation after the HPPC test's 0.3 C SoC steps). With
-``--columns 25`` only the 25.8 °C column carries R3, with ``all`` every column. The EKF settings
-file propagates the branch open loop (``slow_branch_tau_s`` 600 s < τ3).
+``--columns 25`` only the 25.8 °C column carries R3, with ``all`` every column. The printout
+also gives the OCV slope and how far 0.5 % of SoC scale moves R3 (slope × 0.005 / I_C20). The
+EKF settings file propagates the branch open loop (``slow_branch_tau_s`` 600 s < τ3).
 
-``bias-state`` runs validate's EKF protocol (start at sample 0 and mid-record, 20 points high and
-low) with the shipped file and one more EKF state: a Gauss–Markov slow polarisation b
-(b ← e^(−Δt/τ) b + w, Var w = σ² (1 − e^(−2Δt/τ)), terminal voltage − b), i.e. "what the tables
-miss, as coloured noise with the rests' time constant".
+``mid-trajectory`` prints validate's mid-record EKF run (20 points high) of one cycle at one
+temperature: the SoC error at 25 checkpoints and the spans where |error| ≥ 2 points.
+
+``bias-state`` runs validate's EKF protocol with the issue-3 2RC file and one more EKF state: a
+Gauss–Markov slow polarisation b (b ← e^(−Δt/τ) b + w, Var w = σ² (1 − e^(−2Δt/τ)), terminal
+voltage − b), i.e. "what the tables miss, as coloured noise with the rests' time constant". Runs:
+from sample 0, 20 points high (SoC RMSE from 120 s on), and mid-record, 20 points high and low
+(convergence time; a run is missed when it is not inside 2 points for good within
+``MISS_AFTER_S`` = 120 s; "never" when it does not settle at all).
+
+Runs from the Python source (the EKF class is subclassed, which a compiled class forbids). Bad
+input (no records, a non-positive τ, a missing folder) → one line on stderr, exit 2.
 """
 
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("POWERCTL_PURE_PYTHON", "1")  # SocEkf is subclassed (native when compiled)
+# SocEkf is subclassed below, which a compiled (native) class does not allow: run from source
+os.environ["POWERCTL_PURE_PYTHON"] = "1"
 
 import argparse
 import json
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +53,12 @@ sys.path.insert(0, str(ROOT))
 
 from controller.battery.ekf import EkfSettings, SocEkf  # noqa: E402
 from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
+from controller.errors import DataError, InputError  # noqa: E402
 
-SHIPPED = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
-CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "LA92", "NN")
+ISSUE3_2RC = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
+CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "HWFET", "LA92",
+          "NN", "UDDS")
+MISS_AFTER_S = 120.0  # issue 3: inside 2 points for good within this long after the start
 
 
 class BiasStateEkf(SocEkf):
@@ -51,6 +68,9 @@ class BiasStateEkf(SocEkf):
         self, params: CellParameters, settings: EkfSettings, soc0: float, tau_s: float,
         sigma_v: float,
     ) -> None:
+        if params.extensions is not None:
+            raise DataError(f"cell parameters '{params.name}': the bias-state experiment takes "
+                            "a file without extensions")
         self.tau_b_s = tau_s
         self.sigma_b_v = sigma_v
         self.b_v = 0.0
@@ -111,14 +131,22 @@ class BiasStateEkf(SocEkf):
         self.nis = y * y / s
 
 
+def _positive(value: float, name: str) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise InputError(f"{name} must be a finite number > 0, got {value}")
+
+
 def third_branch(columns: str, tau_s: float, out: Path) -> None:
-    """Write the shipped file plus the C/20-sized third branch (module docstring)."""
+    """Write the issue-3 2RC file plus the C/20-sized third branch (module docstring)."""
     from sim_harness.datasets.loaders import load_record
     from sim_harness.datasets.registry import PANASONIC, load_registry
     from sim_harness.identify.ocv import ocv_from_slow_cycle
 
-    params = load_cell_parameters(SHIPPED)
-    data: dict[str, Any] = json.loads(SHIPPED.read_text(encoding="utf-8"))
+    _positive(tau_s, "--tau-s")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: folder {out.parent} does not exist")
+    params = load_cell_parameters(ISSUE3_2RC)
+    data: dict[str, Any] = json.loads(ISSUE3_2RC.read_text(encoding="utf-8"))
     reg = load_registry()
     entry = reg.one(dataset=PANASONIC, test="c20_ocv_and_capacity", contains="C20")
     c20 = load_record(reg.path_of(entry), reg)
@@ -131,9 +159,11 @@ def third_branch(columns: str, tau_s: float, out: Path) -> None:
     r_sum = params.r0_ohm.evaluate(soc, t25) + sum(r.evaluate(soc, t25) for r in params.r_rc_ohm)
     r3 = np.clip(gap_v / i_c20_a - r_sum, 1e-6, None)
     r3[soc < 0.05] = r3[np.argmin(np.abs(soc - 0.05))]
-    print("soc    OCV − V_C20 mV   R0+R1+R2 mΩ   R3 mΩ")
-    for s, g, rs, r in zip(soc, gap_v, r_sum, r3, strict=True):
-        print(f"{s:4.2f}  {g * 1e3:12.1f}  {rs * 1e3:12.1f}  {r * 1e3:7.1f}")
+    slope = [params.ocv_v.value_slope(float(x), 25.8)[1] for x in soc]
+    print("soc   OCV − V_C20 mV  R0+R1+R2 mΩ   R3 mΩ  dOCV/dSoC V  R3 per 0.5 % SoC mΩ")
+    for s, g, rs, r, k in zip(soc, gap_v, r_sum, r3, slope, strict=True):
+        print(f"{s:4.2f} {g * 1e3:14.1f} {rs * 1e3:12.1f} {r * 1e3:7.1f} {k:12.2f} "
+              f"{k * 0.005 / i_c20_a * 1e3:19.0f}")
     values = [[float(r) if (columns == "all" or t == 25.8) else 1e-6 for t in temps] for r in r3]
     data["n_rc"] = 3
     data["name"] = f"experiment_third_branch_c20_{columns}"
@@ -150,33 +180,90 @@ def third_branch(columns: str, tau_s: float, out: Path) -> None:
     print(f"wrote {out} (I_C20 {i_c20_a:.4f} A, τ3 {tau_s:.0f} s, columns {columns})")
 
 
-def bias_state(temperature_c: float, tau_s: float, sigma_v: float) -> None:
-    """Validate's EKF protocol with ``BiasStateEkf`` on every drive cycle at one temperature."""
+def _cycles(params: CellParameters, temperature_c: float,
+            only: str | None = None) -> Iterator[tuple[str, Any, Any, Any, int]]:
+    """(cycle name, record with the file's chain, reference SoC, limit mask, mid-record start)
+    for every registered drive cycle at ``temperature_c`` (validate's selection and protocol)."""
     from sim_harness.datasets.loaders import load_record
     from sim_harness.datasets.measurement import apply_chain, chain_of
     from sim_harness.datasets.registry import PANASONIC, load_registry
     from sim_harness.validate import metrics
     from sim_harness.validate.runner import ValidationOptions, mid_start_index, reference_soc
-    from sim_harness.validate.settings import make_settings
 
-    params = load_cell_parameters(SHIPPED)
-    settings = make_settings(None, {})
     opt = ValidationOptions()
     chain = chain_of(params.provenance)
     reg = load_registry()
-    print(f"bias state τ {tau_s:.0f} s, σ {sigma_v * 1e3:.1f} mV, {temperature_c:g} °C: SoC RMSE "
-          "pts (from 120 s) and mid-record convergence s (+20 / −20)")
-    starts: list[float] = []
-    misses = 0
+    found = False
     for e in reg.select(dataset=PANASONIC, test="drive_cycles", ambient_kind="chamber"):
-        if "LA92_NN" in e.name or e.ambient_c != temperature_c:
+        name = next((c for c in CYCLES if c in e.name), e.name)
+        if "LA92_NN" in e.name or e.ambient_c != temperature_c or only not in (None, name):
             continue
+        found = True
         rec = apply_chain(load_record(reg.path_of(e), reg), chain)
         soc_ref = reference_soc(params, rec, opt.initial_soc)
+        mask = metrics.limit_mask(rec.time_s, rec.voltage_v, params.voltage_min_v,
+                                  opt.limit_margin_v, opt.limit_guard_s, rec.current_a,
+                                  opt.hold_gap_s)
+        yield name, rec, soc_ref, mask, mid_start_index(rec, mask, opt.load_current_a)
+    if not found:
+        what = f"cycle {only} " if only else ""
+        raise DataError(f"no registered Panasonic drive {what}at {temperature_c:g} °C "
+                        f"(expected one of the ambients 25, 10, 0, -10, -20)")
+
+
+def mid_trajectory(params_path: Path, ekf_file: Path | None, temperature_c: float,
+                   cycle: str) -> None:
+    """Print validate's mid-record (+20 points) EKF SoC error of one cycle (module docstring)."""
+    from sim_harness.validate.runner import ValidationOptions, run_ekf
+    from sim_harness.validate.settings import make_settings
+
+    params = load_cell_parameters(params_path)
+    settings = make_settings(None if ekf_file is None else str(ekf_file), {})
+    opt = ValidationOptions()
+    for name, rec, soc_ref, mask, mid in _cycles(params, temperature_c, cycle):
         t = rec.time_s
-        mask = metrics.limit_mask(t, rec.voltage_v, params.voltage_min_v, opt.limit_margin_v,
-                                  opt.limit_guard_s, rec.current_a, opt.hold_gap_s)
-        mid = mid_start_index(rec, mask, opt.load_current_a)
+        err = (run_ekf(params, settings, rec, mid, float(soc_ref[mid]) + opt.soc_offset)
+               - soc_ref) * 100.0
+        idx = np.flatnonzero(mask)
+        idx = idx[idx >= mid]
+        print(f"{name} at {temperature_c:g} °C: mid-record start at {t[mid] - t[0]:.0f} s "
+              f"(reference SoC {soc_ref[mid]:.3f}), evaluated to {t[idx[-1]] - t[0]:.0f} s")
+        print("  t s      SoC    error pts")
+        for k in idx[:: max(1, idx.size // 25)]:
+            print(f"  {t[k] - t[0]:6.0f}  {soc_ref[k]:.3f}  {err[k]:+7.2f}")
+        out = idx[np.abs(err[idx]) >= opt.converge_threshold * 100.0]
+        spans: list[list[float]] = []
+        for k in out:
+            if spans and t[k] - spans[-1][1] <= 30.0:
+                spans[-1][1] = float(t[k])
+            else:
+                spans.append([float(t[k]), float(t[k])])
+        for a, b in spans:
+            sel = out[(t[out] >= a) & (t[out] <= b)]
+            print(f"  |error| ≥ 2 points from {a - t[0]:.0f} to {b - t[0]:.0f} s (SoC "
+                  f"{soc_ref[sel[0]]:.3f}–{soc_ref[sel[-1]]:.3f}, error {err[sel].min():+.2f}…"
+                  f"{err[sel].max():+.2f})")
+
+
+def bias_state(temperature_c: float, tau_s: float, sigma_v: float) -> None:
+    """Validate's EKF protocol with ``BiasStateEkf`` on every drive cycle at one temperature."""
+    from sim_harness.validate import metrics
+    from sim_harness.validate.runner import ValidationOptions
+    from sim_harness.validate.settings import make_settings
+
+    _positive(tau_s, "--tau-s")
+    if not (math.isfinite(sigma_v) and sigma_v >= 0.0):
+        raise InputError(f"--sigma-v must be a finite number >= 0, got {sigma_v}")
+    params = load_cell_parameters(ISSUE3_2RC)
+    settings = make_settings(None, {})
+    opt = ValidationOptions()
+    starts: list[float] = []
+    misses = never = 0
+    for name, rec, soc_ref, mask, mid in _cycles(params, temperature_c):
+        if not starts:
+            print(f"bias state τ {tau_s:.0f} s, σ {sigma_v * 1e3:.1f} mV, {temperature_c:g} °C: "
+                  "SoC RMSE pts (from 120 s) and mid-record convergence s (+20 / −20)")
+        t = rec.time_s
         cells = []
         for start, sign in ((0, 1.0), (mid, 1.0), (mid, -1.0)):
             ekf = BiasStateEkf(params, settings, float(soc_ref[start]) + sign * opt.soc_offset,
@@ -197,31 +284,42 @@ def bias_state(temperature_c: float, tau_s: float, sigma_v: float) -> None:
                 cells.append(f"{rmse:5.2f}")
             else:
                 conv = metrics.convergence_time(t, err, mask, start, opt.converge_threshold)
-                misses += conv is None or conv > 120.0
+                misses += conv is None or conv > MISS_AFTER_S
+                never += conv is None
                 cells.append("never" if conv is None else f"{conv:5.0f}")
-        name = next((c for c in CYCLES if c in e.name), e.name)
         print(f"  {name:8s} {'  '.join(cells)}")
     print(f"mean SoC RMSE (start +20) {np.mean(starts):.2f} pts; mid-record runs not converged "
-          f"within 120 s: {misses} of {2 * len(starts)}")
+          f"within {MISS_AFTER_S:.0f} s: {misses} of {2 * len(starts)} ({never} never)")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line (module docstring)."""
+    """Command line (module docstring); bad input → one line on stderr, exit 2."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    tb = sub.add_parser("third-branch", help="write the shipped file plus a C/20-sized 3rd RC")
+    tb = sub.add_parser("third-branch", help="write the 2RC file plus a C/20-sized 3rd RC")
     tb.add_argument("--columns", choices=("25", "all"), default="25")
     tb.add_argument("--tau-s", type=float, default=655.0)
     tb.add_argument("--out", type=Path, required=True)
+    mt = sub.add_parser("mid-trajectory", help="validate's mid-record EKF error of one cycle")
+    mt.add_argument("--params", type=Path, required=True)
+    mt.add_argument("--ekf-settings", type=Path, default=None)
+    mt.add_argument("--temperature", type=float, default=25.0)
+    mt.add_argument("--cycle", choices=CYCLES, required=True)
     bs = sub.add_parser("bias-state", help="validate's EKF runs with a Gauss–Markov bias state")
     bs.add_argument("--temperature", type=float, default=25.0)
     bs.add_argument("--tau-s", type=float, default=655.0)
     bs.add_argument("--sigma-v", type=float, default=0.01)
     args = ap.parse_args(argv)
-    if args.cmd == "third-branch":
-        third_branch(args.columns, args.tau_s, args.out)
-    else:
-        bias_state(args.temperature, args.tau_s, args.sigma_v)
+    try:
+        if args.cmd == "third-branch":
+            third_branch(args.columns, args.tau_s, args.out)
+        elif args.cmd == "mid-trajectory":
+            mid_trajectory(args.params, args.ekf_settings, args.temperature, args.cycle)
+        else:
+            bias_state(args.temperature, args.tau_s, args.sigma_v)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

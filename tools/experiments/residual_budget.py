@@ -56,6 +56,7 @@ if str(ROOT) not in sys.path:
 
 from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
 from controller.errors import DataError, InputError  # noqa: E402
+from sim_harness.datasets.loaders import CellRecord  # noqa: E402
 
 CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "LA92", "NN")
 REST_A = 0.05  # |I| below this is rest; charge is I ≤ −REST_A [A]
@@ -208,25 +209,16 @@ def cycle_name(record_name: str) -> str:
     return next((c for c in CYCLES if c in record_name), record_name)
 
 
-def residual_of(params: CellParameters, record: Any) -> Residual:
-    """Validate's open-loop residual of ``record`` (a ``CellRecord``), as ``validate_record``."""
-    from controller.battery.ecm import simulate
-    from sim_harness.datasets.measurement import apply_chain, chain_of
-    from sim_harness.validate import metrics
-    from sim_harness.validate.runner import ValidationOptions, reference_soc
+def residual_of(params: CellParameters, record: CellRecord) -> Residual:
+    """Validate's open-loop residual of ``record`` (``sim_harness.validate.runner.open_loop``)."""
+    from sim_harness.validate.runner import open_loop
 
-    opt = ValidationOptions()
-    chain = chain_of(params.provenance) if opt.measurement_chain else None
-    rec = apply_chain(record, chain)
-    t = rec.time_s
-    soc = reference_soc(params, rec, opt.initial_soc)
-    mask = metrics.limit_mask(t, rec.voltage_v, params.voltage_min_v, opt.limit_margin_v,
-                              opt.limit_guard_s, rec.current_a, opt.hold_gap_s)
-    sim = simulate(params, t, rec.current_a, rec.temperature_c, float(soc[0]))
+    run = open_loop(params, record)
+    rec = run.record
     return Residual(
-        cycle=cycle_name(rec.name), file=rec.source.name, time_s=t, current_a=rec.current_a,
-        logged_current_a=record.current_a, soc=soc, mask=mask,
-        err_v=sim.voltage_v - rec.voltage_v,
+        cycle=cycle_name(rec.name), file=rec.source.name, time_s=rec.time_s,
+        current_a=rec.current_a, logged_current_a=record.current_a, soc=run.soc_ref,
+        mask=run.mask, err_v=run.error_v,
         capacity_ah=float(params.capacity_ah(rec.nominal_temperature_c)),
     )
 
@@ -234,12 +226,12 @@ def residual_of(params: CellParameters, record: Any) -> Residual:
 def drive_cycle_files(temperature_c: float) -> tuple[list[Path], Any]:
     """The files ``powerctl validate battery --drive-cycles --temperatures T`` runs, registry."""
     from sim_harness.datasets.registry import default_data_dir
-    from sim_harness.validate.command import _collect_files
+    from sim_harness.validate.command import collect_files
 
     ns = argparse.Namespace(data=[], drive_cycles=True, temperatures=[temperature_c],
                             data_dir=None)
     try:
-        return _collect_files(ns)
+        return collect_files(ns)
     except InputError as exc:
         detail = str(exc)
         if detail.startswith("nothing to validate"):  # the selection is empty
