@@ -183,3 +183,12 @@ def test_real_manifest_matches_files() -> None:
     assert sorted(f.ambient_c for f in hppc) == [-20.0, -10.0, 0.0, 10.0, 25.0]
     for f in hppc[:2]:
         assert reg.verify(f).is_file()
+
+
+def test_drive_cycle_names() -> None:
+    from sim_harness.datasets.registry import drive_cycle_name
+
+    assert drive_cycle_name("03-20-17_05.56 25degC_HWFTa_Pan18650PF") == "HWFTa"
+    assert drive_cycle_name("06-01-17_10.36 10degC_HWFET_Pan18650PF") == "HWFET"
+    assert drive_cycle_name("x 25degC_Cycle_3_Pan18650PF") == "Cycle_3"
+    assert drive_cycle_name("some_other_record") == "some_other_record"

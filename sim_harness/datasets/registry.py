@@ -176,6 +176,28 @@ class Registry:
         return path
 
 
+#: Short names of the Panasonic 18650PF drive cycles, in the order the docs list them.
+PANASONIC_DRIVE_CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb",
+                          "HWFET", "LA92", "NN", "UDDS")
+
+
+def drive_cycle_name(file_name: str) -> str:
+    """Short drive-cycle name (``Cycle_1`` … ``UDDS``) in a file name, else the name itself."""
+    return next((c for c in PANASONIC_DRIVE_CYCLES if c in file_name), file_name)
+
+
+def validation_drive_cycles(
+    registry: Registry, temperatures_c: list[float] | None = None
+) -> list[DatasetFile]:
+    """The Panasonic drive cycles ``validate battery --drive-cycles`` runs: every one at a held
+    ambient (optionally only at ``temperatures_c``), without the concatenated LA92+NN file, which
+    repeats those two cycles and starts mid-discharge."""
+    return [
+        e for e in registry.select(dataset=PANASONIC, test="drive_cycles", ambient_kind="chamber")
+        if "LA92_NN" not in e.name and (temperatures_c is None or e.ambient_c in temperatures_c)
+    ]
+
+
 def load_registry(data_dir: str | Path | None = None) -> Registry:
     """Read every ``<data_dir>/<dataset>/MANIFEST.csv`` (holdout excluded)."""
     root = resolve_data_dir(data_dir)

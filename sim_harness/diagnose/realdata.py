@@ -148,9 +148,10 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
 
     base_prov = load_cell_parameters(PANASONIC_2RC).provenance
     chain = chain_of(base_prov)
-    applied = chain is not None and chain.dataset == PANASONIC  # validate's applies_to test
+    if chain is not None and chain.dataset != PANASONIC:  # validate's applies_to test
+        chain = None
     f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL},
-                         chain.current_delay_s if applied and chain is not None else 0.0)
+                         0.0 if chain is None else chain.current_delay_s)
     j = out / "diag_multi.json"
     _powerctl(["diagnose", "battery", "--data", *[str(f[k]) for k in PANASONIC_MULTI_CAL],
                "--validate", *[str(f[k]) for k in PANASONIC_MULTI_VAL], "--ocv", str(f["ocv"]),
@@ -159,7 +160,7 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
                "--save-params", str(out / "panasonic_18650pf_diagnosed.json"),
                "--plots", str(out / "plots_multi")])
     _name_shipped_file(data_dir, out / "panasonic_18650pf_diagnosed.json",
-                       base_prov[PROVENANCE_KEY] if applied else None)
+                       None if chain is None else base_prov[PROVENANCE_KEY])
     return {"multi": _summary(j)}
 
 

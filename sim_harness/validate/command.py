@@ -77,10 +77,14 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--" + key.replace("_", "-"), type=float, default=None, help=text)
 
 
-def collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
+def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
     """The files to validate (``--data`` and, with ``--drive-cycles``, the registered cycles
     at the chosen ambients) and the data registry (None without one)."""
-    from sim_harness.datasets.registry import PANASONIC, default_data_dir, load_registry
+    from sim_harness.datasets.registry import (
+        default_data_dir,
+        load_registry,
+        validation_drive_cycles,
+    )
 
     registry = None
     if args.data_dir is not None or default_data_dir() is not None:
@@ -93,15 +97,8 @@ def collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
     if args.drive_cycles:
         if registry is None:
             raise InputError("--drive-cycles needs the data registry (--data-dir or POWERCTL_DATA)")
-        for entry in registry.select(
-            dataset=PANASONIC, test="drive_cycles", ambient_kind="chamber"
-        ):
-            # The concatenated LA92+NN file repeats those two cycles and starts mid-discharge.
-            if "LA92_NN" in entry.name:
-                continue
-            if args.temperatures is not None and entry.ambient_c not in args.temperatures:
-                continue
-            files.append(registry.path_of(entry))
+        files += [registry.path_of(e)
+                  for e in validation_drive_cycles(registry, args.temperatures)]
     if not files:
         raise InputError("nothing to validate: give --data FILE... or --drive-cycles")
     for f in files:
@@ -152,7 +149,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
     settings = make_settings(args.ekf_settings, {k: getattr(args, k) for k in _EKF_HELP})
-    files, registry = collect_files(args)
+    files, registry = _collect_files(args)
     options = ValidationOptions(
         settle_s=args.settle_s,
         initial_soc=args.initial_soc,

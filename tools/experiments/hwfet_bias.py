@@ -54,10 +54,12 @@ sys.path.insert(0, str(ROOT))
 from controller.battery.ekf import EkfSettings, SocEkf  # noqa: E402
 from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
 from controller.errors import DataError, InputError  # noqa: E402
+from sim_harness.datasets.registry import (  # noqa: E402
+    PANASONIC_DRIVE_CYCLES,
+    drive_cycle_name,
+)
 
 ISSUE3_2RC = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
-CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "HWFET", "LA92",
-          "NN", "UDDS")
 MISS_AFTER_S = 120.0  # issue 3: inside 2 points for good within this long after the start
 
 
@@ -183,32 +185,24 @@ def third_branch(columns: str, tau_s: float, out: Path) -> None:
 def _cycles(params: CellParameters, temperature_c: float,
             only: str | None = None) -> Iterator[tuple[str, Any, Any, Any, int]]:
     """(cycle name, record with the file's chain, reference SoC, limit mask, mid-record start)
-    for every registered drive cycle at ``temperature_c`` (validate's selection and protocol)."""
+    for every drive cycle ``validate battery`` runs at ``temperature_c`` (its selection and
+    protocol: ``validation_drive_cycles``, ``open_loop``, ``mid_start_index``)."""
     from sim_harness.datasets.loaders import load_record
-    from sim_harness.datasets.measurement import apply_chain, chain_of
-    from sim_harness.datasets.registry import PANASONIC, load_registry
-    from sim_harness.validate import metrics
-    from sim_harness.validate.runner import ValidationOptions, mid_start_index, reference_soc
+    from sim_harness.datasets.registry import load_registry, validation_drive_cycles
+    from sim_harness.validate.runner import ValidationOptions, mid_start_index, open_loop
 
     opt = ValidationOptions()
-    chain = chain_of(params.provenance)
     reg = load_registry()
-    found = False
-    for e in reg.select(dataset=PANASONIC, test="drive_cycles", ambient_kind="chamber"):
-        name = next((c for c in CYCLES if c in e.name), e.name)
-        if "LA92_NN" in e.name or e.ambient_c != temperature_c or only not in (None, name):
-            continue
-        found = True
-        rec = apply_chain(load_record(reg.path_of(e), reg), chain)
-        soc_ref = reference_soc(params, rec, opt.initial_soc)
-        mask = metrics.limit_mask(rec.time_s, rec.voltage_v, params.voltage_min_v,
-                                  opt.limit_margin_v, opt.limit_guard_s, rec.current_a,
-                                  opt.hold_gap_s)
-        yield name, rec, soc_ref, mask, mid_start_index(rec, mask, opt.load_current_a)
-    if not found:
+    entries = [e for e in validation_drive_cycles(reg, [temperature_c])
+               if only in (None, drive_cycle_name(e.name))]
+    if not entries:
         what = f"cycle {only} " if only else ""
         raise DataError(f"no registered Panasonic drive {what}at {temperature_c:g} °C "
                         f"(expected one of the ambients 25, 10, 0, -10, -20)")
+    for e in entries:
+        run = open_loop(params, load_record(reg.path_of(e), reg), opt)
+        yield (drive_cycle_name(e.name), run.record, run.soc_ref, run.mask,
+               mid_start_index(run.record, run.mask, opt.load_current_a))
 
 
 def mid_trajectory(params_path: Path, ekf_file: Path | None, temperature_c: float,
@@ -304,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     mt.add_argument("--params", type=Path, required=True)
     mt.add_argument("--ekf-settings", type=Path, default=None)
     mt.add_argument("--temperature", type=float, default=25.0)
-    mt.add_argument("--cycle", choices=CYCLES, required=True)
+    mt.add_argument("--cycle", choices=PANASONIC_DRIVE_CYCLES, required=True)
     bs = sub.add_parser("bias-state", help="validate's EKF runs with a Gauss–Markov bias state")
     bs.add_argument("--temperature", type=float, default=25.0)
     bs.add_argument("--tau-s", type=float, default=655.0)

@@ -57,8 +57,12 @@ if str(ROOT) not in sys.path:
 from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
 from controller.errors import DataError, InputError  # noqa: E402
 from sim_harness.datasets.loaders import CellRecord  # noqa: E402
+from sim_harness.datasets.registry import (  # noqa: E402
+    PANASONIC_DRIVE_CYCLES,
+    Registry,
+    drive_cycle_name,
+)
 
-CYCLES = ("Cycle_1", "Cycle_2", "Cycle_3", "Cycle_4", "US06", "HWFTa", "HWFTb", "LA92", "NN")
 REST_A = 0.05  # |I| below this is rest; charge is I ≤ −REST_A [A]
 LOW_BAND = (0.15, 0.3)  # SoC band (lo, hi] of B1
 CHARGE_LOW_SOC = 0.15  # Fcl: charge below this reference SoC
@@ -204,11 +208,6 @@ def budget(res: Residual, knee_s: float, edge_step_a: float) -> dict[str, Any]:
     }
 
 
-def cycle_name(record_name: str) -> str:
-    """Short drive-cycle name (``Cycle_1`` … ``NN``) of a record, else the record name."""
-    return next((c for c in CYCLES if c in record_name), record_name)
-
-
 def residual_of(params: CellParameters, record: CellRecord) -> Residual:
     """Validate's open-loop residual of ``record`` (``sim_harness.validate.runner.open_loop``)."""
     from sim_harness.validate.runner import open_loop
@@ -216,27 +215,23 @@ def residual_of(params: CellParameters, record: CellRecord) -> Residual:
     run = open_loop(params, record)
     rec = run.record
     return Residual(
-        cycle=cycle_name(rec.name), file=rec.source.name, time_s=rec.time_s,
+        cycle=drive_cycle_name(rec.name), file=rec.source.name, time_s=rec.time_s,
         current_a=rec.current_a, logged_current_a=record.current_a, soc=run.soc_ref,
         mask=run.mask, err_v=run.error_v,
         capacity_ah=float(params.capacity_ah(rec.nominal_temperature_c)),
     )
 
 
-def drive_cycle_files(temperature_c: float) -> tuple[list[Path], Any]:
+def drive_cycle_files(temperature_c: float) -> tuple[list[Path], Registry]:
     """The files ``powerctl validate battery --drive-cycles --temperatures T`` runs, registry."""
-    from sim_harness.datasets.registry import default_data_dir
-    from sim_harness.validate.command import collect_files
+    from sim_harness.datasets.registry import load_registry, validation_drive_cycles
 
-    ns = argparse.Namespace(data=[], drive_cycles=True, temperatures=[temperature_c],
-                            data_dir=None)
-    try:
-        return collect_files(ns)
-    except InputError as exc:
-        detail = str(exc)
-        if detail.startswith("nothing to validate"):  # the selection is empty
-            detail = f"none registered in {default_data_dir()}"
-        raise DataError(f"no {temperature_c:g} °C drive-cycle records: {detail}") from None
+    registry = load_registry()
+    files = [registry.path_of(e) for e in validation_drive_cycles(registry, [temperature_c])]
+    if not files:
+        raise DataError(f"no {temperature_c:g} °C drive-cycle records registered in "
+                        f"{registry.root}")
+    return files, registry
 
 
 def residuals(params: CellParameters, temperature_c: float) -> list[Residual]:
@@ -245,8 +240,8 @@ def residuals(params: CellParameters, temperature_c: float) -> list[Residual]:
 
     files, registry = drive_cycle_files(temperature_c)
     out = [residual_of(params, load_record(f, registry)) for f in files]
-    order = {c: n for n, c in enumerate(CYCLES)}
-    out.sort(key=lambda r: (order.get(r.cycle, len(CYCLES)), r.cycle))
+    order = {c: n for n, c in enumerate(PANASONIC_DRIVE_CYCLES)}
+    out.sort(key=lambda r: (order.get(r.cycle, len(order)), r.cycle))
     return out
 
 
