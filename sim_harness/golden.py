@@ -28,7 +28,8 @@ def replay_to(log_in: Path, log_out: Path, config: Path = CONFIG) -> None:
     controller = Controller(settings, load_settings_dbc(settings))
     writer = CandumpWriter(log_out, settings.bus.channel)
     try:
-        replay_stepped(controller, read_frames(log_in), writer.on_message_received)
+        replay_stepped(controller, read_frames(log_in), None,
+                       on_tick_outputs=writer.write_messages)
     finally:
         writer.stop()
 

@@ -131,10 +131,8 @@ def test_stepped_replay_of_tuples_equals_replay_of_messages(tmp_path: Path) -> N
 
 def test_stepped_replay_writes_a_candump_sink_per_tick_with_the_same_bytes(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """``replay_stepped`` hands a CandumpWriter's frames over once a tick (write_messages);
-    any other sink gets them one by one: both files are the same bytes."""
-    from sim_harness.replay import engine
-
+    """``replay_stepped`` hands a tick's frames over in one call (``on_tick_outputs``, the
+    writer's write_messages) or one by one (``on_output``): both files are the same bytes."""
     monkeypatch.setattr(candump, "_WRITE_LINES", 5)  # flushes inside and between ticks
     settings = load_settings(CONFIG)
     db = load_settings_dbc(settings)
@@ -142,15 +140,13 @@ def test_stepped_replay_writes_a_candump_sink_per_tick_with_the_same_bytes(
     for batched in (True, False):
         path = tmp_path / f"out_{batched}.log"
         w = CandumpWriter(path, settings.bus.channel)
-        assert engine._tick_writer(w.on_message_received) is not None
-
-        def per_frame(m: can.Message, w: CandumpWriter = w) -> None:  # not recognised
-            w.on_message_received(m)
-
-        assert engine._tick_writer(per_frame) is None
-        sink = w.on_message_received if batched else per_frame
-        s = replay_stepped(Controller(settings, db), read_frames(GOLDEN_IN), sink,
-                           LimitSummary(), duration_s=3.0)
+        if batched:
+            s = replay_stepped(Controller(settings, db), read_frames(GOLDEN_IN), None,
+                               LimitSummary(), duration_s=3.0,
+                               on_tick_outputs=w.write_messages)
+        else:
+            s = replay_stepped(Controller(settings, db), read_frames(GOLDEN_IN),
+                               w.on_message_received, LimitSummary(), duration_s=3.0)
         w.stop()
         assert s.frames_out > 100
         paths.append(path)

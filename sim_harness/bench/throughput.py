@@ -182,8 +182,8 @@ def bench_replay(config: str, log: Path, runs: int = 3, source: str = "synthetic
             gc.collect()
             a = time.perf_counter()
             try:
-                replay_stepped(controller, _head_raw(read_frames(log), duration_s),
-                               writer.on_message_received, summary)
+                replay_stepped(controller, _head_raw(read_frames(log), duration_s), None,
+                               summary, on_tick_outputs=writer.write_messages)
             finally:
                 writer.stop()
             wall = time.perf_counter() - a

@@ -79,13 +79,16 @@ def _run(args: argparse.Namespace) -> int:
                 controller, read_log(log_path), writer.on_message_received, summary, args.speed
             )
         else:
+            # the candump writer takes a tick's frames in one call (the same lines)
+            batched = writer.write_messages if isinstance(writer, CandumpWriter) else None
             replay_stepped(
                 controller,
                 read_frames(log_path),
-                writer.on_message_received,
+                None if batched else writer.on_message_received,
                 summary,
                 args.duration,
                 table.on_tick if table else None,
+                on_tick_outputs=batched,
             )
     except DataError as exc:
         error = exc  # keep what was produced: the output is flushed and closed below

@@ -19,7 +19,7 @@ import can
 from controller.limits.reasons import Reason, Status
 from controller.runtime.controller import Controller
 from controller.runtime.loop import LoopStats
-from sim_harness.replay.candump import CandumpWriter, RawFrame
+from sim_harness.replay.candump import RawFrame
 
 #: Names of the reason and status codes (``Reason(code).name`` without the enum call per tick).
 _REASON_NAMES: dict[int, str] = {int(r): r.name for r in Reason}
@@ -95,42 +95,38 @@ class LimitSummary:
 
 
 OutputSink = Callable[[can.Message], None]
+#: A sink for all of a tick's sent frames in one call (e.g. ``CandumpWriter.write_messages``).
+TickOutputSink = Callable[[list[can.Message]], None]
 
 #: A frame stamped up to this much after a tick still belongs to it: log formats quantise
 #: timestamps (BLF to 10 µs), and a frame exactly on the grid must not flip to the next tick.
 TICK_TOLERANCE_S = 20e-6
 
 
-def _tick_writer(on_output: OutputSink) -> Callable[[list[can.Message]], None] | None:
-    """``writer.write_messages`` when ``on_output`` is ``writer.on_message_received`` of a
-    :class:`CandumpWriter` (one call per tick for all its frames: the same lines, in the same
-    order), else None (the sink is called per frame)."""
-    owner = getattr(on_output, "__self__", None)
-    if type(owner) is CandumpWriter and on_output == owner.on_message_received:
-        return owner.write_messages
-    return None
-
-
 def replay_stepped(
     controller: Controller,
     frames: Iterable[can.Message | RawFrame],
-    on_output: OutputSink,
+    on_output: OutputSink | None,
     summary: LimitSummary | None = None,
     duration_s: float | None = None,
     on_tick: Callable[[float], None] | None = None,
+    *,
+    on_tick_outputs: TickOutputSink | None = None,
 ) -> LimitSummary:
-    """Run the controller over ``frames`` in log time; every sent frame goes to ``on_output``.
+    """Run the controller over ``frames`` in log time; every sent frame goes to ``on_output``,
+    or each tick's frames in one call to ``on_tick_outputs`` (give exactly one of the two).
 
     ``frames`` are :class:`can.Message` or ``(timestamp_s, id, is_extended, data)`` tuples
     (:func:`sim_harness.replay.readers.read_frames`, the fast path for long logs).
     """
+    if (on_output is None) == (on_tick_outputs is None):
+        raise ValueError("replay_stepped: give exactly one of on_output and on_tick_outputs")
     summary = summary or LimitSummary()
     period = controller.settings.loop.period_s
     ingest = controller.signal_map.ingest
     step = controller.step
     add = summary.add
     max_age_s = math.inf if duration_s is None else duration_s
-    it = iter(frames)
     t0: float | None = None
     k = 0
     tick_s = 0.0
@@ -138,14 +134,12 @@ def replay_stepped(
     n_in = n_out = 0
     data: bytes | bytearray
 
-    write_tick = _tick_writer(on_output)
-
     def run_tick(t_s: float) -> int:
         """One control tick at ``t_s``: outputs to the sink, summary, hook; frames sent."""
         out = step(t_s)
-        if write_tick is not None:
-            write_tick(out)
-        else:
+        if on_tick_outputs is not None:
+            on_tick_outputs(out)
+        elif on_output is not None:
             for msg in out:
                 on_output(msg)
         add(controller, period)
@@ -154,7 +148,7 @@ def replay_stepped(
         return len(out)
 
     try:
-        for item in it:
+        for item in frames:
             if type(item) is tuple:
                 ts, arb, ext, data = item
             elif isinstance(item, can.Message):
