@@ -8,17 +8,17 @@ from __future__ import annotations
 
 import pytest
 
-from controller.config.loader import load_settings
 from controller.config.settings import Settings
 from sim_harness.sim.config import SimSettings, load_sim_settings
-from tests.conftest import CONFIG_ET17, REPO
+from tests.conftest import REPO
 
 SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
 
 
 @pytest.fixture(scope="module")
-def settings() -> Settings:
-    return load_settings(CONFIG_ET17)
+def settings(et17_settings: Settings) -> Settings:
+    """The ET-17 settings (conftest's session fixture, under the name these tests use)."""
+    return et17_settings
 
 
 @pytest.fixture(scope="module")

@@ -20,9 +20,9 @@ from sim_harness.replay import candump
 from sim_harness.replay.candump import CandumpWriter, read_candump
 from sim_harness.replay.engine import LimitSummary, replay_stepped
 from sim_harness.replay.readers import read_frames, read_log
+from tests.conftest import CONFIG_ET17 as CONFIG
+from tests.conftest import REPO
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / "config" / "et17.toml"
 GOLDEN_IN = REPO / "tests" / "data" / "golden_input.log"
 
 
@@ -99,11 +99,7 @@ def test_writer_batches_are_python_can_lines(tmp_path: Path,
             ref.on_message_received(can.Message(
                 timestamp=m.timestamp, arbitration_id=m.arbitration_id,
                 is_extended_id=m.is_extended_id, data=m.data, is_rx=m.is_rx))
-            if m.arbitration_id == 0x300:
-                w.write_raw(m.timestamp, m.arbitration_id, m.is_extended_id, m.data, m.is_rx)
-            else:
-                w.write_frames(m.timestamp, [(m.arbitration_id, m.is_extended_id, m.data)],
-                               m.is_rx)
+            w.write_frames(m.timestamp, [(m.arbitration_id, m.is_extended_id, m.data)], m.is_rx)
     ref.stop()
     assert (tmp_path / "c.log").read_text() == (tmp_path / "ref2.log").read_text()
 

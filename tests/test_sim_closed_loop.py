@@ -19,10 +19,9 @@ from controller.runtime.motor_estimator import HEALTH_TOLERANCE_K
 from sim_harness.replay.engine import replay_stepped
 from sim_harness.sim.command import run_endurance
 from sim_harness.sim.run import COLUMNS, WALL_CLOCK_KEYS, RunResult, run_closed_loop
+from tests.conftest import CONFIG_ET17 as CONFIG
 from tests.sim_fixtures import SIM_CONFIG
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / "config" / "et17.toml"
 TOL_A = 0.01  # float rounding of the DC-link solution [A]
 
 

@@ -64,13 +64,12 @@ def test_group_refresh_matches_the_vector_evaluation(settings, sim) -> None:  # 
 
 def _reference_build(sf: SensorFrames, noise: Noise, k: int, plant: PlantView
                      ) -> list[tuple[int, bool, bytes]]:
-    """The frames of tick k the plain way: one gauss() call per noisy field, Encoder.fill."""
+    """The frames of tick k the plain way: one gauss() call per noisy field, Encoder.payload."""
     cfg, g = sf.cfg, noise.gauss
     out = []
 
     def add(enc, values):  # type: ignore[no-untyped-def]
-        m = enc.fill(0.0, values)
-        out.append((m.arbitration_id, m.is_extended_id, bytes(m.data)))
+        out.append((enc.frame_id, enc.is_extended, bytes(enc.payload(values))))
 
     if k % sf.div_pack == 0:
         add(sf.pack, (
@@ -120,8 +119,25 @@ def test_build_raw_matches_the_plain_frame_building(settings, sim) -> None:  # t
         view.speed_mps = rng.uniform(0.0, 0.05) if k % 3 else rng.uniform(0.0, 30.0)
         got = [(a, e, bytes(d)) for a, e, d in fast.build_raw(k, view)]
         assert got == _reference_build(ref, ref_noise, k, view)
-    msgs = fast.build(400, 4.0, view)
-    assert all(m.timestamp == 4.0 for m in msgs)
+
+
+def _envelope_nm(pt: Powertrain, v_mps: float) -> float:
+    """Largest |torque| [N·m] the motor can give at this speed (the reference's helper)."""
+    w = v_mps * pt._w_per_mps
+    if w >= pt._w_max:
+        return 0.0
+    return min(pt.cfg.max_torque_nm, pt._p_max / w) if w > 1e-6 else pt.cfg.max_torque_nm
+
+
+def _copper_c(pt: Powertrain, winding_c: float) -> float:
+    cfg = pt.cfg
+    r = cfg.phase_resistance_ohm * (1.0 + cfg.resistance_alpha_per_k * (winding_c - 20.0))
+    return 3.0 * r / (pt._kt * pt._kt)
+
+
+def _power_w(pt: Powertrain, t_nm: float, w: float, c: float, p_fe: float) -> float:
+    mech = t_nm * w + c * t_nm * t_nm + p_fe
+    return mech / pt._eta if mech >= 0.0 else mech * pt._eta
 
 
 def _reference_drive(pt: Powertrain, torque_request_nm: float, v_mps: float, e: float,
@@ -133,13 +149,13 @@ def _reference_drive(pt: Powertrain, torque_request_nm: float, v_mps: float, e: 
     w = v_mps * pt._w_per_mps
     speed_rpm = w * 30.0 / math.pi
     p_fe = pt.cfg.iron_loss_w_per_krpm2 * (speed_rpm / 1000.0) ** 2
-    env = pt.envelope_nm(v_mps)
+    env = _envelope_nm(pt, v_mps)
     t_req = max(-env, min(env, torque_request_nm))
     motoring = t_req >= 0.0
     p_dis, p_chg = lim.discharge_w / n, lim.charge_w / n
     cs, p, t, cut = [0.0] * n, [0.0] * n, [0.0] * n, [CUT_NONE] * n
     for k in range(n):
-        c = cs[k] = pt._c(winding_c[k])
+        c = cs[k] = _copper_c(pt, winding_c[k])
         i_ac = (lim.inverter_ac_peak_a[k] if motoring else lim.inverter_ac_brake_peak_a[k]) \
             * pt.peak_to_rms
         i_lim = min(lim.motor_rms_a[k], i_ac)
@@ -147,7 +163,7 @@ def _reference_drive(pt: Powertrain, torque_request_nm: float, v_mps: float, e: 
         if abs(tk) > pt._kt * i_lim:
             tk = math.copysign(pt._kt * i_lim, tk)
             cut[k] = lim.motor_reason[k]
-        pk = pt._power(tk, w, c, p_fe)
+        pk = _power_w(pt, tk, w, c, p_fe)
         if pk > p_dis:
             pk, cut[k] = p_dis, lim.reason
             tk = pt._torque(pk, w, c, p_fe)

@@ -75,18 +75,18 @@ def test_encoder_matches_frame_factory(settings) -> None:  # type: ignore[no-unt
     for _ in range(50):
         i, v, soc = rng.uniform(-200, 400), rng.uniform(300, 620), rng.uniform(0, 100)
         ref = ff.bms_pack_state(1.0, i, v, soc)
-        got = Encoder(db, "BMS_PackState").fill(1.0, (i, v, soc, 1.0, 0.0))
-        assert bytes(got.data) == bytes(ref.data)
-        assert got.arbitration_id == ref.arbitration_id
+        enc = Encoder(db, "BMS_PackState")
+        assert bytes(enc.payload((i, v, soc, 1.0, 0.0))) == bytes(ref.data)
+        assert enc.frame_id == ref.arbitration_id
         a, d = rng.uniform(-300, 300), rng.uniform(-150, 150)
         ref = ff.inverter_current(1.0, settings.inverters[1].name, a, d)
-        got = Encoder(db, "AC_DC_Current", node).fill(1.0, (a, d))
-        assert (bytes(got.data), got.arbitration_id, got.is_extended_id) == \
+        enc = Encoder(db, "AC_DC_Current", node)
+        assert (bytes(enc.payload((a, d))), enc.frame_id, enc.is_extended) == \
             (bytes(ref.data), ref.arbitration_id, ref.is_extended_id)
         lo, hi = rng.uniform(2.5, 3.6), rng.uniform(3.6, 4.2)
         ref = ff.bms_cell_voltages(1.0, lo, hi)
-        got = Encoder(db, "BMS_CellVoltages").fill(1.0, (lo, hi, 0.5 * (lo + hi), 0.0))
-        assert bytes(got.data) == bytes(ref.data)
+        enc = Encoder(db, "BMS_CellVoltages")
+        assert bytes(enc.payload((lo, hi, 0.5 * (lo + hi), 0.0))) == bytes(ref.data)
 
 
 def test_speed_profile_respects_acceleration_limits(sim) -> None:  # type: ignore[no-untyped-def]

@@ -136,12 +136,6 @@ class CandumpWriter:
         written as the first frame's."""
         self.write_messages((msg,))
 
-    def write_raw(self, ts: float, arbitration_id: int, is_extended: bool,
-                  data: bytes | bytearray, is_rx: bool = True) -> None:
-        """Write one classic data frame given as fields (the writer's default channel); the
-        same line :meth:`on_message_received` writes for the equivalent message."""
-        self.write_frames(ts, ((arbitration_id, is_extended, data),), is_rx)
-
     def write_frames(self, ts: float, frames: Iterable[tuple[int, bool, bytes | bytearray]],
                      is_rx: bool = True) -> None:
         """Write classic data frames ``(arbitration_id, is_extended, data)`` stamped ``ts``

@@ -94,10 +94,10 @@ class Driver:
                 self.k_corner_n * v_mps * v_mps * abs(self._curv[j]))
 
     def command(self, t_s: float, dt_s: float, s_m: float, v_mps: float,
-                resistance_n: tuple[float, float, float] | None = None) -> tuple[float, float]:
+                resistance_n: tuple[float, float, float]) -> tuple[float, float]:
         """(torque request per motor [N·m], wanted braking force [N] ≥ 0) for this tick.
 
-        ``resistance_n``: :meth:`resistance_n` at (``s_m``, ``v_mps``) when the caller has it.
+        ``resistance_n``: :meth:`resistance_n` at (``s_m``, ``v_mps``) (the plant has it).
         """
         cfg = self.cfg
         self.phase_t_s += dt_s
@@ -123,8 +123,7 @@ class Driver:
         i = int((s_m + v_mps * cfg.preview_s) / self._ds) % self._n_grid
         v_t = pace * self._speed[i]
         self.target_mps = v_t
-        road, grade, corner = resistance_n if resistance_n is not None else \
-            self.resistance_n(s_m, v_mps)
+        road, grade, corner = resistance_n
         f = self._m_eq * cfg.speed_gain_per_s * (v_t - v_mps) + road + grade + corner
         self.force_cmd_n = f
         return self._split(f, v_mps)

@@ -82,8 +82,7 @@ class Plant:
         self._m_eq = self.vehicle.equivalent_mass_kg
         self._n_per_nm = v.gear_ratio / v.wheel_radius_m
         self._eta = v.gear_efficiency
-        self._k_corner = v.cornering_drag_coeff * v.mass_kg
-        self.driver.k_corner_n = self._k_corner
+        self.driver.k_corner_n = v.cornering_drag_coeff * v.mass_kg
         self.coolant_c = sim.coolant.initial_temp_c
         self.speed_mps = 0.0
         self.distance_m = 0.0

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Protocol
 
 import can
@@ -28,6 +29,7 @@ from controller.can_codec import DecodeFn, compile_decoder
 from controller.config.settings import Settings
 from controller.limits.reasons import Reason
 from controller.runtime.dbc import find_message
+from controller.runtime.signal_map import EXTENDED_FLAG
 from sim_harness.sim.config import PowertrainSim
 
 
@@ -45,8 +47,10 @@ CUT_NONE = -1
 CUT_REGEN = 1000
 
 
+@cache
 def cut_name(code: int) -> str:
-    """Readable name of a cut code: the reason, ``REGEN_<reason>`` on the charge side."""
+    """Readable name of a cut code: the reason, ``REGEN_<reason>`` on the charge side (cached:
+    the closed loop names the binding cut every tick)."""
     if code >= CUT_REGEN:
         return "REGEN_" + Reason(code - CUT_REGEN).name
     return Reason(code).name
@@ -72,7 +76,6 @@ class PlantLimits:
 
 _KIND_POWER = 4
 _KIND_MOTOR = 5
-_EXTENDED_KEY = 1 << 31
 
 
 def _signal_bits(decode: DecodeFn, length: int) -> int:
@@ -125,7 +128,7 @@ class LimitDecoder:
 
     def _add(self, frame_id: int, extended: bool, kind: int, k: int, decode: DecodeFn,
              length: int) -> None:
-        key = frame_id | _EXTENDED_KEY if extended else frame_id
+        key = frame_id | EXTENDED_FLAG if extended else frame_id
         self._handlers[key] = (kind, k, decode, _signal_bits(decode, length), length)
 
     def update(self, frames: list[can.Message]) -> None:
@@ -135,7 +138,7 @@ class LimitDecoder:
         handlers = self._handlers
         for f in frames:
             fid = f.arbitration_id
-            key = fid | _EXTENDED_KEY if f.is_extended_id else fid
+            key = fid | EXTENDED_FLAG if f.is_extended_id else fid
             h = handlers.get(key)
             if h is None:
                 continue
@@ -197,23 +200,6 @@ class Powertrain:
         self._cs = [0.0] * n_motors  # per-tick scratch: copper-loss coefficient, clipped flag
         self._fixed = [False] * n_motors
 
-    def envelope_nm(self, v_mps: float) -> float:
-        """Largest |torque| [N·m] the motor can give at this speed."""
-        w = v_mps * self._w_per_mps
-        if w >= self._w_max:
-            return 0.0
-        return min(self.cfg.max_torque_nm, self._p_max / w) if w > 1e-6 else \
-            self.cfg.max_torque_nm
-
-    def _c(self, winding_c: float) -> float:
-        cfg = self.cfg
-        r = cfg.phase_resistance_ohm * (1.0 + cfg.resistance_alpha_per_k * (winding_c - 20.0))
-        return 3.0 * r / (self._kt * self._kt)
-
-    def _power(self, t_nm: float, w: float, c: float, p_fe: float) -> float:
-        mech = t_nm * w + c * t_nm * t_nm + p_fe
-        return mech / self._eta if mech >= 0.0 else mech * self._eta
-
     def _torque(self, p_w: float, w: float, c: float, p_fe: float) -> float:
         x = p_w * self._eta if p_w >= 0.0 else p_w / self._eta
         disc = w * w - 4.0 * c * (p_fe - x)
@@ -236,7 +222,7 @@ class Powertrain:
         self.speed_rpm = rpm
         p_fe = cfg.iron_loss_w_per_krpm2 * (rpm / 1000.0) ** 2
         self.iron_loss_w = p_fe
-        # envelope_nm(v_mps), clipped request
+        # the torque envelope at this speed (the power limit above the base speed), clipped request
         t_max = cfg.max_torque_nm
         if w >= self._w_max:
             env = 0.0

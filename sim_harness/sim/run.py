@@ -23,13 +23,11 @@ from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.replay.candump import CandumpWriter
 from sim_harness.sim.config import SimSettings
-from sim_harness.sim.driver import Phase
+from sim_harness.sim.driver import FINISHED
 from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder, cut_name
 from sim_harness.sim.sensors import SensorFrames
 from sim_harness.sim.stage_times import StageTimer
-
-FINISHED = Phase.FINISHED
 
 #: Signal-table columns (SI units in the names; reason/status are the CAN codes).
 COLUMNS: tuple[str, ...] = (
@@ -128,7 +126,6 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     tick_us = array("d")
     rows: list[tuple[float, ...]] = []
     limited: dict[str, float] = {}
-    cut_names: dict[int, str] = {}  # cut code -> cut_name(code), looked up once per code
     # compliance excess (max over the run of current/power minus the published limit)
     ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
     max_wind = max_cell = max_hot = max_coolant = -math.inf
@@ -201,9 +198,7 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     ex_motor_a = x
             cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
             if cut != CUT_NONE:
-                name = cut_names.get(cut)
-                if name is None:
-                    name = cut_names[cut] = cut_name(cut)
+                name = cut_name(cut)
                 limited[name] = limited.get(name, 0.0) + period
             x = pack.soc
             if x < min_soc:

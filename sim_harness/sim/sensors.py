@@ -1,18 +1,18 @@
 """The plant's CAN frames: BMS, inverters, sensor node — rates, noise, offsets, DBC quantisation.
 
-Encoding is the compiled encoder of :mod:`controller.can_codec` (same bytes as
+Encoding gives the bytes of the compiled encoder of :mod:`controller.can_codec` (same bytes as
 :class:`sim_harness.frames.FrameFactory`: every signal of the message, rounded to its raw step and
-saturated at the DBC range, Orion checksum in byte 7; a test checks both agree). The closed loop
-takes the frames of a tick as ``(arbitration_id, is_extended, data)``
-(:meth:`SensorFrames.build_raw`: no :class:`can.Message` per frame; the controller ingests and
-the candump writer writes the fields) with the tick's noise draws reserved in one call.
+saturated at the DBC range, Orion checksum in byte 7; a test checks both agree), per tick through
+the positional struct encoders of :mod:`sim_harness.sim.struct_encoder`. The closed loop takes the
+frames of a tick as ``(arbitration_id, is_extended, data)`` (:meth:`SensorFrames.build_raw`: no
+:class:`can.Message` per frame; the controller ingests and the candump writer writes the fields)
+with the tick's noise draws reserved in one call.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-import can
 import numpy as np
 from cantools.database.can import Database
 
@@ -35,13 +35,13 @@ def orion_sealed(frame_id: int, data: bytes | bytearray) -> bytearray:
     return buf
 
 class Encoder:
-    """One DBC message (all signals, DBC order) → payload bytes or a reusable message.
+    """One DBC message (all signals, DBC order) → payload bytes.
 
     ``constants``: signals the simulator always sends with one value; :attr:`encode_varying`
     takes the others positionally (:func:`compile_struct_encoder`, the per-tick path).
     """
 
-    def __init__(self, db: Database, name: str, node_id: int = 0, channel: str = "can0",
+    def __init__(self, db: Database, name: str, node_id: int = 0,
                  constants: Mapping[str, float] | None = None) -> None:
         m = db.get_message_by_name(name)
         self.names = [s.name for s in m.signals]
@@ -53,32 +53,13 @@ class Encoder:
         if self._orion:
             consts.setdefault("BMS_Checksum", 0.0)  # byte 7 is set after encoding
         self.varying = [n for n in self.names if n not in consts]
-        self.encode_varying: PositionalEncodeFn = compile_struct_encoder(m, self.varying, consts)
-        self.message = can.Message(arbitration_id=self.frame_id,
-                                   is_extended_id=self.is_extended,
-                                   data=bytes(m.length), channel=channel)
+        self.encode_varying: PositionalEncodeFn = compile_struct_encoder(
+            m, self.varying, consts, reference=self._encode)
 
     def payload(self, values: Sequence[float]) -> bytes | bytearray:
         """The data bytes of ``values`` (physical, in ``names`` order; Orion checksum set)."""
         data = self._encode(values)
         return orion_sealed(self.frame_id, data) if self._orion else data
-
-    def raw(self, values: Sequence[float]) -> RawTx:
-        """``(arbitration_id, is_extended, data)`` of ``values`` (all signals, names order)."""
-        return self.frame_id, self.is_extended, self.payload(values)
-
-    def raw_varying(self, *values: float) -> RawTx:
-        """``(arbitration_id, is_extended, data)`` of the varying signals' ``values``."""
-        data = self.encode_varying(*values)
-        return (self.frame_id, self.is_extended,
-                orion_sealed(self.frame_id, data) if self._orion else data)
-
-    def fill(self, t_s: float, values: Sequence[float]) -> can.Message:
-        """Encode ``values`` (physical, in ``names`` order) at ``t_s``; return the message."""
-        msg = self.message
-        msg.data = bytearray(self.payload(values))
-        msg.timestamp = t_s
-        return msg
 
 
 class Noise:
@@ -123,18 +104,17 @@ class SensorFrames:
 
     def __init__(self, settings: Settings, db: Database, cfg: SensorSim, seed: int) -> None:
         period = settings.loop.period_s
-        ch = settings.bus.channel
         self.cfg = cfg
         self.rng = Noise(seed)
-        self.pack = Encoder(db, "BMS_PackState", channel=ch, constants={"Relay_State": 1.0})
-        self.limits = Encoder(db, "BMS_Limits", channel=ch)
-        self.cells = Encoder(db, "BMS_CellVoltages", channel=ch)
-        self.sensors = Encoder(db, "VehicleSensors", channel=ch)
+        self.pack = Encoder(db, "BMS_PackState", constants={"Relay_State": 1.0})
+        self.limits = Encoder(db, "BMS_Limits")
+        self.cells = Encoder(db, "BMS_CellVoltages")
+        self.sensors = Encoder(db, "VehicleSensors")
         node = {inv.name: inv.node_id for inv in settings.inverters}
-        self.inv = [(Encoder(db, "ERPM_Duty_InputVoltage", node[u.inverter], ch,
+        self.inv = [(Encoder(db, "ERPM_Duty_InputVoltage", node[u.inverter],
                              constants={"Duty": 0.0}),
-                     Encoder(db, "AC_DC_Current", node[u.inverter], ch),
-                     Encoder(db, "Temperatures_Fault", node[u.inverter], ch,
+                     Encoder(db, "AC_DC_Current", node[u.inverter]),
+                     Encoder(db, "Temperatures_Fault", node[u.inverter],
                              constants={"Fault_Code": 0.0}))
                     for u in settings.motor.units]
         self.div_pack = _divider(cfg.bms_pack_hz, period)
@@ -143,9 +123,9 @@ class SensorFrames:
         self.div_inv_t = _divider(cfg.inverter_temps_hz, period)
         self.div_sens = _divider(cfg.vehicle_sensors_hz, period)
         self.pole_pairs = settings.motor.pole_pairs
-        self.frames: list[can.Message] = []
         self.raw_frames: list[RawTx] = []
-        # build() fills the signals positionally: the DBCs must have this layout.
+        # build_raw() fills the signals positionally, and seals the three BMS messages (their
+        # BMS_Checksum) and nothing else: the DBCs must have this layout.
         layout = {
             self.pack: ["Pack_Current", "Pack_Inst_Voltage", "Pack_SOC", "Relay_State",
                         "BMS_Checksum"],
@@ -163,22 +143,13 @@ class SensorFrames:
             if enc.names != names:
                 raise ConfigError(f"{settings.source}: DBC message with signals {enc.names}"
                                   f" does not have the layout the simulator sends ({names})")
-        # per inverter: (frame ID, extended, varying-signal encoder) of its three messages
-        # (no checksum on them: the tuples are built in build_raw without a method call)
+        # per message: (frame ID, extended, varying-signal encoder), built into the tick's
+        # tuples in build_raw without a method call
         self._inv_raw = [tuple((e.frame_id, e.is_extended, e.encode_varying) for e in encs)
                          for encs in self.inv]
-        if any(e._orion for encs in self.inv for e in encs):
-            raise ConfigError(f"{settings.source}: inverter messages with an Orion checksum"
-                              " are not supported by the simulator")
-        # the BMS and sensor-node messages the same way: (frame ID, extended, encoder, Orion)
-        # (build_raw sets the Orion checksum itself: Encoder.raw_varying without the call)
         self._pack_raw, self._limits_raw, self._cells_raw, self._sensors_raw = (
-            (e.frame_id, e.is_extended, e.encode_varying, e._orion)
+            (e.frame_id, e.is_extended, e.encode_varying)
             for e in (self.pack, self.limits, self.cells, self.sensors))
-
-    def slow_due(self, k: int) -> bool:
-        """Whether tick ``k`` sends the BMS limit / cell-voltage frames."""
-        return k % self.div_slow == 0
 
     def build_raw(self, k: int, plant: PlantView) -> list[RawTx]:
         """The frames of tick ``k`` as ``(arbitration_id, is_extended, data)`` (same list object
@@ -198,32 +169,26 @@ class SensorFrames:
         data: bytes | bytearray
         # the noise draws in the order of the fields below (the order gauss() was called in)
         if pack:
-            p_id, p_ext, p_enc, p_orion = self._pack_raw
+            p_id, p_ext, p_enc = self._pack_raw
             data = p_enc(
                 plant.pack_current_a + cfg.pack_current_offset_a
                 + cfg.pack_current_noise_a * z[i],
                 plant.pack_voltage_v + cfg.pack_voltage_offset_v
                 + cfg.pack_voltage_noise_v * z[i + 1],
                 plant.bms_soc_pct)
-            if p_orion:
-                data = orion_sealed(p_id, data)
-            out.append((p_id, p_ext, data))
+            out.append((p_id, p_ext, orion_sealed(p_id, data)))
             i += 2
         if slow:
-            l_id, l_ext, l_enc, l_orion = self._limits_raw
-            v_id, v_ext, v_enc, v_orion = self._cells_raw
+            l_id, l_ext, l_enc = self._limits_raw
+            v_id, v_ext, v_enc = self._cells_raw
             tn = cfg.temp_noise_c
             data = l_enc(plant.bms_dcl_a, plant.bms_ccl_a, plant.cell_temp_max_c + tn * z[i],
                          plant.cell_temp_min_c + tn * z[i + 1])
-            if l_orion:
-                data = orion_sealed(l_id, data)
-            out.append((l_id, l_ext, data))
+            out.append((l_id, l_ext, orion_sealed(l_id, data)))
             cn = cfg.cell_voltage_noise_v
             data = v_enc(plant.cell_v_min + cn * z[i + 2], plant.cell_v_max + cn * z[i + 3],
                          plant.cell_v_mean)
-            if v_orion:
-                data = orion_sealed(v_id, data)
-            out.append((v_id, v_ext, data))
+            out.append((v_id, v_ext, orion_sealed(v_id, data)))
             i += 4
         if fast or temps:
             erpm = plant.motor_rpm * self.pole_pairs
@@ -242,28 +207,14 @@ class SensorFrames:
                         plant.motor_sensor_temp_c[m] + cfg.motor_temp_offset_c + tn * z[i + 1])))
                     i += 2
         if sens:
-            s_id, s_ext, s_enc, s_orion = self._sensors_raw
+            s_id, s_ext, s_enc = self._sensors_raw
             c = plant.coolant_temp_c
             tn = cfg.temp_noise_c
-            data = s_enc(
+            out.append((s_id, s_ext, s_enc(
                 c + cfg.coolant_offset_rl_c + tn * z[i],
                 c + cfg.coolant_offset_rr_c + tn * z[i + 1],
                 plant.ambient_temp_c + tn * z[i + 2],
-                max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3]))
-            if s_orion:
-                data = orion_sealed(s_id, data)
-            out.append((s_id, s_ext, data))
-        return out
-
-    def build(self, k: int, t_s: float, plant: PlantView) -> list[can.Message]:
-        """The frames of tick ``k`` stamped ``t_s`` (same list object every call; a fresh
-        :class:`can.Message` per frame: the frames of :meth:`build_raw`)."""
-        out = self.frames
-        out.clear()
-        ch = self.pack.message.channel
-        for arb, ext, data in self.build_raw(k, plant):
-            out.append(can.Message(timestamp=t_s, arbitration_id=arb, is_extended_id=ext,
-                                   data=bytearray(data), channel=ch))
+                max(0.0, plant.speed_mps + cfg.speed_noise_mps * z[i + 3]))))
         return out
 
 

@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 from cantools.database.can import Message
 
-from controller.can_codec import compile_encoder, field_layout, raw_value_lines
+from controller.can_codec import EncodeFn, compile_encoder, field_layout, raw_value_lines
 
 #: ``encode(*values) -> payload`` with the values of the non-constant signals, in order.
 PositionalEncodeFn = Callable[..., bytes]
@@ -27,13 +27,19 @@ _CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
           (32, False): "I", (32, True): "i"}
 
 
-def _raw(value: float, scale: float, offset: float, raw_min: int, raw_max: int) -> int:
-    x = value
-    if offset != 0.0:
-        x = x - offset
-    if scale != 1.0:
-        x = x / scale
-    return raw_min if x != x or x <= raw_min else (raw_max if x >= raw_max else round(x))
+def _constant_raws(message: Message, constants: Mapping[str, float]) -> dict[str, int]:
+    """The raw value of each constant signal, by the encoders' shared arithmetic
+    (:func:`controller.can_codec.raw_value_lines`), evaluated once."""
+    names = list(constants)
+    lines = ["def raws():"]
+    for i, name in enumerate(names):
+        f = field_layout(message, message.get_signal_by_name(name))
+        lines += raw_value_lines(f, repr(float(constants[name])), f"r{i}")
+    lines.append(f"    return [{', '.join(f'r{i}' for i in range(len(names)))}]")
+    namespace: dict[str, object] = {}
+    exec("\n".join(lines), namespace)  # source built from numbers only
+    raws = namespace["raws"]()  # type: ignore[operator]
+    return dict(zip(names, raws, strict=True))
 
 
 def _struct_source(message: Message, names: Sequence[str],
@@ -47,16 +53,14 @@ def _struct_source(message: Message, names: Sequence[str],
     if len(orders) != 1:
         return None
     big = orders.pop()
+    const_raw = _constant_raws(message, constants)
     slots: list[tuple[int, str, str]] = []  # (byte offset, struct code, expression)
     for name, f in fields.items():
         code = _CODES.get((f.length, f.raw_min < 0))
         if code is None or f.shift % 8:
             return None
         offset = (8 * n - f.shift - f.length) // 8 if big else f.shift // 8
-        if name in constants:
-            expr = repr(_raw(constants[name], f.scale, f.offset, f.raw_min, f.raw_max))
-        else:
-            expr = f"r{names.index(name)}"
+        expr = repr(const_raw[name]) if name in constants else f"r{names.index(name)}"
         slots.append((offset, code, expr))
     slots.sort()
     fmt = ">" if big else "<"
@@ -99,13 +103,15 @@ def _probes(message: Message, names: Sequence[str]) -> list[list[float]]:
 
 
 def compile_struct_encoder(message: Message, names: Sequence[str],
-                           constants: Mapping[str, float] | None = None) -> PositionalEncodeFn:
+                           constants: Mapping[str, float] | None = None,
+                           reference: EncodeFn | None = None) -> PositionalEncodeFn:
     """``encode(*values)`` for the signals ``names`` (the others take ``constants``; a signal
-    must be in exactly one of them) — the bytes of ``compile_encoder(message)`` on the full
-    value list."""
+    must be in exactly one of them) — the bytes of ``reference`` (default
+    ``compile_encoder(message)``, every signal in DBC order) on the full value list."""
     consts = dict(constants or {})
     order = [s.name for s in message.signals]
-    reference = compile_encoder(message, order)
+    if reference is None:
+        reference = compile_encoder(message, order)
 
     def full(values: Sequence[float]) -> list[float]:
         given = dict(zip(names, values, strict=True))

@@ -37,10 +37,6 @@ class Track:
         """Number of grid points."""
         return int(self.curvature_per_m.size)
 
-    def index(self, s_m: float) -> int:
-        """Grid index of the distance ``s_m`` (any lap)."""
-        return int(s_m / self.ds_m) % self.n
-
     def lap_time_estimate_s(self) -> float:
         """Σ ds / v over the profile [s] (what a perfect driver needs per lap)."""
         return float(np.sum(self.ds_m / np.maximum(self.speed_profile_mps, 0.1)))
