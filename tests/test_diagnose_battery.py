@@ -174,6 +174,35 @@ def test_bad_input_is_one_line_exit_2(files: dict[str, Path], kind: str, expect:
     assert "\n" not in err and expect in err, err
 
 
+def test_bad_fit_period_is_one_line_exit_2(files: dict[str, Path],
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["diagnose", "battery", "--data", str(files["cal"]), "--validate",
+                 str(files["val"]), "--ocv", str(files["ocv"]), "--capacity-ah", str(CAPACITY_AH),
+                 "--fit-period-s", "0", "--json", str(files["dir"] / "x.json"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert "\n" not in err and "--fit-period-s 0" in err, err
+
+
+def test_fit_period_block_averages_faster_records() -> None:
+    from sim_harness.diagnose.battery_data import prepare
+
+    pair = battery_pair(seed=21, hidden=(), duration_s=300.0)
+    d = pair.cal
+    t = np.arange(0.0, d.time_s[-1] + 1e-9, 0.1)
+    i = np.interp(t, d.time_s, d.current_a)
+    v = np.interp(t, d.time_s, d.voltage_v)
+    temp = np.full(t.size, 25.0)
+    fine = prepare("x", t, i, v, temp, CAPACITY_AH, 2.5, fit_period_s=0.2)
+    coarse = prepare("x", t, i, v, temp, CAPACITY_AH, 2.5)
+    assert abs(fine.n - 5 * coarse.n) <= 5  # 0.2 s blocks against 1 s blocks of 0.1 s samples
+    # charge kept: the block means carry the same ampere-hours
+    q = float(np.sum(i[1:] * np.diff(t)))
+    for rec in (fine, coarse):
+        q_rec = float(np.sum(rec.current_a[1:] * np.diff(rec.time_s)))
+        assert abs(q_rec - q) < 0.01 * abs(q) + 0.01
+
+
 # ----------------------------------------------------------------------------- extensions
 def test_extensions_runtime_matches_vectorised_and_round_trip(tmp_path: Path) -> None:
     pair = battery_pair(seed=3, hidden=("ocv_hysteresis", "current_dependent_resistance",

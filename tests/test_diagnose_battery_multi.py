@@ -1,6 +1,7 @@
 """powerctl diagnose battery on several records (one per temperature): the branches' temperature
-laws, the R0-following Butler–Volmer-like term, the CLI with several --data/--validate files and
-a known start SoC, and the shipped Panasonic file on its validation cycles (docs/diagnose.md)."""
+laws, the R0-following Butler–Volmer charge-transfer term, the CLI with several --data/--validate
+files and a known start SoC, and the shipped Panasonic file on its validation cycles
+(docs/diagnose.md)."""
 
 from __future__ import annotations
 
@@ -96,22 +97,39 @@ def test_given_start_soc_is_not_fitted() -> None:
     assert fit.soc0_vals == (0.9, 0.9)
 
 
-def test_bv_term_following_r0_runtime_matches_vectorised() -> None:
+def test_charge_transfer_term_runtime_matches_vectorised() -> None:
     pair = battery_pair(seed=3, hidden=("temperature_dependence", "current_dependent_resistance"),
                         duration_s=600.0)
-    assert pair.truth.extensions is not None
-    ext = replace(pair.truth.extensions, bv_r0_ref_ohm=0.02)
-    p = replace(pair.truth, extensions=ext)
+    ext = pair.truth.extensions
+    assert ext is not None and ext.ct_fraction > 0.0
     d = pair.cal
-    sim = simulate(p, d.time_s, d.current_a, d.temperature_c, 0.8)
-    v, _ = stepped_cell_voltage(p, d, 0.8)
+    sim = simulate(pair.truth, d.time_s, d.current_a, d.temperature_c, 0.8)
+    v, _ = stepped_cell_voltage(pair.truth, d, 0.8)
     np.testing.assert_allclose(v, sim.voltage_v, atol=1e-9)
-    # against the constant term: the difference is V_bv asinh(i/I_bv) (1 − R0/R0_ref)
-    plain = simulate(pair.truth, d.time_s, d.current_a, d.temperature_c, 0.8)
-    r0 = p.r0_ohm.evaluate(sim.soc, d.temperature_c)
-    expect = ext.bv_voltage_v * np.arcsinh(d.current_a / ext.bv_current_a) * (1 - r0 / 0.02)
-    np.testing.assert_allclose(sim.voltage_v - plain.voltage_v, expect, atol=1e-9)
-    assert np.ptp(r0) > 0.005  # the temperature swing moves R0, so the scaling matters
+    # against the linear R0: the difference is φR0 i − V_ct(T) asinh(φR0 i / V_ct(T)), R0 and
+    # V_ct taken per sample from the table and the cell temperature
+    plain = simulate(replace(pair.truth, extensions=replace(ext, ct_fraction=0.0)),
+                     d.time_s, d.current_a, d.temperature_c, 0.8)
+    r0 = pair.truth.r0_ohm.evaluate(sim.soc, d.temperature_c)
+    v_ct = ext.ct_voltage_v * (d.temperature_c + 273.15) / 298.15
+    eta = ext.ct_fraction * r0 * d.current_a
+    np.testing.assert_allclose(sim.voltage_v - plain.voltage_v, eta - v_ct * np.arcsinh(eta / v_ct),
+                               atol=1e-9)
+    assert np.ptp(r0) > 0.005  # the temperature swing moves R0, so following the table matters
+
+
+def test_charge_transfer_term_keeps_the_small_signal_resistance() -> None:
+    """Same slope as the linear R0 at small current, a smaller drop at large current."""
+    from controller.battery.extensions import CellExtensions, ExtensionState
+
+    state = ExtensionState(CellExtensions(ct_fraction=0.5, ct_voltage_v=0.05))
+    r0 = 0.1
+    assert abs(state.extra_voltage(1e-3, r0, 25.0)) < 1e-9  # O(i³): no small-signal change
+    big = state.extra_voltage(10.0, r0, 25.0)
+    assert 0.3 < big < 0.5  # 0.5 V linear drop → 0.05 asinh(10) ≈ 0.15 V: 0.35 V less drop
+    assert state.extra_voltage(-10.0, r0, 25.0) == -big  # odd in the current
+    # colder: smaller V_ct (∝ absolute T) → more sublinear at the same R0
+    assert state.extra_voltage(10.0, r0, -20.0) > big
 
 
 def _write(path: Path, d: CellData) -> None:

@@ -10,9 +10,9 @@ with Δt = t[k] − t[k−1]; the current sample ``i[k]`` is taken to hold over 
 at t[k] (so one tick is ``step(i, T, Δt)`` then ``terminal_voltage(i, T)``). R_j, τ_j and Q are
 evaluated at the state before the step (soc[k−1]) and T[k]. ``EcmCell`` (plain floats, runtime)
 and ``simulate`` (numpy, fitting) implement the same equations; a test checks they agree.
-With ``params.extensions`` set (hysteresis, charge-direction R0, Butler–Volmer-like term, current
-sensor gain/offset; see ``extensions.py``) both apply them the same way: the given current is the
-measured one, corrected first; ΔV is added to V.
+With ``params.extensions`` set (hysteresis, charge-direction R0, Butler–Volmer charge transfer,
+current sensor gain/offset; see ``extensions.py``) both apply them the same way: the given current
+is the measured one, corrected first; ΔV is added to V.
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ class EcmCell:
             self.extrapolating = True
         v = ocv - r0 * current_a - sum(self.v_rc_v)
         if ext is not None:
-            v += ext.extra_voltage(current_a, r0)
+            v += ext.extra_voltage(current_a, r0, temp_c)
         return v
 
     @property
@@ -266,7 +266,7 @@ def simulate(
     h = None
     if ext is not None:
         h = hysteresis_vectorised(ext, dt, i, q, h0) if ext.has_hysteresis else np.zeros(n)
-        voltage = voltage + extra_voltage_vectorised(ext, i, out[1], h)
+        voltage = voltage + extra_voltage_vectorised(ext, i, out[1], h, temp)
     return SimulationResult(
         voltage_v=voltage, soc=soc, v_rc_v=v_rc, extrapolating=flag, hysteresis=h
     )

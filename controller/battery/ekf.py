@@ -351,9 +351,8 @@ class SocEkf:
         h = docv - current_a * dr0
         ext = self._ext
         if ext is not None:
-            ocv += ext.extra_voltage(current_a, r0)
-            if current_a < 0.0:
-                h -= (ext.ext.charge_r0_ratio - 1.0) * dr0 * current_a
+            ocv += ext.extra_voltage(current_a, r0, temp_c)
+            h += ext.d_extra_voltage_d_r0(current_a, r0, temp_c) * dr0
         return ocv, h, r0, flag
 
     def _step_generic(

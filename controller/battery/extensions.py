@@ -5,15 +5,17 @@ All are neutral at their defaults (the plain ECM). Cell level, discharge current
     i_cell   = gain · i_measured + offset                      (current sensor correction) [A]
     h[k]     = e^(−g) h[k−1] − (1 − e^(−g)) sign(i),  g = γ |i| Δt / (3600 Q)   (one-state
                hysteresis, Plett; h ∈ [−1, 1], −1 after discharge, +1 after charge)
-    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) − V_bv s_bv asinh(i / I_bv)
-    s_bv     = R0(SoC, T) / R0_ref   when R0_ref = ``bv_r0_ref_ohm`` > 0, else 1
+    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) + φ R0 i − V_ct(T) asinh(φ R0 i / V_ct(T))
+    V_ct(T)  = V_ct,25 · (T + 273.15) / 298.15
 
 and the terminal voltage is the n-RC model's voltage (with i_cell) plus ΔV. ``ρ_chg`` is the ratio
-of the charge-direction to the discharge-direction ohmic resistance; the Butler–Volmer-like term
-makes the resistance fall with current (its small-signal part V_bv/I_bv adds to R0); with
-``bv_r0_ref_ohm`` set, its magnitude follows the ohmic resistance table (the charge-transfer
-overpotential rises in the cold with the same Arrhenius-like law as R0), so one parameter set
-serves every temperature.
+of the charge-direction to the discharge-direction ohmic resistance. The last two terms are the
+charge-transfer (Butler–Volmer) overpotential: a fraction φ (``ct_fraction``) of the table's
+small-signal R0(SoC, T) is charge transfer, whose overpotential is V_ct asinh(i / I_ct) with
+I_ct = V_ct / (φ R0) — the same slope as φ R0 at small current, sublinear (logarithmic) at large
+current. V_ct (``ct_voltage_v`` at 25 °C) is the thermal voltage scale 2RT/(αF), proportional to
+the absolute temperature; the exchange current I_ct follows the R0 table, so it falls in the cold
+with the table's own temperature law and one parameter pair serves every temperature.
 ``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (plain floats, runtime) implement the
 same equations; a test checks they agree.
 """
@@ -39,11 +41,10 @@ class CellExtensions:
     hysteresis_v: float = 0.0  # M [V]
     hysteresis_rate: float = 0.0  # γ [-], per unit of charge fraction
     charge_r0_ratio: float = 1.0  # ρ_chg = R0,charge / R0,discharge [-]
-    bv_voltage_v: float = 0.0  # V_bv [V]
-    bv_current_a: float = 1.0  # I_bv [A]
+    ct_fraction: float = 0.0  # φ [-], share of R0 that is charge transfer (0: linear R0)
+    ct_voltage_v: float = 0.05  # V_ct at 25 °C [V]
     current_gain: float = 1.0  # [-]
     current_offset_a: float = 0.0  # [A]
-    bv_r0_ref_ohm: float = 0.0  # R0_ref [Ω]; 0: V_bv constant, > 0: V_bv × R0(SoC, T) / R0_ref
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -52,12 +53,12 @@ class CellExtensions:
                 raise ValueError(f"extensions.{f.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ValueError(f"extensions.{f.name} must be finite, got {value!r}")
-        if (self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0 or self.bv_voltage_v < 0.0
-                or self.bv_r0_ref_ohm < 0.0):
-            raise ValueError("extensions: hysteresis_v, hysteresis_rate, bv_voltage_v, "
-                             "bv_r0_ref_ohm must be ≥ 0")
-        if self.charge_r0_ratio <= 0.0 or self.bv_current_a <= 0.0 or self.current_gain <= 0.0:
-            raise ValueError("extensions: charge_r0_ratio, bv_current_a, current_gain must be > 0")
+        if self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0:
+            raise ValueError("extensions: hysteresis_v, hysteresis_rate must be ≥ 0")
+        if not 0.0 <= self.ct_fraction <= 1.0:
+            raise ValueError(f"extensions.ct_fraction must be in [0, 1], got {self.ct_fraction}")
+        if self.charge_r0_ratio <= 0.0 or self.ct_voltage_v <= 0.0 or self.current_gain <= 0.0:
+            raise ValueError("extensions: charge_r0_ratio, ct_voltage_v, current_gain must be > 0")
 
     @property
     def has_hysteresis(self) -> bool:
@@ -101,24 +102,30 @@ def hysteresis_vectorised(
     return first_order_recursion(g, u, h0)
 
 
+_KELVIN = 273.15
+_CT_REF_K = 298.15
+
+
 def extra_voltage_vectorised(
-    ext: CellExtensions, current_a: FloatArray, r0_ohm: FloatArray, h: FloatArray
+    ext: CellExtensions, current_a: FloatArray, r0_ohm: FloatArray, h: FloatArray,
+    temp_c: FloatArray,
 ) -> FloatArray:
-    """ΔV [V] (module docstring) for the cell current, R0 per sample and the hysteresis state."""
+    """ΔV [V] (module docstring) for the cell current, R0 per sample, the hysteresis state and
+    the cell temperature [°C]."""
     dv = ext.hysteresis_v * h
     if ext.charge_r0_ratio != 1.0:
         dv = dv - (ext.charge_r0_ratio - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
-    if ext.bv_voltage_v > 0.0:
-        v_bv = (ext.bv_voltage_v * r0_ohm / ext.bv_r0_ref_ohm if ext.bv_r0_ref_ohm > 0.0
-                else ext.bv_voltage_v)
-        dv = dv - v_bv * np.arcsinh(current_a / ext.bv_current_a)
+    if ext.ct_fraction > 0.0:
+        v_ct = ext.ct_voltage_v * (np.asarray(temp_c) + _KELVIN) / _CT_REF_K
+        eta_lin = ext.ct_fraction * r0_ohm * current_a
+        dv = dv + eta_lin - v_ct * np.arcsinh(eta_lin / v_ct)
     return np.asarray(dv, dtype=np.float64)
 
 
 class ExtensionState:
     """Runtime (plain float) form: hysteresis state ``h`` and the voltage term ΔV."""
 
-    __slots__ = ("_bv_i", "_bv_r0", "_bv_v", "_chg", "_gamma", "_m", "ext", "h")
+    __slots__ = ("_chg", "_ct_phi", "_ct_v_per_k", "_gamma", "_m", "ext", "h")
 
     def __init__(self, ext: CellExtensions, h0: float = 0.0) -> None:
         self.ext = ext
@@ -126,10 +133,8 @@ class ExtensionState:
         self._m = ext.hysteresis_v
         self._gamma = ext.hysteresis_rate / _SECONDS_PER_HOUR
         self._chg = ext.charge_r0_ratio - 1.0
-        self._bv_v = ext.bv_voltage_v
-        self._bv_i = ext.bv_current_a
-        # V_bv per ohm of R0 when the term follows the R0 table, else 0
-        self._bv_r0 = ext.bv_voltage_v / ext.bv_r0_ref_ohm if ext.bv_r0_ref_ohm > 0.0 else 0.0
+        self._ct_phi = ext.ct_fraction
+        self._ct_v_per_k = ext.ct_voltage_v / _CT_REF_K  # V_ct per kelvin [V/K]
 
     def step(self, current_a: float, dt_s: float, capacity_ah: float) -> None:
         """Advance the hysteresis state with the cell current held over ``dt_s``."""
@@ -139,12 +144,21 @@ class ExtensionState:
         s = 1.0 if current_a > 0.0 else -1.0
         self.h = math.exp(-g) * self.h + s * math.expm1(-g)
 
-    def extra_voltage(self, current_a: float, r0_ohm: float) -> float:
-        """ΔV [V] at the present state for the cell current."""
+    def extra_voltage(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
+        """ΔV [V] at the present state for the cell current [A] and temperature [°C]."""
         dv = self._m * self.h
         if current_a < 0.0:
             dv -= self._chg * r0_ohm * current_a
-        if self._bv_v > 0.0:
-            v_bv = self._bv_r0 * r0_ohm if self._bv_r0 > 0.0 else self._bv_v
-            dv -= v_bv * math.asinh(current_a / self._bv_i)
+        if self._ct_phi > 0.0:
+            v_ct = self._ct_v_per_k * (temp_c + _KELVIN)
+            eta_lin = self._ct_phi * r0_ohm * current_a
+            dv += eta_lin - v_ct * math.asinh(eta_lin / v_ct)
         return dv
+
+    def d_extra_voltage_d_r0(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
+        """∂ΔV/∂R0 [V/Ω] (the EKF's Jacobian through the R0 table's SoC slope)."""
+        d = -self._chg * current_a if current_a < 0.0 else 0.0
+        if self._ct_phi > 0.0:
+            x = self._ct_phi * r0_ohm * current_a / (self._ct_v_per_k * (temp_c + _KELVIN))
+            d += self._ct_phi * current_a * (1.0 - 1.0 / math.sqrt(1.0 + x * x))
+        return d

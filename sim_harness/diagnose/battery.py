@@ -12,7 +12,7 @@ ocv_hysteresis                 one-state hysteresis M·h, rate γ (extensions)  
 temperature_dependence         R0, R_j × exp(θ (1/T − 1/T_ref)) as temperature tables  θ [K]
 second_rc                      one more RC branch, τ 0.5–300 s                         R, τ
 slow_diffusion                 one more RC branch, τ 10³–10⁴ s                         R, τ
-current_dependent_resistance   − V_bv asinh(i / I_bv) (Butler–Volmer-like, extensions) V_bv, I_bv
+current_dependent_resistance   φR0 i of R0 as V_ct asinh(φR0 i/V_ct) (Butler–Volmer)     φ, V_ct
 charge_direction_resistance    R0 × ρ when charging (extensions)                       ρ
 ocv_temperature                OCV + k (T − T_ref) (OCV temperature columns)           k [V/K]
 current_sensor_offset          i + b (extensions)                                      b [A]
@@ -97,8 +97,8 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
                   ParamSpec("tau2_s", 5.0, 0.5, 300.0, log=True)),
     "slow_diffusion": (ParamSpec("r_slow_ohm", 0.01, 1e-5, 1.0, log=True),
                        ParamSpec("tau_slow_s", 2500.0, 1000.0, 10000.0, log=True)),
-    "current_dependent_resistance": (ParamSpec("bv_voltage_v", 0.01, 0.0, 0.5),
-                                     ParamSpec("bv_current_a", 1.0, 0.02, 100.0, log=True)),
+    "current_dependent_resistance": (ParamSpec("ct_fraction", 0.3, 0.0, 1.0),
+                                     ParamSpec("ct_voltage_v", 0.05, 0.002, 1.0, log=True)),
     "charge_direction_resistance": (ParamSpec("charge_r0_ratio", 1.0, 0.2, 5.0, log=True),),
     "ocv_temperature": (ParamSpec("docv_dt_v_per_k", 0.0, -0.01, 0.01),),
     "current_sensor_offset": (ParamSpec("current_offset_a", 0.0, -5.0, 5.0),),
@@ -212,10 +212,6 @@ class BatteryProblem:
                 out.extend(TEMP_LAWS.get(e, ()))
         return out
 
-    def _r0_ref_ohm(self, r0: Table2D) -> float:
-        """R0 at 50 % SoC and the reference temperature [Ω]."""
-        return float(r0.evaluate(np.asarray([0.5]), np.asarray([self.t_ref_c]))[0])
-
     def _branch(self, r_ohm: float, tau_s: float,
                 activation_k: float | None) -> tuple[Table2D, Table2D]:
         """An added RC branch: constant, or R over ``TEMP_GRID_C`` by its Arrhenius law."""
@@ -288,10 +284,9 @@ class BatteryProblem:
         if "charge_direction_resistance" in effects:
             ext_kw["charge_r0_ratio"] = v["charge_r0_ratio"]
         if "current_dependent_resistance" in effects:
-            ext_kw["bv_voltage_v"] = v["bv_voltage_v"]
-            ext_kw["bv_current_a"] = v["bv_current_a"]
-            if self.multi_temp:  # one term for every temperature: it follows the R0 table
-                ext_kw["bv_r0_ref_ohm"] = self._r0_ref_ohm(r0)
+            # follows the R0 table (exchange current ∝ 1/R0): one pair for every temperature
+            ext_kw["ct_fraction"] = v["ct_fraction"]
+            ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
         if "current_sensor_offset" in effects:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:
@@ -399,7 +394,7 @@ class BatteryProblem:
         starts = [np.asarray(x0)]
         # time constants and rates: try a second start (log space) — local minima are common
         for k, s in enumerate(specs):
-            if s.name in ("tau2_s", "hysteresis_rate", "bv_current_a") and s.name not in prev:
+            if s.name in ("tau2_s", "hysteresis_rate", "ct_voltage_v") and s.name not in prev:
                 alt = np.asarray(x0).copy()
                 alt[k] = 0.5 * (lo[k] + hi[k])
                 starts.append(alt)

@@ -6,9 +6,10 @@ increases, the current is plausible for the capacity (|I| ≤ ``MAX_C_RATE`` · 
 taken as mA), voltages look like a cell's (0.5–6 V: larger values are taken as mV), temperatures
 lie within −60…100 °C (larger values are taken as kelvin).
 
-Records sampled faster than ``FIT_PERIOD_S`` are block-averaged to it (charge and mean voltage
-kept) so that a fit stays fast; samples at the lower voltage limit (and 30 s after) are left out of
-every score (the tester holds the cell there).
+Records sampled faster than the fit period (``FIT_PERIOD_S`` unless the caller — ``powerctl
+diagnose battery --fit-period-s`` — gives another) are block-averaged to it (charge and mean
+voltage kept) so that a fit stays fast; samples at the lower voltage limit (and 30 s after) are
+left out of every score (the tester holds the cell there).
 """
 
 from __future__ import annotations
@@ -68,10 +69,11 @@ def decimate(time_s: np.ndarray, cols: list[np.ndarray],
 
 
 def prepare(name: str, time_s: np.ndarray, current_a: np.ndarray, voltage_v: np.ndarray,
-            temperature_c: np.ndarray, capacity_ah: float, voltage_min_v: float) -> CellData:
-    """Checked, decimated record with its evaluation mask."""
+            temperature_c: np.ndarray, capacity_ah: float, voltage_min_v: float,
+            fit_period_s: float = FIT_PERIOD_S) -> CellData:
+    """Checked record, block-averaged to ``fit_period_s`` [s], with its evaluation mask."""
     check_cell_arrays(name, time_s, current_a, voltage_v, temperature_c, capacity_ah)
-    t, (i, v, temp) = decimate(time_s, [current_a, voltage_v, temperature_c], FIT_PERIOD_S)
+    t, (i, v, temp) = decimate(time_s, [current_a, voltage_v, temperature_c], fit_period_s)
     t = t - t[0]
     mask = limit_mask(t, v, voltage_min_v)
     if int(mask.sum()) < 20:
@@ -80,8 +82,9 @@ def prepare(name: str, time_s: np.ndarray, current_a: np.ndarray, voltage_v: np.
                     mask=mask)
 
 
-def load_cell_csv(path: str | Path, capacity_ah: float, voltage_min_v: float) -> CellData:
-    """Load and prepare a generic cell CSV."""
+def load_cell_csv(path: str | Path, capacity_ah: float, voltage_min_v: float,
+                  fit_period_s: float = FIT_PERIOD_S) -> CellData:
+    """Load and prepare a generic cell CSV (block means over ``fit_period_s`` [s])."""
     p = Path(path)
     if not p.is_file():
         raise DataError(f"data file not found: {p}")
@@ -95,4 +98,4 @@ def load_cell_csv(path: str | Path, capacity_ah: float, voltage_min_v: float) ->
         raise
     # load_csv_record shifts time to start at 0; keep the raw order check on differences
     return prepare(str(p), rec.time_s, rec.current_a, rec.voltage_v, rec.temperature_c,
-                   capacity_ah, voltage_min_v)
+                   capacity_ah, voltage_min_v, fit_period_s)

@@ -54,6 +54,9 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--initial-soc", type=float, default=None,
                         help="known start SoC (0..1) of every record, e.g. 1.0 after a full "
                         "charge (default: estimated per record)")
+    parser.add_argument("--fit-period-s", type=float, default=1.0,
+                        help="block-average faster records to this period before fitting [s] "
+                        "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -130,8 +133,11 @@ def _run_battery(args: argparse.Namespace) -> int:
     ocv = load_ocv_csv(args.ocv)
     base = load_cell_parameters(args.params) if args.params else None
     v_min = base.voltage_min_v if base is not None else float(min(2.5, ocv.ocv_v.min()))
-    cal = [load_cell_csv(p, q, v_min) for p in args.data]
-    val = [load_cell_csv(p, q, v_min) for p in args.validate]
+    period = args.fit_period_s
+    if not 0.0 < period <= 60.0:
+        raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
+    cal = [load_cell_csv(p, q, v_min, period) for p in args.data]
+    val = [load_cell_csv(p, q, v_min, period) for p in args.validate]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
