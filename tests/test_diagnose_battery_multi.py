@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from controller.battery.ecm import simulate
+from controller.battery.ekf import EkfSettings
 from controller.battery.params import load_cell_parameters
 from controller.cli import main
 from sim_harness.diagnose.battery import BatteryProblem, CellData
@@ -101,35 +103,69 @@ def test_charge_transfer_term_runtime_matches_vectorised() -> None:
     pair = battery_pair(seed=3, hidden=("temperature_dependence", "current_dependent_resistance"),
                         duration_s=600.0)
     ext = pair.truth.extensions
-    assert ext is not None and ext.ct_fraction > 0.0
+    assert ext is not None and ext.ct_voltage_v > 0.0 and ext.ct_branches == 1
     d = pair.cal
     sim = simulate(pair.truth, d.time_s, d.current_a, d.temperature_c, 0.8)
     v, _ = stepped_cell_voltage(pair.truth, d, 0.8)
     np.testing.assert_allclose(v, sim.voltage_v, atol=1e-9)
-    # against the linear R0: the difference is φR0 i − V_ct(T) asinh(φR0 i / V_ct(T)), R0 and
-    # V_ct taken per sample from the table and the cell temperature
-    plain = simulate(replace(pair.truth, extensions=replace(ext, ct_fraction=0.0)),
+    # against the linear model: R0 i becomes V_ct(T) asinh(R0 i / V_ct(T)) (R0 and V_ct per
+    # sample from the table and the cell temperature) and the RC branch is driven by the
+    # current whose steady drop is V_ct asinh(R1 i / V_ct)
+    plain = simulate(replace(pair.truth, extensions=replace(ext, ct_voltage_v=0.0)),
                      d.time_s, d.current_a, d.temperature_c, 0.8)
     r0 = pair.truth.r0_ohm.evaluate(sim.soc, d.temperature_c)
     v_ct = ext.ct_voltage_v * (d.temperature_c + 273.15) / 298.15
-    eta = ext.ct_fraction * r0 * d.current_a
-    np.testing.assert_allclose(sim.voltage_v - plain.voltage_v, eta - v_ct * np.arcsinh(eta / v_ct),
-                               atol=1e-9)
+    eta = r0 * d.current_a
+    no_branch = simulate(replace(pair.truth, extensions=replace(ext, ct_rc_branches=0)),
+                         d.time_s, d.current_a, d.temperature_c, 0.8)
+    np.testing.assert_allclose(no_branch.voltage_v - plain.voltage_v,
+                               eta - v_ct * np.arcsinh(eta / v_ct), atol=1e-9)
     assert np.ptp(r0) > 0.005  # the temperature swing moves R0, so following the table matters
+    # the branch: smaller steady drop at large current, so the full law raises V further
+    busy = np.abs(d.current_a) > 3.0
+    assert np.all((sim.voltage_v - no_branch.voltage_v)[busy & (d.current_a > 0)] > -1e-9)
+    assert float(np.max(sim.voltage_v - no_branch.voltage_v)) > 5e-3
 
 
 def test_charge_transfer_term_keeps_the_small_signal_resistance() -> None:
-    """Same slope as the linear R0 at small current, a smaller drop at large current."""
+    """Same slope as the linear tables at small current, a smaller drop at large current."""
     from controller.battery.extensions import CellExtensions, ExtensionState
 
-    state = ExtensionState(CellExtensions(ct_fraction=0.5, ct_voltage_v=0.05))
+    state = ExtensionState(CellExtensions(ct_voltage_v=0.05, ct_rc_branches=1))
     r0 = 0.1
     assert abs(state.extra_voltage(1e-3, r0, 25.0)) < 1e-9  # O(i³): no small-signal change
     big = state.extra_voltage(10.0, r0, 25.0)
-    assert 0.3 < big < 0.5  # 0.5 V linear drop → 0.05 asinh(10) ≈ 0.15 V: 0.35 V less drop
+    assert 0.8 < big < 0.9  # 1 V linear drop → 0.05 asinh(20) ≈ 0.18 V: 0.82 V less drop
     assert state.extra_voltage(-10.0, r0, 25.0) == -big  # odd in the current
-    # colder: smaller V_ct (∝ absolute T) → more sublinear at the same R0
+    # colder: smaller V_ct (∝ absolute T) → more sublinear at the same R
     assert state.extra_voltage(10.0, r0, -20.0) > big
+    # branch input: the small-signal current is unchanged, a large one compressed
+    assert abs(state.branch_current(1e-3, 0.05, 25.0) - 1e-3) < 1e-9
+    assert state.branch_current(10.0, 0.05, 25.0) < 10.0
+    assert CellExtensions(ct_voltage_v=0.0, ct_rc_branches=2).ct_branches == 0  # law off
+    with pytest.raises(ValueError, match="whole number"):
+        CellExtensions(ct_voltage_v=0.1, ct_rc_branches=1.5)
+
+
+def test_ekf_drives_the_charge_transfer_branches_like_the_model() -> None:
+    """Predict only (no voltage fused): the EKF's SoC and branch voltages follow EcmCell."""
+    from controller.battery.ecm import EcmCell
+    from controller.battery.ekf import SocEkf
+
+    pair = battery_pair(seed=5, hidden=("current_dependent_resistance", "second_rc"),
+                        duration_s=300.0)
+    p, d = pair.truth, pair.cal
+    assert p.extensions is not None and p.extensions.ct_branches == 1 and p.n_rc == 2
+    settings = EkfSettings(soc_process_noise=1e-5, rc_process_noise_v=1e-4,
+                           voltage_noise_v=0.003, initial_soc_sigma=0.1, initial_rc_sigma_v=0.02)
+    ekf, cell = SocEkf(p, settings, 0.8), EcmCell(p, 0.8)
+    for k in range(1, d.n):
+        dt = float(d.time_s[k] - d.time_s[k - 1])
+        ekf.step(float(d.current_a[k]), math.nan, float(d.temperature_c[k]), dt,
+                 voltage_valid=False)
+        cell.step(float(d.current_a[k]), float(d.temperature_c[k]), dt)
+    assert abs(ekf.soc - cell.soc) < 1e-12
+    np.testing.assert_allclose(ekf.v_rc_v, cell.v_rc_v, atol=1e-12)
 
 
 def _write(path: Path, d: CellData) -> None:
@@ -182,15 +218,17 @@ def _data_dir() -> Path | None:
     return d if (d / "panasonic-18650pf").is_dir() else None
 
 
-#: cycles the file was not calibrated on (CAL: Cycle_1 at 25, 0, −10 °C; the loop scored LA92;
-#: Cycle_3/Cycle_4 were unseen) and bounds 20 % above the open-loop RMSE achieved with the
-#: file's measurement chain, as ``validate battery`` scores them (docs/diagnose.md, Real data (c))
+#: cycles the file was not calibrated on (CAL: Cycle_1 at 25, 10, 0, −10, −20 °C; the loop scored
+#: LA92; Cycle_3, Cycle_4 and US06 were unseen) and bounds 20 % above the open-loop RMSE achieved
+#: with the file's measurement chain, as ``validate battery`` scores them (docs/diagnose.md,
+#: Real data (c))
 REAL_CASES = [
-    ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 21.3 * 1.2),
-    ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 28.8 * 1.2),
-    ("25degC/drive_cycles/03-21-17_09.38 25degC_LA92_Pan18650PF.mat", 12.2 * 1.2),
-    ("0degC/drive_cycles/06-01-17_15.36 0degC_Cycle_3_Pan18650PF.mat", 22.5 * 1.2),
-    ("n10degC/drive_cycles/06-11-17_08.42 n10degC_Cycle_4_Pan18650PF.mat", 38.8 * 1.2),
+    ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 22.4 * 1.2),
+    ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 27.3 * 1.2),
+    ("25degC/drive_cycles/03-21-17_09.38 25degC_LA92_Pan18650PF.mat", 10.3 * 1.2),
+    ("0degC/drive_cycles/06-01-17_15.36 0degC_Cycle_3_Pan18650PF.mat", 17.8 * 1.2),
+    ("n10degC/drive_cycles/06-11-17_08.42 n10degC_Cycle_4_Pan18650PF.mat", 30.7 * 1.2),
+    ("n20degC/drive_cycles/06-25-17_10.31 n20degC_US06_Pan18650PF.mat", 49.4 * 1.2),
 ]
 
 

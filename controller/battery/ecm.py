@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.battery.extensions import (
     ExtensionState,
+    ct_branch_current_vectorised,
     extra_voltage_vectorised,
     hysteresis_vectorised,
 )
@@ -102,18 +103,25 @@ class EcmCell:
             ext.step(current_a, dt_s, q)
         v = self.v_rc_v
         n = self._n
+        ct = ext if ext is not None and ext.ct_branches > 0 else None
+        n_ct = 0 if ct is None else ct.ct_branches
         if self._rc_stack is not None:
             values, f = self._rc_stack.lookup(soc, temp_c)
             for k in range(n):
                 g = -dt_s / values[n + k]
-                v[k] = math.exp(g) * v[k] - values[k] * math.expm1(g) * current_a
+                r = values[k]
+                u = (current_a if ct is None or k >= n_ct
+                     else ct.branch_current(current_a, r, temp_c))
+                v[k] = math.exp(g) * v[k] - r * math.expm1(g) * u
         else:
             f = False
             for k in range(n):
                 r, fr = self._r[k].lookup(soc, temp_c)
                 tau, ft = self._tau[k].lookup(soc, temp_c)
                 g = -dt_s / tau
-                v[k] = math.exp(g) * v[k] - r * math.expm1(g) * current_a
+                u = (current_a if ct is None or k >= n_ct
+                     else ct.branch_current(current_a, r, temp_c))
+                v[k] = math.exp(g) * v[k] - r * math.expm1(g) * u
                 f = f or fr or ft
         self.soc = soc - current_a * dt_s / (_SECONDS_PER_HOUR * q)
         self.extrapolating = flag or f
@@ -260,7 +268,9 @@ def simulate(
     v_rc = np.empty((n_rc, n))
     for k in range(n_rc):
         g = dt / dyn[n_rc + k]
-        u = -dyn[k] * np.expm1(-g) * i
+        i_k = (i if ext is None or k >= ext.ct_branches
+               else ct_branch_current_vectorised(ext, i, dyn[k], temp))
+        u = -dyn[k] * np.expm1(-g) * i_k
         v_rc[k] = first_order_recursion(g, u, v0[k])
     voltage = out[0] - out[1] * i - v_rc.sum(axis=0)
     h = None

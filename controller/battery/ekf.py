@@ -147,8 +147,10 @@ class SocEkf:
         self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
         #: per state: True for an RC branch propagated open loop (never for SoC)
         self._open_loop = (False, *open_loop_branches(params, settings.slow_branch_tau_s))
-        #: 3 branches or an open-loop branch: the looped filter (the unrolled paths fuse all)
-        self._generic = self._n == 4 or any(self._open_loop)
+        #: 3 branches, an open-loop branch or branches driven through the charge-transfer law:
+        #: the looped filter (the unrolled paths fuse all, linearly)
+        self._generic = self._n == 4 or any(self._open_loop) or (
+            params.extensions is not None and params.extensions.ct_branches > 0)
         self._temp_c = math.nan
         self._q_soc = settings.soc_process_noise**2
         self._q_rc = settings.rc_process_noise_v**2
@@ -370,12 +372,15 @@ class SocEkf:
             ext.step(current_a, dt_s, q_ah)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
         f = [1.0] * n
+        ct = ext if ext is not None and ext.ct_branches > 0 else None
+        n_ct = 0 if ct is None else ct.ct_branches
         for k in range(n - 1):
             r, fr = self._r[k].lookup(soc, temp_c)
             tau, ft = self._tau[k].lookup(soc, temp_c)
             g = -dt_s / tau
             f[k + 1] = math.exp(g)
-            x[k + 1] = f[k + 1] * x[k + 1] - r * math.expm1(g) * current_a
+            u = current_a if ct is None or k >= n_ct else ct.branch_current(current_a, r, temp_c)
+            x[k + 1] = f[k + 1] * x[k + 1] - r * math.expm1(g) * u
             flag = flag or fr or ft
         p = self.p
         for i in range(n):

@@ -5,17 +5,22 @@ All are neutral at their defaults (the plain ECM). Cell level, discharge current
     i_cell   = gain · i_measured + offset                      (current sensor correction) [A]
     h[k]     = e^(−g) h[k−1] − (1 − e^(−g)) sign(i),  g = γ |i| Δt / (3600 Q)   (one-state
                hysteresis, Plett; h ∈ [−1, 1], −1 after discharge, +1 after charge)
-    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) + φ R0 i − V_ct(T) asinh(φ R0 i / V_ct(T))
+    ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) + R0 i − V_ct(T) asinh(R0 i / V_ct(T))
+    i_j      = (V_ct(T) / R_j) asinh(R_j i / V_ct(T))     input of RC branch j < n_ct, else i
     V_ct(T)  = V_ct,25 · (T + 273.15) / 298.15
 
-and the terminal voltage is the n-RC model's voltage (with i_cell) plus ΔV. ``ρ_chg`` is the ratio
-of the charge-direction to the discharge-direction ohmic resistance. The last two terms are the
-charge-transfer (Butler–Volmer) overpotential: a fraction φ (``ct_fraction``) of the table's
-small-signal R0(SoC, T) is charge transfer, whose overpotential is V_ct asinh(i / I_ct) with
-I_ct = V_ct / (φ R0) — the same slope as φ R0 at small current, sublinear (logarithmic) at large
-current. V_ct (``ct_voltage_v`` at 25 °C) is the thermal voltage scale 2RT/(αF), proportional to
-the absolute temperature; the exchange current I_ct follows the R0 table, so it falls in the cold
-with the table's own temperature law and one parameter pair serves every temperature.
+and the terminal voltage is the n-RC model's voltage (with i_cell, and i_j driving the first
+n_ct branches) plus ΔV. ``ρ_chg`` is the ratio of the charge-direction to the discharge-direction
+ohmic resistance. With ``ct_voltage_v`` > 0 the table overpotentials follow a Butler–Volmer-like
+law (effect ``current_dependent_resistance``): the ohmic drop R0 i becomes V_ct asinh(R0 i /
+V_ct), and the first ``ct_rc_branches`` RC branches (the table's own, not the added slow ones)
+are driven by the current whose linear drop R_j i_j equals V_ct asinh(R_j i / V_ct) in steady
+state. Each keeps its table value as its small-signal resistance (same slope at small current)
+and grows only logarithmically at large current; the exchange current V_ct / R follows the
+tables, so it falls in the cold with the tables' own temperature law, and V_ct (``ct_voltage_v``
+at 25 °C) scales with the absolute temperature like the thermal voltage 2RT/(αF). One parameter
+serves every temperature. The RC transitions stay linear in the branch voltages (the input is
+nonlinear), so the EKF's state Jacobian is unchanged.
 ``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (plain floats, runtime) implement the
 same equations; a test checks they agree.
 """
@@ -41,8 +46,8 @@ class CellExtensions:
     hysteresis_v: float = 0.0  # M [V]
     hysteresis_rate: float = 0.0  # γ [-], per unit of charge fraction
     charge_r0_ratio: float = 1.0  # ρ_chg = R0,charge / R0,discharge [-]
-    ct_fraction: float = 0.0  # φ [-], share of R0 that is charge transfer (0: linear R0)
-    ct_voltage_v: float = 0.05  # V_ct at 25 °C [V]
+    ct_voltage_v: float = 0.0  # V_ct at 25 °C [V]; 0: linear overpotentials
+    ct_rc_branches: int = 0  # n_ct, leading RC branches driven through the law [-]
     current_gain: float = 1.0  # [-]
     current_offset_a: float = 0.0  # [A]
 
@@ -55,19 +60,28 @@ class CellExtensions:
                 raise ValueError(f"extensions.{f.name} must be finite, got {value!r}")
         if self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0:
             raise ValueError("extensions: hysteresis_v, hysteresis_rate must be ≥ 0")
-        if not 0.0 <= self.ct_fraction <= 1.0:
-            raise ValueError(f"extensions.ct_fraction must be in [0, 1], got {self.ct_fraction}")
-        if self.charge_r0_ratio <= 0.0 or self.ct_voltage_v <= 0.0 or self.current_gain <= 0.0:
-            raise ValueError("extensions: charge_r0_ratio, ct_voltage_v, current_gain must be > 0")
+        if self.ct_voltage_v < 0.0:
+            raise ValueError(f"extensions.ct_voltage_v must be ≥ 0, got {self.ct_voltage_v}")
+        if self.ct_rc_branches < 0 or self.ct_rc_branches != int(self.ct_rc_branches):
+            raise ValueError("extensions.ct_rc_branches must be a whole number ≥ 0, got "
+                             f"{self.ct_rc_branches}")
+        object.__setattr__(self, "ct_rc_branches", int(self.ct_rc_branches))
+        if self.charge_r0_ratio <= 0.0 or self.current_gain <= 0.0:
+            raise ValueError("extensions: charge_r0_ratio, current_gain must be > 0")
 
     @property
     def has_hysteresis(self) -> bool:
         """True when the hysteresis state matters."""
         return self.hysteresis_v > 0.0
 
+    @property
+    def ct_branches(self) -> int:
+        """RC branches driven through the charge-transfer law (0 when the law is off)."""
+        return self.ct_rc_branches if self.ct_voltage_v > 0.0 else 0
+
     def to_dict(self) -> dict[str, float]:
         """JSON-ready dict."""
-        return {k: float(v) for k, v in asdict(self).items()}
+        return {k: (v if isinstance(v, int) else float(v)) for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: Any) -> CellExtensions:
@@ -115,17 +129,25 @@ def extra_voltage_vectorised(
     dv = ext.hysteresis_v * h
     if ext.charge_r0_ratio != 1.0:
         dv = dv - (ext.charge_r0_ratio - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
-    if ext.ct_fraction > 0.0:
+    if ext.ct_voltage_v > 0.0:
         v_ct = ext.ct_voltage_v * (np.asarray(temp_c) + _KELVIN) / _CT_REF_K
-        eta_lin = ext.ct_fraction * r0_ohm * current_a
+        eta_lin = r0_ohm * current_a
         dv = dv + eta_lin - v_ct * np.arcsinh(eta_lin / v_ct)
     return np.asarray(dv, dtype=np.float64)
+
+
+def ct_branch_current_vectorised(ext: CellExtensions, current_a: FloatArray, r_ohm: FloatArray,
+                                 temp_c: FloatArray) -> FloatArray:
+    """Input current [A] of a branch driven through the charge-transfer law (module docstring),
+    for the cell current, the branch's R per sample and the cell temperature [°C]."""
+    v_ct = ext.ct_voltage_v * (np.asarray(temp_c) + _KELVIN) / _CT_REF_K
+    return np.asarray(v_ct / r_ohm * np.arcsinh(r_ohm * current_a / v_ct), dtype=np.float64)
 
 
 class ExtensionState:
     """Runtime (plain float) form: hysteresis state ``h`` and the voltage term ΔV."""
 
-    __slots__ = ("_chg", "_ct_phi", "_ct_v_per_k", "_gamma", "_m", "ext", "h")
+    __slots__ = ("_chg", "_ct_on", "_ct_v_per_k", "_gamma", "_m", "ct_branches", "ext", "h")
 
     def __init__(self, ext: CellExtensions, h0: float = 0.0) -> None:
         self.ext = ext
@@ -133,8 +155,10 @@ class ExtensionState:
         self._m = ext.hysteresis_v
         self._gamma = ext.hysteresis_rate / _SECONDS_PER_HOUR
         self._chg = ext.charge_r0_ratio - 1.0
-        self._ct_phi = ext.ct_fraction
+        self._ct_on = ext.ct_voltage_v > 0.0
         self._ct_v_per_k = ext.ct_voltage_v / _CT_REF_K  # V_ct per kelvin [V/K]
+        #: leading RC branches driven through the charge-transfer law
+        self.ct_branches = ext.ct_branches
 
     def step(self, current_a: float, dt_s: float, capacity_ah: float) -> None:
         """Advance the hysteresis state with the cell current held over ``dt_s``."""
@@ -149,16 +173,21 @@ class ExtensionState:
         dv = self._m * self.h
         if current_a < 0.0:
             dv -= self._chg * r0_ohm * current_a
-        if self._ct_phi > 0.0:
+        if self._ct_on:
             v_ct = self._ct_v_per_k * (temp_c + _KELVIN)
-            eta_lin = self._ct_phi * r0_ohm * current_a
+            eta_lin = r0_ohm * current_a
             dv += eta_lin - v_ct * math.asinh(eta_lin / v_ct)
         return dv
+
+    def branch_current(self, current_a: float, r_ohm: float, temp_c: float) -> float:
+        """Input current [A] of a branch driven through the charge-transfer law."""
+        v_ct = self._ct_v_per_k * (temp_c + _KELVIN)
+        return v_ct / r_ohm * math.asinh(r_ohm * current_a / v_ct)
 
     def d_extra_voltage_d_r0(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
         """∂ΔV/∂R0 [V/Ω] (the EKF's Jacobian through the R0 table's SoC slope)."""
         d = -self._chg * current_a if current_a < 0.0 else 0.0
-        if self._ct_phi > 0.0:
-            x = self._ct_phi * r0_ohm * current_a / (self._ct_v_per_k * (temp_c + _KELVIN))
-            d += self._ct_phi * current_a * (1.0 - 1.0 / math.sqrt(1.0 + x * x))
+        if self._ct_on:
+            x = r0_ohm * current_a / (self._ct_v_per_k * (temp_c + _KELVIN))
+            d += current_a * (1.0 - 1.0 / math.sqrt(1.0 + x * x))
         return d

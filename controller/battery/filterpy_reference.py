@@ -1,7 +1,10 @@
 """The SoC EKF expressed with filterpy's ExtendedKalmanFilter (reference for tests and benchmark).
 
-Same model and noises as ``controller.battery.ekf.SocEkf``. filterpy imports scipy, so it is
-imported inside the constructor only; the runtime uses ``SocEkf`` (see bench.py for the timing).
+Same model and noises as ``controller.battery.ekf.SocEkf``, extensions included (the sensor
+correction, the open-loop hysteresis state, ΔV in the measurement and its R0 Jacobian term, and
+the charge-transfer branch currents, carried as filterpy's control input B·u with u = 1: the
+input is nonlinear in the current, the transition F stays linear). filterpy imports scipy, so it
+is imported inside the constructor only; the runtime uses ``SocEkf`` (see bench.py for the timing).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.ekf import EkfSettings, measurement_tables, open_loop_branches
+from controller.battery.extensions import ExtensionState
 from controller.battery.params import CellParameters
 
 
@@ -36,6 +40,7 @@ class FilterpySocEkf:
         )
         self.kf.R = np.array([[settings.voltage_noise_v**2]])
         self.nis = math.nan
+        self._ext = None if params.extensions is None else ExtensionState(params.extensions)
 
     @property
     def soc(self) -> float:
@@ -53,14 +58,19 @@ class FilterpySocEkf:
         return np.asarray(self.kf.P)
 
     def _jacobian(self, x: np.ndarray, temp_c: float, current_a: float) -> np.ndarray:
-        _, docv, _, dr0, _ = self._tables(float(x[0, 0]), temp_c)
+        _, docv, r0, dr0, _ = self._tables(float(x[0, 0]), temp_c)
         h = np.full((1, self.n), -1.0)
         h[0, 0] = docv - current_a * dr0
+        if self._ext is not None:
+            h[0, 0] += self._ext.d_extra_voltage_d_r0(current_a, r0, temp_c) * dr0
         return h
 
     def _hx(self, x: np.ndarray, temp_c: float, current_a: float) -> np.ndarray:
         ocv, _, r0, _, _ = self._tables(float(x[0, 0]), temp_c)
-        return np.array([[ocv - r0 * current_a - float(np.sum(x[1:, 0]))]])
+        v = ocv - r0 * current_a - float(np.sum(x[1:, 0]))
+        if self._ext is not None:
+            v += self._ext.extra_voltage(current_a, r0, temp_c)
+        return np.array([[v]])
 
     def _tables(self, soc: float, temp_c: float) -> tuple[float, float, float, float, bool]:
         p = self.params
@@ -78,20 +88,30 @@ class FilterpySocEkf:
         p = self.params
         kf = self.kf
         soc = float(kf.x[0, 0])
+        q_ah = p.capacity_ah(temp_c)
+        ext = self._ext
+        n_ct = 0
+        if ext is not None:
+            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            ext.step(current_a, dt_s, q_ah)
+            n_ct = ext.ct_branches
         f = np.eye(self.n)
-        b = np.zeros((self.n, 1))
-        b[0, 0] = -dt_s / (3600.0 * p.capacity_ah(temp_c))
+        b = np.zeros((self.n, 1))  # the whole input term, u = 1
+        b[0, 0] = -dt_s / (3600.0 * q_ah) * current_a
         for k in range(p.n_rc):
             tau = p.tau_rc_s[k](soc, temp_c)
+            r = p.r_rc_ohm[k](soc, temp_c)
             f[k + 1, k + 1] = math.exp(-dt_s / tau)
-            b[k + 1, 0] = -p.r_rc_ohm[k](soc, temp_c) * math.expm1(-dt_s / tau)
+            i_k = current_a if ext is None or k >= n_ct else ext.branch_current(current_a, r,
+                                                                                  temp_c)
+            b[k + 1, 0] = -r * math.expm1(-dt_s / tau) * i_k
         kf.F = f
         kf.B = b
         kf.Q = np.diag(
             [self.settings.soc_process_noise**2 * dt_s]
             + [self.settings.rc_process_noise_v**2 * dt_s * c for c in self._closed]
         )
-        kf.predict(u=current_a)
+        kf.predict(u=1.0)
         if not voltage_valid:
             self.nis = math.nan
             return

@@ -12,7 +12,7 @@ ocv_hysteresis                 one-state hysteresis M·h, rate γ (extensions)  
 temperature_dependence         R0, R_j × exp(θ (1/T − 1/T_ref)) as temperature tables  θ [K]
 second_rc                      one more RC branch, τ 0.5–300 s                         R, τ
 slow_diffusion                 one more RC branch, τ 10³–10⁴ s                         R, τ
-current_dependent_resistance   φR0 i of R0 as V_ct asinh(φR0 i/V_ct) (Butler–Volmer)     φ, V_ct
+current_dependent_resistance   R i → V_ct asinh(R i/V_ct), R0 and the base RC branches  V_ct
 charge_direction_resistance    R0 × ρ when charging (extensions)                       ρ
 ocv_temperature                OCV + k (T − T_ref) (OCV temperature columns)           k [V/K]
 current_sensor_offset          i + b (extensions)                                      b [A]
@@ -97,8 +97,7 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
                   ParamSpec("tau2_s", 5.0, 0.5, 300.0, log=True)),
     "slow_diffusion": (ParamSpec("r_slow_ohm", 0.01, 1e-5, 1.0, log=True),
                        ParamSpec("tau_slow_s", 2500.0, 1000.0, 10000.0, log=True)),
-    "current_dependent_resistance": (ParamSpec("ct_fraction", 0.3, 0.0, 1.0),
-                                     ParamSpec("ct_voltage_v", 0.05, 0.002, 1.0, log=True)),
+    "current_dependent_resistance": (ParamSpec("ct_voltage_v", 0.3, 0.005, 5.0, log=True),),
     "charge_direction_resistance": (ParamSpec("charge_r0_ratio", 1.0, 0.2, 5.0, log=True),),
     "ocv_temperature": (ParamSpec("docv_dt_v_per_k", 0.0, -0.01, 0.01),),
     "current_sensor_offset": (ParamSpec("current_offset_a", 0.0, -5.0, 5.0),),
@@ -277,16 +276,17 @@ class BatteryProblem:
                           ocv.evaluate(s, tt) + c + k * (tt - self.t_ref_c))
         if "capacity_error" in effects:
             cap = Table1D(cap.temp_grid_c, cap.values * v["capacity_factor"])
-        ext_kw: dict[str, float] = {}
+        ext_kw: dict[str, Any] = {}
         if "ocv_hysteresis" in effects:
             ext_kw["hysteresis_v"] = v["hysteresis_v"]
             ext_kw["hysteresis_rate"] = v["hysteresis_rate"]
         if "charge_direction_resistance" in effects:
             ext_kw["charge_r0_ratio"] = v["charge_r0_ratio"]
         if "current_dependent_resistance" in effects:
-            # follows the R0 table (exchange current ∝ 1/R0): one pair for every temperature
-            ext_kw["ct_fraction"] = v["ct_fraction"]
+            # R0 and the base model's own RC branches (not the added ones, appended after
+            # them); the exchange currents follow the tables: one V_ct for every temperature
             ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
+            ext_kw["ct_rc_branches"] = len(bp.r_rc_ohm) if bp is not None else 1
         if "current_sensor_offset" in effects:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:

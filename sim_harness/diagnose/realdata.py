@@ -12,8 +12,10 @@ the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 
 baseline fitted on the calibration trips of docs/vehicle.md, validated on its validation trips.
 ``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
-CAL = Cycle_1 at 25, 0 and −10 °C, VAL = LA92 at the same temperatures, start SoC 1.0 (every
-drive cycle starts after a full charge), up to 5 steps; the records' current is delayed by that
+CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
+(every drive cycle starts after a full charge), up to 5 steps, records block-averaged to
+``MULTI_FIT_PERIOD_S`` (0.2 s, not 1 s: the current-dependent resistance is nonlinear in the
+current, and a 1 s mean flattens the peaks that show it); the records' current is delayed by that
 file's measurement chain (the tester's 37.7 ms current-to-voltage skew, as ``validate battery``
 applies it), and the saved file carries the same chain; writes
 ``OUT/panasonic_18650pf_diagnosed.json`` (shipped as ``config/cells/``).
@@ -41,6 +43,8 @@ PANASONIC_CYCLES = {
     "0C_LA92": "0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat",
     "n10C_US06": "n10degC/drive_cycles/06-07-17_08.39 n10degC_US06_Pan18650PF.mat",
     "n10C_LA92": "n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat",
+    "10C_LA92": "10degC/drive_cycles/03-27-17_09.06 10degC_LA92_Pan18650PF.mat",
+    "n20C_LA92": "n20degC/drive_cycles/06-23-17_23.35 n20degC_LA92_Pan18650PF.mat",
 }
 # The split and the mass of docs/vehicle.md (the vehicle fit), so the figures compare.
 # panasonic-multi: CAL and VAL records per temperature (never the same cycle in both)
@@ -48,8 +52,11 @@ PANASONIC_MULTI_CAL = {
     "25C_Cycle_1": "25degC/drive_cycles/03-18-17_02.17 25degC_Cycle_1_Pan18650PF.mat",
     "0C_Cycle_1": "0degC/drive_cycles/05-30-17_12.56 0degC_Cycle_1_Pan18650PF.mat",
     "n10C_Cycle_1": "n10degC/drive_cycles/06-10-17_11.25 n10degC_Cycle_1_Pan18650PF.mat",
+    "10C_Cycle_1": "10degC/drive_cycles/03-28-17_12.51 10degC_Cycle_1_Pan18650PF.mat",
+    "n20C_Cycle_1": "n20degC/drive_cycles/06-24-17_04.29 n20degC_Cycle_1_Pan18650PF.mat",
 }
-PANASONIC_MULTI_VAL = ("25C_LA92", "0C_LA92", "n10C_LA92")
+PANASONIC_MULTI_VAL = ("25C_LA92", "0C_LA92", "n10C_LA92", "10C_LA92", "n20C_LA92")
+MULTI_FIT_PERIOD_S = 0.2
 PANASONIC_2RC = Path(__file__).resolve().parents[2] / "config" / "cells" / \
     "panasonic_18650pf_2rc.json"
 BMW_CAL = ["TripA01", "TripA03", "TripA05", "TripA07", "TripA09", "TripB02", "TripB05",
@@ -69,11 +76,13 @@ def _write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
 
 
 def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = None,
-                     current_delay_s: float = 0.0) -> dict[str, Path]:
-    """Generic CSVs of the cycles used (default ``PANASONIC_CYCLES``) and ocv.csv; returns
-    name → path. ``current_delay_s`` [s]: the tester's current-to-voltage skew (the issue-3
-    file's measurement chain), applied to each record's current before the 1 s block means,
-    as ``powerctl validate battery`` applies it to the same records."""
+                     current_delay_s: float = 0.0,
+                     period_s: float | None = None) -> dict[str, Path]:
+    """Generic CSVs of the cycles used (default ``PANASONIC_CYCLES``) as block means over
+    ``period_s`` (default the loop's ``FIT_PERIOD_S``, 1 s) and ocv.csv; returns name → path.
+    ``current_delay_s`` [s]: the tester's current-to-voltage skew (the issue-3 file's
+    measurement chain), applied to each record's current before the block means, as
+    ``powerctl validate battery`` applies it to the same records."""
     from sim_harness.datasets.loaders import load_panasonic_mat
     from sim_harness.datasets.measurement import delayed_current
     from sim_harness.diagnose.battery_data import FIT_PERIOD_S, decimate
@@ -92,8 +101,8 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
     for name, rel in (cycles or PANASONIC_CYCLES).items():
         rec = load_panasonic_mat(root / rel)
         current_a = delayed_current(rec.time_s, rec.current_a, current_delay_s)
-        t, (i, v, temp) = decimate(rec.time_s, [current_a, rec.voltage_v,
-                                                rec.temperature_c], FIT_PERIOD_S)
+        t, (i, v, temp) = decimate(rec.time_s, [current_a, rec.voltage_v, rec.temperature_c],
+                                   FIT_PERIOD_S if period_s is None else period_s)
         p = out / f"panasonic_{name}.csv"
         _write_cell_csv(p, t - t[0], i, v, temp)
         paths[name] = p
@@ -139,7 +148,7 @@ def run_panasonic(data_dir: Path, out: Path, params25: str | None = None) -> dic
 
 
 def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
-    """One diagnosis over three temperatures from the issue-3 model (module docstring); the
+    """One diagnosis over five temperatures from the issue-3 model (module docstring); the
     records get the issue-3 file's measurement chain (its current delay), and so does the saved
     file (``_name_shipped_file``), so the loop fits what ``validate battery`` later scores."""
     from controller.battery.params import load_cell_parameters
@@ -151,12 +160,13 @@ def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
     if chain is not None and chain.dataset != PANASONIC:  # validate's applies_to test
         chain = None
     f = panasonic_inputs(data_dir, out, {**PANASONIC_CYCLES, **PANASONIC_MULTI_CAL},
-                         0.0 if chain is None else chain.current_delay_s)
+                         0.0 if chain is None else chain.current_delay_s, MULTI_FIT_PERIOD_S)
     j = out / "diag_multi.json"
     _powerctl(["diagnose", "battery", "--data", *[str(f[k]) for k in PANASONIC_MULTI_CAL],
                "--validate", *[str(f[k]) for k in PANASONIC_MULTI_VAL], "--ocv", str(f["ocv"]),
                "--capacity-ah", str(CAPACITY_AH), "--params", str(PANASONIC_2RC),
-               "--initial-soc", "1.0", "--max-steps", "5", "--quiet", "--json", str(j),
+               "--initial-soc", "1.0", "--max-steps", "5", "--fit-period-s",
+               str(MULTI_FIT_PERIOD_S), "--quiet", "--json", str(j),
                "--save-params", str(out / "panasonic_18650pf_diagnosed.json"),
                "--plots", str(out / "plots_multi")])
     _name_shipped_file(data_dir, out / "panasonic_18650pf_diagnosed.json",

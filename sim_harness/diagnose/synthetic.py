@@ -31,7 +31,7 @@ HIDDEN: dict[str, dict[str, float]] = {
     "temperature_dependence": {"r_activation_k": 3500.0},
     "second_rc": {"r2_ohm": 0.012, "tau2_s": 3.0},
     "slow_diffusion": {"r_slow_ohm": 0.02, "tau_slow_s": 3000.0},
-    "current_dependent_resistance": {"ct_fraction": 0.6, "ct_voltage_v": 0.02},
+    "current_dependent_resistance": {"ct_voltage_v": 0.05},
     "charge_direction_resistance": {"charge_r0_ratio": 0.4},
     "ocv_temperature": {"docv_dt_v_per_k": 0.0015},
     "current_sensor_offset": {"current_offset_a": 0.15},
