@@ -454,3 +454,13 @@ def test_unreadable_or_invalid_json_file(tmp_path: Path) -> None:
     broken.write_text('{"format_version": 1,,}')
     with pytest.raises(DataError, match=r"broken.json: not valid JSON \(line 1"):
         load_cell_parameters(broken)
+
+
+@pytest.mark.parametrize("path", sorted(CELLS.glob("*.json")), ids=lambda p: p.name)
+def test_every_shipped_cell_file_loads_and_round_trips(path: Path, tmp_path: Path) -> None:
+    """A format change (e.g. an extension key renamed) must not leave a shipped file unreadable."""
+    params = load_cell_parameters(path)
+    out = tmp_path / path.name
+    save_cell_parameters(params, out)
+    again = load_cell_parameters(out)
+    assert again.extensions == params.extensions and again.n_rc == params.n_rc

@@ -163,6 +163,24 @@ def test_budget_and_tables_of_a_synthetic_residual() -> None:
     assert t2.splitlines()[0].count("|") == len(rb.REMOVAL_KEYS) + 2
 
 
+def test_current_bins_recover_a_resistance_error_per_bin() -> None:
+    """e = −ΔR·I on discharge: each bin's mean error is −ΔR × its current; shares sum to 1."""
+    d = _synthetic(seed=3)
+    d["err_v"] = -0.01 * np.maximum(d["current_a"], 0.0)  # 10 mΩ too much on discharge only
+    res = rb.Residual(cycle="Cycle_1", file="x.mat", time_s=d["time_s"],
+                      current_a=d["current_a"], logged_current_a=d["logged_current_a"],
+                      soc=d["soc"], mask=d["mask"], err_v=d["err_v"], capacity_ah=C_AH)
+    bins = rb.current_bins(res)
+    assert bins["charge"][0] == pytest.approx(0.0) and bins["rest"][0] == pytest.approx(0.0)
+    assert bins["0-1C"][0] == pytest.approx(-10.0 * 0.5 * C_AH)
+    assert bins["1-2C"][0] == pytest.approx(-10.0 * 1.5 * C_AH)
+    assert bins["2-4C"][0] == pytest.approx(-10.0 * 2.5 * C_AH)
+    assert bins[">4C"] == (None, 0.0)
+    assert sum(f for _, f in bins.values()) == pytest.approx(1.0)
+    table = rb.current_bin_table(["Cycle_1"], [bins])
+    assert "| Cycle_1 |" in table and "| – |" in table
+
+
 def test_empty_mask_is_a_data_error() -> None:
     from controller.errors import DataError
 

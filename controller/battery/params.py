@@ -8,8 +8,8 @@ File format (``format_version`` 1), all at CELL level, SI units, SoC as a fracti
      "r_rc_ohm": [table, ...], "tau_rc_s": [table, ...],          # n_rc tables each
      "voltage_min_v", "voltage_max_v", "max_discharge_current_a", "max_charge_current_a",
      "nominal_voltage_v": optional number,
-     "extensions": optional {hysteresis_v, hysteresis_rate, charge_r0_ratio, ct_fraction,
-                             ct_voltage_v, current_gain, current_offset_a}
+     "extensions": optional {hysteresis_v, hysteresis_rate, charge_r0_ratio, ct_voltage_v,
+                             ct_rc_branches, current_gain, current_offset_a}
                    (extensions.py),
      "provenance": {"source": str, "method": str, ...}}
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/experiments/residual_budget.py \\
         --params config/cells/panasonic_18650pf_2rc.json \\
-        [--temperature 25] [--knee-s 60] [--edge-step-a 0.5] [--json OUT]
+        [--temperature 25] [--knee-s 60] [--edge-step-a 0.5] [--current-bins] [--json OUT]
 
 Residual: exactly validate's open loop (``powerctl validate battery --params P --drive-cycles
 --temperatures T``): the same records (``sim_harness.validate.command`` selects them), the
@@ -35,6 +35,11 @@ interpolation (in sample index) of the neighbouring non-edge evaluated error; �
 zeroed; −B1 / −B band means subtracted on R (0.3–0.15 only / every band); −Fc charge samples
 (Fc and Fcl) replaced by their band mean; combinations apply these in the order written;
 "SoC<0.1 zeroed" zeroes the evaluated samples at SoC < 0.1 (nothing else removed).
+
+``--current-bins`` adds table 3: per cycle, the mean error e [mV] and the fraction of the
+evaluated samples in each bin of the current fed to the model (``CURRENT_BINS``: charge
+I ≤ −0.05 A, rest |I| < 0.05 A, then 0.05 A–1 C, 1–2 C, 2–4 C, > 4 C discharge) — a resistance
+that is wrong in proportion to the current shows as a bin mean growing with the current.
 """
 
 from __future__ import annotations
@@ -67,6 +72,9 @@ REST_A = 0.05  # |I| below this is rest; charge is I ≤ −REST_A [A]
 LOW_BAND = (0.15, 0.3)  # SoC band (lo, hi] of B1
 CHARGE_LOW_SOC = 0.15  # Fcl: charge below this reference SoC
 SOC_LOW = 0.1  # the "SoC < 0.1" column
+#: table 3 bins of the model current in C (lo, hi]; charge and rest are the first two
+CURRENT_BINS = (("charge", None, None), ("rest", None, None), ("0-1C", 0.0, 1.0),
+                ("1-2C", 1.0, 2.0), ("2-4C", 2.0, 4.0), (">4C", 4.0, math.inf))
 SHARE_KEYS = ("E", "K", "B1", "B2", "Fr", "Fd1", "Fd2", "Fd3", "Fc", "Fcl")
 REMOVAL_KEYS = ("all", "-E", "-K", "-B1", "-B", "-Fc", "-E-K", "-E-K-B", "-E-K-B-Fc",
                 "SoC<0.1 zeroed")
@@ -249,6 +257,37 @@ def _row(cells: list[str]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def current_bins(res: Residual) -> dict[str, tuple[float | None, float]]:
+    """Bin → (mean error [mV] or None when empty, fraction of the evaluated samples)."""
+    m = res.mask
+    n = int(m.sum())
+    i = res.current_a
+    c = res.capacity_ah
+    out: dict[str, tuple[float | None, float]] = {}
+    for name, lo, hi in CURRENT_BINS:
+        if name == "charge":
+            sel = m & (i <= -REST_A)
+        elif name == "rest":
+            sel = m & (np.abs(i) < REST_A)
+        else:
+            assert lo is not None and hi is not None
+            sel = m & (i >= REST_A) & (i > lo * c) & (i <= hi * c)
+        k = int(sel.sum())
+        out[name] = (float(np.mean(res.err_v[sel])) * 1e3 if k else None, k / n if n else 0.0)
+    return out
+
+
+def current_bin_table(cycles: list[str], bins: list[dict[str, tuple[float | None, float]]]) -> str:
+    """Markdown table (3): mean error [mV] (sample share %) per current bin."""
+    head = ["cycle", *(name for name, _, _ in CURRENT_BINS)]
+    lines = [_row(head), _row(["---"] * len(head))]
+    for cycle, b in zip(cycles, bins, strict=True):
+        cells = [("–" if mean is None else f"{mean:.1f} ({frac * 100:.1f} %)")
+                 for mean, frac in (b[name] for name, _, _ in CURRENT_BINS)]
+        lines.append(_row([cycle, *cells]))
+    return "\n".join(lines)
+
+
 def share_table(rows: list[dict[str, Any]]) -> str:
     """Markdown table (1): RMSE and the class shares of the mean-square error [%]."""
     head = ["cycle", "RMSE mV", *SHARE_KEYS, "sum", "SoC<0.1 (overlaps)", "n SoC<0.1"]
@@ -278,7 +317,7 @@ def removal_table(rows: list[dict[str, Any]]) -> str:
 
 
 def run(params_path: Path, temperature_c: float, knee_s: float, edge_step_a: float,
-        json_out: Path | None) -> None:
+        json_out: Path | None, with_current_bins: bool = False) -> None:
     """Print both tables for every drive cycle at ``temperature_c``; optionally write JSON."""
     if not (math.isfinite(knee_s) and knee_s >= 0.0):
         raise InputError(f"--knee-s must be a finite number of seconds >= 0, got {knee_s}")
@@ -287,16 +326,25 @@ def run(params_path: Path, temperature_c: float, knee_s: float, edge_step_a: flo
     if json_out is not None and not json_out.parent.is_dir():
         raise InputError(f"--json {json_out}: folder {json_out.parent} does not exist")
     params = load_cell_parameters(params_path)
-    rows = [budget(r, knee_s, edge_step_a) for r in residuals(params, temperature_c)]
+    res = residuals(params, temperature_c)
+    rows = [budget(r, knee_s, edge_step_a) for r in res]
     print(f"## {params_path.name} at {temperature_c:g} °C: share (%) of each cycle's mean-square "
           f"open-loop error (knee = last {knee_s:g} s, edge |ΔI| > {edge_step_a:g} A, "
           f"C = {rows[0]['capacity_ah']:.3f} Ah)\n")
     print(share_table(rows))
     print("\n### RMSE (mV) that remains with parts removed\n")
     print(removal_table(rows))
+    bins = [current_bins(r) for r in res] if with_current_bins else []
+    if with_current_bins:
+        print("\n### Mean error (mV) and sample share per bin of the model current\n")
+        print(current_bin_table([r.cycle for r in res], bins))
     if json_out is not None:
         doc = {"params": str(params_path), "temperature_c": temperature_c, "knee_s": knee_s,
                "edge_step_a": edge_step_a, "cycles": rows}
+        if with_current_bins:
+            doc["current_bins"] = {r.cycle: {k: {"mean_error_mv": v[0], "sample_fraction": v[1]}
+                                             for k, v in b.items()}
+                                   for r, b in zip(res, bins, strict=True)}
         try:
             json_out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
         except OSError as exc:
@@ -311,10 +359,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--knee-s", type=float, default=60.0, help="knee span before cut-off, s (60)")
     ap.add_argument("--edge-step-a", type=float, default=0.5,
                     help="logged |ΔI| marking an edge, A (0.5)")
+    ap.add_argument("--current-bins", action="store_true",
+                    help="also the mean error per bin of the model current (table 3)")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write figures as JSON")
     args = ap.parse_args(argv)
     try:
-        run(args.params, args.temperature, args.knee_s, args.edge_step_a, args.json)
+        run(args.params, args.temperature, args.knee_s, args.edge_step_a, args.json,
+            args.current_bins)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
