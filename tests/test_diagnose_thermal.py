@@ -10,10 +10,19 @@ import numpy as np
 import pytest
 
 from controller.cli import main
-from sim_harness.diagnose.core import run_loop
+from controller.thermal.lptn import ExtraLosses
+from controller.thermal.model import MotorThermalModel
+from controller.thermal.params import load_motor_thermal_parameters
+from sim_harness.diagnose.core import FloatArray, run_loop
 from sim_harness.diagnose.synthetic import THERMAL_HIDDEN, thermal_pair
-from sim_harness.diagnose.thermal import CANDIDATES, ThermalData, ThermalProblem
-from sim_harness.diagnose.thermal_effects import electrical_frequency_hz, iron_loss_w
+from sim_harness.diagnose.thermal import (
+    CANDIDATES,
+    STEP_S,
+    ThermalData,
+    ThermalProblem,
+    per_step,
+    write_motor_file,
+)
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config" / "et17.toml")
 
@@ -28,9 +37,14 @@ def _run(seed: int, hidden: tuple[str, ...],
 
 def test_vocabulary_and_iron_loss_formula() -> None:
     assert set(CANDIDATES) == set(THERMAL_HIDDEN)
-    f = electrical_frequency_hz(np.array([6000.0]), 10)
-    assert f[0] == pytest.approx(1000.0)
-    assert iron_loss_w(f, 0.1, 1e-4)[0] == pytest.approx(0.1 * 1000 + 1e-4 * 1e6)
+    lo = ExtraLosses(pole_pairs=10, k_h_w_per_hz=0.1, k_e_w_per_hz2=1e-4, k_ac_per_hz2=2e-6,
+                     iron_share=(1.0,))
+    speed = np.array([6000.0, -6000.0, 0.0, 1234.5])
+    assert per_step(lo.frequency_hz, speed)[0] == pytest.approx(1000.0)
+    assert per_step(lo.iron_loss_w, speed)[:2] == pytest.approx([0.1 * 1000 + 1e-4 * 1e6] * 2)
+    # the vectorised call is the controller's scalar formula, step by step
+    for method in (lo.frequency_hz, lo.iron_loss_w, lo.ac_factor):
+        assert per_step(method, speed).tolist() == [method(float(n)) for n in speed]
 
 
 @pytest.mark.parametrize("effect", ["iron_loss", "ac_copper_loss", "ambient_exchange"])
@@ -45,6 +59,16 @@ def test_names_a_pair_of_heat_sources() -> None:
     assert set(found) == {"iron_loss", "ac_copper_loss"}, found
     assert after <= 0.5 * before
     assert values["k_ac_per_hz2"] == pytest.approx(2.0e-6, rel=0.2)
+
+
+def test_names_a_source_and_a_path_that_offset_each_other() -> None:
+    """Iron heat and an ambient path cancel in part: each alone makes the validation worse (the
+    baseline's convection scale has absorbed their sum), so only the loop's pair search finds
+    them — as two steps, the first marked as added with the second."""
+    found, before, after, values = _run(5, ("iron_loss", "ambient_exchange"), max_steps=3)
+    assert set(found[:2]) == {"iron_loss", "ambient_exchange"}, found
+    assert after <= 0.5 * before
+    assert values["ambient_g_w_k"] == pytest.approx(8.0, rel=0.25)
 
 
 def test_coolant_coupling_is_absorbed_by_the_calibrated_convection() -> None:
@@ -77,14 +101,26 @@ def test_cli_contract_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixtur
     c, v, out = tmp_path / "cal.csv", tmp_path / "val.csv", tmp_path / "out.json"
     _write(c, cal)  # type: ignore[arg-type]
     _write(v, val)  # type: ignore[arg-type]
+    motor = tmp_path / "motor.toml"
     code = main(["diagnose", "thermal", "--data", str(c), "--validate", str(v), "--config",
-                 CONFIG, "--json", str(out), "--max-steps", "1", "--quiet"])
+                 CONFIG, "--json", str(out), "--max-steps", "1", "--quiet",
+                 "--save-params", str(motor)])
     assert code == 0, capsys.readouterr().err
     rep = json.loads(out.read_text())
     assert rep["baseline"]["unit"] == "K"
     assert rep["steps"][0]["effect"] == "iron_loss"
     assert {"k_h_w_per_hz", "k_e_w_per_hz2"} <= set(rep["steps"][0]["params"])
     assert rep["final"]["model"]["losses"]["k_h_w_per_hz"] > 0
+    from controller.thermal.params import load_motor_thermal_parameters
+
+    saved = load_motor_thermal_parameters(motor)  # the controller's file of the final structure
+    assert saved.losses.k_h_w_per_hz == pytest.approx(rep["final"]["model"]["losses"]
+                                                      ["k_h_w_per_hz"], rel=1e-12)
+    assert main(["diagnose", "thermal", "--data", str(c), "--validate", str(v), "--config",
+                 CONFIG, "--json", str(out), "--max-steps", "1", "--quiet",
+                 "--save-params", str(tmp_path / "no" / "such" / "motor.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--save-params" in err, err
     lines = c.read_text().splitlines()
     bad = tmp_path / "bad.csv"
     bad.write_text("\n".join([lines[0], lines[2], lines[1], *lines[3:]]) + "\n")
@@ -92,3 +128,57 @@ def test_cli_contract_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixtur
                  CONFIG, "--json", str(out), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and "time" in err, err
+
+
+def _runtime_sensor_c(params_path: Path, data: ThermalData) -> FloatArray:
+    """``MotorThermalModel`` loaded from a motor file, stepped over ``data`` (speed given, the
+    ambient from the file): its sensor temperature per step, from all nodes at winding_c[0]."""
+    model = MotorThermalModel(load_motor_thermal_parameters(params_path), STEP_S,
+                              float(data.winding_c[0]))
+    out = [model.sensor_temp_c]
+    for i, n, tc in zip(data.i_rms_a[:-1], data.speed_rpm[:-1], data.coolant_c[:-1],
+                        strict=True):
+        model.step(float(i), float(tc), float(n))
+        out.append(model.sensor_temp_c)
+    return np.asarray(out)
+
+
+def test_diagnosed_model_runs_in_the_controller(tmp_path: Path) -> None:
+    """Hidden iron loss + ambient exchange: the structure fitted on CAL (the loop's fit), written
+    into a motor parameter file and loaded as the runtime loads it, is stepped by
+    ``MotorThermalModel`` over VAL and gives the diagnosis's own sensor temperature (one model,
+    not two). The greedy loop itself does not add this pair (each effect alone makes VAL worse:
+    the iron heat and the ambient cooling compensate), so the pair is fitted as the loop's
+    refit would, from the loop's baseline."""
+    setup, cal, val = thermal_pair(5, ("iron_loss", "ambient_exchange"), CONFIG,
+                                   duration_s=1200.0)
+    assert isinstance(val, ThermalData)
+    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    res = run_loop(problem, max_steps=1)
+    fitted = problem.fit(("iron_loss", "ambient_exchange"), res.baseline)
+    rmse = float(np.sqrt(np.mean(problem.residual(fitted) ** 2)))
+    assert rmse <= 0.5 * res.baseline_stats.rmse, (res.baseline_stats.rmse, rmse)
+    assert fitted.values["ambient_g_w_k"] == pytest.approx(8.0, rel=0.2)  # truth 8 W/K
+    path = write_motor_file(problem, fitted, tmp_path / "emrax_diagnosed.toml")
+    params = load_motor_thermal_parameters(path)
+    export = problem.export(fitted)
+    assert params.losses.k_h_w_per_hz == export["losses"]["k_h_w_per_hz"] > 0.0
+    assert params.losses.ambient_conductance_w_k == export["ambient"]["conductance_w_k"]
+    assert params.losses.ambient_temp_c == export["ambient"]["temp_c"]
+    assert params.calibration.capacitance_scale == export["calibration"]["capacitance_scale"]
+    ours = _runtime_sensor_c(path, val)
+    ref = problem.simulate(fitted.effects, fitted.values, val)
+    assert float(np.max(np.abs(ours - ref))) < 1e-9
+    assert float(np.max(np.abs(ref - problem.model_val(res.final)))) > 1.0  # not copper-only
+
+
+def test_loop_final_model_runs_in_the_controller(tmp_path: Path) -> None:
+    """The loop's own final model (it names the hidden iron loss) through the same file."""
+    setup, cal, val = thermal_pair(1, ("iron_loss",), CONFIG, duration_s=1200.0)
+    assert isinstance(val, ThermalData)
+    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    res = run_loop(problem, max_steps=1)
+    assert res.final.effects == ("iron_loss",)
+    path = write_motor_file(problem, res.final, tmp_path / "emrax_diagnosed.toml")
+    ours = _runtime_sensor_c(path, val)
+    assert float(np.max(np.abs(ours - problem.model_val(res.final)))) < 1e-9

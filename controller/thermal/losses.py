@@ -6,7 +6,7 @@ the copper-only model of seed 000):
 * iron loss (hysteresis + eddy): ``P_fe = k_h f + k_e f²`` [W], ``f = pole_pairs |n| / 60`` [Hz]
   the electrical frequency from the mechanical speed n [rpm]; the network carries ``P_fe / copies``,
   split over the iron nodes in proportion to their heat capacity (iron volume: uniform loss density,
-  as ``sim_harness/diagnose/thermal_effects.iron_share``).
+  as ``powerctl diagnose thermal`` uses it: its candidate structures are built by this module).
 * AC copper loss (frequency-dependent resistance, PWM ripple): every winding node's copper loss
   ``I² R(T)`` times ``1 + k_ac f²``.
 * ambient exchange: a conductance ``G_amb / copies`` [W/K] from one node (default ``winding_outer``,

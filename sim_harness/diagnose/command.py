@@ -62,6 +62,9 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
     _common(parser)
     parser.add_argument("--config", required=True, help="car config TOML (e.g. config/et17.toml)")
+    parser.add_argument("--save-params", default=None,
+                        help="write the final motor thermal file (the car's motor file with the "
+                        "fitted [losses], [ambient], [calibration]) here")
 
 
 def _vehicle_args(parser: argparse.ArgumentParser) -> None:
@@ -172,13 +175,24 @@ def _run_battery(args: argparse.Namespace) -> int:
 
 def _run_thermal(args: argparse.Namespace) -> int:
     from sim_harness.diagnose.core import run_loop
-    from sim_harness.diagnose.thermal import ThermalProblem, load_thermal_csv, motor_setup
+    from sim_harness.diagnose.thermal import (
+        ThermalProblem,
+        load_thermal_csv,
+        motor_setup,
+        write_motor_file,
+    )
 
     setup = motor_setup(args.config)
     cal = load_thermal_csv(args.data)
     val = load_thermal_csv(args.validate)
     problem = ThermalProblem(cal, val, setup)
     result = run_loop(problem, **_loop_kwargs(args))
+    if args.save_params:
+        try:
+            write_motor_file(problem, result.final, args.save_params)
+        except OSError as exc:
+            raise InputError(f"--save-params {args.save_params}: cannot write the motor file "
+                             f"({exc.strerror})") from None
     return _finish(args, problem, result, {"data": args.data, "validate": args.validate,
                                            "config": args.config})
 

@@ -12,6 +12,10 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    number of effectively independent residual samples (lag-1 autocorrelation);
 4. adds the best candidate when it cuts validation RMSE by more than ``min_gain`` (a fraction)
    and lowers the BIC; repeats;
+4b. when no single candidate passes, tries the pairs of the ``PAIR_POOL`` candidates with the
+   lowest validation RMSE (two effects that offset each other — a heat source and a heat path
+   — can each make the fit worse alone); the best pair is added, as two steps, when it earns
+   two steps' worth (an RMSE cut above 1 − (1 − ``min_gain``)²) and lowers the BIC;
 5. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
@@ -38,6 +42,8 @@ UNEXPLAINED_ACF = 0.5
 UNEXPLAINED_LAG_S = 10.0
 #: No candidate is tried once the validation RMSE is within this factor of the noise floor.
 NOISE_FACTOR = 1.3
+#: When no single candidate passes, the pairs of this many best single candidates are tried.
+PAIR_POOL = 4
 
 
 class Fitted(Protocol):
@@ -243,6 +249,44 @@ def _evidence(problem: Problem, effect: str, char: Characterisation) -> str:
             f"(rank {rank} of {len(ranked)} regressors)")
 
 
+def _score(problem: Problem, effects: tuple[str, ...], start: Any, n_eff: float,
+           say: Callable[[str], None]) -> CandidateScore | None:
+    """Fit a structure on CAL and score it on VAL (None when the fit fails or diverges)."""
+    name = " + ".join(effects[len(start.effects):])
+    try:
+        cand = problem.fit(effects, start)
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        say(f"  {name}: fit failed ({exc})")
+        return None
+    res = problem.residual(cand)
+    if not np.all(np.isfinite(res)):
+        return None
+    rmse = float(np.sqrt(np.mean(res**2)))
+    say(f"  {name}: validation RMSE {rmse * problem.scale:.4g} {problem.unit}")
+    return CandidateScore(name, rmse, bic(res, cand.n_params, n_eff), cand.n_params, cand, res)
+
+
+def _best_pair(problem: Problem, scores: list[CandidateScore], current: Any, n_eff: float,
+               say: Callable[[str], None]) -> CandidateScore | None:
+    """Best (by validation BIC) pair of the ``PAIR_POOL`` lowest-RMSE single candidates; its
+    ``effect`` is "A + B", A the better of the two alone."""
+    pool = [sc.effect for sc in sorted(scores, key=lambda sc: sc.rmse)[:PAIR_POOL]]
+    pairs = [_score(problem, (*current.effects, a, b), current, n_eff, say)
+             for k, a in enumerate(pool) for b in pool[k + 1:]]
+    found = [p for p in pairs if p is not None]
+    return min(found, key=lambda sc: sc.bic) if found else None
+
+
+def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: float,
+          char: Characterisation, note: str) -> Step:
+    """The report step of adding ``effect`` (the structure of ``score``)."""
+    stats = error_stats(score.residual, problem.scale)
+    return Step(effect=effect, evidence=_evidence(problem, effect, char) + note,
+                rmse_before=rmse_before * problem.scale, rmse_after=stats.rmse,
+                params=problem.effect_params(score.fitted, effect), stats_after=stats,
+                residual_after=score.residual, fitted=score.fitted)
+
+
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
              progress: Callable[[str], None] | None = None) -> LoopResult:
     """The greedy add-refit-repeat loop (module docstring)."""
@@ -257,7 +301,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     steps: list[Step] = []
     rounds: list[list[CandidateScore]] = []
     sigma = noise_floor(res0)
-    for _ in range(max_steps):
+    while len(steps) < max_steps:
         rmse_cur = float(np.sqrt(np.mean(res_cur**2)))
         bic_cur = bic(res_cur, current.n_params, n_eff)
         if rmse_cur <= NOISE_FACTOR * sigma:
@@ -268,36 +312,43 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         for effect in problem.candidates():
             if effect in current.effects:
                 continue
-            try:
-                cand = problem.fit((*current.effects, effect), current)
-            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
-                say(f"  {effect}: fit failed ({exc})")
-                continue
-            res = problem.residual(cand)
-            if not np.all(np.isfinite(res)):
-                continue
-            rmse = float(np.sqrt(np.mean(res**2)))
-            scores.append(CandidateScore(effect, rmse, bic(res, cand.n_params, n_eff),
-                                         cand.n_params, cand, res))
-            say(f"  {effect}: validation RMSE {rmse * problem.scale:.4g} {problem.unit}")
+            score = _score(problem, (*current.effects, effect), current, n_eff, say)
+            if score is not None:
+                scores.append(score)
         rounds.append(scores)
         if not scores:
             break
         best = min(scores, key=lambda s: s.bic)
         gain = (rmse_cur - best.rmse) / rmse_cur if rmse_cur > 0 else 0.0
-        if gain <= min_gain or best.bic >= bic_cur:
-            why = (f"needs > {100 * min_gain:.0f} %" if gain <= min_gain
-                   else "validation BIC does not improve")
-            say(f"stop: best candidate {best.effect} gains {100 * gain:.1f} % ({why})")
+        if gain > min_gain and best.bic < bic_cur:
+            steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, ""))
+            say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
+                f"{steps[-1].rmse_after:.4g}")
+            current, res_cur = best.fitted, best.residual
+            char_cur = characterise(problem, current, res_cur)
+            continue
+        why = (f"needs > {100 * min_gain:.0f} %" if gain <= min_gain
+               else "validation BIC does not improve")
+        say(f"best candidate {best.effect} gains {100 * gain:.1f} % ({why})")
+        pair = (_best_pair(problem, scores, current, n_eff, say)
+                if len(steps) + 2 <= max_steps else None)
+        if pair is not None:
+            rounds.append([pair])  # the best pair, as one more round of the report
+        pair_gain = (rmse_cur - pair.rmse) / rmse_cur if pair is not None and rmse_cur > 0 else 0.0
+        # two effects must earn two steps' worth: 1 − (1 − min_gain)² (19 % for 10 %)
+        if pair is None or pair_gain <= 1.0 - (1.0 - min_gain) ** 2 or pair.bic >= bic_cur:
+            say("stop: no candidate and no pair of candidates passes")
             break
-        stats = error_stats(best.residual, problem.scale)
-        steps.append(Step(
-            effect=best.effect, evidence=_evidence(problem, best.effect, char_cur),
-            rmse_before=rmse_cur * problem.scale, rmse_after=stats.rmse,
-            params=problem.effect_params(best.fitted, best.effect), stats_after=stats,
-            residual_after=best.residual, fitted=best.fitted))
-        say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → {stats.rmse:.4g}")
-        current, res_cur = best.fitted, best.residual
+        first, second = pair.effect.split(" + ")
+        alone = next(sc for sc in scores if sc.effect == first)
+        note = (f"; added with {second} as a pair: alone it changes the validation RMSE by "
+                f"{100 * (alone.rmse - rmse_cur) / rmse_cur:+.1f} %")
+        steps.append(_step(problem, first, alone, rmse_cur, char_cur, note))
+        steps.append(_step(problem, second, pair, alone.rmse, char_cur,
+                           f"; added with {first} as a pair"))
+        say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
+            f"{steps[-1].rmse_after:.4g}")
+        current, res_cur = pair.fitted, pair.residual
         char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
     return LoopResult(base, res0, stats0, char0, steps, current, res_cur, char_cur,

@@ -2,11 +2,16 @@
 
 Baseline: the controller's tooth network (``controller.thermal.build_tooth_network``, copper loss
 R(T) I², coolant imposed) with its calibration factors ``convection_scale`` and
-``capacitance_scale`` fitted on CAL. Candidates (``thermal_effects.py``): ``iron_loss`` (k_h, k_e),
-``ac_copper_loss`` (k_ac), ``coolant_coupling`` (extra stator–hub contact resistance, the
-calibration's ``contact_scale``), ``ambient_exchange`` (G_amb, T_amb). The network is discretised
-by ``controller.thermal.discretise`` (exact ZOH) and stepped T' = A T + B_q Q + B_b T_b with the
-heat of every source; the sensor node is compared with ``winding_c``.
+``capacitance_scale`` fitted on CAL. Candidates: ``iron_loss`` (k_h, k_e), ``ac_copper_loss``
+(k_ac), ``coolant_coupling`` (extra stator–hub contact resistance, the calibration's
+``contact_scale``), ``ambient_exchange`` (G_amb, T_amb). Every candidate structure is the
+controller's own network: a :class:`MotorThermalParameters` with the candidate's calibration,
+``[losses]`` and ``[ambient]`` values (:func:`structure_parameters`), built by
+``controller.thermal.losses.build_motor_network``; the per-step iron loss, AC copper factor and
+iron share come from its ``ThermalNetwork.losses`` (``controller.thermal.lptn.ExtraLosses``). The
+network is discretised by ``controller.thermal.discretise`` (exact ZOH) and stepped
+T' = A T + B_q Q + B_b T_b with the heat of every source held over the step at its step-start
+value (as ``MotorThermalModel.step``); the sensor node is compared with ``winding_c``.
 
 CSV columns ``time_s, i_rms_a, speed_rpm, coolant_c, winding_c`` (read by
 ``sim_harness.thermal.fit.read_thermal_csv``); resampled to a uniform ``STEP_S`` grid.
@@ -14,30 +19,28 @@ CSV columns ``time_s, i_rms_a, speed_rpm, coolant_c, winding_c`` (read by
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import re
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from controller.errors import ConfigError, DataError
-from controller.thermal.lptn import discretise
+from controller.thermal.losses import build_motor_network
+from controller.thermal.lptn import ExtraLosses, ThermalNetwork, discretise
 from controller.thermal.params import (
     Calibration,
+    LossParameters,
     MotorThermalParameters,
     load_motor_thermal_parameters,
 )
-from controller.thermal.tooth import build_tooth_network, tooth_copies
 from sim_harness.diagnose.core import FloatArray
-from sim_harness.diagnose.thermal_effects import (
-    ac_copper_factor,
-    electrical_frequency_hz,
-    iron_loss_w,
-    iron_share,
-    with_ambient,
-)
 
 CANDIDATES = ("iron_loss", "ac_copper_loss", "coolant_coupling", "ambient_exchange")
 STEP_S = 2.0
@@ -93,6 +96,59 @@ def motor_setup(config_path: str | Path) -> MotorSetup:
         raise ConfigError(f"{p}: [motor] pole_pairs = {pp!r}, expected a positive integer "
                           "(needed for the iron-loss frequency)")
     return MotorSetup(params, pp, str(p))
+
+
+def structure_parameters(setup: MotorSetup, effects: tuple[str, ...],
+                         values: dict[str, float]) -> MotorThermalParameters:
+    """The motor parameters of a candidate structure: the car's motor file with the fitted
+    ``[calibration]`` and, for the effects in ``effects`` only, ``[losses]`` (k_h, k_e, k_ac;
+    pole pairs from the car config) and ``[ambient]`` (G_amb, T_amb, on the file's ambient node).
+    Effects not in ``effects`` are 0 (the file's own loss coefficients are not used: the baseline
+    is copper only)."""
+    base = setup.params
+    v = values
+
+    def value(effect: str, name: str) -> float:
+        return float(v[name]) if effect in effects else 0.0
+
+    ambient = "ambient_exchange" in effects
+    losses = LossParameters(
+        pole_pairs=setup.pole_pairs,
+        k_h_w_per_hz=value("iron_loss", "k_h_w_per_hz"),
+        k_e_w_per_hz2=value("iron_loss", "k_e_w_per_hz2"),
+        k_ac_per_hz2=value("ac_copper_loss", "k_ac_per_hz2"),
+        ambient_conductance_w_k=value("ambient_exchange", "ambient_g_w_k"),
+        ambient_temp_c=float(v["ambient_temp_c"]) if ambient else base.losses.ambient_temp_c,
+        ambient_node=base.losses.ambient_node,
+        source="powerctl diagnose thermal: " + (", ".join(effects) or "copper only"),
+    )
+    cal = Calibration(v["convection_scale"], value("coolant_coupling", "contact_scale"),
+                      v["capacitance_scale"])
+    return replace(base.with_calibration(cal), losses=losses)
+
+
+def per_step(method: Callable[[float], float], speed_rpm: FloatArray) -> FloatArray:
+    """An ``ExtraLosses`` method of the speed (``frequency_hz``, ``iron_loss_w``, ``ac_factor``:
+    written with ``abs``, ``+`` and ``*`` only) evaluated on a whole speed series [rpm] at once by
+    numpy broadcasting: the controller's formula, one value per step."""
+    out = np.asarray(method(cast(float, speed_rpm)), dtype=float)
+    if out.shape != speed_rpm.shape:
+        raise TypeError(f"{method.__qualname__} does not broadcast over a speed series")
+    return out
+
+
+def boundary_temps_c(network: ThermalNetwork, coolant_c: FloatArray) -> FloatArray:
+    """Boundary temperatures per step [°C], one column per ``network.boundary_names``: the
+    measured coolant and the network's ambient default (``losses.ambient_temp_c``)."""
+    cols = []
+    for name in network.boundary_names:
+        if name == "coolant":
+            cols.append(coolant_c)
+        elif name == "ambient":
+            cols.append(np.full(coolant_c.size, network.losses.ambient_temp_c))
+        else:
+            raise ConfigError(f"thermal network: boundary {name!r} (expected coolant or ambient)")
+    return np.column_stack(cols)
 
 
 @dataclass(frozen=True)
@@ -180,31 +236,20 @@ class ThermalProblem:
 
     def simulate(self, effects: tuple[str, ...], v: dict[str, float],
                  data: ThermalData) -> FloatArray:
-        """Sensor-node temperature [°C] of the structure over ``data``."""
-        base = self.setup.params
-        cal = Calibration(v["convection_scale"], v.get("contact_scale", 0.0),
-                          v["capacitance_scale"])
-        params = base.with_calibration(cal)
-        net = build_tooth_network(params)
-        copies = tooth_copies(params)
-        ambient = "ambient_exchange" in effects
-        if ambient:
-            net = with_ambient(net, v["ambient_g_w_k"] / copies)
+        """Sensor-node temperature [°C] of the structure over ``data``: the controller's network
+        of :func:`structure_parameters`, every source held over the step at its step-start value
+        (copper loss at the step-start temperatures), as ``MotorThermalModel.step``."""
+        net = build_motor_network(structure_parameters(self.setup, effects, v))
+        lo = net.losses
         d = discretise(net, STEP_S)
         a, b = net.copper_coefficients()
-        f = electrical_frequency_hz(data.speed_rpm, self.setup.pole_pairs)
-        i2 = data.i_rms_a**2
-        if "ac_copper_loss" in effects:
-            i2 = i2 * ac_copper_factor(f, v["k_ac_per_hz2"])
-        q_fe = np.zeros((data.time_s.size, net.n_nodes))
-        if "iron_loss" in effects:
-            p_fe = iron_loss_w(f, v["k_h_w_per_hz"], v["k_e_w_per_hz2"]) / copies
-            q_fe = p_fe[:, None] * iron_share(net)[None, :]
-        bound = np.column_stack([data.coolant_c] + ([np.full(data.time_s.size,
-                                                              v["ambient_temp_c"])]
-                                                    if ambient else []))
+        i2 = data.i_rms_a**2 * per_step(lo.ac_factor, data.speed_rpm)
+        drive = i2[:, None] * a[None, :]
+        if lo.iron_share:
+            share = np.asarray(lo.iron_share, dtype=float)
+            drive = drive + per_step(lo.iron_loss_w, data.speed_rpm)[:, None] * share[None, :]
         # constant parts per step: B_q (I² a + Q_fe) + B_b T_b; the R(T) part needs the state
-        drive = (i2[:, None] * a[None, :] + q_fe) @ d.bq.T + bound @ d.bb.T
+        drive = drive @ d.bq.T + boundary_temps_c(net, data.coolant_c) @ d.bb.T
         x0 = np.full(net.n_nodes, data.winding_c[0])
         sensor = net.index(net.sensor_node)
         return step_loop(d.ad, d.bq * b[None, :], i2, drive, x0)[:, sensor]
@@ -273,7 +318,7 @@ class ThermalProblem:
     def regressors(self, fitted: ThermalFit) -> dict[str, FloatArray]:
         """Heat-source shapes low-passed at the network's slow time constant (100 s) on VAL."""
         val = self.val
-        f = electrical_frequency_hz(val.speed_rpm, self.setup.pole_pairs)
+        f = per_step(ExtraLosses(pole_pairs=self.setup.pole_pairs).frequency_hz, val.speed_rpm)
         model = self.model_val(fitted)
         lp = self._lowpass
         return {
@@ -299,16 +344,19 @@ class ThermalProblem:
         return {s.name: fitted.values[s.name] for s in PARAMS[effect]}
 
     def export(self, fitted: ThermalFit) -> dict[str, Any]:
-        """Calibration and loss parameters (what config/motors and the runtime LPTN need)."""
+        """Calibration and loss parameters (what config/motors and the runtime LPTN need; see
+        :func:`write_motor_file`)."""
         v = fitted.values
+        p = structure_parameters(self.setup, fitted.effects, v)
         return {
-            "calibration": {"convection_scale": v["convection_scale"],
-                            "contact_scale": v.get("contact_scale", 0.0),
-                            "capacitance_scale": v["capacitance_scale"]},
+            "calibration": {"convection_scale": p.calibration.convection_scale,
+                            "contact_scale": p.calibration.contact_scale,
+                            "capacitance_scale": p.calibration.capacitance_scale},
             "losses": {k: v[k] for k in ("k_h_w_per_hz", "k_e_w_per_hz2", "k_ac_per_hz2")
                        if k in v},
-            "ambient": ({"conductance_w_k": v["ambient_g_w_k"], "temp_c": v["ambient_temp_c"]}
-                        if "ambient_g_w_k" in v else None),
+            "ambient": ({"conductance_w_k": p.losses.ambient_conductance_w_k,
+                         "temp_c": p.losses.ambient_temp_c, "node": p.losses.ambient_node}
+                        if "ambient_exchange" in fitted.effects else None),
             "pole_pairs": self.setup.pole_pairs,
             "config": self.setup.config,
         }
@@ -316,3 +364,50 @@ class ThermalProblem:
     def sample_period_s(self) -> float:
         """Resampled step [s]."""
         return STEP_S
+
+
+def _file_sha256(name: str) -> str:
+    path = Path(name)
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "(not a file)"
+
+
+def write_motor_file(problem: ThermalProblem, fitted: ThermalFit, out: str | Path) -> Path:
+    """Copy the car's motor parameter file with the fitted ``[calibration]``, ``[losses]`` and
+    ``[ambient]`` tables of ``fitted`` (:meth:`ThermalProblem.export`; effects not fitted are 0),
+    with their provenance (CAL/VAL files and sha256, validation RMSE). ``load_motor_thermal_
+    parameters(out)`` then gives the controller's model of the diagnosed structure."""
+    model = problem.export(fitted)
+    text = Path(problem.setup.params.source_path).read_text(encoding="utf-8")
+    for table in ("calibration", "losses", "ambient"):
+        text = re.sub(rf"(?ms)^\[{table}\].*?(?=^\[|\Z)", "", text)
+    c, lo = model["calibration"], model["losses"]
+    amb = model["ambient"] or {"conductance_w_k": 0.0, "temp_c": 25.0,
+                               "node": problem.setup.params.losses.ambient_node}
+    rmse = float(np.sqrt(np.mean(problem.residual(fitted) ** 2)))
+    method = ("powerctl diagnose thermal (docs/diagnose.md): copper-only tooth LPTN + "
+              + (", ".join(fitted.effects) or "no effect") + ", fitted on CAL")
+    files = [problem.cal.name, problem.val.name]
+    text = text.rstrip() + "\n\n" + "\n".join([
+        "[losses]",
+        f"pole_pairs = {int(model['pole_pairs'])}",
+        *(f"{k} = {float(lo.get(k, 0.0))!r}"
+          for k in ("k_h_w_per_hz", "k_e_w_per_hz2", "k_ac_per_hz2")),
+        f"source = {json.dumps(method)}",
+        "",
+        "[ambient]",
+        f"conductance_w_k = {float(amb['conductance_w_k'])!r}",
+        f"temp_c = {float(amb['temp_c'])!r}",
+        f"node = {json.dumps(amb['node'])}",
+        "",
+        "[calibration]",
+        *(f"{k} = {float(c[k])!r}"
+          for k in ("convection_scale", "contact_scale", "capacitance_scale")),
+        f"fitted_method = {json.dumps(method)}",
+        f"fitted_from = {json.dumps(files)}",
+        f"fitted_data_sha256 = {json.dumps([_file_sha256(f) for f in files])}",
+        f"validation_rmse_k = {rmse:.6f}",
+        "",
+    ])
+    path = Path(out)
+    path.write_text(text, encoding="utf-8")
+    return path
