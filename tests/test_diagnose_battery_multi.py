@@ -144,7 +144,70 @@ def test_charge_transfer_term_keeps_the_small_signal_resistance() -> None:
     assert state.branch_current(10.0, 0.05, 25.0) < 10.0
     assert CellExtensions(ct_voltage_v=0.0, ct_rc_branches=2).ct_branches == 0  # law off
     with pytest.raises(ValueError, match="whole number"):
-        CellExtensions(ct_voltage_v=0.1, ct_rc_branches=1.5)
+        CellExtensions(ct_voltage_v=0.1, ct_rc_branches=1.5)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="ct_voltage_v"):
+        CellExtensions(ct_voltage_v=5e-324, ct_rc_branches=1)  # a denormal would divide by ~0
+    # absolute zero (only garbage input gets there) stays finite
+    assert math.isfinite(state.branch_current(10.0, 0.05, -273.15))
+    assert math.isfinite(state.extra_voltage(10.0, 0.05, -300.0))
+
+
+def _measured_v(ekf: object, soc: float, current_a: float, temp_c: float) -> float:
+    """The EKF's measured voltage without the RC branches: OCV + ΔV − R0 i [V]."""
+    ocv_dv, _, r0, _ = ekf._measurement(soc, current_a, temp_c)  # type: ignore[attr-defined]
+    return float(ocv_dv - r0 * current_a)
+
+
+def test_ekf_measurement_jacobian_matches_a_finite_difference() -> None:
+    """The current-dependent part of ∂h/∂SoC (R0's slope and the law's R0 term) equals a central
+    difference of the EKF's own measured voltage, on the shipped file, off the grid nodes. (The
+    OCV part is the table's smoothed slope by design, so it is taken out: h(i) − h(0).)"""
+    from controller.battery.ekf import SocEkf
+
+    p = load_cell_parameters(SHIPPED)
+    assert p.extensions is not None and p.extensions.ct_branches == 2
+    settings = EkfSettings(soc_process_noise=1e-5, rc_process_noise_v=1e-4,
+                           voltage_noise_v=0.003, initial_soc_sigma=0.1, initial_rc_sigma_v=0.02)
+    ekf = SocEkf(p, settings, 0.5)
+    eps = 1e-6
+
+    def fd(soc: float, current: float, temp: float) -> float:
+        return (_measured_v(ekf, soc + eps, current, temp)
+                - _measured_v(ekf, soc - eps, current, temp)) / (2 * eps)
+
+    law_term = 0.0
+    for soc in (0.12, 0.33, 0.47, 0.66, 0.87):
+        for temp in (-20.0, -7.3, 0.0, 25.0):
+            h0 = ekf._measurement(soc, 0.0, temp)[1]
+            for current in (-15.0, -3.0, 2.0, 15.0):
+                h = ekf._measurement(soc, current, temp)[1]
+                expect = fd(soc, current, temp) - fd(soc, 0.0, temp)
+                assert h - h0 == pytest.approx(expect, rel=1e-4, abs=1e-6), (soc, temp, current)
+                dr0 = _r0_slope(p, soc, temp)
+                law_term = max(law_term, abs(h - h0 + current * dr0))
+    assert law_term > 1e-3  # the law's term is exercised (it is not zero on this file)
+
+
+def _r0_slope(p: object, soc: float, temp: float) -> float:
+    """∂R0/∂SoC [Ω] as the EKF's measurement tables give it."""
+    from controller.battery.ekf import measurement_tables
+
+    _, _, _, dr0, _ = measurement_tables(p.ocv_v, p.r0_ohm, soc, temp)  # type: ignore[attr-defined]
+    return float(dr0)
+
+
+def test_law_reaches_only_the_fast_branches_of_a_given_file() -> None:
+    """A given file that already holds a slow branch: the law drives its fast branches only."""
+    from controller.battery.params import ParameterError
+    from sim_harness.diagnose.battery import fast_branches
+
+    p = load_cell_parameters(SHIPPED)
+    assert p.n_rc == 3 and fast_branches(p) == 2
+    two = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json")
+    assert fast_branches(two) == 2
+    assert p.extensions is not None
+    with pytest.raises(ParameterError, match="ct_rc_branches"):
+        replace(p, extensions=replace(p.extensions, ct_rc_branches=4))
 
 
 def test_ekf_drives_the_charge_transfer_branches_like_the_model() -> None:

@@ -7,7 +7,7 @@ All are neutral at their defaults (the plain ECM). Cell level, discharge current
                hysteresis, Plett; h ∈ [−1, 1], −1 after discharge, +1 after charge)
     ΔV       = M h − (ρ_chg − 1) R0 min(i, 0) + R0 i − V_ct(T) asinh(R0 i / V_ct(T))
     i_j      = (V_ct(T) / R_j) asinh(R_j i / V_ct(T))     input of RC branch j < n_ct, else i
-    V_ct(T)  = V_ct,25 · (T + 273.15) / 298.15
+    V_ct(T)  = V_ct,25 · max(T + 273.15, 1) / 298.15
 
 and the terminal voltage is the n-RC model's voltage (with i_cell, and i_j driving the first
 n_ct branches) plus ΔV. ``ρ_chg`` is the ratio of the charge-direction to the discharge-direction
@@ -37,6 +37,11 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 _SECONDS_PER_HOUR = 3600.0
+#: Smallest non-zero ``ct_voltage_v`` [V] (a thermal-voltage scale; below it the law is a step).
+CT_VOLTAGE_MIN_V = 1e-4
+#: Absolute temperature floor of V_ct(T) [K]: only garbage input gets near 0 K, and V_ct must
+#: stay > 0 (it divides).
+_CT_MIN_K = 1.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +65,9 @@ class CellExtensions:
                 raise ValueError(f"extensions.{f.name} must be finite, got {value!r}")
         if self.hysteresis_v < 0.0 or self.hysteresis_rate < 0.0:
             raise ValueError("extensions: hysteresis_v, hysteresis_rate must be ≥ 0")
-        if self.ct_voltage_v < 0.0:
-            raise ValueError(f"extensions.ct_voltage_v must be ≥ 0, got {self.ct_voltage_v}")
+        if self.ct_voltage_v != 0.0 and not self.ct_voltage_v >= CT_VOLTAGE_MIN_V:
+            raise ValueError(f"extensions.ct_voltage_v must be 0 (off) or ≥ {CT_VOLTAGE_MIN_V} V, "
+                             f"got {self.ct_voltage_v}")
         if self.ct_rc_branches < 0 or self.ct_rc_branches != int(self.ct_rc_branches):
             raise ValueError("extensions.ct_rc_branches must be a whole number ≥ 0, got "
                              f"{self.ct_rc_branches}")
@@ -130,7 +136,7 @@ def extra_voltage_vectorised(
     if ext.charge_r0_ratio != 1.0:
         dv = dv - (ext.charge_r0_ratio - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
     if ext.ct_voltage_v > 0.0:
-        v_ct = ext.ct_voltage_v * (np.asarray(temp_c) + _KELVIN) / _CT_REF_K
+        v_ct = ext.ct_voltage_v * np.maximum(np.asarray(temp_c) + _KELVIN, _CT_MIN_K) / _CT_REF_K
         eta_lin = r0_ohm * current_a
         dv = dv + eta_lin - v_ct * np.arcsinh(eta_lin / v_ct)
     return np.asarray(dv, dtype=np.float64)
@@ -140,7 +146,7 @@ def ct_branch_current_vectorised(ext: CellExtensions, current_a: FloatArray, r_o
                                  temp_c: FloatArray) -> FloatArray:
     """Input current [A] of a branch driven through the charge-transfer law (module docstring),
     for the cell current, the branch's R per sample and the cell temperature [°C]."""
-    v_ct = ext.ct_voltage_v * (np.asarray(temp_c) + _KELVIN) / _CT_REF_K
+    v_ct = ext.ct_voltage_v * np.maximum(np.asarray(temp_c) + _KELVIN, _CT_MIN_K) / _CT_REF_K
     return np.asarray(v_ct / r_ohm * np.arcsinh(r_ohm * current_a / v_ct), dtype=np.float64)
 
 
@@ -174,20 +180,20 @@ class ExtensionState:
         if current_a < 0.0:
             dv -= self._chg * r0_ohm * current_a
         if self._ct_on:
-            v_ct = self._ct_v_per_k * (temp_c + _KELVIN)
+            v_ct = self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K)
             eta_lin = r0_ohm * current_a
             dv += eta_lin - v_ct * math.asinh(eta_lin / v_ct)
         return dv
 
     def branch_current(self, current_a: float, r_ohm: float, temp_c: float) -> float:
         """Input current [A] of a branch driven through the charge-transfer law."""
-        v_ct = self._ct_v_per_k * (temp_c + _KELVIN)
+        v_ct = self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K)
         return v_ct / r_ohm * math.asinh(r_ohm * current_a / v_ct)
 
     def d_extra_voltage_d_r0(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
         """∂ΔV/∂R0 [V/Ω] (the EKF's Jacobian through the R0 table's SoC slope)."""
         d = -self._chg * current_a if current_a < 0.0 else 0.0
         if self._ct_on:
-            x = r0_ohm * current_a / (self._ct_v_per_k * (temp_c + _KELVIN))
+            x = r0_ohm * current_a / (self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K))
             d += current_a * (1.0 - 1.0 / math.sqrt(1.0 + x * x))
         return d

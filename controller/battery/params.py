@@ -120,6 +120,9 @@ def _validate(p: CellParameters) -> None:
         raise ParameterError("n_rc", f"must be 1, 2 or 3, got {p.n_rc!r}")
     if p.extensions is not None and not isinstance(p.extensions, CellExtensions):
         raise ParameterError("extensions", "must be a CellExtensions object")
+    if p.extensions is not None and p.extensions.ct_rc_branches > p.n_rc:
+        raise ParameterError("extensions.ct_rc_branches",
+                             f"must be ≤ n_rc = {p.n_rc}, got {p.extensions.ct_rc_branches}")
     if not isinstance(p.capacity_ah, Table1D):
         raise ParameterError("capacity_ah", "must be a Table1D over temperature")
     _positive_table(p.capacity_ah, "capacity_ah")

@@ -127,6 +127,18 @@ EFFECT_REGRESSOR = {
 }
 
 
+def fast_branches(params: CellParameters) -> int:
+    """Leading RC branches of ``params`` faster than a slow-diffusion branch (every τ below the
+    ``slow_diffusion`` search range): the ones the charge-transfer law drives."""
+    slow_tau_s = PARAMS["slow_diffusion"][1].lo
+    n = 0
+    for tau in params.tau_rc_s:
+        if float(np.max(tau.values)) >= slow_tau_s:
+            break
+        n += 1
+    return n
+
+
 @dataclass(frozen=True)
 class CellData:
     """One record in model convention (discharge positive), with its evaluation mask."""
@@ -283,10 +295,11 @@ class BatteryProblem:
         if "charge_direction_resistance" in effects:
             ext_kw["charge_r0_ratio"] = v["charge_r0_ratio"]
         if "current_dependent_resistance" in effects:
-            # R0 and the base model's own RC branches (not the added ones, appended after
-            # them); the exchange currents follow the tables: one V_ct for every temperature
+            # R0 and the base model's own fast RC branches (not a slow branch the given file
+            # already holds, nor the added ones, appended after them); the exchange currents
+            # follow the tables: one V_ct for every temperature
             ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
-            ext_kw["ct_rc_branches"] = len(bp.r_rc_ohm) if bp is not None else 1
+            ext_kw["ct_rc_branches"] = fast_branches(bp) if bp is not None else 1
         if "current_sensor_offset" in effects:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:
