@@ -266,3 +266,35 @@ def test_slow_branch_threshold_comes_from_the_settings() -> None:
     assert np.asarray(ekf.p)[3, 3] > 0.0  # estimated like the fast branches now
     with pytest.raises(ValueError, match="slow_branch_tau_s"):
         dataclasses.replace(SETTINGS, slow_branch_tau_s=0.0)
+
+
+@pytest.mark.parametrize("name", ["panasonic_18650pf_1rc.json", "panasonic_18650pf_2rc.json"])
+def test_unrolled_filter_with_the_charge_transfer_law_matches_filterpy(name: str) -> None:
+    """A 1–2 RC file with the law stays on the unrolled path and still equals filterpy (which
+    drives the same branch currents through B·u) to 1e-9 each step."""
+    import dataclasses
+
+    from controller.battery.extensions import CellExtensions
+
+    base = load_cell_parameters(CELLS / name)
+    law = CellExtensions(ct_voltage_v=0.4, ct_rc_branches=base.n_rc)
+    p = dataclasses.replace(base, extensions=law)
+    n, dt = 3000, 0.1
+    current, temp, voltage = measured_record(p, n, dt, soc0=0.7, noise_v=0.005, seed=5)
+    ours = SocEkf(p, SETTINGS, 0.85)
+    assert not ours._generic  # the unrolled path
+    ref = FilterpySocEkf(p, SETTINGS, 0.85)
+    plain = SocEkf(base, SETTINGS, 0.85)
+    worst = moved = 0.0
+    for k in range(n):
+        valid = not (1000 <= k < 1100)
+        ours.step(current[k], voltage[k], temp[k], dt, voltage_valid=valid)
+        ref.step(current[k], voltage[k], temp[k], dt, voltage_valid=valid)
+        plain.step(current[k], voltage[k], temp[k], dt, voltage_valid=valid)
+        worst = max(worst, abs(ours.soc - ref.soc),
+                    max(abs(a - b) for a, b in zip(ours.v_rc_v, ref.v_rc_v, strict=True)),
+                    float(np.max(np.abs(np.asarray(ours.p) - ref.covariance))))
+        moved = max(moved, max(abs(a - b) for a, b in zip(ours.v_rc_v, plain.v_rc_v,
+                                                          strict=True)))
+    assert worst < 1e-9
+    assert moved > 1e-3  # the law changed the branch voltages (it was not a no-op)

@@ -147,10 +147,8 @@ class SocEkf:
         self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
         #: per state: True for an RC branch propagated open loop (never for SoC)
         self._open_loop = (False, *open_loop_branches(params, settings.slow_branch_tau_s))
-        #: 3 branches, an open-loop branch or branches driven through the charge-transfer law:
-        #: the looped filter (the unrolled paths fuse all, linearly)
-        self._generic = self._n == 4 or any(self._open_loop) or (
-            params.extensions is not None and params.extensions.ct_branches > 0)
+        #: 3 branches or an open-loop branch: the looped filter (the unrolled paths fuse all)
+        self._generic = self._n == 4 or any(self._open_loop)
         self._temp_c = math.nan
         self._q_soc = settings.soc_process_noise**2
         self._q_rc = settings.rc_process_noise_v**2
@@ -284,8 +282,14 @@ class SocEkf:
                 g2 = -dt_s / tau2
                 fr = fr or f2 or ft
         flag = flag or fr
+        # branch inputs: the cell current, or its charge-transfer form (extensions.py)
+        u1 = u2 = current_a
+        if ext is not None and ext.ct_branches > 0:
+            u1 = ext.branch_current(current_a, r1, temp_c)
+            if self._n == 3 and ext.ct_branches > 1:
+                u2 = ext.branch_current(current_a, r2, temp_c)
         a1 = math.exp(g1)
-        x[1] = a1 * x[1] - r1 * math.expm1(g1) * current_a
+        x[1] = a1 * x[1] - r1 * math.expm1(g1) * u1
         if self._n == 2:
             # pu = [p00, p01, p11]
             pu[0] += dt_q_soc
@@ -293,7 +297,7 @@ class SocEkf:
             pu[2] = a1 * a1 * pu[2] + dt_q_rc
         else:
             a2 = math.exp(g2)
-            x[2] = a2 * x[2] - r2 * math.expm1(g2) * current_a
+            x[2] = a2 * x[2] - r2 * math.expm1(g2) * u2
             # pu = [p00, p01, p02, p11, p12, p22]
             pu[0] += dt_q_soc
             pu[1] *= a1

@@ -1,12 +1,15 @@
 """Cost of a cell file's extensions in the runtime SoC EKF (``SocEkf.step``), same process.
 
     .venv/bin/python tools/experiments/ekf_step_cost.py \\
-        [--params config/cells/panasonic_18650pf_diagnosed.json] [--steps 20000] [--runs 5]
+        [--params config/cells/panasonic_18650pf_diagnosed.json] [--law-v V] [--steps 20000] \\
+        [--runs 5]
 
 Times ``SocEkf.step`` (compiled hot path when the build is current, else the Python source: the
 first line says which) on a drive-like 0.1 s current profile, for the file as given and for the
-same file with the charge-transfer law off (``ct_voltage_v`` = 0, same filter path), interleaved
-run by run; prints the best and median µs per step of each and their difference. Real timing on
+same file with the charge-transfer law off (``ct_voltage_v`` = 0), interleaved run by run;
+``--law-v V`` puts the law (V_ct = V at 25 °C, on R0 and the file's fast branches) on a file that
+has none, e.g. the issue-3 2RC file (its filter stays on the unrolled path, as without the law);
+prints the best and median µs per step of each and their difference. Real timing on
 a shared VM: compare the two columns of one run, not figures from different runs. Bad input
 (missing file, no extensions) → one line on stderr, exit 2.
 """
@@ -53,15 +56,24 @@ def time_steps(params: CellParameters, inputs: list[tuple[float, float, float]])
     return (time.perf_counter() - t0) / len(inputs) * 1e6
 
 
-def run(params_path: Path, steps: int, runs: int) -> None:
+def run(params_path: Path, steps: int, runs: int, law_v: float | None = None) -> None:
     """Print the timing table."""
     from controller._compiled import compiled_modules
+    from controller.battery.extensions import CellExtensions
+    from sim_harness.diagnose.battery import fast_branches
 
     params = load_cell_parameters(params_path)
+    if law_v is not None:
+        base_ext = params.extensions or CellExtensions()
+        try:
+            params = replace(params, extensions=replace(
+                base_ext, ct_voltage_v=law_v, ct_rc_branches=fast_branches(params)))
+        except ValueError as exc:
+            raise InputError(f"--law-v {law_v}: {exc}") from None
     ext = params.extensions
     if ext is None or ext.ct_voltage_v <= 0.0:
         raise DataError(f"{params_path}: no charge-transfer law (extensions.ct_voltage_v > 0 "
-                        "expected)")
+                        "expected, or give --law-v)")
     off = replace(params, extensions=replace(ext, ct_voltage_v=0.0, ct_rc_branches=0))
     inputs = profile(steps)
     on_us, off_us = [], []
@@ -85,13 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", default=str(ROOT / "config" / "cells" /
                                             "panasonic_18650pf_diagnosed.json"))
+    ap.add_argument("--law-v", type=float, default=None,
+                    help="put the law (V_ct at 25 °C [V]) on a file that has none")
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args(argv)
     try:
         if args.steps < 100 or args.runs < 1:
             raise InputError(f"--steps {args.steps} --runs {args.runs}: expected ≥ 100 and ≥ 1")
-        run(Path(args.params), args.steps, args.runs)
+        run(Path(args.params), args.steps, args.runs, args.law_v)
     except (DataError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
