@@ -65,8 +65,8 @@ def test_names_a_source_and_a_path_that_offset_each_other() -> None:
     """Iron heat and an ambient path cancel in part: each alone makes the validation worse (the
     baseline's convection scale has absorbed their sum), so only the loop's pair search finds
     them — as two steps, the first marked as added with the second."""
-    found, before, after, values = _run(5, ("iron_loss", "ambient_exchange"), max_steps=3)
-    assert set(found[:2]) == {"iron_loss", "ambient_exchange"}, found
+    found, before, after, values = _run(5, ("iron_loss", "ambient_exchange"), max_steps=2)
+    assert set(found) == {"iron_loss", "ambient_exchange"}, found
     assert after <= 0.5 * before
     assert values["ambient_g_w_k"] == pytest.approx(8.0, rel=0.25)
 
@@ -147,9 +147,9 @@ def test_diagnosed_model_runs_in_the_controller(tmp_path: Path) -> None:
     """Hidden iron loss + ambient exchange: the structure fitted on CAL (the loop's fit), written
     into a motor parameter file and loaded as the runtime loads it, is stepped by
     ``MotorThermalModel`` over VAL and gives the diagnosis's own sensor temperature (one model,
-    not two). The greedy loop itself does not add this pair (each effect alone makes VAL worse:
-    the iron heat and the ambient cooling compensate), so the pair is fitted as the loop's
-    refit would, from the loop's baseline."""
+    not two). Each effect alone makes VAL worse (the iron heat and the ambient cooling
+    compensate; the loop finds them by its pair search), so the pair is fitted here directly,
+    as the loop's refit would, from the loop's baseline."""
     setup, cal, val = thermal_pair(5, ("iron_loss", "ambient_exchange"), CONFIG,
                                    duration_s=1200.0)
     assert isinstance(val, ThermalData)
@@ -170,6 +170,30 @@ def test_diagnosed_model_runs_in_the_controller(tmp_path: Path) -> None:
     ref = problem.simulate(fitted.effects, fitted.values, val)
     assert float(np.max(np.abs(ours - ref))) < 1e-9
     assert float(np.max(np.abs(ref - problem.model_val(res.final)))) > 1.0  # not copper-only
+
+
+def test_motor_file_writer_handles_other_layouts(tmp_path: Path) -> None:
+    """Spaced and indented table headers, a table and an array of tables after the rewritten
+    ones, comments, and a file name outside ASCII: the written file loads, keeps the rest."""
+    import dataclasses
+
+    setup, cal, val = thermal_pair(1, ("iron_loss",), CONFIG, duration_s=600.0)
+    text = Path(setup.params.source_path).read_text(encoding="utf-8")
+    assert "\n[calibration]" in text
+    text = text.replace("\n[calibration]", "\n  [ calibration ]  # spaced and indented", 1)
+    text += "\n  [extra_notes]\nkept = 1\n\n[[extra_list]]\nname = \"a\"\n"
+    motor = tmp_path / "motor_variant.toml"
+    motor.write_text(text, encoding="utf-8")
+    setup = dataclasses.replace(setup, params=load_motor_thermal_parameters(motor))
+    cal = dataclasses.replace(cal, name=str(tmp_path / "cal_\u00e9\U0001F600.csv"))
+    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    fitted = problem.fit(("iron_loss",), problem.fit((), None))
+    out = write_motor_file(problem, fitted, tmp_path / "diagnosed.toml")
+    params = load_motor_thermal_parameters(out)
+    assert params.losses.k_h_w_per_hz == pytest.approx(fitted.values["k_h_w_per_hz"])
+    written = out.read_text(encoding="utf-8")
+    assert "kept = 1" in written and "[[extra_list]]" in written
+    assert "[ calibration ]" not in written and written.count("\n[calibration]") == 1
 
 
 def test_loop_final_model_runs_in_the_controller(tmp_path: Path) -> None:

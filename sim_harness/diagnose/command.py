@@ -182,6 +182,9 @@ def _run_thermal(args: argparse.Namespace) -> int:
         write_motor_file,
     )
 
+    if args.save_params and not Path(args.save_params).parent.is_dir():
+        raise InputError(f"--save-params {args.save_params}: folder "
+                         f"{Path(args.save_params).parent} does not exist")
     setup = motor_setup(args.config)
     cal = load_thermal_csv(args.data)
     val = load_thermal_csv(args.validate)

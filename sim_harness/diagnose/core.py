@@ -10,12 +10,12 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
 3. fits every remaining candidate effect on CAL (baseline parameters refitted with it), scores
    it on VAL and ranks by the validation BIC  n_eff ln(SSE/n) + k ln(n_eff), where n_eff is the
    number of effectively independent residual samples (lag-1 autocorrelation);
-4. adds the best candidate when it cuts validation RMSE by more than ``min_gain`` (a fraction)
-   and lowers the BIC; repeats;
+4. adds, of the candidates that cut the validation RMSE by more than ``min_gain`` (a fraction)
+   and lower the BIC, the one with the lowest BIC; repeats;
 4b. when no single candidate passes, tries the pairs of the ``PAIR_POOL`` candidates with the
    lowest validation RMSE (two effects that offset each other — a heat source and a heat path
-   — can each make the fit worse alone); the best pair is added, as two steps, when it earns
-   two steps' worth (an RMSE cut above 1 − (1 − ``min_gain``)²) and lowers the BIC;
+   — can each make the fit worse alone); of the pairs that earn two steps' worth (an RMSE cut
+   above 1 − (1 − ``min_gain``)²) and lower the BIC, the lowest-BIC one is added as two steps;
 5. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
@@ -266,25 +266,26 @@ def _score(problem: Problem, effects: tuple[str, ...], start: Any, n_eff: float,
     return CandidateScore(name, rmse, bic(res, cand.n_params, n_eff), cand.n_params, cand, res)
 
 
-def _best_pair(problem: Problem, scores: list[CandidateScore], current: Any, n_eff: float,
-               say: Callable[[str], None]) -> CandidateScore | None:
-    """Best (by validation BIC) pair of the ``PAIR_POOL`` lowest-RMSE single candidates; its
+def _pairs(problem: Problem, scores: list[CandidateScore], current: Any, n_eff: float,
+           say: Callable[[str], None]) -> list[CandidateScore]:
+    """Every pair of the ``PAIR_POOL`` lowest-RMSE single candidates, fitted and scored; each
     ``effect`` is "A + B", A the better of the two alone."""
     pool = [sc.effect for sc in sorted(scores, key=lambda sc: sc.rmse)[:PAIR_POOL]]
     pairs = [_score(problem, (*current.effects, a, b), current, n_eff, say)
              for k, a in enumerate(pool) for b in pool[k + 1:]]
-    found = [p for p in pairs if p is not None]
-    return min(found, key=lambda sc: sc.bic) if found else None
+    return [p for p in pairs if p is not None]
 
 
 def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: float,
-          char: Characterisation, note: str) -> Step:
-    """The report step of adding ``effect`` (the structure of ``score``)."""
+          char: Characterisation, note: str, params_of: CandidateScore | None = None) -> Step:
+    """The report step of adding ``effect`` (the structure of ``score``; its parameters from
+    ``params_of`` when given — the pair fit the model keeps, for a pair's first step)."""
     stats = error_stats(score.residual, problem.scale)
+    params = problem.effect_params((params_of or score).fitted, effect)
     return Step(effect=effect, evidence=_evidence(problem, effect, char) + note,
                 rmse_before=rmse_before * problem.scale, rmse_after=stats.rmse,
-                params=problem.effect_params(score.fitted, effect), stats_after=stats,
-                residual_after=score.residual, fitted=score.fitted)
+                params=params, stats_after=stats, residual_after=score.residual,
+                fitted=score.fitted)
 
 
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
@@ -318,32 +319,38 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         rounds.append(scores)
         if not scores:
             break
-        best = min(scores, key=lambda s: s.bic)
-        gain = (rmse_cur - best.rmse) / rmse_cur if rmse_cur > 0 else 0.0
-        if gain > min_gain and best.bic < bic_cur:
+        def gain(sc: CandidateScore, rmse_now: float = rmse_cur) -> float:
+            return (rmse_now - sc.rmse) / rmse_now if rmse_now > 0 else 0.0
+
+        passing = [sc for sc in scores if gain(sc) > min_gain and sc.bic < bic_cur]
+        if passing:
+            best = min(passing, key=lambda sc: sc.bic)
             steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, ""))
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
                 f"{steps[-1].rmse_after:.4g}")
             current, res_cur = best.fitted, best.residual
             char_cur = characterise(problem, current, res_cur)
             continue
-        why = (f"needs > {100 * min_gain:.0f} %" if gain <= min_gain
+        best = min(scores, key=lambda sc: sc.bic)
+        why = (f"needs > {100 * min_gain:.0f} %" if gain(best) <= min_gain
                else "validation BIC does not improve")
-        say(f"best candidate {best.effect} gains {100 * gain:.1f} % ({why})")
-        pair = (_best_pair(problem, scores, current, n_eff, say)
-                if len(steps) + 2 <= max_steps else None)
-        if pair is not None:
-            rounds.append([pair])  # the best pair, as one more round of the report
-        pair_gain = (rmse_cur - pair.rmse) / rmse_cur if pair is not None and rmse_cur > 0 else 0.0
+        say(f"best candidate {best.effect} gains {100 * gain(best):.1f} % ({why})")
+        pairs = (_pairs(problem, scores, current, n_eff, say)
+                 if len(steps) + 2 <= max_steps else [])
+        if pairs:
+            rounds.append(pairs)  # the pairs tried, as one more round of the report
         # two effects must earn two steps' worth: 1 − (1 − min_gain)² (19 % for 10 %)
-        if pair is None or pair_gain <= 1.0 - (1.0 - min_gain) ** 2 or pair.bic >= bic_cur:
+        pair_bar = 1.0 - (1.0 - min_gain) ** 2
+        passing = [pr for pr in pairs if gain(pr) > pair_bar and pr.bic < bic_cur]
+        if not passing:
             say("stop: no candidate and no pair of candidates passes")
             break
+        pair = min(passing, key=lambda sc: sc.bic)
         first, second = pair.effect.split(" + ")
         alone = next(sc for sc in scores if sc.effect == first)
         note = (f"; added with {second} as a pair: alone it changes the validation RMSE by "
-                f"{100 * (alone.rmse - rmse_cur) / rmse_cur:+.1f} %")
-        steps.append(_step(problem, first, alone, rmse_cur, char_cur, note))
+                f"{100 * (alone.rmse - rmse_cur) / rmse_cur:+.1f} % (parameters: the pair's fit)")
+        steps.append(_step(problem, first, alone, rmse_cur, char_cur, note, params_of=pair))
         steps.append(_step(problem, second, pair, alone.rmse, char_cur,
                            f"; added with {first} as a pair"))
         say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "

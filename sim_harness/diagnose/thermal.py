@@ -379,9 +379,12 @@ def write_motor_file(problem: ThermalProblem, fitted: ThermalFit, out: str | Pat
     model = problem.export(fitted)
     text = Path(problem.setup.params.source_path).read_text(encoding="utf-8")
     for table in ("calibration", "losses", "ambient"):
-        text = re.sub(rf"(?ms)^\[{table}\].*?(?=^\[|\Z)", "", text)
+        # the table's header (any spacing) up to the next table header or the end
+        text = re.sub(rf"(?ms)^[ \t]*\[[ \t]*{table}[ \t]*\].*?(?=^[ \t]*\[\[?[^\[\]\n]*\]\]?[ \t]*"
+                      rf"(?:#.*)?$|\Z)", "", text)
     c, lo = model["calibration"], model["losses"]
-    amb = model["ambient"] or {"conductance_w_k": 0.0, "temp_c": 25.0,
+    amb = model["ambient"] or {"conductance_w_k": 0.0,
+                               "temp_c": problem.setup.params.losses.ambient_temp_c,
                                "node": problem.setup.params.losses.ambient_node}
     rmse = float(np.sqrt(np.mean(problem.residual(fitted) ** 2)))
     method = ("powerctl diagnose thermal (docs/diagnose.md): copper-only tooth LPTN + "
@@ -392,22 +395,30 @@ def write_motor_file(problem: ThermalProblem, fitted: ThermalFit, out: str | Pat
         f"pole_pairs = {int(model['pole_pairs'])}",
         *(f"{k} = {float(lo.get(k, 0.0))!r}"
           for k in ("k_h_w_per_hz", "k_e_w_per_hz2", "k_ac_per_hz2")),
-        f"source = {json.dumps(method)}",
+        f"source = {json.dumps(method, ensure_ascii=False)}",
         "",
         "[ambient]",
         f"conductance_w_k = {float(amb['conductance_w_k'])!r}",
         f"temp_c = {float(amb['temp_c'])!r}",
-        f"node = {json.dumps(amb['node'])}",
+        f"node = {json.dumps(amb['node'], ensure_ascii=False)}",
         "",
         "[calibration]",
         *(f"{k} = {float(c[k])!r}"
           for k in ("convection_scale", "contact_scale", "capacitance_scale")),
-        f"fitted_method = {json.dumps(method)}",
-        f"fitted_from = {json.dumps(files)}",
+        f"fitted_method = {json.dumps(method, ensure_ascii=False)}",
+        f"fitted_from = {json.dumps(files, ensure_ascii=False)}",
         f"fitted_data_sha256 = {json.dumps([_file_sha256(f) for f in files])}",
         f"validation_rmse_k = {rmse:.6f}",
         "",
     ])
     path = Path(out)
     path.write_text(text, encoding="utf-8")
+    try:  # what the controller will load: it must load, with the fitted losses
+        written = load_motor_thermal_parameters(path)
+    except ConfigError as exc:
+        raise DataError(f"{path}: the written motor file does not load ({exc}); the car's motor "
+                        f"file {problem.setup.params.source_path} has a layout this writer does "
+                        "not handle") from None
+    if written.losses.k_h_w_per_hz != float(lo.get("k_h_w_per_hz", 0.0)):
+        raise DataError(f"{path}: the written motor file does not carry the fitted losses")
     return path

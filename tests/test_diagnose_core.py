@@ -1,0 +1,106 @@
+"""The residual loop's selection rules (sim_harness.diagnose.core.run_loop) on a fake problem whose
+validation residual per structure is set by hand: the single-step rule, the pair search, its
+two-step bar and the report bookkeeping."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim_harness.diagnose.core import run_loop
+
+N = 2000
+SIGNAL = np.sin(2 * np.pi * np.arange(N) / 20.0) * np.sqrt(2.0)  # RMSE 1, not white
+
+
+@dataclass(frozen=True)
+class FakeFit:
+    effects: tuple[str, ...]
+    n_params: int
+
+
+class FakeProblem:
+    """Structure → validation RMSE factor (``rmse``, by effect set) and parameter count."""
+
+    unit = "u"
+    scale = 1.0
+    model_name = "fake"
+
+    def __init__(self, rmse: dict[frozenset[str], float], extra_params: dict[str, int],
+                 default_rmse: float = 1.0) -> None:
+        self.rmse = rmse
+        self.extra = extra_params
+        self.default = default_rmse
+        self.fits: list[tuple[str, ...]] = []
+
+    def candidates(self) -> Sequence[str]:
+        return tuple(self.extra)
+
+    def fit(self, effects: tuple[str, ...], start: Any | None) -> FakeFit:
+        self.fits.append(effects)
+        return FakeFit(effects, 2 + sum(self.extra[e] for e in effects))
+
+    def residual(self, fitted: FakeFit) -> np.ndarray:
+        return self.rmse.get(frozenset(fitted.effects), self.default) * SIGNAL
+
+    def regressors(self, fitted: FakeFit) -> dict[str, np.ndarray]:
+        return {"r": SIGNAL}
+
+    def controls(self, fitted: FakeFit) -> list[np.ndarray]:
+        return []
+
+    def effect_regressor(self, effect: str) -> str:
+        return "r"
+
+    def effect_params(self, fitted: FakeFit, effect: str) -> dict[str, float]:
+        return {f"{effect}_in_a_structure_of": float(len(fitted.effects))}
+
+    def export(self, fitted: FakeFit) -> dict[str, Any]:
+        return {}
+
+    def sample_period_s(self) -> float:
+        return 1.0
+
+
+def test_offsetting_pair_is_added_as_two_steps_with_the_pair_fit_parameters() -> None:
+    rmse = {frozenset(): 1.0, frozenset("a"): 1.10, frozenset("b"): 1.05, frozenset("c"): 0.98,
+            frozenset("ab"): 0.50}
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1, "c": 1}), max_steps=3)  # type: ignore[arg-type]
+    assert [s.effect for s in res.steps] == ["b", "a"]  # b: the better of the two alone
+    first, second = res.steps
+    assert first.rmse_before == 1.0 and abs(first.rmse_after - 1.05) < 1e-9  # honest: worse
+    assert "added with a as a pair" in first.evidence and "+5.0 %" in first.evidence
+    assert first.params == {"b_in_a_structure_of": 2.0}  # from the pair's fit, the kept one
+    assert abs(second.rmse_after - 0.5) < 1e-9 and set(res.final.effects) == {"a", "b"}
+    assert [s.effect for s in res.rounds[1]] == ["c + b", "c + a", "b + a"]  # pairs, a round
+
+
+def test_two_small_effects_do_not_pass_as_a_pair() -> None:
+    """Each gains under 10 %; together 15 % < the two-step bar 19 %: nothing is added."""
+    rmse = {frozenset(): 1.0, frozenset("a"): 0.93, frozenset("b"): 0.92, frozenset("ab"): 0.85}
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3)  # type: ignore[arg-type]
+    assert res.steps == []
+    rmse[frozenset("ab")] = 0.80  # 20 % > 19 %: now it passes
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3)  # type: ignore[arg-type]
+    assert [s.effect for s in res.steps] == ["b", "a"]
+
+
+def test_a_passing_single_wins_over_a_lower_bic_candidate_that_misses_the_gain_bar() -> None:
+    """a cuts 20 % (4 more parameters, still a lower BIC than now), b cuts 9.5 % with the lowest
+    BIC: a is added; b alone would have stopped the loop."""
+    rmse = {frozenset(): 1.0, frozenset("a"): 0.80, frozenset("b"): 0.905,
+            frozenset("ab"): 0.80}
+    res = run_loop(FakeProblem(rmse, {"a": 4, "b": 0}), max_steps=1)  # type: ignore[arg-type]
+    scores = {s.effect: s for s in res.rounds[0]}
+    assert scores["b"].bic < scores["a"].bic  # the quirk the rule must not fall for
+    assert [s.effect for s in res.steps] == ["a"]
+
+
+def test_no_pair_search_without_room_for_two_steps() -> None:
+    rmse = {frozenset(): 1.0, frozenset("ab"): 0.3}
+    prob = FakeProblem(rmse, {"a": 1, "b": 1}, default_rmse=1.2)
+    res = run_loop(prob, max_steps=1)  # type: ignore[arg-type]
+    assert res.steps == [] and ("a", "b") not in prob.fits
