@@ -159,9 +159,10 @@ def _measured_v(ekf: object, soc: float, current_a: float, temp_c: float) -> flo
 
 
 def test_ekf_measurement_jacobian_matches_a_finite_difference() -> None:
-    """The current-dependent part of ∂h/∂SoC (R0's slope and the law's R0 term) equals a central
-    difference of the EKF's own measured voltage, on the shipped file, off the grid nodes. (The
-    OCV part is the table's smoothed slope by design, so it is taken out: h(i) − h(0).)"""
+    """∂h/∂SoC (OCV and R0 slopes and the law's R0 term), and its current-dependent part
+    h(i) − h(0), equal a central difference of the EKF's own measured voltage, on the shipped
+    file, off the grid nodes of the OCV (0.005 steps) and R0 tables (at a node the difference
+    averages two segments while the filter takes one)."""
     from controller.battery.ekf import SocEkf
 
     p = load_cell_parameters(SHIPPED)
@@ -176,11 +177,12 @@ def test_ekf_measurement_jacobian_matches_a_finite_difference() -> None:
                 - _measured_v(ekf, soc - eps, current, temp)) / (2 * eps)
 
     law_term = 0.0
-    for soc in (0.12, 0.33, 0.47, 0.66, 0.87):
+    for soc in (0.1213, 0.3337, 0.4721, 0.6618, 0.8736):
         for temp in (-20.0, -7.3, 0.0, 25.0):
             h0 = ekf._measurement(soc, 0.0, temp)[1]
             for current in (-15.0, -3.0, 2.0, 15.0):
                 h = ekf._measurement(soc, current, temp)[1]
+                assert h == pytest.approx(fd(soc, current, temp), rel=1e-4, abs=1e-6)
                 expect = fd(soc, current, temp) - fd(soc, 0.0, temp)
                 assert h - h0 == pytest.approx(expect, rel=1e-4, abs=1e-6), (soc, temp, current)
                 dr0 = _r0_slope(p, soc, temp)
