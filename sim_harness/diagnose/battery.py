@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.ecm import first_order_recursion, simulate
+from controller.battery.ekf import open_loop_branches
 from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
@@ -128,15 +129,11 @@ EFFECT_REGRESSOR = {
 
 
 def fast_branches(params: CellParameters) -> int:
-    """Leading RC branches of ``params`` faster than a slow-diffusion branch (every τ below the
-    ``slow_diffusion`` search range): the ones the charge-transfer law drives."""
-    slow_tau_s = PARAMS["slow_diffusion"][1].lo
-    n = 0
-    for tau in params.tau_rc_s:
-        if float(np.max(tau.values)) >= slow_tau_s:
-            break
-        n += 1
-    return n
+    """Leading RC branches of ``params`` that are not slow branches in the EKF's sense
+    (``open_loop_branches`` at the ``slow_diffusion`` search range's lower bound): the ones the
+    charge-transfer law drives."""
+    slow = open_loop_branches(params, PARAMS["slow_diffusion"][1].lo)
+    return next((k for k, is_slow in enumerate(slow) if is_slow), len(slow))
 
 
 @dataclass(frozen=True)
