@@ -1,0 +1,163 @@
+"""tools/experiments/surface_concentration.py: the concentration term's physics, its sign in the
+error, recovery of a hidden state from a synthetic record, the bad-input contract, and (with
+../shared/data) that its 'file RMSE' is validate's figure."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pytest
+
+if TYPE_CHECKING:
+    from controller.battery.params import CellParameters
+    from controller.battery.tables import Table2D
+    from sim_harness.datasets.loaders import CellRecord
+
+REPO = Path(__file__).resolve().parents[1]
+TOOL = REPO / "tools" / "experiments" / "surface_concentration.py"
+PARAMS_2RC = REPO / "config" / "cells" / "panasonic_18650pf_2rc.json"
+
+
+def _load_tool() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("surface_concentration", TOOL)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["surface_concentration"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+sc = _load_tool()
+
+
+def _ocv_table() -> Table2D:
+    """Smooth OCV with a steep end of discharge: 3.0 + 1.2 z − 0.35 e^(−z / 0.03) [V]."""
+    from controller.battery.tables import Table2D
+
+    z = np.linspace(0.0, 1.0, 201)
+    v = 3.0 + 1.2 * z - 0.35 * np.exp(-z / 0.03)
+    return Table2D(z, [25.0], v.reshape(-1, 1))
+
+
+def test_no_state_is_no_term() -> None:
+    t = np.arange(100.0)
+    term = sc.concentration_term_v(_ocv_table(), t, np.ones(100), np.full(100, 0.5),
+                                   np.full(100, 25.0), [])
+    assert np.all(term == 0.0)
+
+
+def test_steady_term_is_the_linear_drop_in_mid_soc_and_grows_at_the_knee() -> None:
+    ocv = _ocv_table()
+    n = 2000
+    t = np.arange(n, dtype=float)
+    kappa_h, tau_s = 0.01, 50.0
+    c_rate = np.full(n, 1.0)
+    temp = np.full(n, 25.0)
+    mid = sc.concentration_term_v(ocv, t, c_rate, np.full(n, 0.6), temp, [(kappa_h, tau_s)])
+    # after 40 τ the surface drop is κ·C = 0.01; the OCV slope at 0.6 is 1.2 V per unit
+    assert mid[-1] == pytest.approx(-1.2 * kappa_h, rel=1e-3)
+    assert mid[0] == 0.0 and mid[50] < 0.0  # discharge lowers the felt OCV, first-order rise
+    assert mid[50] == pytest.approx(-1.2 * kappa_h * (1 - np.exp(-1.0)), rel=2e-2)
+    knee = sc.concentration_term_v(ocv, t, c_rate, np.full(n, 0.04), temp, [(kappa_h, tau_s)])
+    assert knee[-1] < 3.0 * mid[-1]  # the same surface drop costs > 3× the voltage at the knee
+    # charge raises it, and two states add their drops
+    chg = sc.concentration_term_v(ocv, t, -c_rate, np.full(n, 0.6), temp, [(kappa_h, tau_s)])
+    assert chg[-1] == pytest.approx(1.2 * kappa_h, rel=1e-3)
+    two = sc.concentration_term_v(ocv, t, c_rate, np.full(n, 0.6), temp,
+                                  [(kappa_h, tau_s), (kappa_h, 5 * tau_s)])
+    assert two[-1] == pytest.approx(2 * mid[-1], rel=1e-3)
+
+
+def _synthetic_record(kappa_h: float, tau_s: float) -> tuple[CellRecord, CellParameters]:
+    """1 s record on the issue-3 2RC file: a 1 C / 2 C / rest / 0.5 C charge pattern down to
+    SoC ≈ 0.08, voltage = the file's model + the concentration term of (κ, τ)."""
+    from controller.battery.ecm import simulate
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.loaders import CellRecord
+
+    params = load_cell_parameters(PARAMS_2RC)
+    q_ah = float(params.capacity_ah(25.0))
+    pattern = np.repeat([1.0, 2.0, 0.0, -0.5, 1.5, 0.0], [120, 40, 60, 30, 60, 40]) * q_ah
+    n = 4200
+    current = np.resize(pattern, n)
+    t = np.arange(n, dtype=float)
+    temp = np.full(n, 25.0)
+    sim = simulate(params, t, current, temp, 1.0)
+    c_rate = current / q_ah
+    term = sc.concentration_term_v(params.ocv_v, t, c_rate, sim.soc, temp, [(kappa_h, tau_s)])
+    return CellRecord(name="synthetic", source=Path("synthetic.csv"), sha256="0" * 64,
+                      time_s=t, current_a=current, voltage_v=sim.voltage_v + term,
+                      temperature_c=temp, soc=sim.soc, ambient_c=25.0), params
+
+
+def test_error_carries_the_term_with_the_right_sign() -> None:
+    record, params = _synthetic_record(0.04, 60.0)
+    zero = np.zeros(1 + params.n_rc)
+    with_state = sc.model_error_v(params, record, zero, [(0.04, 60.0)])
+    assert np.max(np.abs(with_state)) < 1e-9
+    without = sc.model_error_v(params, record, zero, [])
+    assert np.max(without) > 0.05  # the file alone sits above the depleted cell
+
+
+def test_fit_recovers_a_hidden_state() -> None:
+    record, params = _synthetic_record(0.04, 60.0)
+    x = sc.fit(params, [record], 1)
+    scales, states = sc.unpack(x, 1 + params.n_rc, 1)
+    (kappa_h, tau_s), = states
+    assert kappa_h == pytest.approx(0.04, rel=0.05)
+    assert tau_s == pytest.approx(60.0, rel=0.1)
+    assert np.allclose(np.exp(scales), 1.0, atol=0.05)
+    assert sc.rmse_mv(sc.model_error_v(params, record, scales, states)) < 0.5
+
+
+def test_missing_params_file_is_one_line_exit_2(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, str(TOOL), "--params", str(tmp_path / "absent.json")],
+        cwd=REPO, capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert out.returncode == 2 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "absent.json" in lines[0], out.stderr
+
+
+def _data_or_skip() -> None:
+    from sim_harness.datasets.registry import PANASONIC, default_data_dir
+
+    root = default_data_dir()
+    if root is None or not (root / PANASONIC).is_dir():
+        pytest.skip("../shared/data/panasonic-18650pf not present (set POWERCTL_DATA)")
+
+
+@pytest.mark.data
+def test_unknown_cal_cycle_is_one_line_exit_2() -> None:
+    _data_or_skip()
+    out = subprocess.run(
+        [sys.executable, str(TOOL), "--params", str(PARAMS_2RC), "--cal", "Cycle_9"],
+        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert out.returncode == 2 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Cycle_9" in lines[0], out.stderr
+
+
+@pytest.mark.data
+def test_file_rmse_is_validates() -> None:
+    _data_or_skip()
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.loaders import load_record
+    from sim_harness.validate.runner import ValidationOptions, validate_record
+    from sim_harness.validate.settings import make_settings
+
+    params = load_cell_parameters(PARAMS_2RC)
+    files, registry = sc.drive_cycle_files(25.0)
+    record = load_record(next(f for f in files if "25degC_Cycle_1_" in f.name), registry)
+    err = sc.model_error_v(params, record, np.zeros(1 + params.n_rc), [])
+    ref = validate_record(params, record, make_settings(None, {}),
+                          ValidationOptions(run_ekf=False))
+    assert sc.rmse_mv(err) == pytest.approx(ref.voltage["rmse"], abs=0.05)
