@@ -1,9 +1,11 @@
 """tools/experiments/surface_concentration.py: the concentration term's physics, its sign in the
-error, recovery of a hidden state from a synthetic record, the bad-input contract, and (with
-../shared/data) that its 'file RMSE' is validate's figure."""
+error, recovery of a hidden state from a synthetic record, the current lag and charge ramp
+(identity at τ_lag → 0 / ρ = 1, causality, charge-only action, recovery of hidden values), the
+bad-input contract, and (with ../shared/data) that its 'file RMSE' is validate's figure."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import subprocess
 import sys
@@ -114,6 +116,89 @@ def test_fit_recovers_a_hidden_state() -> None:
     assert tau_s == pytest.approx(60.0, rel=0.1)
     assert np.allclose(np.exp(scales), 1.0, atol=0.05)
     assert sc.rmse_mv(sc.model_error_v(params, record, scales, states)) < 0.5
+
+
+PARAMS_DIAGNOSED = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
+
+
+def _effects_record(lag_s: float | None, rho: tuple[float, float] | None,
+                    current_a: np.ndarray | None = None) -> tuple[CellRecord, CellParameters]:
+    """As _synthetic_record, on the diagnosed file (charge-transfer branches), voltage = the
+    tool's model with the current lag and/or charge ramp (no concentration state)."""
+    from controller.battery.ecm import simulate
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.loaders import CellRecord
+    from sim_harness.validate.runner import open_loop
+
+    params = load_cell_parameters(PARAMS_DIAGNOSED)
+    q_ah = float(params.capacity_ah(25.0))
+    if current_a is None:
+        pattern = np.repeat([1.0, 2.0, 0.0, -0.5, 1.5, 0.0], [120, 40, 60, 30, 60, 40]) * q_ah
+        current_a = np.resize(pattern, 4200)
+    n = current_a.size
+    t = np.arange(n, dtype=float)
+    temp = np.full(n, 25.0)
+    sim = simulate(params, t, current_a, temp, 1.0)
+    record = CellRecord(name="synthetic", source=Path("synthetic.csv"), sha256="0" * 64,
+                        time_s=t, current_a=current_a, voltage_v=sim.voltage_v,
+                        temperature_c=temp, soc=sim.soc, ambient_c=25.0)
+    voltage_v = sc.effects_voltage_v(params, open_loop(params, record), lag_s, rho)
+    return dataclasses.replace(record, voltage_v=voltage_v), params
+
+
+def test_vanishing_lag_and_unit_ramp_are_the_plain_model() -> None:
+    record, params = _effects_record(None, None)
+    x = np.log([1.1, 0.9, 1.2, 0.8])
+    states = [(0.02, 300.0)]
+    plain = sc.model_error_v(params, record, x, states)
+    assert np.max(np.abs(plain)) > 1e-3  # the scales and the state do change the model
+    with_effects = sc.model_error_v(params, record, x, states, 1e-7, (1.0, 1.0))
+    assert np.max(np.abs(with_effects - plain)) < 1e-12
+    assert np.max(np.abs(sc.model_error_v(params, record, np.zeros(4), []))) < 1e-12
+
+
+def test_lag_is_causal_and_first_order() -> None:
+    t = np.arange(0.0, 10.0, 0.01)
+    step = np.where(t >= 2.0, 3.0, 0.0)
+    y = sc.lagged_current_a(t, step, 0.5)
+    assert np.all(y[t < 2.0] == 0.0)  # nothing before the step
+    assert y[np.searchsorted(t, 2.5)] == pytest.approx(3.0 * (1 - np.exp(-1.0)), rel=0.03)
+    assert np.all(np.diff(y) >= 0.0) and y[-1] == pytest.approx(3.0, rel=1e-6)
+
+
+def test_lag_softens_a_discharge_step_and_ramp_acts_on_charge_only() -> None:
+    record, params = _effects_record(None, None)
+    plain = sc.model_error_v(params, record, np.zeros(4), [])  # 0: record is the plain model
+    lagged = sc.model_error_v(params, record, np.zeros(4), [], 5.0, None)
+    i = record.current_a
+    k = int(np.argmax(np.diff(i) > 0.0)) + 1  # first step up in discharge current
+    assert abs(plain[k]) < 1e-12 and lagged[k] > 1e-3  # the lagged model drops less at once
+    ramped = sc.model_error_v(params, record, np.zeros(4), [], None, (0.3, 0.6))
+    first_charge = int(np.argmax(i < 0.0))
+    assert np.max(np.abs(ramped[:first_charge])) < 1e-12  # untouched before any charge
+    assert ramped[first_charge] < -1e-3  # less rise on charge: the model sits below
+    # a discharge-only record: the ramp changes nothing at all
+    q_ah = float(params.capacity_ah(25.0))
+    dis, _ = _effects_record(None, None, np.resize(np.repeat([1.0, 2.0, 0.0], [60, 30, 30]) * q_ah,
+                                                  3000))
+    assert np.max(np.abs(sc.model_error_v(params, dis, np.zeros(4), [], None, (0.3, 0.6)))) \
+        < 1e-12
+
+
+def test_fit_recovers_a_hidden_lag() -> None:
+    record, params = _effects_record(2.0, None)
+    x = sc.fit(params, [record], 0, lag=True)
+    lag_s, rho = sc.unpack_effects(x, 1 + params.n_rc, 0, True, False)
+    assert rho is None and lag_s == pytest.approx(2.0, rel=0.05)
+    assert np.allclose(np.exp(x[:4]), 1.0, atol=0.05)
+
+
+def test_fit_recovers_a_hidden_charge_ramp() -> None:
+    record, params = _effects_record(None, (0.4, 0.9))
+    x = sc.fit(params, [record], 0, ramp=True)
+    lag_s, rho = sc.unpack_effects(x, 1 + params.n_rc, 0, False, True)
+    assert lag_s is None and rho is not None
+    assert rho[0] == pytest.approx(0.4, abs=0.05) and rho[1] == pytest.approx(0.9, abs=0.05)
 
 
 def test_missing_params_file_is_one_line_exit_2(tmp_path: Path) -> None:

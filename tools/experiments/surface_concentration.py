@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/experiments/surface_concentration.py \\
         --params config/cells/panasonic_18650pf_diagnosed.json --temperature 25 \\
-        [--cal Cycle_1] [--states 1] [--tau-range 5 20000] [--json OUT]
+        [--cal Cycle_1|all] [--states 1] [--tau-range 5 20000] [--lag] [--charge-ramp]
+        [--json OUT]
 
 The lead it tests: near the end of discharge the measured voltage falls far below the model's
 (up to +300 mV model − measured on HWFET at reference SoC 0.05, ``residual_budget.py``), and in
@@ -20,6 +21,31 @@ adding the term after the simulation is exact. In mid SoC the term acts like one
 of resistance κ OCV′(z)/Q, an overpotential the file's tables already hold; so the file's R0 and
 RC-branch tables are refitted with it, as one scale factor each (``--states 0``: the scales
 alone, the control that shows what the state itself adds).
+
+Two optional effects (off by default; off, the model is exactly the above):
+
+* ``--lag``: the model current is a first-order low-pass of the chain-applied record current
+  (after the file's current gain/offset), τ_lag [s] fitted within 0.01–2 s::
+
+      i_m[k] = e^(−Δt/τ_lag) i_m[k−1] + (1 − e^(−Δt/τ_lag)) i[k]     (i_m[0] = i[0])
+
+  i_m drives R0 and the RC branches; the concentration state sees the same lag of the logged
+  current (I above, which has no gain/offset). Simplification: the SoC (table
+  look-up point, coulomb count, hysteresis) stays open_loop's, from the unlagged current;
+  lagging would change it by ≤ |ΔI| τ_lag / Q (< 0.4 %), transiently.
+* ``--charge-ramp``: on charge (i_m < 0) the current fed to R0 (and its charge-transfer law,
+  ``extensions``) and to the charge-transfer RC branches (the first ``extensions.ct_branches``)
+  is ρ(z) i_m, with ρ(z) = ρ_low + (ρ_high − ρ_low) min(z / 0.2, 1), z the model SoC; the knee
+  0.2 is fixed, ρ_low and ρ_high are fitted (bounds 0.2–5). The slower branches see i_m.
+
+With either effect the voltage is ``simulate``'s equations re-evaluated at open_loop's SoC
+(``effects_voltage_v``; identical to ``simulate`` with no lag and ρ = 1, a test pins it), since
+``simulate`` drives its SoC and every branch with one current.
+
+With either effect the fit is staged within the one run: first the structure without them
+(the usual starts), then the full structure from that solution (τ_lag 0.2 s, ρ 1), so one
+command is deterministic. ``--cal all`` fits on every cycle, i.e. on the scored data (labelled
+so in the output: an upper bound, not a prediction).
 
 Fitted by least squares on the ``--cal`` cycles (validate's mask), scored on every drive cycle at
 the temperature (the figure ``powerctl validate battery --drive-cycles`` would give for the
@@ -49,6 +75,10 @@ if str(EXPERIMENTS) not in sys.path:
 from residual_budget import PANASONIC_DRIVE_CYCLES, drive_cycle_files  # noqa: E402
 
 from controller.battery.ecm import first_order_recursion  # noqa: E402
+from controller.battery.extensions import (  # noqa: E402
+    ct_branch_current_vectorised,
+    extra_voltage_vectorised,
+)
 from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
 from controller.battery.tables import Table2D  # noqa: E402
 from controller.errors import DataError, InputError  # noqa: E402
@@ -61,6 +91,12 @@ KAPPA_BOUNDS_H = (1e-6, 0.3)
 TAU_BOUNDS_S = (5.0, 2e4)
 #: start values (κ [h], τ [s]) of the first state; further states start 10× slower
 STARTS = ((0.01, 60.0), (0.03, 300.0), (0.03, 1500.0))
+#: bounds of τ_lag [s] and of ρ_low, ρ_high; the SoC below which the charge ramp falls
+LAG_BOUNDS_S = (0.01, 2.0)
+RHO_BOUNDS = (0.2, 5.0)
+RAMP_KNEE_SOC = 0.2
+#: start of τ_lag [s] in the second fit stage
+LAG_START_S = 0.2
 
 
 def scaled_params(params: CellParameters, log_scales: np.ndarray) -> CellParameters:
@@ -76,19 +112,72 @@ def scaled_params(params: CellParameters, log_scales: np.ndarray) -> CellParamet
 
 
 def model_error_v(params: CellParameters, record: CellRecord, log_scales: np.ndarray,
-                  states: list[tuple[float, float]]) -> np.ndarray:
-    """Model − measured [V] on validate's mask for the scaled file plus the states (κ_h, τ_s)."""
+                  states: list[tuple[float, float]], lag_s: float | None = None,
+                  rho: tuple[float, float] | None = None) -> np.ndarray:
+    """Model − measured [V] on validate's mask for the scaled file plus the states (κ_h, τ_s),
+    optionally with the current lag τ_lag [s] and the charge ramp (ρ_low, ρ_high)."""
     from sim_harness.validate.runner import open_loop
 
     p = scaled_params(params, log_scales)
     run = open_loop(p, record)
-    err = np.array(run.error_v, dtype=float)
+    rec = run.record
+    current_a = rec.current_a if lag_s is None else lagged_current_a(rec.time_s, rec.current_a,
+                                                                      lag_s)
+    if lag_s is None and rho is None:
+        err = np.array(run.error_v, dtype=float)
+    else:
+        err = effects_voltage_v(p, run, lag_s, rho) - rec.voltage_v
     if states:
-        rec = run.record
-        c_rate = rec.current_a / float(p.capacity_ah(rec.nominal_temperature_c))
+        c_rate = current_a / float(p.capacity_ah(rec.nominal_temperature_c))
         err += concentration_term_v(p.ocv_v, rec.time_s, c_rate, run.sim.soc, rec.temperature_c,
                                     states)
-    return err[run.mask]
+    return np.asarray(err[run.mask])
+
+
+def lagged_current_a(time_s: np.ndarray, current_a: np.ndarray, lag_s: float) -> np.ndarray:
+    """First-order low-pass [A] of ``current_a`` with time constant ``lag_s`` [s] (module
+    docstring), starting at current_a[0]."""
+    dt = np.zeros_like(time_s)
+    dt[1:] = np.diff(time_s)
+    g = dt / lag_s
+    return first_order_recursion(g, -np.expm1(-g) * current_a, float(current_a[0]))
+
+
+def charge_ramp(soc: np.ndarray, rho: tuple[float, float]) -> np.ndarray:
+    """ρ(z) = ρ_low + (ρ_high − ρ_low) min(z / RAMP_KNEE_SOC, 1) per sample (SoC clipped ≥ 0)."""
+    rho_low, rho_high = rho
+    return rho_low + (rho_high - rho_low) * np.minimum(np.maximum(soc, 0.0) / RAMP_KNEE_SOC, 1.0)
+
+
+def effects_voltage_v(p: CellParameters, run: Any, lag_s: float | None,
+                      rho: tuple[float, float] | None) -> np.ndarray:
+    """Terminal voltage [V] of ``simulate``'s equations at open_loop's SoC (``run``) with the
+    lagged model current and the charge ramp (module docstring)."""
+    rec, sim = run.record, run.sim
+    t, temp, soc = rec.time_s, rec.temperature_c, np.asarray(sim.soc)
+    ext = p.extensions
+    i = np.asarray(rec.current_a, dtype=float)
+    if ext is not None:
+        i = ext.current_gain * i + ext.current_offset_a
+    if lag_s is not None:
+        i = lagged_current_a(t, i, lag_s)
+    i_fast = i if rho is None else np.where(i < 0.0, charge_ramp(soc, rho) * i, i)
+    soc_prev = np.concatenate(([float(run.soc_ref[0])], soc[:-1]))
+    dt = np.zeros_like(t)
+    dt[1:] = np.diff(t)
+    r0 = p.r0_ohm.evaluate(soc, temp)
+    n_ct = 0 if ext is None else ext.ct_branches
+    voltage = p.ocv_v.evaluate(soc, temp) - r0 * i_fast
+    for k, (r_t, tau_t) in enumerate(zip(p.r_rc_ohm, p.tau_rc_s, strict=True)):
+        r_k = r_t.evaluate(soc_prev, temp)
+        g = dt / tau_t.evaluate(soc_prev, temp)
+        i_k = (i if ext is None or k >= n_ct
+               else ct_branch_current_vectorised(ext, i_fast, r_k, temp))
+        voltage = voltage - first_order_recursion(g, -r_k * np.expm1(-g) * i_k, 0.0)
+    if ext is not None:
+        h = sim.hysteresis if sim.hysteresis is not None else np.zeros_like(t)
+        voltage = voltage + extra_voltage_vectorised(ext, i_fast, r0, h, temp)
+    return np.asarray(voltage, dtype=float)
 
 
 def concentration_term_v(ocv: Table2D, time_s: np.ndarray, c_rate_per_h: np.ndarray,
@@ -114,10 +203,23 @@ def unpack(x: np.ndarray, n_tables: int, n_states: int) -> tuple[np.ndarray, lis
     return x[:n_tables], states
 
 
+def unpack_effects(x: np.ndarray, n_tables: int, n_states: int, lag: bool,
+                   ramp: bool) -> tuple[float | None, tuple[float, float] | None]:
+    """τ_lag [s] (or None) and (ρ_low, ρ_high) (or None) from the fitted vector (after the
+    states: ln τ_lag if ``lag``, then ln ρ_low, ln ρ_high if ``ramp``)."""
+    k = n_tables + 2 * n_states
+    lag_s = math.exp(x[k]) if lag else None
+    k += int(lag)
+    rho = (math.exp(x[k]), math.exp(x[k + 1])) if ramp else None
+    return lag_s, rho
+
+
 def fit(params: CellParameters, cal: list[CellRecord], n_states: int,
-        tau_bounds_s: tuple[float, float] = TAU_BOUNDS_S) -> np.ndarray:
+        tau_bounds_s: tuple[float, float] = TAU_BOUNDS_S, lag: bool = False,
+        ramp: bool = False) -> np.ndarray:
     """Least-squares fit (several starts) of the scales and the states (τ within
-    ``tau_bounds_s``) on the CAL records."""
+    ``tau_bounds_s``) on the CAL records; with ``lag``/``ramp`` then (second stage, from that
+    solution) of everything plus τ_lag and/or ρ_low, ρ_high."""
     from scipy.optimize import least_squares
 
     n_tables = 1 + params.n_rc
@@ -125,9 +227,21 @@ def fit(params: CellParameters, cal: list[CellRecord], n_states: int,
     lo = [SCALE_BOUNDS[0]] * n_tables + [math.log(KAPPA_BOUNDS_H[0]), tau_lo] * n_states
     hi = [SCALE_BOUNDS[1]] * n_tables + [math.log(KAPPA_BOUNDS_H[1]), tau_hi] * n_states
 
-    def residual(x: np.ndarray) -> np.ndarray:
-        scales, states = unpack(x, n_tables, n_states)
-        return np.concatenate([model_error_v(params, r, scales, states) for r in cal])
+    def solve(x0: list[float], with_lag: bool, with_ramp: bool) -> Any:
+        lo_x = lo + [math.log(LAG_BOUNDS_S[0])] * with_lag + [math.log(RHO_BOUNDS[0])] * (
+            2 * with_ramp)
+        hi_x = hi + [math.log(LAG_BOUNDS_S[1])] * with_lag + [math.log(RHO_BOUNDS[1])] * (
+            2 * with_ramp)
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            scales, states = unpack(x, n_tables, n_states)
+            lag_s, rho = unpack_effects(x, n_tables, n_states, with_lag, with_ramp)
+            return np.concatenate([model_error_v(params, r, scales, states, lag_s, rho)
+                                   for r in cal])
+
+        x_start = np.clip(np.asarray(x0), np.asarray(lo_x) + 1e-9, np.asarray(hi_x) - 1e-9)
+        return least_squares(residual, x_start, bounds=(lo_x, hi_x), diff_step=1e-3,
+                             max_nfev=200)
 
     best: Any = None
     for kappa_h, tau_s in STARTS[: 1 if n_states == 0 else len(STARTS)]:
@@ -135,10 +249,12 @@ def fit(params: CellParameters, cal: list[CellRecord], n_states: int,
         for m in range(n_states):
             tau0 = min(max(math.log(tau_s * 10.0**m), tau_lo + 1e-6), tau_hi - 1e-6)
             x0 += [math.log(kappa_h / (1 + m)), tau0]
-        sol = least_squares(residual, np.asarray(x0), bounds=(lo, hi), diff_step=1e-3,
-                            max_nfev=200)
+        sol = solve(x0, False, False)
         if best is None or sol.cost < best.cost:
             best = sol
+    if lag or ramp:
+        x0 = [float(v) for v in best.x] + [math.log(LAG_START_S)] * lag + [0.0, 0.0] * ramp
+        best = solve(x0, lag, ramp)
     return np.asarray(best.x)
 
 
@@ -148,14 +264,19 @@ def rmse_mv(err_v: np.ndarray) -> float:
 
 
 def run(params_path: Path, temperature_c: float, cal_names: list[str], n_states: int,
-        json_out: Path | None, tau_bounds_s: tuple[float, float] = TAU_BOUNDS_S) -> int:
-    """Fit, score every cycle, print the table (and write JSON)."""
+        json_out: Path | None, tau_bounds_s: tuple[float, float] = TAU_BOUNDS_S,
+        lag: bool = False, ramp: bool = False) -> int:
+    """Fit, score every cycle, print the table (and write JSON); ``cal_names`` ["all"]: every
+    cycle at the temperature."""
     params = load_cell_parameters(params_path)
     files, registry = drive_cycle_files(temperature_c)
     records = [load_record(f, registry) for f in files]
     order = {c: n for n, c in enumerate(PANASONIC_DRIVE_CYCLES)}
     records.sort(key=lambda r: order.get(drive_cycle_name(r.name), len(order)))
     names = [drive_cycle_name(r.name) for r in records]
+    on_scored = cal_names == ["all"]
+    if on_scored:
+        cal_names = list(names)
     missing = sorted(set(cal_names) - set(names))
     if missing:
         raise InputError(f"--cal: no {temperature_c:g} °C cycle '{missing[0]}' "
@@ -163,20 +284,29 @@ def run(params_path: Path, temperature_c: float, cal_names: list[str], n_states:
     cal = [r for r, n in zip(records, names, strict=True) if n in cal_names]
     if not 0.0 < tau_bounds_s[0] < tau_bounds_s[1]:
         raise InputError(f"--tau-range: need 0 < LO < HI [s], got {tau_bounds_s}")
-    x = fit(params, cal, n_states, tau_bounds_s)
+    x = fit(params, cal, n_states, tau_bounds_s, lag, ramp)
     n_tables = 1 + params.n_rc
     scales, states = unpack(x, n_tables, n_states)
+    lag_s, rho = unpack_effects(x, n_tables, n_states, lag, ramp)
     zero = np.zeros(n_tables)
     before = [rmse_mv(model_error_v(params, r, zero, [])) for r in records]
-    after = [rmse_mv(model_error_v(params, r, scales, states)) for r in records]
-    print(f"## {params_path.name} at {temperature_c:g} °C, refitted on {', '.join(cal_names)}: "
+    after = [rmse_mv(model_error_v(params, r, scales, states, lag_s, rho)) for r in records]
+    cal_label = ("ALL cycles (fitted on the scored data: an upper bound)" if on_scored
+                 else ", ".join(cal_names))
+    extras = (" + a current lag" if lag else "") + (" + a charge ramp" if ramp else "")
+    print(f"## {params_path.name} at {temperature_c:g} °C, refitted on {cal_label}: "
           f"{n_states} surface-concentration state(s) "
           f"(tau {tau_bounds_s[0]:g}–{tau_bounds_s[1]:g} s) "
-          "+ a scale on R0 and each RC branch\n")
+          f"+ a scale on R0 and each RC branch{extras}\n")
     print("table scales (R0, R_1..R_n): " + ", ".join(f"{v:.3f}" for v in np.exp(scales)))
     for m, (kappa_h, tau_s) in enumerate(states):
         print(f"state {m + 1}: kappa = {kappa_h:.4g} h (surface-SoC drop per C-rate), "
               f"tau = {tau_s:.4g} s")
+    if lag_s is not None:
+        print(f"current lag: tau_lag = {lag_s:.4g} s")
+    if rho is not None:
+        print(f"charge ramp (knee SoC {RAMP_KNEE_SOC:g}): rho_low = {rho[0]:.4g}, "
+              f"rho_high = {rho[1]:.4g}")
     print("\n| cycle | file RMSE mV | refitted RMSE mV |\n| --- | --- | --- |")
     for n, b, a in zip(names, before, after, strict=True):
         print(f"| {n}{' (CAL)' if n in cal_names else ''} | {b:.2f} | {a:.2f} |")
@@ -184,6 +314,9 @@ def run(params_path: Path, temperature_c: float, cal_names: list[str], n_states:
     if json_out is not None:
         json_out.write_text(json.dumps({
             "params": str(params_path), "temperature_c": temperature_c, "cal": cal_names,
+            "cal_is_scored_data": on_scored, "tau_lag_s": lag_s,
+            "charge_ramp": None if rho is None else {
+                "rho_low": rho[0], "rho_high": rho[1], "knee_soc": RAMP_KNEE_SOC},
             "table_scales": [float(v) for v in np.exp(scales)],
             "states": [{"kappa_h": k, "tau_s": t} for k, t in states],
             "tau_range_s": list(tau_bounds_s),
@@ -199,16 +332,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--params", type=Path, required=True, help="cell parameter file (JSON)")
     ap.add_argument("--temperature", type=float, default=25.0, help="ambient [°C]")
-    ap.add_argument("--cal", default="Cycle_1", help="comma-separated fitting cycles")
+    ap.add_argument("--cal", default="Cycle_1",
+                    help="comma-separated fitting cycles, or 'all' (every cycle: scored data)")
     ap.add_argument("--states", type=int, default=1, choices=(0, 1, 2),
                     help="surface-concentration states (0: table scales only)")
     ap.add_argument("--tau-range", type=float, nargs=2, default=TAU_BOUNDS_S,
                     metavar=("LO", "HI"), help="bounds of every state's tau [s]")
+    ap.add_argument("--lag", action="store_true",
+                    help="fit a first-order lag tau_lag [s] of the model current")
+    ap.add_argument("--charge-ramp", action="store_true",
+                    help="fit the charge ramp rho_low, rho_high (R0 + charge-transfer branches)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     args = ap.parse_args(argv)
     try:
         return run(args.params, args.temperature, [c for c in args.cal.split(",") if c],
-                   args.states, args.json, tuple(args.tau_range))
+                   args.states, args.json, tuple(args.tau_range), args.lag, args.charge_ramp)
     except (InputError, DataError) as exc:
         print(f"surface_concentration: {exc}", file=sys.stderr)
         return 2
