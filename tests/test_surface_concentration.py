@@ -186,10 +186,10 @@ def test_lag_softens_a_discharge_step_and_ramp_acts_on_charge_only() -> None:
 
 
 def test_fit_recovers_a_hidden_lag() -> None:
-    record, params = _effects_record(2.0, None)
+    record, params = _effects_record(0.5, None)  # inside the bounds (0.01–2 s)
     x = sc.fit(params, [record], 0, lag=True)
     lag_s, rho = sc.unpack_effects(x, 1 + params.n_rc, 0, True, False)
-    assert rho is None and lag_s == pytest.approx(2.0, rel=0.05)
+    assert rho is None and lag_s == pytest.approx(0.5, rel=0.05)
     assert np.allclose(np.exp(x[:4]), 1.0, atol=0.05)
 
 
@@ -199,6 +199,76 @@ def test_fit_recovers_a_hidden_charge_ramp() -> None:
     lag_s, rho = sc.unpack_effects(x, 1 + params.n_rc, 0, False, True)
     assert lag_s is None and rho is not None
     assert rho[0] == pytest.approx(0.4, abs=0.05) and rho[1] == pytest.approx(0.9, abs=0.05)
+
+
+def test_unpack_effects_with_lag_and_ramp_together() -> None:
+    n_tables, n_states = 4, 1
+    x = np.array([0.0] * n_tables + [np.log(0.05), np.log(30.0)]
+                 + [np.log(0.3), np.log(0.4), np.log(0.9)])
+    lag_s, rho = sc.unpack_effects(x, n_tables, n_states, True, True)
+    assert lag_s == pytest.approx(0.3) and rho == pytest.approx((0.4, 0.9))
+    _, states = sc.unpack(x, n_tables, n_states)
+    assert states == [pytest.approx((0.05, 30.0))]
+
+
+def test_concentration_state_sees_the_lagged_current() -> None:
+    from sim_harness.validate.runner import open_loop
+
+    record, params = _effects_record(None, None)
+    states = [(0.03, 60.0)]
+    lag_s = 1.5
+    zero = np.zeros(1 + params.n_rc)
+    term = (sc.model_error_v(params, record, zero, states, lag_s, None)
+            - sc.model_error_v(params, record, zero, [], lag_s, None))
+    run = open_loop(params, record)
+    lagged = sc.lagged_current_a(record.time_s, record.current_a, lag_s)
+    expect = sc.concentration_term_v(params.ocv_v, record.time_s,
+                                     lagged / float(params.capacity_ah(25.0)), run.sim.soc,
+                                     record.temperature_c, states)[run.mask]
+    assert np.max(np.abs(term - expect)) < 1e-12
+    unlagged = sc.concentration_term_v(params.ocv_v, record.time_s,
+                                       record.current_a / float(params.capacity_ah(25.0)),
+                                       run.sim.soc, record.temperature_c, states)[run.mask]
+    assert np.max(np.abs(term - unlagged)) > 1e-4  # the lag does reach the state
+
+
+def test_ramp_leaves_the_slow_branch_alone() -> None:
+    """ρ scales R0 and the charge-transfer branches only: what it changes does not depend on
+    the resistance of the file's third (10⁴ s) branch."""
+    from controller.battery.tables import Table2D
+    from sim_harness.validate.runner import open_loop
+
+    record, params = _effects_record(None, None)
+    assert params.extensions is not None and params.extensions.ct_branches == 2
+    assert params.n_rc == 3
+    slow = params.r_rc_ohm[2]
+    tripled = Table2D(slow.soc_grid, slow.temp_grid_c, np.asarray(slow.values) * 3.0)
+    heavier = dataclasses.replace(params, r_rc_ohm=(*params.r_rc_ohm[:2], tripled))
+
+    def ramp_change(p: CellParameters) -> np.ndarray:
+        run = open_loop(p, record)
+        return np.asarray(sc.effects_voltage_v(p, run, None, (0.3, 0.6))
+                          - sc.effects_voltage_v(p, run, None, None))
+
+    base = ramp_change(params)
+    assert np.max(np.abs(base)) > 1e-3
+    assert np.max(np.abs(ramp_change(heavier) - base)) < 1e-12
+
+
+def test_restated_equations_carry_gain_offset_and_hysteresis() -> None:
+    """effects_voltage_v without lag and ramp is simulate's voltage, also with a current
+    sensor gain and offset and a hysteresis state (which the shipped file does not use)."""
+    from sim_harness.validate.runner import open_loop
+
+    record, params = _effects_record(None, None)
+    assert params.extensions is not None
+    ext = dataclasses.replace(params.extensions, current_gain=1.03, current_offset_a=0.02,
+                              hysteresis_v=0.01, hysteresis_rate=30.0)
+    p = dataclasses.replace(params, extensions=ext)
+    run = open_loop(p, record)
+    plain = np.asarray(run.sim.voltage_v)
+    assert np.max(np.abs(plain - record.voltage_v)) > 1e-3  # the changes do matter
+    assert np.max(np.abs(sc.effects_voltage_v(p, run, None, None) - plain)) < 1e-12
 
 
 def test_missing_params_file_is_one_line_exit_2(tmp_path: Path) -> None:
@@ -220,15 +290,16 @@ def _data_or_skip() -> None:
 
 
 @pytest.mark.data
-def test_unknown_cal_cycle_is_one_line_exit_2() -> None:
+@pytest.mark.parametrize(("cal", "named"), [("Cycle_9", "Cycle_9"), (",", "no cycle given")])
+def test_bad_cal_is_one_line_exit_2(cal: str, named: str) -> None:
     _data_or_skip()
     out = subprocess.run(
-        [sys.executable, str(TOOL), "--params", str(PARAMS_2RC), "--cal", "Cycle_9"],
+        [sys.executable, str(TOOL), "--params", str(PARAMS_2RC), "--cal", cal],
         cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
     )
     assert out.returncode == 2 and out.stdout == ""
     lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Cycle_9" in lines[0], out.stderr
+    assert len(lines) == 1 and named in lines[0], out.stderr
 
 
 @pytest.mark.data

@@ -274,6 +274,8 @@ def run(params_path: Path, temperature_c: float, cal_names: list[str], n_states:
     order = {c: n for n, c in enumerate(PANASONIC_DRIVE_CYCLES)}
     records.sort(key=lambda r: order.get(drive_cycle_name(r.name), len(order)))
     names = [drive_cycle_name(r.name) for r in records]
+    if not cal_names:
+        raise InputError(f"--cal: no cycle given (expected 'all' or some of {names})")
     on_scored = cal_names == ["all"]
     if on_scored:
         cal_names = list(names)
