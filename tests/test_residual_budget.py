@@ -3,31 +3,21 @@ arrays, the bad-input contract, and (with ../shared/data) validate's RMSE for 25
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.conftest import REPO, load_experiment
+
 TOOL = REPO / "tools" / "experiments" / "residual_budget.py"
 
 
-def _load_tool() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("residual_budget", TOOL)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["residual_budget"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-rb = _load_tool()
+rb = load_experiment("residual_budget")
 
 C_AH = 3.0  # synthetic capacity [Ah]
 

@@ -6,36 +6,26 @@ bad-input contract, and (with ../shared/data) that its 'file RMSE' is validate's
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+
+from tests.conftest import REPO, load_experiment
 
 if TYPE_CHECKING:
     from controller.battery.params import CellParameters
     from controller.battery.tables import Table2D
     from sim_harness.datasets.loaders import CellRecord
 
-REPO = Path(__file__).resolve().parents[1]
 TOOL = REPO / "tools" / "experiments" / "surface_concentration.py"
 PARAMS_2RC = REPO / "config" / "cells" / "panasonic_18650pf_2rc.json"
 
 
-def _load_tool() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("surface_concentration", TOOL)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["surface_concentration"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-sc = _load_tool()
+sc = load_experiment("surface_concentration")
 
 
 def _ocv_table() -> Table2D:

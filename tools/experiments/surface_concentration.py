@@ -121,13 +121,13 @@ def model_error_v(params: CellParameters, record: CellRecord, log_scales: np.nda
     p = scaled_params(params, log_scales)
     run = open_loop(p, record)
     rec = run.record
-    current_a = rec.current_a if lag_s is None else lagged_current_a(rec.time_s, rec.current_a,
-                                                                      lag_s)
     if lag_s is None and rho is None:
         err = np.array(run.error_v, dtype=float)
     else:
         err = effects_voltage_v(p, run, lag_s, rho) - rec.voltage_v
     if states:
+        current_a = (rec.current_a if lag_s is None
+                     else lagged_current_a(rec.time_s, rec.current_a, lag_s))
         c_rate = current_a / float(p.capacity_ah(rec.nominal_temperature_c))
         err += concentration_term_v(p.ocv_v, rec.time_s, c_rate, run.sim.soc, rec.temperature_c,
                                     states)
