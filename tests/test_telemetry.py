@@ -183,10 +183,12 @@ def test_blocking_put_never_delays_the_control_thread(et17_settings: Any, et17_d
         wall_s = rig.run(ticks)
         assert wait_until(lambda: transport.entered == 1, 5.0)
         # Every tick enqueued; the publisher is stuck inside put() with one sample; the queue
-        # holds the newest 16; everything else was dropped (oldest first) and counted.
+        # holds the newest 16; everything else was dropped (oldest first) and counted. The sample
+        # inside put() is an early one, or, when the publisher thread was not scheduled before
+        # the run ended (a loaded machine), one of the newest 16.
         assert rig.publisher.enqueued == ticks
         assert transport.entered == 1 and rig.publisher.published == 0
-        assert rig.publisher.dropped == ticks - 1 - 16
+        assert rig.publisher.dropped in (ticks - 1 - 16, ticks - 16)
         assert rig.controller.counters.ticks == ticks
         # Generous: 3000 ticks of the controller take ~0.5 s here; a put that blocks for ever
         # would make this infinite if the tick waited on it.
