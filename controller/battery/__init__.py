@@ -1,6 +1,6 @@
 """Battery models: n-RC equivalent circuit (tables over SoC × temperature), pack scaling, SoC EKF.
 
-Contract: /work/coord/battery_api.md. Cell level unless a name says pack; discharge current
+Cell level unless a name says pack; discharge current
 positive; SoC a fraction 0..1; °C; s. Nothing here imports scipy (filterpy_reference and bench
 import filterpy lazily and are not used by the runtime).
 """
