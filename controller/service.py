@@ -18,6 +18,15 @@ from typing import TYPE_CHECKING
 
 import can
 
+from controller.cli_contract import (
+    CAN_LOG_SUFFIXES,
+    EXIT_BAD_INPUT,
+    InputFile,
+    OutputFile,
+    can_interface,
+    one_line,
+    positive_int,
+)
 from controller.commands import Command
 from controller.config.loader import load_settings
 from controller.config.settings import Settings
@@ -158,16 +167,20 @@ class ControllerService:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="vehicle config file (TOML)")
-    p.add_argument("--interface", help="python-can interface (overrides bus.interface)")
+    p.add_argument("--config", required=True, type=InputFile(".toml"),
+                   help="vehicle config file (TOML)")
+    p.add_argument("--interface", type=can_interface,
+                   help="python-can interface (overrides bus.interface), e.g. socketcan")
     p.add_argument("--channel", help="bus channel (overrides bus.channel), e.g. can0")
-    p.add_argument("--bitrate", type=int, help="bitrate [bit/s] (overrides bus.bitrate)")
+    p.add_argument("--bitrate", type=positive_int, help="bitrate [bit/s] (overrides bus.bitrate)")
     p.add_argument(
         "--record",
         metavar="FILE",
-        help="record every received and sent frame (.log candump, .asc, .blf ...)",
+        type=OutputFile(*CAN_LOG_SUFFIXES),
+        help="record every received and sent frame as it goes (format by suffix: "
+        + ", ".join(CAN_LOG_SUFFIXES) + "; .log = candump)",
     )
-    p.add_argument("--max-ticks", type=int, help="stop after this many ticks (testing)")
+    p.add_argument("--max-ticks", type=positive_int, help="stop after this many ticks (testing)")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
 
 
@@ -197,21 +210,28 @@ def _run(args: argparse.Namespace) -> int:
     )
     try:
         bus_io = BusIO(factory, settings.bus.reopen_delay_s, settings.bus.max_frames_per_tick)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         iface = args.interface or settings.bus.interface
         chan = args.channel or settings.bus.channel
-        print(f"powerctl: error: cannot open CAN bus {iface}:{chan}: {exc}", file=sys.stderr)
-        return 2
+        print(f"powerctl: error: cannot open CAN bus {iface}:{chan}: {one_line(exc)}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     rec_path = args.record or (
         settings.resolve(settings.recording.path) if settings.recording.enabled else None
     )
-    recorder = (
-        FrameRecorder(
-            rec_path, settings.recording.flush_interval_s, settings.recording.rotate_max_bytes
+    try:
+        recorder = (
+            FrameRecorder(
+                rec_path, settings.recording.flush_interval_s, settings.recording.rotate_max_bytes
+            )
+            if rec_path
+            else None
         )
-        if rec_path
-        else None
-    )
+    except (OSError, ValueError, ImportError) as exc:
+        bus_io.shutdown()
+        print(f"powerctl: error: cannot record to {rec_path}: {one_line(exc)} (expected a"
+              f" writable file ending in {', '.join(CAN_LOG_SUFFIXES)})", file=sys.stderr)
+        return EXIT_BAD_INPUT
     service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier())
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 
+from controller.cli_contract import InputFile
 from controller.commands import Command
 from controller.config.loader import load_settings
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="vehicle config file (TOML)")
+    p.add_argument("config", type=InputFile(".toml"), help="vehicle config file (TOML)")
 
 
 def _run(args: argparse.Namespace) -> int:

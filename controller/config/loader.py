@@ -186,4 +186,22 @@ def load_settings(path: str | Path) -> Settings:
     """Read and validate a vehicle config file; raises :class:`ConfigError` with one line."""
     p = Path(path)
     data, _ = read_toml(p)
-    return parse_settings(data, str(p), str(p.parent))
+    settings = parse_settings(data, str(p), str(p.parent))
+    check_referenced_files(settings)
+    return settings
+
+
+def check_referenced_files(settings: Settings) -> None:
+    """Every file the config names (DBC, cell and motor parameter files) exists; the error says
+    that paths in a config file are relative to that file's folder."""
+    named = [("dbc.files", f) for f in settings.dbc.files]
+    named.append(("battery.cell_params", settings.battery.cell_params))
+    if settings.motor.thermal_params:
+        named.append(("motor.thermal_params", settings.motor.thermal_params))
+    for key, relative in named:
+        if relative and not settings.resolve(relative).is_file():
+            folder = Path(settings.base_dir).resolve()
+            raise ConfigError(
+                f"{settings.source}: {key} {relative!r} not found (paths in a config file are"
+                f" relative to its folder, {folder}: copy what it names along, or give absolute"
+                " paths)")

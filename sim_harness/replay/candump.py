@@ -22,6 +22,7 @@ from typing import TextIO
 
 import can
 
+from controller.cli_contract import one_line
 from controller.errors import DataError
 
 RawFrame = tuple[float, int, bool, bytes]
@@ -37,7 +38,7 @@ _MAX_IDENTS = 4096
 def _bad_line(path: Path, lineno: int, line: str) -> DataError:
     return DataError(
         f"{path}:{lineno}: not a candump frame line '(time) channel ID#DATA'"
-        f" (got {line.strip()[:60]!r})"
+        f" (got '{one_line(line.strip()[:60])}')"
     )
 
 

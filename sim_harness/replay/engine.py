@@ -188,8 +188,12 @@ def replay_realtime(
     on_output: OutputSink,
     summary: LimitSummary | None = None,
     speed: float = 1.0,
+    duration_s: float | None = None,
+    on_tick: Callable[[float], None] | None = None,
 ) -> tuple[LimitSummary, LoopStats]:
-    """Honour the log's timestamps on the monotonic clock (``speed`` × real time)."""
+    """Honour the log's timestamps on the monotonic clock (``speed`` × real time); the first
+    ``duration_s`` of log time only (all of it for None); ``on_tick(t)`` after every tick, as
+    in :func:`replay_stepped`."""
     summary = summary or LimitSummary()
     stats = LoopStats()
     period = controller.settings.loop.period_s
@@ -198,10 +202,13 @@ def replay_realtime(
     if pending is None:
         return summary, stats
     t0_log = pending.timestamp
+    end_log = math.inf if duration_s is None else t0_log + duration_s
     t0_wall = time.monotonic()
     k = 0
     while pending is not None:
         tick_log = t0_log + k * period
+        if tick_log > end_log + TICK_TOLERANCE_S:
+            break
         deadline = t0_wall + (tick_log - t0_log) / speed
         now = time.monotonic()
         if deadline > now:
@@ -209,6 +216,9 @@ def replay_realtime(
         lateness = time.monotonic() - deadline
         stats.worst_lateness_s = max(stats.worst_lateness_s, lateness)
         while pending is not None and pending.timestamp <= tick_log + TICK_TOLERANCE_S:
+            if pending.timestamp > end_log:
+                pending = None  # past the requested duration: this tick is the last
+                break
             summary.frames_in += 1
             controller.receive(pending, tick_log)
             pending = next(it, None)
@@ -216,6 +226,8 @@ def replay_realtime(
             on_output(msg)
             summary.frames_out += 1
         summary.add(controller, period)
+        if on_tick is not None:
+            on_tick(tick_log)
         stats.ticks += 1
         finished = time.monotonic()
         k += 1

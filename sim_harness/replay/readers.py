@@ -6,17 +6,22 @@ A reader yields :class:`can.Message` in file order. A malformed line or a trunca
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TypeVar
 
 import can
 
+from controller.cli_contract import CAN_LOG_SUFFIXES, one_line
 from controller.errors import DataError
 from sim_harness.replay.candump import RawFrame, read_candump
 
 #: Suffixes python-can reads (``can.LogReader``); .mf4 needs python-can's optional asammdf extra.
-PYTHON_CAN_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4")
+PYTHON_CAN_SUFFIXES = CAN_LOG_SUFFIXES
+
+T = TypeVar("T")
 
 _MS_TRACE = re.compile(
     r"^\s*\(?\s*(?P<t>[0-9]+(?:\.[0-9]*)?)\s*\)?\s+"
@@ -56,7 +61,8 @@ def ms_trace_frames(path: Path, time_scale_s: float = 1e-3) -> Iterator[RawFrame
                 data = bytes.fromhex(payload)
             except ValueError:
                 raise DataError(
-                    f"{path}:{lineno}: not a 't ID#HEXDATA' frame line (got {line.strip()[:60]!r})"
+                    f"{path}:{lineno}: not a 't ID#HEXDATA' frame line"
+                    f" (got '{one_line(line.strip()[:60])}')"
                 ) from None
             yield t * time_scale_s, arb, arb > 0x7FF or len(ident) == 8, data
 
@@ -67,20 +73,45 @@ def read_ms_text_trace(path: Path, time_scale_s: float = 1e-3) -> Iterator[can.M
         yield can.Message(timestamp=t, arbitration_id=arb, is_extended_id=ext, data=data)
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of any supported log, chosen by suffix (and content for .trc)."""
+def _checked_path(path: str | Path) -> Path:
+    """``path`` as a readable CAN log, or a one-line DataError (missing, a directory, unknown
+    suffix)."""
     p = Path(path)
+    if p.is_dir():
+        raise DataError(f"{p}: is a directory, expected a CAN log file")
     if not p.is_file():
         raise DataError(f"{p}: log file not found")
-    suffix = p.suffix.lower()
-    if suffix == ".trc" and is_ms_text_trace(p):
-        yield from read_ms_text_trace(p)
-        return
-    if suffix not in PYTHON_CAN_SUFFIXES:
+    if p.suffix.lower() not in PYTHON_CAN_SUFFIXES:
         raise DataError(
-            f"{p}: unsupported log format '{suffix}' (expected one of"
+            f"{p}: unsupported log format '{p.suffix}' (expected one of"
             f" {', '.join(PYTHON_CAN_SUFFIXES)})"
         )
+    return p
+
+
+def _nonempty(p: Path, frames: Iterator[T]) -> Iterator[T]:
+    """``frames`` with its first item read now: an empty or junk log fails at the call, before
+    any output is written (a malformed first line raises the reader's DataError)."""
+    first = next(frames, None)
+    if first is None:
+        raise DataError(
+            f"{p}: no CAN frames in the file (expected a CAN log: {', '.join(PYTHON_CAN_SUFFIXES)})"
+        )
+    return itertools.chain((first,), frames)
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """Frames of any supported log, chosen by suffix (and content for .trc).
+
+    A missing, empty or unreadable log raises DataError here, at the call."""
+    p = _checked_path(path)
+    if p.suffix.lower() == ".trc" and is_ms_text_trace(p):
+        return _nonempty(p, read_ms_text_trace(p))
+    return _nonempty(p, _python_can_messages(p))
+
+
+def _python_can_messages(p: Path) -> Iterator[can.Message]:
+    suffix = p.suffix.lower()
     n = 0
     try:
         with can.LogReader(str(p)) as reader:  # closed on error or early stop as well
@@ -92,29 +123,27 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     except ImportError as exc:
         raise DataError(f"{p}: cannot read '{suffix}' logs here ({exc})") from None
     except Exception as exc:  # python-can raises many types on malformed input
-        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        detail = one_line(exc) if str(exc) else type(exc).__name__
         raise DataError(f"{p}: unreadable after {n} frames ({detail})") from None
 
 
 def read_frames(path: str | Path) -> Iterator[RawFrame]:
     """``(timestamp_s, arbitration_id, is_extended, data)`` of every data frame of a log.
 
-    candump ``.log`` files take the fast reader (returned directly: no generator layer per
-    frame); other formats go through python-can. Error and remote frames carry no signal values
-    and are left out. A missing file raises DataError here, at the call.
+    candump ``.log`` files take the fast reader (no generator layer per frame); other formats go
+    through python-can. Error and remote frames carry no signal values and are left out. A
+    missing, empty or junk log raises DataError here, at the call.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"{p}: log file not found")
+    p = _checked_path(path)
     suffix = p.suffix.lower()
     if suffix == ".log":
-        return read_candump(p)
+        return _nonempty(p, read_candump(p))
     if suffix == ".trc" and is_ms_text_trace(p):
-        return ms_trace_frames(p)
-    return _message_frames(p)
+        return _nonempty(p, ms_trace_frames(p))
+    return _nonempty(p, _message_frames(p))
 
 
 def _message_frames(p: Path) -> Iterator[RawFrame]:
-    for msg in read_log(p):
+    for msg in _python_can_messages(p):
         if not (msg.is_error_frame or msg.is_remote_frame):
             yield msg.timestamp, msg.arbitration_id, msg.is_extended_id, bytes(msg.data)
