@@ -133,7 +133,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser(args_list)
-        args = parser.parse_args(args_list)
+        try:
+            args = parser.parse_args(args_list)
+        except SystemExit as exc:  # a usage error (one line, printed) or --help / --version
+            return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
         if getattr(args, "_unavailable", None):
             print(f"powerctl: this command is {args._unavailable}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -146,8 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"powerctl: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return report_interrupted()
+    except KeyboardInterrupt as exc:
+        return report_interrupted(str(exc))
     except BrokenPipeError:
         return EXIT_FAILED  # the reader of our output went away (e.g. `| head`)
     except OSError as exc:

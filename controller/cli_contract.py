@@ -49,11 +49,17 @@ def one_line(text: object, limit: int = 400) -> str:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with its usage errors on one line: ``powerctl fit: error: … (see --help)``."""
+    """argparse with its usage errors on one line, as every other error:
+    ``powerctl: error: argument --out: … (see powerctl fit battery --help)``."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {one_line(message)} (see {self.prog}"
+        self.exit(EXIT_BAD_INPUT, f"powerctl: error: {one_line(message)} (see {self.prog}"
                                   " --help)\n")
+
+
+def _a(what: str) -> str:
+    """``what`` with its indefinite article."""
+    return ("an " if what[:1].lower() in "aeiou" else "a ") + what
 
 
 def _suffix_text(suffixes: tuple[str, ...]) -> str:
@@ -77,12 +83,12 @@ class _PathType:
         if self.suffixes and p.suffix.lower() not in self.suffixes:
             got = f"'{p.suffix}'" if p.suffix else "no suffix"
             raise argparse.ArgumentTypeError(
-                f"{p}: {got}, expected a {self.what} ending in {_suffix_text(self.suffixes)}")
+                f"{p}: {got}, expected {_a(self.what)} ending in {_suffix_text(self.suffixes)}")
 
     def __call__(self, value: str) -> str:
         """Check ``value``; return it unchanged (the commands take paths as strings)."""
         if not value:
-            raise argparse.ArgumentTypeError(f"empty path, expected a {self.what}")
+            raise argparse.ArgumentTypeError(f"empty path, expected {_a(self.what)}")
         self.check(Path(value))
         return value
 
@@ -97,14 +103,14 @@ class InputFile(_PathType):
 
     def check(self, p: Path) -> Path:
         if p.is_dir():
-            raise argparse.ArgumentTypeError(f"{p}: is a directory, expected a {self.what}")
+            raise argparse.ArgumentTypeError(f"{p}: is a directory, expected {_a(self.what)}")
         if not p.exists():
             raise argparse.ArgumentTypeError(f"{p}: {self.what} not found")
         self._check_suffix(p)
         if not os.access(p, os.R_OK):
             raise argparse.ArgumentTypeError(f"{p}: not readable")
         if p.stat().st_size == 0:
-            raise argparse.ArgumentTypeError(f"{p}: empty (0 bytes), expected a {self.what}")
+            raise argparse.ArgumentTypeError(f"{p}: empty (0 bytes), expected {_a(self.what)}")
         return p
 
 
@@ -117,7 +123,7 @@ class InputDir(_PathType):
         if not p.exists():
             raise argparse.ArgumentTypeError(f"{p}: {self.what} not found")
         if not p.is_dir():
-            raise argparse.ArgumentTypeError(f"{p}: is a file, expected a {self.what}")
+            raise argparse.ArgumentTypeError(f"{p}: is a file, expected {_a(self.what)}")
         return p
 
 
@@ -146,7 +152,7 @@ class OutputFile(_PathType):
 
     def check(self, p: Path) -> Path:
         if p.is_dir():
-            raise argparse.ArgumentTypeError(f"{p}: is a directory, expected a {self.what} name")
+            raise argparse.ArgumentTypeError(f"{p}: is a directory, expected {_a(self.what)} name")
         self._check_suffix(p)
         _writable_dir(p.parent if str(p.parent) else Path("."), str(p))
         if p.exists() and not os.access(p, os.W_OK):
@@ -161,7 +167,7 @@ class OutputDir(_PathType):
 
     def check(self, p: Path) -> Path:
         if p.exists() and not p.is_dir():
-            raise argparse.ArgumentTypeError(f"{p}: is a file, expected a {self.what}")
+            raise argparse.ArgumentTypeError(f"{p}: is a file, expected {_a(self.what)}")
         probe = p
         while not probe.exists():
             if probe.parent == probe:
@@ -211,6 +217,12 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+def options_given(args: argparse.Namespace, *dests: str) -> list[str]:
+    """The options among ``dests`` that were given (default None or False: not given), as
+    ``--option`` words, for refusing options that do not apply."""
+    return ["--" + d.replace("_", "-") for d in dests if getattr(args, d) not in (None, False, [])]
 
 
 def _temporary_beside(path: Path, binary: bool) -> tuple[IO[Any], Path]:
@@ -270,7 +282,11 @@ def ignore_interrupt_in_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def report_interrupted(prog: str = "powerctl") -> int:
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, after the command saved what it had (the message says what and where)."""
+
+
+def report_interrupted(detail: str = "", prog: str = "powerctl") -> int:
     """The one line printed on Ctrl-C; returns :data:`EXIT_INTERRUPTED`."""
-    print(f"{prog}: interrupted", file=sys.stderr)
+    print(f"{prog}: interrupted" + (f"; {one_line(detail)}" if detail else ""), file=sys.stderr)
     return EXIT_INTERRUPTED

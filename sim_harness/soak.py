@@ -27,6 +27,8 @@ from typing import Any
 
 import can
 
+from controller.cli_contract import write_text_atomic
+
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "et17.toml"
 
@@ -204,7 +206,7 @@ def main() -> None:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
-        Path(args.json).write_text(text)
+        write_text_atomic(args.json, text)
 
 
 if __name__ == "__main__":

@@ -226,7 +226,7 @@ def test_cli_bad_input_one_line(case: str, tmp_path: Path,
     err = capsys.readouterr().err.strip()
     assert rc == 2
     assert len(err.splitlines()) == 1 and "Traceback" not in err
-    expected = {"missing": "no such file", "no_signals": "signals.csv",
+    expected = {"missing": "not found", "no_signals": "signals.csv",
                 "bad_column": "missing column", "not_csv": "replay", "config": "--config"}
     assert expected[case] in err
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from controller.battery.extensions import CellExtensions
 from controller.battery.tables import Table1D, Table2D
+from controller.cli_contract import write_text_atomic
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
@@ -273,8 +274,7 @@ def load_cell_parameters(path: str | Path) -> CellParameters:
 
 def save_cell_parameters(params: CellParameters, path: str | Path) -> None:
     """Write ``params`` as JSON (format_version 1); floats round-trip exactly."""
-    p = Path(path)
-    p.write_text(_pretty(parameters_to_dict(params), 0) + "\n", encoding="utf-8")
+    write_text_atomic(path, _pretty(parameters_to_dict(params), 0) + "\n")
 
 
 def _pretty(obj: Any, level: int) -> str:

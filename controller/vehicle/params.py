@@ -15,6 +15,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import write_text_atomic
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
@@ -136,4 +137,4 @@ def load_vehicle_parameters(path: str | Path) -> VehicleParameters:
 
 def save_vehicle_parameters(params: VehicleParameters, path: str | Path) -> None:
     """Write ``params`` as indented JSON."""
-    Path(path).write_text(json.dumps(params.to_dict(), indent=2) + "\n", encoding="utf-8")
+    write_text_atomic(path, json.dumps(params.to_dict(), indent=2) + "\n")

@@ -7,8 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
-from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, note, set_quiet
 
 _REPO = Path(__file__).resolve().parents[2]
 # The section names (kept here so that --help does not import the suite's dependencies).
@@ -18,36 +19,32 @@ _SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "therma
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(_REPO / "config" / "et17.toml"),
+                   type=InputFile(".toml", what="vehicle config"),
                    help="vehicle config (TOML); default: the repository's config/et17.toml")
-    p.add_argument("--json", metavar="OUT", help="write the full record as JSON to OUT")
+    p.add_argument("--json", metavar="OUT", type=OutputFile(".json"),
+                   help="write the full record as JSON to OUT")
     p.add_argument("--quick", action="store_true",
                    help="shorter runs (a few minutes): fewer repeats, one simulator run, the"
                         " first 5 min of the replay log, 5 s of loop lateness")
-    p.add_argument("--work-dir", default="out/bench",
+    p.add_argument("--work-dir", default="out/bench", type=OutputDir(what="work directory"),
                    help="where the simulator's runs and the cached synthetic log go"
                         " (default: out/bench)")
     p.add_argument("--skip", action="append", default=[], choices=_SECTIONS, metavar="SECTION",
                    help=f"leave a section out (repeatable): {', '.join(_SECTIONS)}")
-    p.add_argument("--bench-python", metavar="PY",
+    p.add_argument("--bench-python", metavar="PY", type=InputFile(what="Python interpreter"),
                    help="interpreter with PyBaMM for the ECM comparison (default:"
                         " .venv-bench/bin/python of the repository)")
     p.add_argument("--profile", action="store_true",
                    help="also profile the control step (cProfile) and print the hot spots")
+    add_quiet_option(p, also="no section start/end lines")
 
 
 def _run(args: argparse.Namespace) -> int:
     from sim_harness.bench.suite import run_suite, table_lines
 
+    set_quiet(args.quiet)
     config = Path(args.config)
-    if not config.is_file():
-        raise InputError(f"--config {config}: file not found (expected a vehicle TOML config)")
-    if args.json:
-        out = Path(args.json)
-        if out.exists() and out.is_dir():
-            raise InputError(f"--json {out}: is a directory (expected a file path)")
-
-    def progress(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
+    progress = note
 
     result = run_suite(str(config), quick=args.quick, work_dir=Path(args.work_dir),
                        skip=tuple(args.skip), bench_python=args.bench_python,
@@ -56,10 +53,8 @@ def _run(args: argparse.Namespace) -> int:
     for line in table_lines(result):
         print(line)
     if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2, default=str) + "\n")
-        print(f"written: {out}")
+        write_text_atomic(args.json, json.dumps(result, indent=2, default=str) + "\n")
+        print(f"written: {args.json}")
     return 0
 
 

@@ -1,6 +1,6 @@
-"""``powerctl diagnose battery|thermal|vehicle``: the residual loop of issue 7 (docs/diagnose.md).
+"""``powerctl diagnose battery|thermal|vehicle``: the residual loop (docs/diagnose.md).
 
-Contract (keep stable; acceptance checks use it)::
+Usage::
 
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
@@ -22,34 +22,54 @@ import json
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, set_quiet
+
+#: The description shown by ``--help``: what the loop does and what it writes.
+DESCRIPTION = (
+    "Fit the model on the calibration data, look at its residual on the validation data, try the"
+    " physical effects the model lacks one by one (kept only if they cut the validation RMSE by"
+    " --min-gain), and report the error before and after each step. OUT.json holds the baseline,"
+    " every step (effect, evidence, RMSE before/after, fitted values), the final model and what"
+    " stays unexplained; --plots writes the residual plots; --save-params the final parameter"
+    " file. See docs/diagnose.md."
+)
 
 
-def _common(parser: argparse.ArgumentParser, many: bool = False) -> None:
+def _common(parser: argparse.ArgumentParser, many: bool = False,
+            suffixes: tuple[str, ...] = (".csv",)) -> None:
+    record = InputFile(*suffixes, what="record")
     if many:
-        parser.add_argument("--data", required=True, nargs="+",
+        parser.add_argument("--data", required=True, nargs="+", type=record,
                             help="calibration CSV(s) (the fit uses them)")
-        parser.add_argument("--validate", required=True, nargs="+",
+        parser.add_argument("--validate", required=True, nargs="+", type=record,
                             help="validation CSV(s) (every score)")
     else:
-        parser.add_argument("--data", required=True, help="calibration CSV (the fit uses it)")
-        parser.add_argument("--validate", required=True, help="validation CSV (every score)")
-    parser.add_argument("--json", required=True, help="OUT.json to write")
-    parser.add_argument("--plots", default=None, help="folder for PNG residual plots")
+        parser.add_argument("--data", required=True, type=record,
+                            help="calibration CSV (the fit uses it)")
+        parser.add_argument("--validate", required=True, type=record,
+                            help="validation CSV (every score)")
+    parser.add_argument("--json", required=True, type=OutputFile(".json"), help="OUT.json to write")
+    parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
+                        help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
                         help="fraction of validation RMSE a candidate must cut (default 0.10)")
     parser.add_argument("--max-steps", type=int, default=None, help="most effects added (3)")
-    parser.add_argument("--quiet", action="store_true", help="print only the table")
+    add_quiet_option(parser, also="print only the table")
 
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
-    _common(parser, many=True)
-    parser.add_argument("--ocv", required=True, help="OCV CSV: soc (0..1), ocv_v")
+    _common(parser, many=True, suffixes=(".csv", ".mat"))
+    parser.add_argument("--ocv", required=True, type=InputFile(".csv", what="OCV table"),
+                        help="OCV CSV: soc (0..1), ocv_v")
     parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
     parser.add_argument("--params", default=None,
+                        type=InputFile(".json", what="cell parameter file"),
                         help="baseline cell parameter file (default: 1RC fitted on CAL)")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")
     parser.add_argument("--initial-soc", type=float, default=None,
                         help="known start SoC (0..1) of every record, e.g. 1.0 after a full "
@@ -61,8 +81,10 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
     _common(parser)
-    parser.add_argument("--config", required=True, help="car config TOML (e.g. config/et17.toml)")
+    parser.add_argument("--config", required=True, type=InputFile(".toml", what="car config"),
+                        help="car config TOML (e.g. config/et17.toml)")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".toml", what="motor thermal file"),
                         help="write the final motor thermal file (the car's motor file with the "
                         "fitted [losses], [ambient], [calibration]) here")
 
@@ -71,6 +93,7 @@ def _vehicle_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True)
     parser.add_argument("--mass-kg", type=float, required=True, help="vehicle test mass [kg]")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".json", what="vehicle parameter file"),
                         help="write the final vehicle parameter file (controller format) here")
 
 
@@ -84,6 +107,7 @@ def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         if args.max_steps < 0:
             raise InputError(f"--max-steps {args.max_steps}: expected ≥ 0")
         kw["max_steps"] = args.max_steps
+    set_quiet(args.quiet)
     if not args.quiet:
         kw["progress"] = print
     return kw
@@ -110,13 +134,8 @@ def _finish(args: argparse.Namespace, problem: Any, result: Any, extra: dict[str
 
         out["plots"] = residual_plots(problem, result, Path(args.plots))
     path = Path(args.json)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_finite(out), indent=1, ensure_ascii=False,
-                                   allow_nan=False) + "\n",
-                        encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"--json {path}: cannot write ({exc.strerror})") from None
+    write_text_atomic(path, json.dumps(_finite(out), indent=1, ensure_ascii=False,
+                                       allow_nan=False) + "\n")
     print(format_table(problem, result))
     print(f"wrote {path}")
     return 0
@@ -182,9 +201,6 @@ def _run_thermal(args: argparse.Namespace) -> int:
         write_motor_file,
     )
 
-    if args.save_params and not Path(args.save_params).parent.is_dir():
-        raise InputError(f"--save-params {args.save_params}: folder "
-                         f"{Path(args.save_params).parent} does not exist")
     setup = motor_setup(args.config)
     cal = load_thermal_csv(args.data)
     val = load_thermal_csv(args.validate)
@@ -221,17 +237,17 @@ DIAGNOSE_BATTERY = Command(
     help="residual loop on a battery ECM: find, add and score missing effects",
     add_arguments=_battery_args,
     run=_run_battery,
-    description=__doc__,
+    description=DESCRIPTION,
 )
 DIAGNOSE_THERMAL = Command(
     help="residual loop on the motor LPTN: find, add and score missing heat paths/losses",
     add_arguments=_thermal_args,
     run=_run_thermal,
-    description=__doc__,
+    description=DESCRIPTION,
 )
 DIAGNOSE_VEHICLE = Command(
     help="residual loop on the longitudinal vehicle model: find, add and score missing effects",
     add_arguments=_vehicle_args,
     run=_run_vehicle,
-    description=__doc__,
+    description=DESCRIPTION,
 )

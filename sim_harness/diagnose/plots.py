@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.cli_contract import atomic_path
 from controller.errors import InputError
 from sim_harness.diagnose.core import LoopResult, Problem, Step
 
@@ -65,7 +66,8 @@ def residual_plots(problem: Problem, result: LoopResult, folder: Path) -> list[s
         fig.tight_layout()
         name = folder / (f"step{n + 1}_{step.effect}.png" if step is not None
                          else "baseline_residual.png")
-        fig.savefig(name, dpi=90)
+        with atomic_path(name) as tmp:
+            fig.savefig(tmp, dpi=90)
         plt.close(fig)
         written.append(str(name))
         if step is not None:

@@ -31,6 +31,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from controller.cli_contract import write_text_atomic
 from controller.errors import ConfigError, DataError
 from controller.thermal.losses import build_motor_network
 from controller.thermal.lptn import ExtraLosses, ThermalNetwork, discretise
@@ -412,7 +413,7 @@ def write_motor_file(problem: ThermalProblem, fitted: ThermalFit, out: str | Pat
         "",
     ])
     path = Path(out)
-    path.write_text(text, encoding="utf-8")
+    write_text_atomic(path, text)
     try:  # what the controller will load: it must load, with the fitted losses
         written = load_motor_thermal_parameters(path)
     except ConfigError as exc:

@@ -32,6 +32,7 @@ from sim_harness.identify.hppc import PulseFit, find_pulse_sets, fit_hppc
 from sim_harness.identify.ocv import OcvCurve, ocv_from_slow_cycle
 from sim_harness.identify.rests import RestFit, fit_rests
 from sim_harness.identify.skew import EdgeWindow, edge_windows, fit_current_delay
+from sim_harness.progress import note, track
 
 #: Pulse model (RC branches) with which the tester's current-to-voltage skew is identified.
 DELAY_MODEL_N_RC = 2
@@ -255,7 +256,7 @@ def fit_panasonic(
     ocv25 = ocv_from_slow_cycle(_load_verified(registry, c20_entry))
     fits: list[TemperatureFit] = []
     columns: list[np.ndarray] = []
-    for entry in hppc_entries:
+    for entry in track(hppc_entries, desc="fit battery: HPPC tests", unit=" temperature"):
         fit, column = fit_temperature(registry, entry, ocv25, ratings, opts)
         fits.append(fit)
         columns.append(column)
@@ -304,6 +305,7 @@ def fit_panasonic(
     if command:
         provenance["command"] = command
     if opts.fit_current_delay and any(f.edges for f in fits):
+        note("fit battery: current-to-voltage skew on the pulse edges ...")
         delay = fit_current_delay({f.temperature_c: list(f.edges) for f in fits}, DELAY_MODEL_N_RC)
         provenance["measurement_chain"] = delay.to_provenance(PANASONIC)
     params = build_parameters(ocv25, fits, columns, ratings, opts, provenance)

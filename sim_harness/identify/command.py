@@ -15,30 +15,47 @@ from __future__ import annotations
 import argparse
 import shlex
 import time
-from pathlib import Path
 
+from controller.cli_contract import (
+    InputDir,
+    InputFile,
+    OutputFile,
+    options_given,
+    positive_float,
+    positive_int,
+)
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option
+
+#: Options of each route and their defaults (None in the parser: "not given" is visible).
+HPPC_DEFAULTS: dict[str, object] = {
+    "data_dir": None, "max_pulse_c_rate": 6.0, "ocv_mode": "rests", "free_tau": False,
+    "temperatures": None, "no_current_delay": False,
+}
+DRIVE_DEFAULTS: dict[str, object] = {
+    "ocv": None, "capacity_ah": None, "soc0": None, "knots": 5, "chemistry": "unknown",
+    "voltage_min_v": 2.5, "voltage_max_v": 4.2,
+}
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="parameter file to write (JSON)")
+    parser.add_argument("--out", required=True, type=OutputFile(".json", what="parameter file"),
+                        help="parameter file to write (JSON)")
     parser.add_argument("--n-rc", type=int, choices=(1, 2), default=2, help="RC branches (2)")
     parser.add_argument("--name", default=None, help="cell name stored in the file")
+    add_quiet_option(parser)
     hppc = parser.add_argument_group("HPPC route (default: Panasonic 18650PF data)")
-    hppc.add_argument(
-        "--data-dir", default=None, help="data folder (default $POWERCTL_DATA or ../shared/data)"
-    )
+    hppc.add_argument("--data-dir", type=InputDir(what="data folder"),
+                      help="data folder (default $POWERCTL_DATA or ../shared/data)")
     hppc.add_argument(
         "--max-pulse-c-rate",
-        type=float,
-        default=6.0,
+        type=positive_float,
         help="use HPPC pulses up to this C-rate (default 6: every complete 0.5-6 C pulse)",
     )
     hppc.add_argument(
         "--ocv-mode",
         choices=("rests", "c20"),
-        default="rests",
         help="rests: OCV per temperature follows the relaxed HPPC voltages (default); "
         "c20: the 25 °C C/20 curve at every temperature",
     )
@@ -51,7 +68,6 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         "--temperatures",
         type=float,
         nargs="+",
-        default=None,
         metavar="T",
         help="ambient temperatures (°C) of the HPPC tests to use (default: all)",
     )
@@ -62,19 +78,34 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: fitted and stored as provenance.measurement_chain for validation)",
     )
     drive = parser.add_argument_group("drive-record route")
-    drive.add_argument("--drive", default=None, help="drive record CSV (time_s, current_a, ...)")
-    drive.add_argument("--ocv", default=None, help="OCV CSV with columns soc (0..1), ocv_v")
-    drive.add_argument("--capacity-ah", type=float, default=None, help="cell capacity [Ah]")
+    drive.add_argument("--drive", type=InputFile(".csv", what="drive record"),
+                       help="drive record CSV (time_s, current_a, ...)")
+    drive.add_argument("--ocv", type=InputFile(".csv", what="OCV table"),
+                       help="OCV CSV with columns soc (0..1), ocv_v")
+    drive.add_argument("--capacity-ah", type=positive_float, help="cell capacity [Ah]")
     drive.add_argument(
         "--soc0",
         type=float,
-        default=None,
         help="initial SoC 0..1 (default: the record's soc column, else OCV at the first voltage)",
     )
-    drive.add_argument("--knots", type=int, default=5, help="SoC knots of R0/R_k tables (5)")
-    drive.add_argument("--chemistry", default="unknown", help="chemistry stored in the file")
-    drive.add_argument("--voltage-min-v", type=float, default=2.5, help="cell V min (2.5)")
-    drive.add_argument("--voltage-max-v", type=float, default=4.2, help="cell V max (4.2)")
+    drive.add_argument("--knots", type=positive_int, help="SoC knots of R0/R_k tables (5)")
+    drive.add_argument("--chemistry", help="chemistry stored in the file (default: unknown)")
+    drive.add_argument("--voltage-min-v", type=positive_float, help="cell V min (2.5)")
+    drive.add_argument("--voltage-max-v", type=positive_float, help="cell V max (4.2)")
+
+
+def _apply_route(args: argparse.Namespace) -> None:
+    """Refuse the other route's options; fill in this route's defaults."""
+    mine, other, route = ((DRIVE_DEFAULTS, HPPC_DEFAULTS, "the drive-record route (--drive)")
+                          if args.drive is not None else
+                          (HPPC_DEFAULTS, DRIVE_DEFAULTS, "the HPPC route (no --drive)"))
+    wrong = options_given(args, *other)
+    if wrong:
+        hint = "add --drive FILE.csv" if args.drive is None else "leave them out with --drive"
+        raise InputError(f"{', '.join(wrong)}: not an option of {route} ({hint})")
+    for key, default in mine.items():
+        if getattr(args, key) is None:
+            setattr(args, key, default)
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -117,8 +148,9 @@ def _run_drive(args: argparse.Namespace) -> int:
 
     if args.ocv is None or args.capacity_ah is None:
         raise InputError("--drive needs --ocv OCV.csv and --capacity-ah Q")
-    if not args.capacity_ah > 0.0:
-        raise InputError(f"--capacity-ah must be > 0, got {args.capacity_ah}")
+    if args.capacity_ah > 2000.0:
+        raise InputError(f"--capacity-ah {args.capacity_ah:g}: expected the cell capacity in Ah"
+                         " (mAh given?)")
     if args.soc0 is not None and not 0.0 <= args.soc0 <= 1.0:
         raise InputError(f"--soc0 must be a fraction 0..1, got {args.soc0}")
     record = load_record(args.drive)
@@ -199,13 +231,12 @@ def _run_hppc(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise InputError(f"--out {out}: folder {out.parent} does not exist")
+    from sim_harness.progress import set_quiet
+
+    set_quiet(args.quiet)
+    _apply_route(args)
     if args.drive is not None:
         return _run_drive(args)
-    if args.ocv is not None or args.capacity_ah is not None:
-        raise InputError("--ocv/--capacity-ah belong to the drive route: add --drive FILE.csv")
     return _run_hppc(args)
 
 

@@ -1,5 +1,6 @@
 """``powerctl margin --config config/et17.toml --log RUN [--vehicle F] [--json OUT]``: the
-endurance margin study of seed 000 (its Table 4) on a simulator run or a replayed log."""
+endurance margin study of Quilici et al. 2026 (their Table 4) on a simulator run or a replayed
+log."""
 
 from __future__ import annotations
 
@@ -7,23 +8,25 @@ import argparse
 import json
 from pathlib import Path
 
+from controller.cli_contract import InputFile, InputPath, OutputFile, write_text_atomic
 from controller.commands import Command
-from controller.errors import InputError
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_VEHICLE = REPO / "config" / "vehicles" / "et17_vehicle.toml"
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True,
+    p.add_argument("--config", required=True, type=InputFile(".toml", what="controller config"),
                    help="controller config (TOML), e.g. config/et17.toml")
     p.add_argument("--log", required=True,
+                   type=InputPath(what="endurance record"),
                    help="endurance record: a `powerctl sim endurance --out DIR` directory or the "
                         "signal CSV of `powerctl replay LOG --config F --signals S.csv`")
     p.add_argument("--vehicle", default=str(DEFAULT_VEHICLE),
+                   type=InputFile(".toml", what="vehicle model file"),
                    help="longitudinal-model values (TOML); "
                         "default config/vehicles/et17_vehicle.toml")
-    p.add_argument("--json", help="write the study as JSON here")
+    p.add_argument("--json", type=OutputFile(".json"), help="write the study as JSON here")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -36,8 +39,6 @@ def _run(args: argparse.Namespace) -> int:
     from sim_harness.margin.study import Limits, format_table, run_study
     from sim_harness.margin.vehicle_config import load_vehicle_toml
 
-    if not Path(args.config).is_file():
-        raise InputError(f"--config {args.config}: no such file, expected the controller TOML")
     settings = load_settings(args.config)
     vehicle = load_vehicle_toml(args.vehicle)
     names = tuple(u.name for u in settings.motor.units)
@@ -52,17 +53,14 @@ def _run(args: argparse.Namespace) -> int:
     print(f"Endurance margin study of {rec.source} ({rec.kind} record)\n")
     print(format_table(study, settings.limits.pack_discharge_max_a))
     if args.json:
-        out = Path(args.json)
-        try:
-            out.write_text(json.dumps(study.to_dict(), indent=2) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"--json {out}: cannot write ({exc.strerror})") from None
-        print(f"\nwrote {out}")
+        write_text_atomic(args.json, json.dumps(study.to_dict(), indent=2) + "\n")
+        print(f"\nwrote {args.json}")
     return 0
 
 
 COMMAND = Command(
-    help="endurance margin study (seed 000 Table 4): scale power until SoC or motor T binds",
+    help="endurance margin study (Quilici et al. 2026, Table 4): scale power until SoC or "
+         "motor temperature binds",
     add_arguments=_add_arguments,
     run=_run,
     description=__doc__,

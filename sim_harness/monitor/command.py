@@ -14,6 +14,7 @@ import threading
 import time
 from typing import Any, TextIO
 
+from controller.cli_contract import InputFile, options_given, positive_float, positive_int
 from controller.commands import Command
 
 #: Age [s] after which the view says the data is stale.
@@ -38,21 +39,24 @@ class _Latest:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="vehicle config (TOML): key and endpoints from [telemetry]")
+    p.add_argument("--config", type=InputFile(".toml", what="vehicle config"),
+                   help="vehicle config (TOML): key and endpoints from [telemetry]")
     p.add_argument("--key", help="state key expression (default <key_prefix>/<vehicle>/state "
                                  "from --config, else powerctl/*/state: every vehicle)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:17447 or "
                         "tls/127.0.0.1:17449 (repeatable; default: the loopback auto hub)")
-    p.add_argument("--port", type=int, default=None,
+    p.add_argument("--port", type=positive_int, default=None,
                    help="loopback auto-hub port (default 17447, as the Zenoh CAN bus)")
     p.add_argument("--zenoh-config", metavar="FILE",
+                   type=InputFile(".json5", ".json", what="Zenoh config"),
                    help="Zenoh JSON5 config (TLS certificates for a secured vehicle)")
     p.add_argument("--once", action="store_true", help="print one sample and exit")
     p.add_argument("--json", action="store_true", help="with --once: print the raw JSON document")
-    p.add_argument("--timeout", type=float, default=10.0,
+    p.add_argument("--timeout", type=positive_float, default=None,
                    help="with --once: seconds to wait for a sample (default 10)")
-    p.add_argument("--refresh-hz", type=float, default=4.0, help="view refresh rate (default 4)")
+    p.add_argument("--refresh-hz", type=positive_float, default=None,
+                   help="live view refresh rate (default 4)")
 
 
 def _key_and_endpoints(args: argparse.Namespace) -> tuple[str, list[str]]:
@@ -67,6 +71,15 @@ def _key_and_endpoints(args: argparse.Namespace) -> tuple[str, list[str]]:
         key = key or f"{settings.telemetry.key_prefix}/{settings.vehicle.name}/state"
         connect = connect or list(settings.telemetry.connect) + list(settings.telemetry.listen)
     key = key or "powerctl/*/state"
+    if args.once:
+        if args.refresh_hz is not None:
+            raise InputError("--refresh-hz is the live view's rate: leave it out with --once")
+        args.timeout = 10.0 if args.timeout is None else args.timeout
+    else:
+        wrong = options_given(args, "json", "timeout")
+        if wrong:
+            raise InputError(f"{', '.join(wrong)}: only with --once")
+        args.refresh_hz = 4.0 if args.refresh_hz is None else args.refresh_hz
     try:
         import zenoh
 
@@ -74,9 +87,6 @@ def _key_and_endpoints(args: argparse.Namespace) -> tuple[str, list[str]]:
     except Exception:
         raise InputError(f"--key: {key!r} is not a Zenoh key expression "
                          "(e.g. powerctl/et17/state)") from None
-    for value, name in ((args.timeout, "--timeout"), (args.refresh_hz, "--refresh-hz")):
-        if not value > 0:
-            raise InputError(f"{name}: expected a positive number, got {value:g}")
     return key, connect
 
 

@@ -7,8 +7,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import (
+    InputFile,
+    Interrupted,
+    OutputDir,
+    positive_float,
+    positive_int,
+)
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, set_quiet
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
@@ -17,15 +25,20 @@ DEFAULT_CONFIG = REPO / "config" / "et17.toml"
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(DEFAULT_CONFIG),
+                   type=InputFile(".toml", what="vehicle config"),
                    help="controller (vehicle) config file (TOML); default config/et17.toml")
     p.add_argument("--sim-config", default=str(DEFAULT_SIM_CONFIG),
+                   type=InputFile(".toml", what="simulator config"),
                    help="plant/scenario config (TOML); default config/sim/et17_endurance.toml")
-    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--out", required=True, type=OutputDir(what="output directory"),
+                   help="output directory (created)")
     p.add_argument("--seed", type=int, help="random seed (default: the sim config's seed)")
-    p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
-    p.add_argument("--laps", type=int, help="stop after this many laps (system-check lap incl.)")
+    p.add_argument("--duration", type=positive_float,
+                   help="stop after this much simulated time [s]")
+    p.add_argument("--laps", type=positive_int,
+                   help="stop after this many laps (system-check lap incl.)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
+    add_quiet_option(p, also="no summary print")
     p.add_argument("--stage-times", action="store_true",
                    help="also record the CPU time per loop stage (plant, frames, controller,"
                         " log) in summary.json's tick_stage_cpu_us (the run is slower)")
@@ -60,13 +73,17 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
                              stage_times=stage_times)
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
-    plot_paths = write_plots(out_dir, result.rows) if plots and sim.output.plots else []
+    plots = plots and sim.output.plots and not result.interrupted
+    plot_paths = write_plots(out_dir, result.rows) if plots else []
     summary = dict(result.summary)
     summary["output_write_s"] = round(time.perf_counter() - t0, 2)
     summary["files"] = sorted(
         [p.name for p in plot_paths] + ["signals.csv", "summary.json"]
         + (["can.log"] if result.can_log is not None else []))
     write_summary(out_dir / "summary.json", summary)
+    if result.interrupted:
+        raise Interrupted(f"partial results ({summary['total_time_s']} s simulated, marked"
+                          f" \"partial\": true) in {out_dir}: summary.json, signals.csv, can.log")
     return summary
 
 
@@ -105,6 +122,7 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    set_quiet(args.quiet)
     summary = run_endurance(args.config, args.sim_config, args.out, args.seed, args.duration,
                             args.laps, plots=not args.no_plots, progress=not args.quiet,
                             stage_times=args.stage_times)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 
+from controller.cli_contract import EXIT_BAD_INPUT, one_line, report_interrupted
 from controller.errors import InputError
 from sim_harness.sim.command import DEFAULT_CONFIG, DEFAULT_SIM_CONFIG, REPO
 
@@ -22,8 +23,10 @@ def main(out_dir: str = "demo_out/endurance") -> int:
     try:
         summary = run_endurance(DEFAULT_CONFIG, DEFAULT_SIM_CONFIG, out)
     except InputError as exc:
-        print(f"demo: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"demo: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt as exc:
+        return report_interrupted(str(exc), prog="demo")
     for line in format_summary(summary):
         print(line)
     print(f"plots: {', '.join(str(out / f) for f in summary['files'] if f.endswith('.png'))}")

@@ -8,18 +8,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import atomic_output, atomic_path, write_text_atomic
 from controller.limits.reasons import Reason
 from sim_harness.sim.run import COLUMNS
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
     """``summary.json`` (sorted keys, so equal runs give equal files)."""
-    path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_text_atomic(path, json.dumps(summary, indent=2, sort_keys=True) + "\n")
 
 
 def write_signals(path: Path, rows: Sequence[tuple[float, ...]]) -> None:
     """``signals.csv``: one row per recorded tick, the columns of :data:`COLUMNS`."""
-    with path.open("w", newline="", encoding="utf-8") as f:
+    with atomic_output(path) as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
         for r in rows:
@@ -56,7 +57,8 @@ def write_plots(out_dir: Path, rows: Sequence[tuple[float, ...]]) -> list[Path]:
     def save(fig: Any, name: str) -> None:
         p = out_dir / name
         fig.tight_layout()
-        fig.savefig(p, dpi=110)
+        with atomic_path(p) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         paths.append(p)
 

@@ -10,7 +10,6 @@ frames. The plant then advances one period obeying the limits the controller jus
 from __future__ import annotations
 
 import math
-import sys
 import time
 from array import array
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from controller.config.settings import Settings
 from controller.limits.reasons import Reason
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
+from sim_harness.progress import bar
 from sim_harness.replay.candump import CandumpWriter
 from sim_harness.sim.config import SimSettings
 from sim_harness.sim.driver import FINISHED
@@ -53,33 +53,35 @@ class RunResult:
     summary: dict[str, Any]
     rows: list[tuple[float, ...]] = field(default_factory=list)
     can_log: Path | None = None
+    #: stopped by Ctrl-C before the end of the scenario
+    interrupted: bool = False
 
 
 class _Progress:
-    """A one-line progress bar on stderr, only on a terminal."""
+    """The run's progress bar (laps, or simulated seconds with a duration): the shared
+    :func:`sim_harness.progress.bar`, on a terminal only."""
 
     def __init__(self, total_laps: int, enabled: bool, duration_s: float | None = None) -> None:
         self.total = max(1, total_laps)
         self.duration_s = duration_s
-        self.enabled = enabled and sys.stderr.isatty()
+        self._bar = (bar(desc="sim endurance", total=duration_s or self.total,
+                         unit=" s" if duration_s else " lap") if enabled else None)
         self._next = 0.0
 
     def update(self, laps: int, t_s: float, wall_s: float, force: bool = False) -> None:
-        if not self.enabled or (wall_s < self._next and not force):
+        b = self._bar
+        if b is None or b.disable or (wall_s < self._next and not force):
             return
         self._next = wall_s + 0.25
-        frac = laps / self.total
-        if self.duration_s:
-            frac = max(frac, t_s / self.duration_s)
-        frac = min(1.0, frac)
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        b.n = min(t_s, self.duration_s) if self.duration_s else min(laps, self.total)
         speed = t_s / wall_s if wall_s > 0 else 0.0
-        sys.stderr.write(f"\r[{bar}] lap {laps}/{self.total}  t={t_s:7.1f} s  {speed:5.0f}x ")
-        sys.stderr.flush()
+        b.set_postfix_str(f"lap {laps}/{self.total}, t {t_s:.0f} s, {speed:.0f}x real time",
+                          refresh=False)
+        b.refresh()
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+        if self._bar is not None:
+            self._bar.close()
 
 
 def _percentile(values: array[float], q: float) -> float:
@@ -131,7 +133,7 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     max_wind = max_cell = max_hot = max_coolant = -math.inf
     min_soc = min_group_soc = math.inf
     n_motors = plant.n
-    bar = _Progress(plant.driver.planned_laps, progress,
+    progress_bar = _Progress(plant.driver.planned_laps, progress,
                     max_t if math.isfinite(max_t) and duration_s is not None else None)
     pt = plant.powertrain
     motors = plant.motors
@@ -159,6 +161,7 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     started = perf()
     cpu_started = time.process_time()
     k = 0
+    interrupted = False
     try:
         while k <= n_ticks_max:
             t = t0 + k * period
@@ -223,7 +226,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                 rows.append(_row(plant, controller, lim, t + period, cut))
             k += 1
             if k % 500 == 0:
-                bar.update(plant.driver.laps_done, plant.t_s, perf() - started)
+                progress_bar.update(plant.driver.laps_done, plant.t_s, perf() - started)
+    except KeyboardInterrupt:
+        interrupted = True  # Ctrl-C: the summary of what was simulated, marked partial
     finally:
         if logger is not None:
             logger.stop()
@@ -231,8 +236,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
               "motor_rms_a": ex_motor_a}
     wall = perf() - started
     cpu = time.process_time() - cpu_started
-    bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
-    bar.close()
+    progress_bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
+    progress_bar.close()
     sim_time = k * period
     summary = _summary(plant, controller, sim_time, wall, tick_us, limited, excess, min_soc,
                        min_group_soc, max_wind, max_hot, max_cell, max_coolant, period, seed)
@@ -242,7 +247,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     if timer is not None:
         summary["tick_stage_cpu_us"] = timer.per_tick_us(k + 1, cpu)
     summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
-    return RunResult(summary=summary, rows=rows, can_log=log_path)
+    # a run stopped by Ctrl-C: what it simulated, marked (its can.log ends where it stopped)
+    summary["partial"] = interrupted
+    return RunResult(summary=summary, rows=rows, can_log=log_path, interrupted=interrupted)
 
 
 def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> tuple[float, ...]:

@@ -116,17 +116,23 @@ def run_check(
     temps = np.empty((n_steps + 1, net.n_nodes))
     temps[0] = model.temps_c
     e_in = 0.0
-    for k in range(n_steps):
-        x = temps[k]
-        e_in += float(np.sum(i2 * (a + b * x))) * dt
-        model.step(current_a, coolant_c)
-        temps[k + 1] = model.temps_c
+    runaway = predictor_for(net).runaway_current_a()
+    with np.errstate(over="ignore", invalid="ignore"):  # a runaway is reported, not warned
+        for k in range(n_steps):
+            x = temps[k]
+            e_in += float(np.sum(i2 * (a + b * x))) * dt
+            model.step(current_a, coolant_c)
+            temps[k + 1] = model.temps_c
+            if not np.isfinite(temps[k + 1]).all():
+                raise InputError(
+                    f"--current {current_a:g} A: the temperatures diverge after {k * dt:.1f} s"
+                    f" (thermal runaway above {runaway:.1f} A RMS: copper-loss feedback exceeds"
+                    " the cooling), so the check has no answer; expected a current below"
+                    f" {runaway:.1f} A or a shorter --duration")
     flux = (temps - coolant_c) @ gb  # W to the coolant at every sample
     e_cool = float(np.sum(0.5 * (flux[1:] + flux[:-1])) * dt)
     e_stored = float(cap @ (temps[-1] - temps[0]))
     times = np.arange(n_steps + 1, dtype=np.float64) * dt
-    pred = predictor_for(net)
-    runaway = pred.runaway_current_a()
     steady: dict[str, float] | None = None
     t95: float | None = None
     if current_a < runaway:

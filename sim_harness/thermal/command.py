@@ -8,8 +8,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 
+from controller.cli_contract import (
+    InputFile,
+    OutputFile,
+    atomic_path,
+    positive_float,
+    write_text_atomic,
+)
 from controller.commands import Command
 from controller.errors import InputError
 
@@ -19,15 +25,13 @@ def _config_arg(parser: argparse.ArgumentParser, required: bool = True) -> None:
         "--config",
         required=required,
         default=None if required else "config/et17.toml",
+        type=InputFile(".toml", what="vehicle config or motor file"),
         help="vehicle config whose [motor] table names thermal_params, or a motor TOML file",
     )
 
 
 def _write_json(path: str, doc: object) -> None:
-    try:
-        Path(path).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"--json {path}: cannot write ({exc.strerror})") from None
+    write_text_atomic(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
 # --- describe ---------------------------------------------------------------------------------
@@ -113,12 +117,15 @@ def _check_args(parser: argparse.ArgumentParser) -> None:
         help="constant RMS current [A] (default: the vehicle's [motor] max_current_a)",
     )
     parser.add_argument("--coolant", type=float, default=25.0, help="coolant temperature [°C]")
-    parser.add_argument("--duration", type=float, default=1800.0, help="simulated time [s]")
-    parser.add_argument("--dt", type=float, default=0.1, help="model step [s]")
+    parser.add_argument("--duration", type=positive_float, default=1800.0,
+                        help="simulated time [s] (default 1800)")
+    parser.add_argument("--dt", type=positive_float, default=0.1, help="model step [s]")
     parser.add_argument(
-        "--plot", default=None, help="write node temperatures over time to this PNG"
+        "--plot", default=None, type=OutputFile(".png"),
+        help="write node temperatures over time to this PNG"
     )
-    parser.add_argument("--json", default=None, help="write the check figures to this JSON file")
+    parser.add_argument("--json", default=None, type=OutputFile(".json"),
+                        help="write the check figures to this JSON file")
 
 
 def _check_run(args: argparse.Namespace) -> int:
@@ -143,7 +150,8 @@ def _check_run(args: argparse.Namespace) -> int:
     )
     print(format_check(result))
     if args.plot:
-        plot_check(result, args.plot)
+        with atomic_path(args.plot) as tmp:
+            plot_check(result, str(tmp))
         print(f"plot: {args.plot}")
     if args.json:
         _write_json(args.json, result.to_json())
@@ -152,7 +160,7 @@ def _check_run(args: argparse.Namespace) -> int:
 
 
 CHECK = Command(
-    help="consistency check: constant current, fixed coolant (seed 000 Fig. 6b)",
+    help="consistency check: constant current, fixed coolant (Quilici et al. 2026, Fig. 6b)",
     add_arguments=_check_args,
     run=_check_run,
 )
@@ -165,20 +173,25 @@ def _fit_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--data",
         required=True,
+        type=InputFile(".csv", what="motor temperature record"),
         help="CSV with columns time_s, i_rms_a, speed_rpm, coolant_c, winding_c",
     )
     parser.add_argument(
         "--config",
         default="config/motors/emrax188hv.toml",
+        type=InputFile(".toml", what="motor file or vehicle config"),
         help="motor thermal TOML or vehicle config (default: %(default)s)",
     )
     parser.add_argument(
-        "--out", default=None, help="write the calibrated motor parameter file here"
+        "--out", default=None, type=OutputFile(".toml", what="motor file"),
+        help="write the calibrated motor parameter file (TOML) here"
     )
-    parser.add_argument("--json", default=None, help="write errors and scale factors to this JSON")
+    parser.add_argument("--json", default=None, type=OutputFile(".json"),
+                        help="write errors and scale factors to this JSON")
     parser.add_argument(
         "--validate",
         default=None,
+        type=InputFile(".csv", what="motor temperature record"),
         help="second CSV (same columns) the fit never sees: report a priori and calibrated errors",
     )
     parser.add_argument(

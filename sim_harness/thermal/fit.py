@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.cli_contract import write_text_atomic
 from controller.errors import DataError, InputError
 from controller.thermal.lptn import FloatArray
 from controller.thermal.model import MotorThermalModel
@@ -263,4 +264,4 @@ def write_calibrated(
         f"rmse_before_c = {fit.before['rmse_c']:.4f}\n"
         f"rmse_after_c = {fit.after['rmse_c']:.4f}\n"
     )
-    Path(out).write_text(text, encoding="utf-8")
+    write_text_atomic(out, text)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controller.cli_contract import atomic_output
 from controller.thermal.lptn import FloatArray, discretise
 from controller.thermal.params import Calibration, MotorThermalParameters
 from controller.thermal.tooth import build_tooth_network, tooth_copies
@@ -117,7 +118,7 @@ def write_reference_csv(
     prof = endurance_profile(duration_s, dt_s, seed, current_scale, coolant_start_c)
     winding = simulate_reference(params, prof, ref, seed=seed + 4)
     cols = [prof["time_s"], prof["i_rms_a"], prof["speed_rpm"], prof["coolant_c"], winding]
-    with open(path, "w", encoding="utf-8") as fh:
+    with atomic_output(path) as fh:
         fh.write("time_s,i_rms_a,speed_rpm,coolant_c,winding_c\n")
         for row in zip(*cols, strict=True):
             fh.write(",".join(f"{v:.4f}" for v in row) + "\n")

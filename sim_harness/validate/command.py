@@ -14,8 +14,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import (
+    InputDir,
+    InputFile,
+    OutputFile,
+    ignore_interrupt_in_worker,
+    positive_int,
+    write_text_atomic,
+)
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, set_quiet, track
 
 _EKF_HELP = {
     "soc_process_noise": "SoC random-walk density [1/√s] (default 1e-6)",
@@ -27,9 +36,13 @@ _EKF_HELP = {
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--params", required=True, help="cell parameter file (JSON)")
+    parser.add_argument("--params", required=True,
+                        type=InputFile(".json", what="cell parameter file"),
+                        help="cell parameter file (JSON)")
     parser.add_argument(
-        "--data", nargs="+", default=[], metavar="FILE", help="Panasonic .mat or generic CSV files"
+        "--data", nargs="+", default=[], metavar="FILE",
+        type=InputFile(".mat", ".csv", what="cell record"),
+        help="Panasonic .mat or generic CSV files"
     )
     parser.add_argument(
         "--drive-cycles",
@@ -44,8 +57,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="with --drive-cycles: only these ambient temperatures (°C)",
     )
-    parser.add_argument("--data-dir", default=None, help="data folder for the registry")
-    parser.add_argument("--json", default=None, metavar="OUT", help="write the figures as JSON")
+    parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
+                        help="data folder for the registry")
+    parser.add_argument("--json", default=None, metavar="OUT", type=OutputFile(".json"),
+                        help="write the figures as JSON")
     parser.add_argument("--no-ekf", action="store_true", help="open loop only")
     parser.add_argument(
         "--no-measurement-chain",
@@ -53,7 +68,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         help="use the records as logged, without the tester's current-to-voltage skew stored "
         "in the parameter file (provenance.measurement_chain)",
     )
-    parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes (2)")
+    parser.add_argument("--jobs", type=positive_int, default=2,
+                        help="parallel worker processes (2)")
     parser.add_argument(
         "--initial-soc",
         type=float,
@@ -71,8 +87,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ekf-settings",
         default=None,
         metavar="FILE",
+        type=InputFile(".toml", ".json", what="EKF settings file"),
         help="TOML/JSON with the EKF keys (e.g. config/et17.toml, its [ekf] table)",
     )
+    add_quiet_option(parser)
     for key, text in _EKF_HELP.items():
         parser.add_argument("--" + key.replace("_", "-"), type=float, default=None, help=text)
 
@@ -94,6 +112,9 @@ def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
             if args.drive_cycles or args.data_dir is not None:
                 raise
     files = [Path(f) for f in args.data]
+    if args.temperatures is not None and not args.drive_cycles:
+        raise InputError("--temperatures selects among the drive cycles: give it with"
+                         " --drive-cycles")
     if args.drive_cycles:
         if registry is None:
             raise InputError("--drive-cycles needs the data registry (--data-dir or POWERCTL_DATA)")
@@ -146,8 +167,9 @@ def _run(args: argparse.Namespace) -> int:
     chain_of(params.provenance)  # a malformed measurement chain fails here, once
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc must be a fraction 0..1, got {args.initial_soc}")
-    if args.jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    if not args.settle_s >= 0.0:
+        raise InputError(f"--settle-s {args.settle_s}: expected seconds >= 0")
+    set_quiet(args.quiet)
     settings = make_settings(args.ekf_settings, {k: getattr(args, k) for k in _EKF_HELP})
     files, registry = _collect_files(args)
     options = ValidationOptions(
@@ -162,10 +184,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.jobs > 1 and len(jobs) > 1:
         import multiprocessing
 
-        with multiprocessing.get_context("spawn").Pool(min(args.jobs, len(jobs))) as pool:
-            rows = pool.map(_one, jobs, chunksize=1)
+        # Ctrl-C is the parent's: the workers ignore it, the pool is terminated on the way out
+        with multiprocessing.get_context("spawn").Pool(
+                min(args.jobs, len(jobs)), initializer=ignore_interrupt_in_worker) as pool:
+            rows = list(track(pool.imap(_one, jobs, chunksize=1), desc="validate battery",
+                              total=len(jobs), unit=" file"))
     else:
-        rows = [_one(j) for j in jobs]
+        rows = [_one(j) for j in track(jobs, desc="validate battery", unit=" file")]
     elapsed = time.perf_counter() - t0
     rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
@@ -205,7 +230,7 @@ def _run(args: argparse.Namespace) -> int:
             },
             "seconds": round(elapsed, 1),
         }
-        Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+        write_text_atomic(args.json, json.dumps(out, indent=1) + "\n")
     _ = FileResult  # re-exported type for readers of this module
     return 0
 

@@ -6,22 +6,33 @@ import argparse
 import json
 from pathlib import Path
 
+from controller.cli_contract import (
+    InputFile,
+    OutputFile,
+    positive_int,
+    write_text_atomic,
+)
 from controller.commands import Command
 from controller.errors import InputError
 
+#: A trip record argument (BMW i3 as published, or the generic trip CSV).
+TRIP_CSV = InputFile(".csv", what="trip CSV")
+
 
 def _add_fit_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", nargs="+", required=True, metavar="FILE",
+    p.add_argument("--data", nargs="+", required=True, metavar="FILE", type=TRIP_CSV,
                    help="trip CSVs (BMW i3 as published, or generic: time_s, speed_mps, "
                         "voltage_v, current_a, elevation_m[, aux_power_w, ambient_temp_c, "
                         "accel_mps2])")
     p.add_argument("--mass-kg", type=float, required=True, help="vehicle + driver mass [kg]")
-    p.add_argument("--out", required=True, help="output parameter JSON")
+    p.add_argument("--out", required=True, type=OutputFile(".json", what="parameter file"),
+                   help="output parameter JSON")
     p.add_argument("--model", default="full", choices=["baseline", "full"],
-                   help="baseline: seed 001 (flat, no aux, one η); full: grade, aux, regen η, "
+                   help="baseline: the model of Falai et al. 2022 (flat road, no auxiliaries, "
+                        "one efficiency); full: grade, auxiliaries, regeneration efficiency, "
                         "temperature road load (default)")
     p.add_argument("--name", default="vehicle", help="name stored in the parameter file")
-    p.add_argument("--validate", nargs="+", default=[], metavar="FILE",
+    p.add_argument("--validate", nargs="+", default=[], metavar="FILE", type=TRIP_CSV,
                    help="held-out trips: scored after the fit, recorded in the provenance")
     p.add_argument("--quality", action="store_true", help="print the data-quality report")
 
@@ -37,8 +48,6 @@ def _run_fit(args: argparse.Namespace) -> int:
         for q in reports:
             print(q.text())
     out = Path(args.out)
-    if not out.parent.exists():
-        raise InputError(f"--out {out}: folder {out.parent} does not exist")
     save_vehicle_parameters(params, out)
     p = params
     print(f"{p.name}: m = {p.mass_kg:.0f} kg, m_r = {p.rotating_mass_kg:.1f} kg, "
@@ -59,13 +68,17 @@ def _run_fit(args: argparse.Namespace) -> int:
 
 
 def _add_validate_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", required=True, help="vehicle parameter JSON (powerctl fit vehicle)")
-    p.add_argument("--data", nargs="+", required=True, metavar="FILE", help="trip CSVs")
-    p.add_argument("--json", dest="json_out", help="write the per-trip metrics as JSON here")
-    p.add_argument("--battery", metavar="FILE",
-                   help="global model (seed 001 §3.3): cell ECM parameter JSON; the measured "
-                        "current drives it and its power drives the vehicle model")
-    p.add_argument("--series", type=int, default=96,
+    p.add_argument("--params", required=True,
+                   type=InputFile(".json", what="vehicle parameter file"),
+                   help="vehicle parameter JSON (powerctl fit vehicle)")
+    p.add_argument("--data", nargs="+", required=True, metavar="FILE", type=TRIP_CSV,
+                   help="trip CSVs")
+    p.add_argument("--json", dest="json_out", type=OutputFile(".json"),
+                   help="write the per-trip metrics as JSON here")
+    p.add_argument("--battery", metavar="FILE", type=InputFile(".json", what="cell parameter file"),
+                   help="global model (Falai et al. 2022, §3.3): cell ECM parameter JSON; the "
+                        "measured current drives it and its power drives the vehicle model")
+    p.add_argument("--series", type=positive_int, default=None,
                    help="cells in series for --battery (default 96, the BMW i3)")
     p.add_argument("--quality", action="store_true", help="print the data-quality report")
 
@@ -80,9 +93,10 @@ def _run_validate(args: argparse.Namespace) -> int:
     if args.battery:
         from controller.battery.params import load_cell_parameters
 
-        if args.series < 1:
-            raise InputError(f"--series {args.series}: expected a positive cell count")
         cell = load_cell_parameters(args.battery)
+    elif args.series is not None:
+        raise InputError("--series is the cell count of the --battery model: give it with"
+                         " --battery")
     loaded = load_checked(list(args.data))
     rows = []
     for trip, sig, report in loaded:
@@ -100,22 +114,19 @@ def _run_validate(args: argparse.Namespace) -> int:
         if cell is not None:
             from sim_harness.vehicle.pack_ecm import modelled_battery_power_w
 
-            power = modelled_battery_power_w(cell, trip, args.series)
+            power = modelled_battery_power_w(cell, trip, args.series or 96)
         row, _ = evaluate_trip(params, trip, sig, battery_power_w=power,
                                label=Path(trip.file).name)
         rows.append(row)
     print(format_table(rows))
     if args.json_out:
-        out = Path(args.json_out)
-        if not out.parent.exists():
-            raise InputError(f"--json {out}: folder {out.parent} does not exist")
-        out.write_text(json.dumps({"trips": [r.to_dict() for r in rows]}, indent=2) + "\n",
-                       encoding="utf-8")
+        write_text_atomic(args.json_out,
+                          json.dumps({"trips": [r.to_dict() for r in rows]}, indent=2) + "\n")
     return 0
 
 
 FIT_VEHICLE = Command(
-    help="identify the longitudinal vehicle model (seed 001 §2.4.2) on driving records",
+    help="identify the longitudinal vehicle model (Falai et al. 2022, §2.4.2) on driving records",
     add_arguments=_add_fit_arguments,
     run=_run_fit,
     description="Coastdown phases → A, C (eq. 20); m_r, η_b2r (eq. 21), iterated; the full model "
@@ -126,7 +137,7 @@ VALIDATE_VEHICLE = Command(
     help="score a vehicle parameter file on trips: speed RMSE, R², distance and energy errors",
     add_arguments=_add_validate_arguments,
     run=_run_validate,
-    description="Speed simulated from battery power, compared to the record (seed 001 Tables "
-                "12–14); JSON {\"trips\": [{file, speed_rmse_mps, r2, distance_measured_km, "
+    description="Speed simulated from battery power, compared to the record (Falai et al. 2022, "
+                "Tables 12–14); JSON {\"trips\": [{file, speed_rmse_mps, r2, distance_measured_km, "
                 "distance_model_km, distance_error_pct, energy_error_pct}]}.",
 )

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.cli_contract import atomic_output
 from controller.errors import DataError
 
 FloatArray = NDArray[np.float64]
@@ -232,7 +233,7 @@ def write_generic_trip(trip: Trip, path: str | Path) -> None:
         cols.append(("ambient_temp_c", trip.ambient_temp_c))
     if trip.accel_mps2 is not None:
         cols.append(("accel_mps2", trip.accel_mps2))
-    with Path(path).open("w", encoding="utf-8", newline="") as fh:
+    with atomic_output(path) as fh:
         w = csv.writer(fh)
         w.writerow([c for c, _ in cols])
         for k in range(trip.n):
