@@ -105,7 +105,7 @@ class InputFile(_PathType):
         if p.is_dir():
             raise argparse.ArgumentTypeError(f"{p}: is a directory, expected {_a(self.what)}")
         if not p.exists():
-            raise argparse.ArgumentTypeError(f"{p}: {self.what} not found")
+            raise argparse.ArgumentTypeError(f"{p}: file not found (expected {_a(self.what)})")
         self._check_suffix(p)
         if not os.access(p, os.R_OK):
             raise argparse.ArgumentTypeError(f"{p}: not readable")
@@ -121,7 +121,8 @@ class InputDir(_PathType):
 
     def check(self, p: Path) -> Path:
         if not p.exists():
-            raise argparse.ArgumentTypeError(f"{p}: {self.what} not found")
+            raise argparse.ArgumentTypeError(f"{p}: directory not found (expected"
+                                             f" {_a(self.what)})")
         if not p.is_dir():
             raise argparse.ArgumentTypeError(f"{p}: is a file, expected {_a(self.what)}")
         return p

@@ -201,11 +201,11 @@ def test_fit_battery_drive_route(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_fit_battery_bad_input_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "p.json"
-    assert main(["fit", "battery", "--drive", "x.csv", "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "--ocv" in err and "\n" not in err
     ocv_csv = tmp_path / "ocv.csv"
     ocv_csv.write_text("soc,ocv_v\n0,3.0\n1,2.9\n")
+    assert main(["fit", "battery", "--drive", str(ocv_csv), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--ocv" in err and "\n" not in err
     args = ["fit", "battery", "--drive", str(tmp_path / "missing.csv"), "--ocv", str(ocv_csv)]
     assert main([*args, "--capacity-ah", "2.0", "--out", str(out)]) == 2
     assert "not found" in capsys.readouterr().err

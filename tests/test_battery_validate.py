@@ -195,7 +195,7 @@ def test_validate_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         main(["validate", "battery", "--params", str(tmp_path / "x.json"), "--data", str(data)])
         == 2
     )
-    assert "cannot read" in capsys.readouterr().err
+    assert "not found" in capsys.readouterr().err
 
 
 def test_ekf_settings_from_runtime_config() -> None:

@@ -117,7 +117,7 @@ def test_missing_log_file_exit_2(tmp_path: Path) -> None:
         str(tmp_path / "o.log"),
     )
     assert res.returncode == 2
-    assert "log file not found" in res.stderr and "Traceback" not in res.stderr
+    assert "file not found" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_help_is_complete() -> None:
