@@ -80,7 +80,7 @@ def pack_parameters(params: CellParameters, config: PackConfiguration) -> CellPa
     prov["pack_scaling"] = {
         "n_series": ns,
         "n_parallel": npar,
-        "formula": "R*Ns/Np, C*Np/Ns (tau unchanged), OCV*Ns, Q*Np (seed 000 eq. 6-8)",
+        "formula": "R*Ns/Np, C*Np/Ns (tau unchanged), OCV*Ns, Q*Np (Quilici et al. 2026, eq. 6-8)",
         "cell_parameters": params.name,
     }
     return dataclasses.replace(

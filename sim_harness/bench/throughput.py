@@ -50,7 +50,7 @@ def simulator_available() -> str | None:
     except ModuleNotFoundError:
         spec = None
     if spec is None:
-        return f"{SIM_MODULE} is not installed (the closed-loop simulator, issue 6)"
+        return f"{SIM_MODULE} is not installed (the closed-loop simulator)"
     return None
 
 

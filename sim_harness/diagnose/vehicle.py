@@ -176,7 +176,7 @@ class VehicleProblem:
                             "validation trip")
         self.cal, self.val, self.mass_kg = cal, val, float(mass_kg)
         self._candidates = candidates
-        self.model_name = ("vehicle longitudinal model (seed 001 eq. 18): flat road, no "
+        self.model_name = ("vehicle longitudinal model (Falai et al. 2022, eq. 18): flat road, no "
                            "auxiliaries, one efficiency; A, C, m_r, η fitted on CAL")
         self._cal_parts = _window_parts(cal)
         self._val_parts = _window_parts(val)
@@ -308,7 +308,7 @@ class VehicleProblem:
         """The controller's parameter file of the structure."""
         return replace(fitted.params, provenance={
             "source": "powerctl diagnose vehicle",
-            "method": "residual loop (docs/diagnose.md): seed 001 baseline + "
+            "method": "residual loop (docs/diagnose.md): Falai et al. 2022 baseline + "
                       + (", ".join(fitted.effects) or "no effect"),
             "calibration_files": [r.trip.name for r in self.cal],
             "validation_files": [r.trip.name for r in self.val]})

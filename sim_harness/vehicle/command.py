@@ -129,7 +129,8 @@ FIT_VEHICLE = Command(
     help="identify the longitudinal vehicle model (Falai et al. 2022, §2.4.2) on driving records",
     add_arguments=_add_fit_arguments,
     run=_run_fit,
-    description="Coastdown phases → A, C (eq. 20); m_r, η_b2r (eq. 21), iterated; the full model "
+    description="The procedure of Falai et al. 2022, §2.4.2: coastdown phases → A, C (eq. 20); "
+                "m_r, η_b2r (eq. 21), iterated; the full model "
                 "adds grade, auxiliaries, regeneration efficiency and temperature road load.",
 )
 

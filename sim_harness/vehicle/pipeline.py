@@ -91,7 +91,8 @@ def fit_vehicle(paths: list[str], mass_kg: float, model: str = "full",
     full = model == "full"
     params, info = fit_loaded(loaded, start, FULL_REFINED if full else None,
                               fit_temperature=full, fit_base=full)
-    method = ("seed 001 §2.4.2: eq. 20 on coastdown phases (A, C; B = 0), eq. 21 (m_r, η_b2r), "
+    method = ("Falai et al. 2022, §2.4.2: eq. 20 on coastdown phases (A, C; B = 0), eq. 21 "
+              "(m_r, η_b2r), "
               "iterated until m_r settles; scipy least_squares(method='trf')")
     if full:
         method += ("; then eq. 21 integrated over 10 s windows with all of "

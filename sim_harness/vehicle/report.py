@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             power = modelled_battery_power_w(cell, trip, n_series)
             tables["global"].append(evaluate_trip(best, trip, sig, battery_power_w=power)[0])
             volt.append((trip.name, pack_voltage_rmse_v(cell, trip, n_series, sig.valid)))
-        for key, title in (("baseline", "baseline (seed 001: flat road, no aux, one η)"),
+        for key, title in (("baseline", "baseline (Falai et al. 2022: flat road, no aux, one η)"),
                            ("best", "best model (grade, aux + base load, regen η, T road load)"),
                            ("global", "global model (current → pack ECM → power → best model)")):
             print(f"### {group} trips — {title}\n")
