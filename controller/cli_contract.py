@@ -220,6 +220,17 @@ def _umask() -> int:
     return mask
 
 
+def read_text(path: str | Path, what: str, error: type[Exception]) -> str:
+    """The UTF-8 text of ``path``; ``error`` with one line if it cannot be read or decoded."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"{what} {p}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise error(f"{what} {p}: not UTF-8 text (binary or another encoding)") from None
+
+
 def options_given(args: argparse.Namespace, *dests: str) -> list[str]:
     """The options among ``dests`` that were given (default None or False: not given), as
     ``--option`` words, for refusing options that do not apply."""

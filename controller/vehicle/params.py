@@ -15,7 +15,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from controller.cli_contract import write_text_atomic
+from controller.cli_contract import read_text, write_text_atomic
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
@@ -121,10 +121,7 @@ class VehicleParameters:
 def load_vehicle_parameters(path: str | Path) -> VehicleParameters:
     """Read a vehicle parameter JSON file (DataError one-liner when missing or malformed)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DataError(f"vehicle parameter file {p}: cannot read ({exc.strerror})") from None
+    text = read_text(p, "vehicle parameter file", DataError)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -42,8 +42,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     from sim_harness.bench.suite import run_suite, table_lines
 
+    from controller.config.loader import load_settings
+
     set_quiet(args.quiet)
     config = Path(args.config)
+    load_settings(config)  # a bad config is refused now, not after minutes of benchmarks
     progress = note
 
     result = run_suite(str(config), quick=args.quick, work_dir=Path(args.work_dir),

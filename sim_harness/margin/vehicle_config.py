@@ -8,6 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import read_text
 from controller.errors import ConfigError
 from controller.vehicle.params import VehicleParameters
 
@@ -26,9 +27,7 @@ def load_vehicle_toml(path: str | Path) -> VehicleParameters:
     """Read the file; ConfigError one-liner naming a missing or bad key."""
     p = Path(path)
     try:
-        data: dict[str, Any] = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"vehicle file {p}: cannot read ({exc.strerror})") from None
+        data: dict[str, Any] = tomllib.loads(read_text(p, "vehicle file", ConfigError))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"vehicle file {p}: not TOML ({exc})") from None
     values: dict[str, float] = {}

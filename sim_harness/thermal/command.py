@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 from controller.cli_contract import (
     InputFile,
@@ -19,12 +20,14 @@ from controller.cli_contract import (
 from controller.commands import Command
 from controller.errors import InputError
 
+REPO = Path(__file__).resolve().parents[2]
+
 
 def _config_arg(parser: argparse.ArgumentParser, required: bool = True) -> None:
     parser.add_argument(
         "--config",
         required=required,
-        default=None if required else "config/et17.toml",
+        default=None if required else str(REPO / "config" / "et17.toml"),
         type=InputFile(".toml", what="vehicle config or motor file"),
         help="vehicle config whose [motor] table names thermal_params, or a motor TOML file",
     )
@@ -178,9 +181,10 @@ def _fit_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--config",
-        default="config/motors/emrax188hv.toml",
+        default=str(REPO / "config" / "motors" / "emrax188hv.toml"),
         type=InputFile(".toml", what="motor file or vehicle config"),
-        help="motor thermal TOML or vehicle config (default: %(default)s)",
+        help="motor thermal TOML or vehicle config (default: the repository's "
+        "config/motors/emrax188hv.toml)",
     )
     parser.add_argument(
         "--out", default=None, type=OutputFile(".toml", what="motor file"),

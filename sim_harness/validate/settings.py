@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.battery.ekf import SLOW_BRANCH_TAU_S, EkfSettings
+from controller.cli_contract import read_text
 from controller.errors import ConfigError
 
 #: Defaults: SoC random walk 1e-6 /√s (coulomb counting with a well-known current sensor), RC
@@ -32,10 +33,7 @@ KEYS = tuple(DEFAULT_EKF)
 def load_ekf_file(path: str | Path) -> dict[str, float]:
     """The six EKF keys from a TOML or JSON file (``[ekf]`` table or top level)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read EKF settings ({exc.strerror})") from None
+    text = read_text(p, "EKF settings file", ConfigError)
     try:
         data: Any = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
