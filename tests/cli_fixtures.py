@@ -31,35 +31,36 @@ def _cell_record(path: Path, data: object) -> Path:
                                 ("time_s", "current_a", "voltage_v", "temperature_c")})
 
 
-def build(folder: Path) -> dict[str, str]:
-    """Write every fixture into ``folder``; return name -> path (the table's placeholders)."""
+def build_cell(folder: Path) -> dict[str, str]:
+    """A cell parameter file, two records of it and its OCV table (name -> path)."""
     from controller.battery.params import save_cell_parameters
-    from controller.cli import main
-    from controller.thermal.params import load_motor_thermal_parameters
-    from controller.vehicle.params import save_vehicle_parameters
-    from sim_harness.diagnose.synthetic import (
-        CAPACITY_AH,
-        battery_pair,
-        ocv_table,
-        thermal_pair,
-        true_cell,
-        vehicle_trip,
-    )
-    from sim_harness.thermal.reference import write_reference_csv
-    from sim_harness.vehicle.synthetic import TRUE, synthetic_trip
-    from sim_harness.vehicle.trip import write_generic_trip
+    from sim_harness.diagnose.synthetic import CAPACITY_AH, battery_pair, ocv_table, true_cell
 
     folder.mkdir(parents=True, exist_ok=True)
-    fx: dict[str, str] = {"et17": str(CONFIG_ET17), "golden": str(GOLDEN_LOG),
-                          "motor": str(MOTOR_FILE), "capacity": f"{CAPACITY_AH:g}"}
     pair = battery_pair(seed=3, hidden=(), duration_s=400.0)
-    fx["cell_cal"] = str(_cell_record(folder / "cell_cal.csv", pair.cal))
-    fx["cell_val"] = str(_cell_record(folder / "cell_val.csv", pair.val))
+    fx = {"capacity": f"{CAPACITY_AH:g}",
+          "cell_cal": str(_cell_record(folder / "cell_cal.csv", pair.cal)),
+          "cell_val": str(_cell_record(folder / "cell_val.csv", pair.val))}
     soc, ocv = ocv_table()
     fx["ocv"] = str(write_columns(folder / "ocv.csv", {"soc": soc, "ocv_v": ocv}))
     cell, _ = true_cell({})
     save_cell_parameters(cell, folder / "cell.json")
     fx["cell"] = str(folder / "cell.json")
+    return fx
+
+
+def build(folder: Path) -> dict[str, str]:
+    """Write every fixture into ``folder``; return name -> path (the table's placeholders)."""
+    from controller.cli import main
+    from controller.thermal.params import load_motor_thermal_parameters
+    from controller.vehicle.params import save_vehicle_parameters
+    from sim_harness.diagnose.synthetic import thermal_pair, vehicle_trip
+    from sim_harness.thermal.reference import write_reference_csv
+    from sim_harness.vehicle.synthetic import TRUE, synthetic_trip
+    from sim_harness.vehicle.trip import write_generic_trip
+
+    fx: dict[str, str] = {"et17": str(CONFIG_ET17), "golden": str(GOLDEN_LOG),
+                          "motor": str(MOTOR_FILE), **build_cell(folder)}
     write_reference_csv(str(folder / "motor_a.csv"), load_motor_thermal_parameters(MOTOR_FILE),
                         duration_s=300.0, dt_s=1.0, seed=1)
     write_reference_csv(str(folder / "motor_b.csv"), load_motor_thermal_parameters(MOTOR_FILE),

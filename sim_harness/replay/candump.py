@@ -65,7 +65,8 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
     """Frames of a candump log; a malformed line raises DataError naming file and line.
 
     Error frames and remote frames are skipped (they carry no signal values); CAN FD lines
-    (``ID##<flags><data>``) are read with their data.
+    (``ID##<flags><data>``) are read with their data. A last line cut off before its newline
+    (a recording killed while writing) ends the log: the frames before it are the recording.
     """
     p = Path(path)
     fromhex = bytes.fromhex
@@ -110,6 +111,8 @@ def read_candump(path: str | Path) -> Iterator[RawFrame]:
                             continue  # remote frame
                         data = fd
                 except (ValueError, IndexError):
+                    if line is lines[-1] and not line.endswith("\n") and not f.read(1):
+                        return  # cut off mid-line at the end of the file
                     # a malformed line fails here the first time it occurs, so index() finds it
                     raise _bad_line(p, base + lines.index(line) + 1, line) from None
                 yield ts, arb, ext, data
@@ -170,10 +173,12 @@ class CandumpWriter:
         self._write_if_full()
 
     def _write_if_full(self) -> None:
-        """Write the buffered lines out once there are enough of them (block writes)."""
+        """Write the buffered lines out once there are enough of them, as one block of whole
+        lines (flushed: a process killed between blocks leaves a file of whole lines)."""
         buf = self._buf
         if len(buf) >= _WRITE_LINES:
             self._file.write("".join(buf))
+            self._file.flush()
             buf.clear()
 
     def _set_stamp(self, ts: float | None) -> None:
