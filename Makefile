@@ -6,14 +6,18 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test lint typecheck bench compile clean-compiled clean
 
+# pip prints what it collects and installs (and download bars on a terminal).
 $(STAMP): pyproject.toml
+	@echo "==> creating $(VENV) and installing powerctl with its test tools (pip)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --progress-bar on -e '.[dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
+	@echo "==> compiling the controller's hot path with mypyc (skipped without a C compiler)"
 	$(PY) tools/compile_hot_path.py --if-possible
+	@echo "==> running the closed-loop ET-17 endurance (plant simulator + controller)"
 	$(PY) -m sim_harness.sim.demo
 
 # The suite runs twice: on the mypyc-compiled hot path (what `make compile` ships; skipped, with

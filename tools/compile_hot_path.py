@@ -86,13 +86,10 @@ def build(if_possible: bool) -> int:
     # no FMA contraction (GCC's default where the target has FMA, e.g. aarch64): compiled float
     # arithmetic then rounds exactly like the interpreter's, which the bit-for-bit tests check
     cflags = (os.environ.get("CFLAGS", "") + " -ffp-contract=off").strip()
-    with log_path.open("w", encoding="utf-8") as log:
-        result = subprocess.run([sys.executable, "-m", "mypyc", *sources], cwd=ROOT,
-                                env={**os.environ, "CFLAGS": cflags},
-                                stdout=log, stderr=subprocess.STDOUT, check=False)
-    if result.returncode != 0:
+    returncode = _run_mypyc(sources, cflags, log_path)
+    if returncode != 0:
         tail = log_path.read_text(encoding="utf-8").strip().splitlines()[-1:]
-        print(f"compile: mypyc failed (exit {result.returncode}; see {log_path}): "
+        print(f"compile: mypyc failed (exit {returncode}; see {log_path}): "
               f"{tail[0] if tail else ''}", file=sys.stderr)
         clean_keep_log(log_path)
         return 1
@@ -123,6 +120,42 @@ def build(if_possible: bool) -> int:
     took = (dt.datetime.now(dt.UTC) - started).total_seconds()
     print(f"compile: {len(HOT_PATH_MODULES)} hot-path modules compiled with mypyc in {took:.0f} s")
     return 0
+
+
+def _run_mypyc(sources: list[str], cflags: str, log_path: Path) -> int:
+    """Run mypyc, its output into ``log_path``; say which stage it is in (a line per stage, and
+    a bar over the module extensions on a terminal). Returns mypyc's exit code."""
+    from sim_harness.progress import bar
+
+    n = len(sources)
+    print(f"compile: mypyc type-checks the {n} hot-path modules and writes their C code "
+          f"(log: {log_path.relative_to(ROOT)}) ...", flush=True)
+    stage = "check"
+    with log_path.open("w", encoding="utf-8") as log, subprocess.Popen(
+            [sys.executable, "-m", "mypyc", *sources], cwd=ROOT,
+            env={**os.environ, "CFLAGS": cflags}, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True) as proc:
+        assert proc.stdout is not None
+        modules = None
+        for line in proc.stdout:
+            log.write(line)
+            if not line.startswith("building '"):
+                continue
+            name = line.split("'")[1]
+            if name.endswith("__mypyc") and stage == "check":
+                stage = "shared"
+                print("compile: the C compiler builds the shared library (the longest step) ...",
+                      flush=True)
+            elif stage == "shared":
+                stage = "modules"
+                print(f"compile: building the {n} module extensions ...", flush=True)
+                modules = bar(desc="compile", total=n, unit=" module")
+            if modules is not None:
+                modules.set_postfix_str(name, refresh=False)
+                modules.update(1)
+        if modules is not None:
+            modules.close()
+    return proc.returncode
 
 
 def clean_keep_log(log_path: Path) -> None:
