@@ -40,9 +40,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sim_harness.bench.suite import run_suite, table_lines
-
     from controller.config.loader import load_settings
+    from sim_harness.bench.suite import run_suite, table_lines
 
     set_quiet(args.quiet)
     config = Path(args.config)

@@ -25,7 +25,7 @@ from typing import Any
 from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
-from sim_harness.progress import add_quiet_option, set_quiet
+from sim_harness.progress import add_quiet_option, note, set_quiet
 
 #: The description shown by ``--help``: what the loop does and what it writes.
 DESCRIPTION = (
@@ -108,8 +108,7 @@ def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             raise InputError(f"--max-steps {args.max_steps}: expected ≥ 0")
         kw["max_steps"] = args.max_steps
     set_quiet(args.quiet)
-    if not args.quiet:
-        kw["progress"] = print
+    kw["progress"] = note  # each candidate as it is tried: on a terminal, not when piped
     return kw
 
 

@@ -85,6 +85,7 @@ def _add_validate_arguments(p: argparse.ArgumentParser) -> None:
 
 def _run_validate(args: argparse.Namespace) -> int:
     from controller.vehicle.params import load_vehicle_parameters
+    from sim_harness.progress import track
     from sim_harness.vehicle.evaluate import evaluate_trip
     from sim_harness.vehicle.pipeline import format_table, load_checked
 
@@ -99,7 +100,7 @@ def _run_validate(args: argparse.Namespace) -> int:
                          " --battery")
     loaded = load_checked(list(args.data))
     rows = []
-    for trip, sig, report in loaded:
+    for trip, sig, report in track(loaded, desc="validate vehicle", unit=" trip"):
         if args.quality:
             print(report.text())
         if trip.ambient_temp_c is None and params.rolling_temp_coeff_per_k != 0.0:
