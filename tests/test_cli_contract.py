@@ -246,3 +246,75 @@ def test_ctrl_c_on_replay_leaves_no_truncated_output(tmp_path: Path) -> None:
     code, _, err = _interrupt(proc)
     assert code == 130 and err.strip() == "powerctl: interrupted", err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+# --- options that take effect -----------------------------------------------------------------
+
+
+def _rows(path: Path) -> int:
+    return len(path.read_text().splitlines()) - 1  # without the header
+
+
+def test_replay_duration_and_signals_in_both_modes(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["replay", str(GOLDEN_LOG), "--config", str(CONFIG_ET17), "--out",
+            str(tmp_path / "o.log"), "--quiet"]
+    assert cli.main([*base, "--signals", str(tmp_path / "all.csv")]) == 0
+    assert cli.main([*base, "--duration", "0.5", "--signals", str(tmp_path / "s.csv")]) == 0
+    assert cli.main([*base, "--realtime", "--speed", "2", "--duration", "0.5",
+                     "--signals", str(tmp_path / "r.csv")]) == 0
+    capsys.readouterr()
+    whole, stepped, realtime = (_rows(tmp_path / n) for n in ("all.csv", "s.csv", "r.csv"))
+    assert 40 <= stepped <= 52 < whole  # 0.5 s of 10 ms ticks, not the whole log
+    # real time honours --duration and writes the table too (ticks a stall skipped are absent)
+    assert 1 <= realtime <= 52
+
+
+def test_a_config_copied_elsewhere_says_paths_are_relative_to_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    copy = tmp_path / "et17.toml"
+    shutil.copyfile(CONFIG_ET17, copy)
+    assert cli.main(["check-config", str(copy)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "relative to its folder" in err and "dbc.files" in err, err
+
+
+class _Terminal:
+    """A stand-in stderr that says it is a terminal."""
+
+    def __init__(self) -> None:
+        self.text = ""
+
+    def write(self, s: str) -> int:
+        self.text += s
+        return len(s)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_shows_on_a_terminal_only_and_not_when_quiet(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+
+    from sim_harness import progress
+
+    monkeypatch.delenv(progress.QUIET_ENV, raising=False)
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    assert list(progress.track(range(3), desc="work")) == [0, 1, 2]
+    assert "work" in terminal.text
+    progress.set_quiet(True)
+    terminal.text = ""
+    assert list(progress.track(range(3), desc="quiet")) == [0, 1, 2]
+    progress.note("a stage")
+    assert terminal.text == ""
+    progress.set_quiet(False)
+    piped = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", piped)
+    assert list(progress.track(range(3), desc="piped")) == [0, 1, 2]
+    progress.note("a stage")
+    assert piped.getvalue() == ""
