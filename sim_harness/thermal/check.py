@@ -1,4 +1,4 @@
-"""Consistency check as seed 000 Fig. 6b: constant current, fixed coolant temperature.
+"""Consistency check as Quilici et al. 2026, Fig. 6b: constant current, fixed coolant temperature.
 
 Runs the runtime model (the same ``MotorThermalModel`` the car uses) and checks it against the exact
 steady state of the conductance network and an independent energy balance:
@@ -200,7 +200,7 @@ def format_check(result: CheckResult, rows: int = 10) -> str:
 
 
 def plot_check(result: CheckResult, path: str) -> None:
-    """Node temperatures over time (seed 000 Fig. 6b style) to a PNG."""
+    """Node temperatures over time (the style of Quilici et al. 2026, Fig. 6b) to a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
