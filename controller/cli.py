@@ -155,8 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILED  # the reader of our output went away (e.g. `| head`)
     except OSError as exc:
         # a file system refusal during the work (disk full, permissions changed): one line
-        where = f" {exc.filename}" if exc.filename else ""
-        print(f"powerctl: error:{where}: {one_line(exc.strerror or exc)}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"powerctl: error: {where}{one_line(exc.strerror or exc)}", file=sys.stderr)
         return EXIT_FAILED
 
 

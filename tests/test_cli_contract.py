@@ -219,6 +219,21 @@ def test_ctrl_c_on_sim_writes_a_partial_summary(tmp_path: Path) -> None:
     assert not list(out.glob("*.partial*"))
 
 
+def test_the_simulators_can_log_reads_back_after_kill_9(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    proc = _start(["sim", "endurance", "--out", str(out), "--no-plots", "--quiet"], tmp_path)
+    _wait_for(lambda: _size(out / "can.log") > 2_000_000, proc)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    from sim_harness.replay.readers import read_frames
+
+    frames = list(read_frames(out / "can.log"))  # a stream: what was written reads back
+    assert len(frames) > 10_000
+    stamps = [f[0] for f in frames]
+    assert stamps == sorted(stamps)
+    assert not (out / "summary.json").exists()  # the summary of a run is written at its end
+
+
 def test_ctrl_c_on_validate_jobs_2_has_no_worker_tracebacks(tmp_path: Path) -> None:
     fx = build_cell(tmp_path / "fx")
     records = []
@@ -318,3 +333,20 @@ def test_progress_shows_on_a_terminal_only_and_not_when_quiet(
     assert list(progress.track(range(3), desc="piped")) == [0, 1, 2]
     progress.note("a stage")
     assert piped.getvalue() == ""
+
+
+def _full_disk(args: argparse.Namespace) -> int:
+    raise OSError(28, "No space left on device", "out/summary.json")
+
+
+FULL_DISK = Command(help="a command whose disk is full", add_arguments=lambda p: None,
+                    run=_full_disk)
+
+
+def test_a_file_system_refusal_during_the_work_is_one_line(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(cli, "entry_points", lambda group: [
+        SimpleNamespace(name="full-disk", value="tests.test_cli_contract:FULL_DISK")])
+    assert cli.main(["full-disk"]) == 1
+    assert capsys.readouterr().err == (
+        "powerctl: error: out/summary.json: No space left on device\n")
