@@ -24,6 +24,7 @@ GROUP_HELP = {
     "thermal": "motor thermal network: describe its parameters, run the consistency check",
     "sim": "closed-loop software-in-the-loop simulation",
     "diagnose": "residual analysis: find the effect a model lacks, add it, report before/after",
+    "data": "convert measured data files",
 }
 
 

@@ -6,6 +6,7 @@ from sim_harness.datasets.loaders import (
     load_csv_record,
     load_panasonic_mat,
     load_record,
+    write_csv_record,
 )
 from sim_harness.datasets.registry import (
     DATA_ENV,
@@ -32,4 +33,5 @@ __all__ = [
     "load_registry",
     "resolve_data_dir",
     "sha256_of",
+    "write_csv_record",
 ]

@@ -6,6 +6,12 @@ start, voltage in V, cell temperature in °C.
 
 Generic CSV: a header row with ``time_s, current_a, voltage_v, temperature_c`` (any order, extra
 columns ignored) and optionally ``soc`` (fraction 0..1), discharge positive.
+
+Every command that reads cell records (``fit battery``, ``validate battery``, ``diagnose battery``)
+loads them with :func:`load_record`, so the same unit checks apply everywhere
+(:func:`check_cell_units`): the current is plausible for the capacity (|I| ≤ ``MAX_C_RATE`` · Q,
+else "mA given?"), voltages look like a cell's (``CELL_VOLTAGE_RANGE_V``, else "mV given?") and
+temperatures lie in ``CELL_TEMPERATURE_RANGE_C`` (else "kelvin given?").
 """
 
 from __future__ import annotations
@@ -21,6 +27,13 @@ from controller.errors import DataError
 from sim_harness.datasets.registry import Registry, sha256_of
 
 CSV_COLUMNS = ("time_s", "current_a", "voltage_v", "temperature_c")
+
+#: Largest plausible |current| of a cell record, in C (multiples of the capacity in Ah).
+MAX_C_RATE = 40.0
+#: Plausible terminal voltage of one cell [V].
+CELL_VOLTAGE_RANGE_V = (0.5, 6.0)
+#: Plausible cell temperature [°C].
+CELL_TEMPERATURE_RANGE_C = (-60.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -87,6 +100,27 @@ def _check_arrays(path: Path, record: CellRecord) -> CellRecord:
     return record
 
 
+def check_cell_units(name: str, current_a: np.ndarray, voltage_v: np.ndarray,
+                     temperature_c: np.ndarray, capacity_ah: float | None) -> None:
+    """DataError (one line) when a column is evidently in the wrong unit (mA, mV, K); the
+    current check needs the cell capacity [Ah] and is skipped without one."""
+    if capacity_ah is not None:
+        i_max = float(np.max(np.abs(current_a)))
+        if i_max > MAX_C_RATE * capacity_ah:
+            raise DataError(f"{name}: |current_a| reaches {i_max:g}, more than {MAX_C_RATE:g} C "
+                            f"for {capacity_ah:g} Ah — mA given? expected A (discharge positive)")
+    v_lo, v_hi = float(np.min(voltage_v)), float(np.max(voltage_v))
+    lo, hi = CELL_VOLTAGE_RANGE_V
+    if v_hi > hi or v_lo < lo:
+        raise DataError(f"{name}: voltage_v spans {v_lo:g}..{v_hi:g}, expected a cell voltage "
+                        f"{lo:g}–{hi:g} V (mV given?)")
+    t_lo, t_hi = float(np.min(temperature_c)), float(np.max(temperature_c))
+    lo, hi = CELL_TEMPERATURE_RANGE_C
+    if t_hi > hi or t_lo < lo:
+        raise DataError(f"{name}: temperature_c spans {t_lo:g}..{t_hi:g}, expected {lo:g}…{hi:g} "
+                        "°C (kelvin given?)")
+
+
 def _mat_column(meas: np.void, field: str, path: Path) -> np.ndarray:
     names = meas.dtype.names or ()
     if field not in names:
@@ -103,10 +137,11 @@ def load_panasonic_mat(
     if not p.is_file():
         raise DataError(f"data file not found: {p}")
     import scipy.io
+    from scipy.io.matlab import MatReadError
 
     try:
         mat = scipy.io.loadmat(str(p))
-    except (ValueError, OSError, TypeError, NotImplementedError) as exc:
+    except (MatReadError, ValueError, OSError, TypeError, NotImplementedError) as exc:
         raise DataError(f"{p}: not a readable MATLAB .mat file ({exc})") from None
     if "meas" not in mat:
         raise DataError(f"{p}: no struct 'meas' (expected a Panasonic 18650PF record)")
@@ -187,19 +222,42 @@ def load_csv_record(path: str | Path) -> CellRecord:
     return _check_arrays(p, record)
 
 
-def load_record(path: str | Path, registry: Registry | None = None) -> CellRecord:
-    """Load ``.mat`` or ``.csv`` by suffix; registered files are checked against their sha256."""
+def write_csv_record(record: CellRecord, path: str | Path) -> int:
+    """Write ``record`` as the generic CSV (:data:`CSV_COLUMNS`, discharge-positive current, time
+    from the record's start; ``soc`` too when the record has one); return the rows written.
+    Ten significant digits: the values read back equal the record's to the logged resolution."""
+    cols = [record.time_s, record.current_a, record.voltage_v, record.temperature_c]
+    names = list(CSV_COLUMNS)
+    if record.soc is not None:
+        cols.append(record.soc)
+        names.append("soc")
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for row in zip(*(c.tolist() for c in cols), strict=True):
+            w.writerow([f"{x:.10g}" for x in row])
+    return len(record)
+
+
+def load_record(path: str | Path, registry: Registry | None = None,
+                capacity_ah: float | None = None) -> CellRecord:
+    """Load ``.mat`` or ``.csv`` by suffix, unit-checked (:func:`check_cell_units`; the current
+    against ``capacity_ah`` [Ah] when given); registered files are checked against their sha256."""
     p = Path(path)
     if not p.is_file():
-        raise DataError(f"data file not found: {p}")
+        raise DataError(f"data file not found: {p}" if not p.exists()
+                        else f"{p}: not a file, expected a .mat or .csv cell record")
     suffix = p.suffix.lower()
     if suffix == ".mat":
         entry = registry.lookup(p) if registry is not None else None
         if entry is not None:
             registry.verify(entry)  # type: ignore[union-attr]
-        if entry is None:
-            return load_panasonic_mat(p)
-        return load_panasonic_mat(p, ambient_c=entry.ambient_c, dataset=entry.dataset)
-    if suffix == ".csv":
-        return load_csv_record(p)
-    raise DataError(f"{p}: unsupported data file type {suffix!r} (expected .mat or .csv)")
+        record = (load_panasonic_mat(p) if entry is None
+                  else load_panasonic_mat(p, ambient_c=entry.ambient_c, dataset=entry.dataset))
+    elif suffix == ".csv":
+        record = load_csv_record(p)
+    else:
+        raise DataError(f"{p}: unsupported data file type {suffix!r} (expected .mat or .csv)")
+    check_cell_units(str(p), record.current_a, record.voltage_v, record.temperature_c,
+                     capacity_ah)
+    return record

@@ -1,10 +1,12 @@
-"""Battery inputs of ``powerctl diagnose battery``: the generic cell CSV, checked and prepared.
+"""Battery inputs of ``powerctl diagnose battery``: cell records, checked and prepared.
 
-CSV columns ``time_s, current_a`` (discharge positive, A), ``voltage_v, temperature_c``. Checks
-(one-line ``DataError`` each): the columns exist, every value is a finite number, time strictly
-increases, the current is plausible for the capacity (|I| ≤ ``MAX_C_RATE`` · Q: larger values are
-taken as mA), voltages look like a cell's (0.5–6 V: larger values are taken as mV), temperatures
-lie within −60…100 °C (larger values are taken as kelvin).
+The records are read by the one cell-record loader of the project
+(:func:`sim_harness.datasets.loaders.load_record`, as ``validate battery`` and ``fit battery`` do):
+the generic CSV (``time_s, current_a`` discharge positive [A], ``voltage_v, temperature_c``) or a
+Panasonic 18650PF ``.mat`` file. Checks (one-line ``DataError`` each): the columns exist, every
+value is a finite number, time never goes backwards, and the unit checks of
+:func:`~sim_harness.datasets.loaders.check_cell_units` (current ≤ ``MAX_C_RATE`` · Q, else "mA
+given?"; a cell's voltage, else "mV given?"; −60…100 °C, else "kelvin given?").
 
 Records sampled faster than the fit period (``FIT_PERIOD_S`` unless the caller — ``powerctl
 diagnose battery --fit-period-s`` — gives another) are block-averaged to it (charge and mean
@@ -19,18 +21,18 @@ from pathlib import Path
 import numpy as np
 
 from controller.errors import DataError
-from sim_harness.datasets.loaders import load_csv_record
+from sim_harness.datasets.loaders import check_cell_units, load_record
 from sim_harness.diagnose.battery import CellData
 from sim_harness.validate.metrics import limit_mask
 
-MAX_C_RATE = 40.0
 FIT_PERIOD_S = 1.0
 
 
 def check_cell_arrays(name: str, time_s: np.ndarray, current_a: np.ndarray,
                       voltage_v: np.ndarray, temperature_c: np.ndarray,
                       capacity_ah: float) -> None:
-    """Raise DataError (one line) for the unit and ordering problems of the module docstring."""
+    """Raise DataError (one line) for non-finite values, time going backwards and the unit
+    checks every cell-record reader applies (``datasets.loaders.check_cell_units``)."""
     for label, arr in (("time_s", time_s), ("current_a", current_a), ("voltage_v", voltage_v),
                        ("temperature_c", temperature_c)):
         if not np.all(np.isfinite(arr)):
@@ -38,22 +40,11 @@ def check_cell_arrays(name: str, time_s: np.ndarray, current_a: np.ndarray,
             raise DataError(f"{name}: column {label} has a non-finite value (NaN) at data row "
                             f"{k + 1}, expected numbers")
     d = np.diff(time_s)
-    if np.any(d <= 0.0):
-        k = int(np.argmax(d <= 0.0))
-        raise DataError(f"{name}: time_s not strictly increasing at data row {k + 2} "
-                        f"({time_s[k]:g} → {time_s[k + 1]:g} s)")
-    i_max = float(np.max(np.abs(current_a)))
-    if i_max > MAX_C_RATE * capacity_ah:
-        raise DataError(f"{name}: |current_a| reaches {i_max:g}, more than {MAX_C_RATE:g} C for "
-                        f"{capacity_ah:g} Ah — mA given? expected A (discharge positive)")
-    v_lo, v_hi = float(np.min(voltage_v)), float(np.max(voltage_v))
-    if v_hi > 6.0 or v_lo < 0.5:
-        raise DataError(f"{name}: voltage_v spans {v_lo:g}..{v_hi:g}, expected a cell voltage "
-                        "0.5–6 V (mV given?)")
-    t_lo, t_hi = float(np.min(temperature_c)), float(np.max(temperature_c))
-    if t_hi > 100.0 or t_lo < -60.0:
-        raise DataError(f"{name}: temperature_c spans {t_lo:g}..{t_hi:g}, expected −60…100 °C "
-                        "(kelvin given?)")
+    if np.any(d < 0.0):
+        k = int(np.argmax(d < 0.0))
+        raise DataError(f"{name}: time_s goes backwards at data row {k + 2} "
+                        f"({time_s[k]:g} → {time_s[k + 1]:g} s), expected non-decreasing time")
+    check_cell_units(name, current_a, voltage_v, temperature_c, capacity_ah)
 
 
 def decimate(time_s: np.ndarray, cols: list[np.ndarray],
@@ -82,20 +73,19 @@ def prepare(name: str, time_s: np.ndarray, current_a: np.ndarray, voltage_v: np.
                     mask=mask)
 
 
-def load_cell_csv(path: str | Path, capacity_ah: float, voltage_min_v: float,
-                  fit_period_s: float = FIT_PERIOD_S) -> CellData:
-    """Load and prepare a generic cell CSV (block means over ``fit_period_s`` [s])."""
+def load_cell_data(path: str | Path, capacity_ah: float, voltage_min_v: float,
+                   fit_period_s: float = FIT_PERIOD_S) -> CellData:
+    """Load (:func:`sim_harness.datasets.loaders.load_record`: generic CSV or Panasonic
+    ``.mat``, the same reader and checks as ``validate battery``) and prepare one cell record
+    (block means over ``fit_period_s`` [s])."""
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f"data file not found: {p}")
     try:
-        rec = load_csv_record(p)
+        rec = load_record(p, capacity_ah=capacity_ah)
     except DataError as exc:
         msg = str(exc)
         if "non-finite" in msg:
             raise DataError(f"{msg} (NaN), expected numbers in time_s, current_a, voltage_v, "
                             "temperature_c") from None
         raise
-    # load_csv_record shifts time to start at 0; keep the raw order check on differences
     return prepare(str(p), rec.time_s, rec.current_a, rec.voltage_v, rec.temperature_c,
                    capacity_ah, voltage_min_v, fit_period_s)

@@ -26,12 +26,12 @@ from controller.commands import Command
 from controller.errors import InputError
 
 
-def _common(parser: argparse.ArgumentParser, many: bool = False) -> None:
+def _common(parser: argparse.ArgumentParser, many: bool = False, files: str = "CSV") -> None:
     if many:
         parser.add_argument("--data", required=True, nargs="+",
-                            help="calibration CSV(s) (the fit uses them)")
+                            help=f"calibration {files}(s) (the fit uses them)")
         parser.add_argument("--validate", required=True, nargs="+",
-                            help="validation CSV(s) (every score)")
+                            help=f"validation {files}(s) (every score)")
     else:
         parser.add_argument("--data", required=True, help="calibration CSV (the fit uses it)")
         parser.add_argument("--validate", required=True, help="validation CSV (every score)")
@@ -44,7 +44,7 @@ def _common(parser: argparse.ArgumentParser, many: bool = False) -> None:
 
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
-    _common(parser, many=True)
+    _common(parser, many=True, files="cell record (generic CSV or Panasonic .mat)")
     parser.add_argument("--ocv", required=True, help="OCV CSV: soc (0..1), ocv_v")
     parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
     parser.add_argument("--params", default=None,
@@ -126,7 +126,7 @@ def _run_battery(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from sim_harness.datasets.registry import sha256_of
     from sim_harness.diagnose.battery import BatteryProblem
-    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.core import run_loop
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -139,8 +139,8 @@ def _run_battery(args: argparse.Namespace) -> int:
     period = args.fit_period_s
     if not 0.0 < period <= 60.0:
         raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
-    cal = [load_cell_csv(p, q, v_min, period) for p in args.data]
-    val = [load_cell_csv(p, q, v_min, period) for p in args.validate]
+    cal = [load_cell_data(p, q, v_min, period) for p in args.data]
+    val = [load_cell_data(p, q, v_min, period) for p in args.validate]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,

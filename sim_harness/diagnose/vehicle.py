@@ -38,10 +38,10 @@ from sim_harness.diagnose.core import FloatArray
 from sim_harness.vehicle.identify import WINDOW_S, energy_windows, identify
 from sim_harness.vehicle.metrics import distance_km, pct_error
 from sim_harness.vehicle.pipeline import start_parameters
-from sim_harness.vehicle.quality import check_and_repair
-from sim_harness.vehicle.signals import TripSignals, trip_signals
+from sim_harness.vehicle.records import load_checked_trip
+from sim_harness.vehicle.signals import TripSignals
 from sim_harness.vehicle.simulate import simulate
-from sim_harness.vehicle.trip import Trip, load_trip
+from sim_harness.vehicle.trip import Trip
 
 CANDIDATES = ("road_grade", "auxiliary_load", "regen_efficiency", "speed_dependent_loss")
 BASE_FREE = ("road_load_a_n", "road_load_c_n_per_mps2", "rotating_mass_kg", "drive_efficiency")
@@ -66,8 +66,6 @@ EFFECT_REGRESSOR = {
     "regen_efficiency": "regeneration power min(P_batt, 0)",
     "speed_dependent_loss": "v²",
 }
-MAX_BATTERY_POWER_W = 2.0e6
-MAX_SPEED_MPS = 100.0
 
 
 @dataclass
@@ -78,26 +76,13 @@ class VehicleRecord:
     sig: TripSignals
 
 
-def check_trip_units(trip: Trip) -> None:
-    """DataError (one line) when current or speed are obviously in the wrong unit."""
-    p_max = float(np.max(np.abs(trip.voltage_v * trip.current_a)))
-    if p_max > MAX_BATTERY_POWER_W:
-        raise DataError(f"trip file {trip.file}: |voltage_v · current_a| reaches {p_max / 1e3:.0f} "
-                        "kW — current in mA? expected A (discharge positive)")
-    v_max = float(np.max(trip.speed_mps))
-    if v_max > MAX_SPEED_MPS:
-        raise DataError(f"trip file {trip.file}: speed_mps reaches {v_max:g}, expected m/s "
-                        "(km/h given?)")
-
-
 def load_vehicle_records(paths: list[str] | str) -> list[VehicleRecord]:
-    """Load, unit-check, quality-check/repair each trip (BMW format or generic CSV)."""
+    """Each trip through the one trip loader (``sim_harness.vehicle.records``: unit checks,
+    data-quality checks and repair, signals), as ``validate vehicle`` reads it."""
     out = []
     for path in [paths] if isinstance(paths, str) else paths:
-        trip = load_trip(path)
-        check_trip_units(trip)
-        check_and_repair(trip)
-        out.append(VehicleRecord(trip, trip_signals(trip)))
+        trip, sig, _report = load_checked_trip(path)
+        out.append(VehicleRecord(trip, sig))
     return out
 
 

@@ -121,7 +121,7 @@ def _run_drive(args: argparse.Namespace) -> int:
         raise InputError(f"--capacity-ah must be > 0, got {args.capacity_ah}")
     if args.soc0 is not None and not 0.0 <= args.soc0 <= 1.0:
         raise InputError(f"--soc0 must be a fraction 0..1, got {args.soc0}")
-    record = load_record(args.drive)
+    record = load_record(args.drive, capacity_ah=args.capacity_ah)
     ocv = load_ocv_csv(args.ocv)
     if args.soc0 is not None:
         soc0 = float(args.soc0)

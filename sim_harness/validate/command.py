@@ -119,7 +119,8 @@ def _one(job: tuple[str, str, dict[str, float], dict[str, Any], str | None]) -> 
     registry = None
     if data_dir is not None:
         registry = load_registry(data_dir)
-    record = load_record(data_path, registry)
+    # the unit checks against the largest tabulated capacity (the most lenient)
+    record = load_record(data_path, registry, capacity_ah=float(params.capacity_ah.values.max()))
     t0 = time.perf_counter()
     result = validate_record(params, record, EkfSettings(**ekf), ValidationOptions(**opts))
     row = result.to_json()

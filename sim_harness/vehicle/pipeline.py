@@ -15,9 +15,10 @@ from controller.vehicle.params import VehicleParameters
 from sim_harness.vehicle.evaluate import evaluate_trip
 from sim_harness.vehicle.identify import identify, refine_energy
 from sim_harness.vehicle.metrics import TripMetrics
-from sim_harness.vehicle.quality import QualityReport, check_and_repair
-from sim_harness.vehicle.signals import TripSignals, trip_signals
-from sim_harness.vehicle.trip import Trip, load_trip
+from sim_harness.vehicle.quality import QualityReport
+from sim_harness.vehicle.records import load_checked_trip
+from sim_harness.vehicle.signals import TripSignals
+from sim_harness.vehicle.trip import Trip
 
 MODELS = ("baseline", "full")
 
@@ -37,16 +38,9 @@ def sha256_of(path: str | Path) -> str:
 
 def load_checked(paths: list[str], use_accelerometer: bool = True
                  ) -> list[tuple[Trip, TripSignals, QualityReport]]:
-    """Load each file, run the data-quality checks and repair, derive the signals
-    (``use_accelerometer=False``: ignore a logged accelerometer, elevation grade only)."""
-    out = []
-    for path in paths:
-        trip = load_trip(path)
-        if not use_accelerometer:
-            trip.accel_mps2 = None
-        report = check_and_repair(trip)
-        out.append((trip, trip_signals(trip), report))
-    return out
+    """Each file through the one trip loader (``records.load_checked_trip``: unit checks,
+    data-quality checks and repair, signals)."""
+    return [load_checked_trip(path, use_accelerometer) for path in paths]
 
 
 def start_parameters(model: str, mass_kg: float, name: str) -> VehicleParameters:

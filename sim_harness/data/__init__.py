@@ -1,0 +1,1 @@
+"""``powerctl data``: conversions of measured data files into the forms the commands accept."""
