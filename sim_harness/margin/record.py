@@ -14,10 +14,11 @@ Accepted inputs:
 Inside a record the pack current is discharge POSITIVE [A]; every array has one value per sample;
 records finer than ``RESAMPLE_DT_S`` are block-averaged to it (RMS currents as √mean(I²)).
 
-Race window: in a simulator record the laps after the system-check lap(s)
-(``lap ≥ len(summary.check_lap_times_s)`` and before the finish crossing); in a replayed log the
-whole record. Standstills of at least ``STOP_MIN_S`` (start hold, driver change) are excluded from
-the race time, as FSAE scores the driver change separately.
+Race window (``sim_harness.race_window``, the definition the simulator's summary uses too): in a
+simulator record the laps after the system-check lap(s) (``lap ≥ len(summary.check_lap_times_s)``
+and before the finish crossing); in a replayed log the whole record. Standstills of at least
+``STOP_MIN_S`` (start hold, driver change) are excluded from the race time, as FSAE scores the
+driver change separately.
 """
 
 from __future__ import annotations
@@ -32,13 +33,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import DataError, InputError
+from sim_harness.race_window import long_stops, race_mask, sample_dt_s
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 RESAMPLE_DT_S = 0.1
-STOP_MPS = 0.1
-STOP_MIN_S = 5.0
 
 SIM_COLUMNS = ("t_s", "speed_mps", "pack_current_a", "pack_voltage_v", "soc_pct", "coolant_c")
 REPLAY_COLUMNS = ("time_s", "pack_current_a", "pack_voltage_v", "soc_pct", "vehicle_speed_mps")
@@ -74,8 +74,7 @@ class EnduranceRecord:
     @property
     def dt_s(self) -> FloatArray:
         """Duration each sample holds [s] (forward difference, last = nominal step)."""
-        d = np.diff(self.time_s)
-        return np.concatenate((d, [float(np.median(d))]))
+        return sample_dt_s(self.time_s)
 
     @property
     def pack_power_w(self) -> FloatArray:
@@ -114,18 +113,6 @@ def _col(path: Path, header: list[str], data: FloatArray, name: str) -> FloatArr
         k = int(np.argmax(~np.isfinite(x)))
         raise DataError(f"endurance record {path}: row {k + 2}, column {name!r} is not a number")
     return np.asarray(x, dtype=float)
-
-
-def _stops(time_s: FloatArray, speed_mps: FloatArray) -> BoolArray:
-    """Samples inside standstills lasting at least STOP_MIN_S."""
-    still = speed_mps < STOP_MPS
-    out = np.zeros(still.size, dtype=bool)
-    d = np.diff(np.concatenate(([0], still.astype(np.int8), [0])))
-    for s, e in zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
-                    strict=True):
-        if float(time_s[min(e, time_s.size - 1)] - time_s[s]) >= STOP_MIN_S:
-            out[s:e] = True
-    return out
 
 
 def _block(x: FloatArray, n: int, rms: bool = False) -> FloatArray:
@@ -179,9 +166,6 @@ def load_sim_record(directory: Path, motor_names: tuple[str, ...]) -> EnduranceR
         except (json.JSONDecodeError, TypeError) as exc:
             raise DataError(f"endurance record {summary}: not a summary JSON ({exc})") from None
     lap = _col(path, header, data, "lap")
-    in_race = lap >= check_laps
-    if race_laps is not None:
-        in_race &= lap < check_laps + race_laps
     cell = (_col(path, header, data, "cell_temp_max_c") if "cell_temp_max_c" in header
             else np.full(t.size, 25.0))
     speed = cols["speed_mps"]
@@ -190,7 +174,8 @@ def load_sim_record(directory: Path, motor_names: tuple[str, ...]) -> EnduranceR
         pack_current_a=cols["pack_current_a"], pack_voltage_v=cols["pack_voltage_v"],
         motor_rms_a=rms, coolant_c=np.vstack([cols["coolant_c"]] * len(names)),
         cell_temp_c=cell, soc_pct=cols["soc_pct"], motor_temp_c=np.max(wind, axis=0),
-        in_race=in_race & ~_stops(t, speed), motor_names=tuple(motor_names))
+        in_race=race_mask(t, speed, lap, check_laps, race_laps),
+        motor_names=tuple(motor_names))
     return _finish(rec, path)
 
 
@@ -218,7 +203,7 @@ def load_replay_record(path: Path, motor_names: tuple[str, ...],
         source=str(path), kind="replay", time_s=t, speed_mps=speed,
         pack_current_a=cols["pack_current_a"], pack_voltage_v=cols["pack_voltage_v"],
         motor_rms_a=rms, coolant_c=cool, cell_temp_c=cell, soc_pct=cols["soc_pct"],
-        motor_temp_c=np.max(hot, axis=0), in_race=~_stops(t, speed),
+        motor_temp_c=np.max(hot, axis=0), in_race=~long_stops(t, speed),
         motor_names=tuple(motor_names))
     return _finish(rec, path)
 

@@ -14,6 +14,7 @@ from controller.thermal.params import MotorThermalParameters
 from sim_harness.margin.constraints import LoadProfile, Outcome, PackSetup, evaluate
 from sim_harness.margin.lap_model import first_order_profile, scaled_trace
 from sim_harness.margin.record import EnduranceRecord
+from sim_harness.race_window import RACE_WINDOW_TEXT, race_averages
 from sim_harness.vehicle.margin_rule import first_order_margin
 
 SCALE_LO = 0.2
@@ -114,11 +115,9 @@ def run_study(rec: EnduranceRecord, pack: PackSetup,
     """Both scalings on ``rec`` (``vehicle``: VehicleParameters of the longitudinal model)."""
     race = rec.in_race
     t0 = float(rec.motor_temp_c[0])
-    dt = rec.dt_s
-    race_time = float(np.sum(dt[race]))
-    dist_m = float(np.sum(rec.speed_mps[race] * dt[race]))
-    p_avg = _race_power_kw(first_order_profile(rec, 1.0), race)
-    v_avg = dist_m / race_time * 3.6
+    avg = race_averages(rec.time_s, rec.speed_mps, rec.pack_power_w, race)
+    race_time, dist_m = avg.race_time_s, avg.distance_m
+    p_avg, v_avg = avg.battery_power_kw, avg.speed_kmh
     base = evaluate(first_order_profile(rec, 1.0), pack, thermal, t0)
     record = Column(p_avg, float(np.max(rec.motor_temp_c)), v_avg, race_time,
                     float(np.min(rec.soc_pct)), float(np.max(rec.pack_current_a)), 1.0, "")
@@ -195,8 +194,9 @@ def format_table(s: MarginStudy, pack_current_limit_a: float | None = None) -> s
         f"{q.motor_temp_max_c:.1f} °C, SoC {q.soc_min_pct:.1f} % — the rule's P ∝ v³ against "
         "the lap.\n\n"
         f"Constraints: SoC ≥ {100 * s.limits.soc_min_fraction:.0f} %, motor ≤ "
-        f"{s.limits.motor_temp_max_c:.0f} °C. Record column: race laps (driver change and "
-        "standstills ≥ 5 s excluded); temperature, SoC and current re-run through the "
+        f"{s.limits.motor_temp_max_c:.0f} °C. Average power, average speed and endurance time "
+        f"{RACE_WINDOW_TEXT} (the simulator summary's definition); record column: temperature, "
+        "SoC and current re-run through the "
         f"controller's models on the unscaled record (measured: max motor "
         f"{s.measured_motor_temp_max_c:.1f} °C, min SoC {s.measured_soc_min_pct:.1f} %).")
     if pack_current_limit_a is not None:

@@ -42,6 +42,7 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
     from sim_harness.sim.config import load_sim_settings
     from sim_harness.sim.outputs import write_plots, write_signals, write_summary
     from sim_harness.sim.run import run_closed_loop
+    from sim_harness.sim.thermal_offset import thermal_offset_note
 
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration must be > 0 s, got {duration_s}")
@@ -60,7 +61,8 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
                              stage_times=stage_times)
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
-    plot_paths = write_plots(out_dir, result.rows) if plots and sim.output.plots else []
+    plot_paths = (write_plots(out_dir, result.rows, result.limited, thermal_offset_note(sim))
+                  if plots and sim.output.plots else [])
     summary = dict(result.summary)
     summary["output_write_s"] = round(time.perf_counter() - t0, 2)
     summary["files"] = sorted(
@@ -72,6 +74,7 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
 
 def format_summary(summary: dict[str, Any]) -> list[str]:
     """A short human-readable report of a summary."""
+    from sim_harness.race_window import RACE_WINDOW_TEXT
 
     def _f(x: Any, digits: int) -> str:
         return "-" if x is None else f"{x:.{digits}f}"
@@ -84,8 +87,10 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
         f"  (endurance time {_f(summary['endurance_time_s'], 1)} s, driver change excluded)",
         "lap times [s]: " + (", ".join(f"{x:.1f}" for x in laps) if laps else "-"),
         f"energy used {_f(summary['energy_used_kwh'], 3)} kWh"
-        f" (regenerated {_f(summary['energy_regenerated_kwh'], 3)}),"
-        f" average battery power {_f(summary['average_battery_power_kw'], 2)} kW",
+        f" (regenerated {_f(summary['energy_regenerated_kwh'], 3)})",
+        f"average battery power {_f(summary['average_battery_power_kw'], 2)} kW, average speed"
+        f" {_f(summary['average_speed_kmh'], 2)} km/h {RACE_WINDOW_TEXT}"
+        f" ({_f(summary.get('race_window_time_s'), 1)} s; as `powerctl margin` computes them)",
         f"SoC min {_f(s['min_soc_pct'], 2)} % (weakest group {_f(s['min_group_soc_pct'], 2)}"
         f" %), max winding {_f(summary['max_winding_temp_c'], 1)} °C,"
         f" max cell {_f(summary['max_cell_temp_c'], 1)} °C,"

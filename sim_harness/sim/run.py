@@ -21,11 +21,13 @@ from controller.config.settings import Settings
 from controller.limits.reasons import Reason
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
+from sim_harness.race_window import RaceAverages, race_averages, race_mask
 from sim_harness.replay.candump import CandumpWriter
 from sim_harness.sim.config import SimSettings
 from sim_harness.sim.driver import FINISHED
+from sim_harness.sim.limited import CutRecord, LimitedSpan, limited_spans, time_limited_s
 from sim_harness.sim.plant import Plant
-from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder, cut_name
+from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder
 from sim_harness.sim.sensors import SensorFrames
 from sim_harness.sim.stage_times import StageTimer
 
@@ -40,6 +42,8 @@ COLUMNS: tuple[str, ...] = (
     "status", "motor_reason_rl", "motor_reason_rr", "bms_dcl_a", "brake_force_n", "cut",
 )
 
+_COL = {name: i for i, name in enumerate(COLUMNS)}
+
 #: summary.json keys whose values depend on the wall clock (excluded from determinism checks).
 WALL_CLOCK_KEYS: tuple[str, ...] = ("sim_speed_x_realtime", "wall_time_s", "overruns",
                                     "controller_tick_us", "output_write_s", "cpu_time_s",
@@ -53,6 +57,8 @@ class RunResult:
     summary: dict[str, Any]
     rows: list[tuple[float, ...]] = field(default_factory=list)
     can_log: Path | None = None
+    #: what cut the car's torque, span by span (the summary's time_limited_s sums these)
+    limited: list[LimitedSpan] = field(default_factory=list)
 
 
 class _Progress:
@@ -125,7 +131,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     perf = time.perf_counter
     tick_us = array("d")
     rows: list[tuple[float, ...]] = []
-    limited: dict[str, float] = {}
+    cut_record = CutRecord()
+    note_cut = cut_record.note
     # compliance excess (max over the run of current/power minus the published limit)
     ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
     max_wind = max_cell = max_hot = max_coolant = -math.inf
@@ -197,9 +204,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                 if x > ex_motor_a:
                     ex_motor_a = x
             cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
-            if cut != CUT_NONE:
-                name = cut_name(cut)
-                limited[name] = limited.get(name, 0.0) + period
+            if cut != cut_record.last:
+                note_cut(k, cut)
             x = pack.soc
             if x < min_soc:
                 min_soc = x
@@ -234,15 +240,17 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
     bar.close()
     sim_time = k * period
-    summary = _summary(plant, controller, sim_time, wall, tick_us, limited, excess, min_soc,
-                       min_group_soc, max_wind, max_hot, max_cell, max_coolant, period, seed)
+    spans = limited_spans(cut_record, k, period)
+    summary = _summary(plant, controller, sim_time, wall, tick_us, time_limited_s(spans), excess,
+                       min_soc, min_group_soc, max_wind, max_hot, max_cell, max_coolant, period,
+                       seed, rows)
     # CPU time of this process: the speed on an unshared core (the wall clock counts the
     # time other processes held the CPU)
     summary["cpu_time_s"] = round(cpu, 2)
     if timer is not None:
         summary["tick_stage_cpu_us"] = timer.per_tick_us(k + 1, cpu)
     summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
-    return RunResult(summary=summary, rows=rows, can_log=log_path)
+    return RunResult(summary=summary, rows=rows, can_log=log_path, limited=spans)
 
 
 def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> tuple[float, ...]:
@@ -265,11 +273,24 @@ def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> 
     )
 
 
+def _race_averages(rows: list[tuple[float, ...]], check_laps: int,
+                   race_laps: int) -> RaceAverages:
+    """Average battery power and speed of the signal table over its race window."""
+    import numpy as np
+
+    if len(rows) < 2:
+        return RaceAverages(0.0, 0.0, 0.0, 0.0)
+    a = np.asarray(rows, dtype=float)
+    t, v = a[:, _COL["t_s"]], a[:, _COL["speed_mps"]]
+    mask = race_mask(t, v, a[:, _COL["lap"]], check_laps, race_laps)
+    return race_averages(t, v, 1000.0 * a[:, _COL["pack_power_kw"]], mask)
+
+
 def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
              tick_us: array[float], limited: dict[str, float],
              excess: dict[str, float], min_soc: float, min_group_soc: float, max_wind: float,
              max_hot: float, max_cell: float, max_coolant: float, period: float,
-             seed: int) -> dict[str, Any]:
+             seed: int, rows: list[tuple[float, ...]]) -> dict[str, Any]:
     d = plant.driver
     crossings = plant.lap_crossings_s
     starts = [plant.sim.scenario.start_hold_s, *crossings][: len(crossings)]
@@ -285,6 +306,7 @@ def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
     n_over = sum(1 for x in tick_us if x > period * 1e6)
     distance_km = plant.distance_m / 1000.0
     energy_kwh = (plant.energy_out_j - plant.energy_in_j) / 3.6e6
+    avg = _race_averages(rows, d.sc.check_laps, len(race))
     return {
         "seed": seed,
         "laps_completed": d.laps_done,
@@ -299,8 +321,11 @@ def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
         "energy_used_kwh": r3(energy_kwh),
         "energy_discharged_kwh": r3(plant.energy_out_j / 3.6e6),
         "energy_regenerated_kwh": r3(plant.energy_in_j / 3.6e6),
-        "average_battery_power_kw": r3(energy_kwh * 3600.0 / sim_time) if sim_time else 0.0,
-        "average_speed_kmh": r3(distance_km / (sim_time / 3600.0)) if sim_time else 0.0,
+        # race_window.py's definition, shared with `powerctl margin` (race laps, driver change
+        # and long standstills excluded), from the signal table it reads
+        "average_battery_power_kw": r3(avg.battery_power_kw),
+        "average_speed_kmh": r3(avg.speed_kmh),
+        "race_window_time_s": r3(avg.race_time_s),
         "min_soc_pct": r3(100.0 * min_soc),
         "min_group_soc_pct": r3(100.0 * min_group_soc),
         "final_soc_pct": r3(100.0 * plant.pack.soc),
