@@ -10,23 +10,20 @@ import json
 from pathlib import Path
 from typing import Any
 
-import matplotlib
 import pytest
 
-matplotlib.use("Agg")
-
-from controller.cli import main  # noqa: E402
-from sim_harness.sim.command import run_endurance  # noqa: E402
-from sim_harness.sim.limited import CutRecord, limited_spans, time_limited_s  # noqa: E402
-from sim_harness.sim.outputs import lap_marks, shade_causes, write_plots  # noqa: E402
-from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, cut_name  # noqa: E402
-from sim_harness.sim.run import COLUMNS, RunResult, run_closed_loop  # noqa: E402
-from sim_harness.sim.thermal_offset import (  # noqa: E402
+from controller.cli import main
+from sim_harness.sim.command import run_endurance
+from sim_harness.sim.limited import CutRecord, limited_spans, time_limited_s
+from sim_harness.sim.outputs import lap_marks, shade_causes, write_plots
+from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, cut_name
+from sim_harness.sim.run import COLUMNS, RunResult, run_closed_loop
+from sim_harness.sim.thermal_offset import (
     offset_at_hottest,
     thermal_offset_note,
 )
-from tests.conftest import CONFIG_ET17 as CONFIG  # noqa: E402
-from tests.sim_fixtures import SIM_CONFIG  # noqa: E402
+from tests.conftest import CONFIG_ET17 as CONFIG
+from tests.sim_fixtures import SIM_CONFIG
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +58,9 @@ def test_spans_sum_to_the_summary_and_to_a_per_tick_count(two_laps: RunResult,
 
 
 def test_limits_plot_shades_exactly_the_summary(two_laps: RunResult) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     causes = sorted({s.cause for s in two_laps.limited})
