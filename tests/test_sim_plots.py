@@ -106,6 +106,10 @@ def test_cut_record_run_length_accounting() -> None:
     assert [(s.start_s, s.end_s) for s in spans] == [(0.5, 1.5), (2.0, 3.0), (3.0, 3.5)]
     name = cut_name(3)
     assert time_limited_s(spans) == {name: 1.5, "REGEN_" + name: 1.0}
+    untouched = CutRecord()
+    for k in range(5):
+        untouched.note(k, CUT_NONE)
+    assert limited_spans(untouched, 5, 0.5) == [] and time_limited_s([]) == {}
 
 
 def test_summary_averages_are_margins(tmp_path: Path,

@@ -48,7 +48,9 @@ class CutRecord:
 
 def limited_spans(record: CutRecord, n_ticks: int, period_s: float) -> list[LimitedSpan]:
     """Spans of the ticks ``0 … n_ticks − 1`` with a cut, in time order."""
-    out = []
+    out: list[LimitedSpan] = []
+    if not record.ticks:
+        return out
     ends = [*record.ticks[1:], n_ticks]
     for start, end, code in zip(record.ticks, ends, record.codes, strict=True):
         if code != CUT_NONE and end > start:
