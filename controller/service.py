@@ -29,6 +29,7 @@ from controller.runtime.loop import FixedStepLoop
 from controller.runtime.realtime import apply_realtime
 from controller.runtime.recorder import FrameRecorder
 from controller.runtime.watchdog import SystemdNotifier
+from controller.telemetry.switch import add_telemetry_arguments, telemetry_settings
 
 if TYPE_CHECKING:
     from controller.telemetry.publisher import TelemetryPublisher
@@ -59,6 +60,7 @@ class ControllerService:
         clock: Clock | None = None,
         recorder: FrameRecorder | None = None,
         notifier: SystemdNotifier | None = None,
+        telemetry_port: int | None = None,
     ) -> None:
         self.settings = settings
         self.controller = Controller(settings, load_settings_dbc(settings))
@@ -74,7 +76,7 @@ class ControllerService:
 
             self.telemetry = TelemetryPublisher(
                 settings.telemetry, settings.vehicle.name, settings.loop.period_s,
-                base_dir=settings.base_dir,
+                base_dir=settings.base_dir, port=telemetry_port,
             )
             self.telemetry.attach(self.controller, self.loop.stats, bus_io.counters)
         self._last_pet_s = -1e9
@@ -168,6 +170,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         help="record every received and sent frame (.log candump, .asc, .blf ...)",
     )
     p.add_argument("--max-ticks", type=int, help="stop after this many ticks (testing)")
+    add_telemetry_arguments(p)
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
 
 
@@ -183,7 +186,8 @@ def _run(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    settings = load_settings(args.config)
+    settings, telemetry_port = telemetry_settings(
+        load_settings(args.config), args.telemetry, args.telemetry_port)
     compiled = compiled_modules_running()
     logging.getLogger("powerctl").info(
         "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
@@ -212,7 +216,8 @@ def _run(args: argparse.Namespace) -> int:
         if rec_path
         else None
     )
-    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier())
+    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier(),
+                                telemetry_port=telemetry_port)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         service.stop_event.set()

@@ -9,6 +9,7 @@ from typing import Any
 
 from controller.commands import Command
 from controller.errors import InputError
+from controller.telemetry.switch import add_telemetry_arguments, telemetry_settings
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
@@ -29,12 +30,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stage-times", action="store_true",
                    help="also record the CPU time per loop stage (plant, frames, controller,"
                         " log) in summary.json's tick_stage_cpu_us (the run is slower)")
+    add_telemetry_arguments(p)
 
 
 def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
                   seed: int | None = None, duration_s: float | None = None,
                   laps: int | None = None, plots: bool = True, progress: bool = True,
-                  stage_times: bool = False) -> dict[str, Any]:
+                  stage_times: bool = False, telemetry: bool = False,
+                  telemetry_port: int | None = None) -> dict[str, Any]:
     """Run, write can.log, signals.csv, summary.json and plots into ``out``; return the summary."""
     import time
 
@@ -48,7 +51,8 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
         raise InputError(f"--duration must be > 0 s, got {duration_s}")
     if laps is not None and laps < 1:
         raise InputError(f"--laps must be >= 1, got {laps}")
-    settings = load_settings(config)
+    settings, telemetry_port = telemetry_settings(load_settings(config), telemetry,
+                                                  telemetry_port)
     sim = load_sim_settings(sim_config)
     if len(settings.motor.units) < 1:
         raise InputError(f"{config}: the simulator needs at least one [[motor.units]]")
@@ -58,7 +62,7 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
     except OSError as exc:
         raise InputError(f"--out {out_dir}: cannot create directory ({exc.strerror})") from None
     result = run_closed_loop(settings, sim, out_dir, seed, duration_s, laps, progress,
-                             stage_times=stage_times)
+                             stage_times=stage_times, telemetry_port=telemetry_port)
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
     plot_paths = (write_plots(out_dir, result.rows, result.limited, thermal_offset_note(sim))
@@ -112,7 +116,8 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
 def _run(args: argparse.Namespace) -> int:
     summary = run_endurance(args.config, args.sim_config, args.out, args.seed, args.duration,
                             args.laps, plots=not args.no_plots, progress=not args.quiet,
-                            stage_times=args.stage_times)
+                            stage_times=args.stage_times, telemetry=args.telemetry,
+                            telemetry_port=args.telemetry_port)
     if not args.quiet:
         for line in format_summary(summary):
             print(line)

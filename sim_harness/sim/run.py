@@ -98,12 +98,15 @@ def _percentile(values: array[float], q: float) -> float:
 def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     seed: int | None = None, duration_s: float | None = None,
                     laps: int | None = None, progress: bool = True,
-                    csv_every_n_ticks: int | None = None, stage_times: bool = False
-                    ) -> RunResult:
+                    csv_every_n_ticks: int | None = None, stage_times: bool = False,
+                    telemetry_port: int | None = None) -> RunResult:
     """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc.
 
     ``stage_times``: also time every stage of the loop in CPU time (slower;
     :mod:`sim_harness.sim.stage_times`) into the summary's ``tick_stage_cpu_us``.
+    With ``settings.telemetry.enabled`` (``sim endurance --telemetry``) the controller's state is
+    published for ``powerctl monitor`` at ``telemetry.rate_hz`` of WALL time (the simulation
+    runs faster than real time; a monitor wants the newest state, not every tick's).
     """
     seed = sim.seed if seed is None else seed
     db = load_settings_dbc(settings)
@@ -163,6 +166,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
         advance = timer.wrap("plant_advance", advance)
     i_rms = pt.i_rms_a
     cuts = pt.cut
+    tele = _wall_paced_publisher(settings, controller, telemetry_port)
+    tele_every_s = 1.0 / settings.telemetry.rate_hz
+    tele_next = 0.0
     started = perf()
     cpu_started = time.process_time()
     k = 0
@@ -182,6 +188,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
             if log_out is not None:
                 log_out(out)
             update_limits(out)
+            if tele is not None and perf() >= tele_next:
+                tele.offer(t)
+                tele_next = perf() + tele_every_s
             if driver.phase is FINISHED or k == n_ticks_max:  # plant.finished
                 break
             lo = controller.last_output
@@ -233,6 +242,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     finally:
         if logger is not None:
             logger.stop()
+        if tele is not None:
+            tele.stop()
     excess = {"discharge_a": ex_dis_a, "charge_a": ex_chg_a, "discharge_kw": ex_dis_kw,
               "motor_rms_a": ex_motor_a}
     wall = perf() - started
@@ -251,6 +262,24 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
         summary["tick_stage_cpu_us"] = timer.per_tick_us(k + 1, cpu)
     summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
     return RunResult(summary=summary, rows=rows, can_log=log_path, limited=spans)
+
+
+def _wall_paced_publisher(settings: Settings, controller: Controller,
+                          port: int | None) -> Any:
+    """A started TelemetryPublisher that enqueues on every ``offer`` (the loop paces the calls
+    in wall time), or None when telemetry is off."""
+    if not settings.telemetry.enabled:
+        return None
+    import dataclasses
+
+    from controller.telemetry.publisher import TelemetryPublisher
+
+    every_tick = dataclasses.replace(settings.telemetry, rate_hz=1.0 / settings.loop.period_s)
+    pub = TelemetryPublisher(every_tick, settings.vehicle.name, settings.loop.period_s,
+                             base_dir=settings.base_dir, port=port)
+    pub.attach(controller)
+    pub.start()
+    return pub
 
 
 def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> tuple[float, ...]:
