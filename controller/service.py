@@ -167,7 +167,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--record",
         metavar="FILE",
-        help="record every received and sent frame (.log candump, .asc, .blf ...)",
+        help="record every received and sent frame (.log candump, .asc, .blf, ...; .mf4 ASAM "
+        "MDF4 with the mf4 extra, complete once the run ends)",
     )
     p.add_argument("--max-ticks", type=int, help="stop after this many ticks (testing)")
     add_telemetry_arguments(p)

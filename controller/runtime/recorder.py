@@ -2,8 +2,10 @@
 
 The control thread only appends ``(timestamp, id, extended, data, is_rx)`` tuples to a deque (no
 I/O, no logging on the hot path); the writer thread turns them into python-can messages for a
-writer chosen by file suffix (``can.Logger``: .log candump, .asc, .blf, .trc, .csv ...), flushing
-every ``flush_interval_s``. Rotation starts a new numbered file past ``rotate_max_bytes``.
+writer chosen by file suffix (``can.Logger``: .log candump, .asc, .blf, .trc, .csv, .mf4 with the
+``mf4`` extra ...), flushing every ``flush_interval_s``. An ``.mf4`` recording (ASAM MDF4) is
+complete once closed (asammdf writes the file at the end); the text formats are readable while
+they grow. Rotation starts a new numbered file past ``rotate_max_bytes``.
 Nothing queued is dropped: :meth:`close` writes what is left, then flushes and closes.
 """
 
@@ -17,6 +19,25 @@ from pathlib import Path
 from typing import Any
 
 import can
+
+from controller.errors import InputError
+
+#: Formats that need an optional package, and the extra of this project that installs it.
+OPTIONAL_FORMATS = {".mf4": ("ASAM MDF4", "asammdf", "mf4")}
+
+
+def open_log_writer(path: Path) -> Any:
+    """python-can's writer for ``path``'s suffix; a one-line InputError when the format needs an
+    optional package that is not installed (MF4: asammdf, ``pip install 'powerctl[mf4]'``)."""
+    try:
+        return can.Logger(str(path))
+    except ImportError:
+        known = OPTIONAL_FORMATS.get(path.suffix.lower())
+        if known is None:
+            raise
+        name, package, extra = known
+        raise InputError(f"{path}: writing {name} ({path.suffix}) needs the optional {package} "
+                         f"package (pip install 'powerctl[{extra}]')") from None
 
 
 class FrameRecorder:
@@ -45,8 +66,9 @@ class FrameRecorder:
 
     def _open(self, path: Path) -> Any:
         path.parent.mkdir(parents=True, exist_ok=True)
+        writer = open_log_writer(path)
         self.files.append(path)
-        return can.Logger(str(path))
+        return writer
 
     def record(self, msg: can.Message, is_rx: bool) -> None:
         """Queue one frame (called from the control thread; O(1), no I/O)."""

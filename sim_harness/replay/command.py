@@ -21,7 +21,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out",
         required=True,
-        help="write every frame the controller sends here (format by suffix; .log = candump)",
+        help="write every frame the controller sends here (format by suffix; .log = candump, "
+        ".mf4 = ASAM MDF4 with the mf4 extra)",
     )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument(
@@ -43,11 +44,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import can
-
     from controller.config.loader import load_settings
     from controller.runtime.controller import Controller
     from controller.runtime.dbc import load_settings_dbc
+    from controller.runtime.recorder import open_log_writer
     from sim_harness.replay.candump import CandumpWriter
     from sim_harness.replay.engine import LimitSummary, replay_realtime, replay_stepped
     from sim_harness.replay.readers import read_frames, read_log
@@ -66,7 +66,7 @@ def _run(args: argparse.Namespace) -> int:
     writer = (
         CandumpWriter(out_path, channel)
         if out_path.suffix.lower() == ".log"
-        else can.Logger(str(out_path))
+        else open_log_writer(out_path)
     )
     summary = LimitSummary()
     table = SignalTable(controller, args.signals) if (args.signals or args.json) else None
