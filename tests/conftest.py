@@ -37,6 +37,21 @@ def load_experiment(name: str) -> ModuleType:
     return module
 
 
+def write_ocv_csv(path: Path) -> Path:
+    """The synthetic cell's OCV table as the ``soc, ocv_v`` CSV the diagnose/fit commands read."""
+    import csv
+
+    from sim_harness.diagnose.synthetic import ocv_table
+
+    soc, ocv = ocv_table()
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["soc", "ocv_v"])
+        for s, v in zip(soc, ocv, strict=True):
+            w.writerow([f"{s:.6g}", f"{v:.6g}"])
+    return path
+
+
 def stepped_cell_voltage(params, data, soc0: float):  # type: ignore[no-untyped-def]
     """(terminal voltage [V] per sample, the cell) of ``EcmCell`` stepped sample by sample over a
     record (``time_s``, ``current_a``, ``temperature_c``): the per-tick path, to compare with

@@ -19,10 +19,10 @@ from sim_harness.diagnose.battery import CellData
 from sim_harness.diagnose.synthetic import (
     VEHICLE_TRUE,
     battery_pair,
-    ocv_table,
     vehicle_trip,
 )
 from sim_harness.vehicle.trip import write_generic_trip
+from tests.conftest import write_ocv_csv
 
 CAPACITY_AH = 2.9
 CELL_PARAMS = "config/cells/panasonic_18650pf_2rc.json"
@@ -50,16 +50,6 @@ def _cell_mat(path: Path, d: CellData) -> Path:
     return path
 
 
-def _ocv_csv(path: Path) -> Path:
-    soc, ocv = ocv_table()
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["soc", "ocv_v"])
-        for s, v in zip(soc, ocv, strict=True):
-            w.writerow([f"{s:.6g}", f"{v:.6g}"])
-    return path
-
-
 @pytest.fixture(scope="module")
 def cells(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("cells")
@@ -71,7 +61,7 @@ def cells(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "val": _cell_csv(d / "val.csv", pair.val),
         "mv_ma": _cell_csv(d / "mv_ma.csv", pair.cal, scale_i=1000.0, scale_v=1000.0),
         "mv": _cell_csv(d / "mv.csv", pair.cal, scale_v=1000.0),
-        "ocv": _ocv_csv(d / "ocv.csv"),
+        "ocv": write_ocv_csv(d / "ocv.csv"),
     }
 
 

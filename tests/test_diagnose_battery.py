@@ -18,7 +18,7 @@ from controller.cli import main
 from sim_harness.diagnose.battery import CANDIDATES, BatteryProblem, CellData
 from sim_harness.diagnose.core import run_loop
 from sim_harness.diagnose.synthetic import CAPACITY_AH, HIDDEN, battery_pair, ocv_table
-from tests.conftest import stepped_cell_voltage
+from tests.conftest import stepped_cell_voltage, write_ocv_csv
 
 #: A gain error of the current sensor and a capacity error give the same terminal voltage once
 #: the resistances are refitted (both scale ∫I dt / Q; R absorbs the gain): not identifiable
@@ -76,15 +76,6 @@ def _write_cell_csv(path: Path, d: CellData, scale_i: float = 1.0) -> None:
             w.writerow([f"{x:.6g}" for x in row])
 
 
-def _write_ocv(path: Path) -> None:
-    soc, ocv = ocv_table()
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["soc", "ocv_v"])
-        for s, v in zip(soc, ocv, strict=True):
-            w.writerow([f"{s:.6g}", f"{v:.6g}"])
-
-
 @pytest.fixture(scope="module")
 def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("diag_batt")
@@ -92,7 +83,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = {"cal": d / "cal.csv", "val": d / "val.csv", "ocv": d / "ocv.csv", "dir": d}
     _write_cell_csv(out["cal"], pair.cal)
     _write_cell_csv(out["val"], pair.val)
-    _write_ocv(out["ocv"])
+    write_ocv_csv(out["ocv"])
     return out
 
 
