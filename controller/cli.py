@@ -53,6 +53,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("diagnose", "battery"): "sim_harness.diagnose.command:DIAGNOSE_BATTERY",
     ("diagnose", "thermal"): "sim_harness.diagnose.command:DIAGNOSE_THERMAL",
     ("diagnose", "vehicle"): "sim_harness.diagnose.command:DIAGNOSE_VEHICLE",
+    ("data", "convert"): "sim_harness.data.command:CONVERT",
 }
 
 #: One-line summaries of the command groups (nested subcommands).
@@ -62,6 +63,7 @@ GROUP_HELP = {
     "thermal": "motor thermal network: describe its parameters, run the consistency check",
     "sim": "closed-loop software-in-the-loop simulation",
     "diagnose": "residual analysis: find the effect a model lacks, add it, report before/after",
+    "data": "convert measured data files",
 }
 
 

@@ -38,6 +38,7 @@ from controller.runtime.loop import FixedStepLoop
 from controller.runtime.realtime import apply_realtime
 from controller.runtime.recorder import FrameRecorder
 from controller.runtime.watchdog import SystemdNotifier
+from controller.telemetry.switch import add_telemetry_arguments, telemetry_settings
 
 if TYPE_CHECKING:
     from controller.telemetry.publisher import TelemetryPublisher
@@ -68,6 +69,7 @@ class ControllerService:
         clock: Clock | None = None,
         recorder: FrameRecorder | None = None,
         notifier: SystemdNotifier | None = None,
+        telemetry_port: int | None = None,
     ) -> None:
         self.settings = settings
         self.controller = Controller(settings, load_settings_dbc(settings))
@@ -83,7 +85,7 @@ class ControllerService:
 
             self.telemetry = TelemetryPublisher(
                 settings.telemetry, settings.vehicle.name, settings.loop.period_s,
-                base_dir=settings.base_dir,
+                base_dir=settings.base_dir, port=telemetry_port,
             )
             self.telemetry.attach(self.controller, self.loop.stats, bus_io.counters)
         self._last_pet_s = -1e9
@@ -178,9 +180,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         type=OutputFile(*CAN_LOG_SUFFIXES),
         help="record every received and sent frame as it goes (format by suffix: "
-        + ", ".join(CAN_LOG_SUFFIXES) + "; .log = candump)",
+        + ", ".join(CAN_LOG_SUFFIXES) + "; .log = candump; .mf4 ASAM MDF4 with the mf4 extra, "
+        "complete once the run ends)",
     )
     p.add_argument("--max-ticks", type=positive_int, help="stop after this many ticks (testing)")
+    add_telemetry_arguments(p)
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
 
 
@@ -196,7 +200,8 @@ def _run(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    settings = load_settings(args.config)
+    settings, telemetry_port = telemetry_settings(
+        load_settings(args.config), args.telemetry, args.telemetry_port)
     compiled = compiled_modules_running()
     logging.getLogger("powerctl").info(
         "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
@@ -232,7 +237,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"powerctl: error: cannot record to {rec_path}: {one_line(exc)} (expected a"
               f" writable file ending in {', '.join(CAN_LOG_SUFFIXES)})", file=sys.stderr)
         return EXIT_BAD_INPUT
-    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier())
+    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier(),
+                                telemetry_port=telemetry_port)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         service.stop_event.set()

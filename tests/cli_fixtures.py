@@ -31,6 +31,23 @@ def _cell_record(path: Path, data: object) -> Path:
                                 ("time_s", "current_a", "voltage_v", "temperature_c")})
 
 
+def write_cell_mat(path: Path, data: object) -> Path:
+    """A cell record (``time_s``, ``current_a`` discharge positive, ``voltage_v``,
+    ``temperature_c``) as the Panasonic tester writes it: MATLAB struct ``meas``, discharge
+    NEGATIVE."""
+    import scipy.io
+
+    t = np.asarray(data.time_s, dtype=float)
+    i = np.asarray(data.current_a, dtype=float)
+    col = lambda x: np.asarray(x, dtype=float).reshape(-1, 1)  # noqa: E731
+    ah = np.concatenate(([0.0], np.cumsum(i[1:] * np.diff(t)))) / 3600.0
+    scipy.io.savemat(str(path), {"meas": {
+        "Time": col(t), "Voltage": col(data.voltage_v), "Current": col(-i),
+        "Ah": col(-ah), "Battery_Temp_degC": col(data.temperature_c),
+        "Chamber_Temp_degC": col(np.full(t.size, 25.0))}})
+    return path
+
+
 def build_cell(folder: Path) -> dict[str, str]:
     """A cell parameter file, two records of it and its OCV table (name -> path)."""
     from controller.battery.params import save_cell_parameters
@@ -40,7 +57,8 @@ def build_cell(folder: Path) -> dict[str, str]:
     pair = battery_pair(seed=3, hidden=(), duration_s=400.0)
     fx = {"capacity": f"{CAPACITY_AH:g}",
           "cell_cal": str(_cell_record(folder / "cell_cal.csv", pair.cal)),
-          "cell_val": str(_cell_record(folder / "cell_val.csv", pair.val))}
+          "cell_val": str(_cell_record(folder / "cell_val.csv", pair.val)),
+          "cell_mat": str(write_cell_mat(folder / "cell_cal.mat", pair.cal))}
     soc, ocv = ocv_table()
     fx["ocv"] = str(write_columns(folder / "ocv.csv", {"soc": soc, "ocv_v": ocv}))
     cell, _ = true_cell({})

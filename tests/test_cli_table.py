@@ -68,8 +68,10 @@ ROWS: dict[tuple[str, ...], Row] = {
     ("run",): Row(
         base={"--config": "{et17}", "--interface": "virtual", "--max-ticks": "3"},
         variants=({"--channel": "cli-table", "--bitrate": "500000", "--record": "{out}/rec.log",
-                   "--verbose": True},),
+                   "--verbose": True},
+                  {"--telemetry": True, "--telemetry-port": "{port}"}),
         refused=(({"--interface": "typo"}, "unknown python-can interface 'typo'"),
+                 ({"--telemetry-port": "{port}"}, "needs --telemetry"),
                  ({"--max-ticks": "0"}, "--max-ticks"),
                  ({"--record": "{out}/rec.xyz"}, "ending in .log")),
     ),
@@ -167,8 +169,10 @@ ROWS: dict[tuple[str, ...], Row] = {
     ("sim", "endurance"): Row(
         base={"--out": "{out}/sim", "--duration": "3", "--quiet": True},
         variants=({"--config": "{et17}", "--sim-config": "{repo}/config/sim/et17_endurance.toml",
-                   "--seed": "3", "--laps": "1", "--no-plots": True, "--stage-times": True},),
-        refused=(({"--duration": "-5"}, "--duration"), ({"--laps": "0"}, "--laps")),
+                   "--seed": "3", "--laps": "1", "--no-plots": True, "--stage-times": True},
+                  {"--telemetry": True, "--telemetry-port": "{port}", "--no-plots": True}),
+        refused=(({"--duration": "-5"}, "--duration"), ({"--laps": "0"}, "--laps"),
+                 ({"--telemetry-port": "70000", "--telemetry": True}, "--telemetry-port")),
     ),
     ("diagnose", "battery"): Row(
         base={"--data": ["{cell_cal}"], "--validate": ["{cell_val}"], "--ocv": "{ocv}",
@@ -186,6 +190,10 @@ ROWS: dict[tuple[str, ...], Row] = {
         variants=({"--plots": "{out}/plots", "--min-gain": "0.2", "--max-steps": "1",
                    "--save-params": "{out}/motor.toml"},),
         refused=(({"--max-steps": "-1"}, "--max-steps"),),
+    ),
+    ("data", "convert"): Row(
+        base={"files": ["{cell_mat}"], "--out": "{out}/csv"},
+        refused=(({"files": ["{cell_cal}"]}, "ending in .mat"),),
     ),
     ("diagnose", "vehicle"): Row(
         base={"--data": ["{drive_cal}"], "--validate": ["{drive_val}"], "--mass-kg": "1500",
@@ -282,6 +290,8 @@ def _argv(path: tuple[str, ...], options: dict[str, Value], fx: dict[str, str],
         value = options.get(key)
         if isinstance(value, str):
             argv.append(_fill(value, fx, out))
+        elif isinstance(value, list):  # nargs="+": one word per value
+            argv += [_fill(v, fx, out) for v in value]
     for key, value in options.items():
         if key in positional or value is None or value is False:
             continue

@@ -153,7 +153,7 @@ def _run_drive(args: argparse.Namespace) -> int:
                          " (mAh given?)")
     if args.soc0 is not None and not 0.0 <= args.soc0 <= 1.0:
         raise InputError(f"--soc0 must be a fraction 0..1, got {args.soc0}")
-    record = load_record(args.drive)
+    record = load_record(args.drive, capacity_ah=args.capacity_ah)
     ocv = load_ocv_csv(args.ocv)
     if args.soc0 is not None:
         soc0 = float(args.soc0)

@@ -43,7 +43,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "--out",
         required=True,
         type=OutputFile(*CAN_LOG_SUFFIXES, what="CAN log file"),
-        help="write every frame the controller sends here (format by suffix; .log = candump)",
+        help="write every frame the controller sends here (format by suffix; .log = candump, "
+        ".mf4 = ASAM MDF4 with the mf4 extra)",
     )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument(
@@ -69,18 +70,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_quiet_option(p)
 
 
-def _open_writer(path: Path, channel: str) -> Any:
-    """The output log's writer, chosen by suffix (.log: the fast candump writer)."""
-    import can
-
+def _open_writer(path: Path, channel: str, shown: Path) -> Any:
+    """The output log's writer for ``path`` (a temporary file beside ``shown``, the --out the
+    user gave), chosen by suffix (.log: the fast candump writer)."""
+    from controller.runtime.recorder import open_log_writer
     from sim_harness.replay.candump import CandumpWriter
 
     if path.suffix.lower() == ".log":
         return CandumpWriter(path, channel)
-    try:
-        return can.Logger(str(path))
-    except ImportError as exc:
-        raise InputError(f"--out {path}: cannot write '{path.suffix}' logs here ({exc})") from None
+    return open_log_writer(path, shown)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -122,7 +120,7 @@ def _replay(args: argparse.Namespace, controller: Controller, frames: Iterator[A
     from sim_harness.replay.engine import LimitSummary, replay_realtime, replay_stepped
     from sim_harness.replay.signals import SignalTable
 
-    writer = _open_writer(out_path, controller.settings.bus.channel)
+    writer = _open_writer(out_path, controller.settings.bus.channel, Path(args.out))
     summary = LimitSummary()
     table = SignalTable(controller, signals_path) if (signals_path or args.json) else None
     error: DataError | None = None

@@ -21,11 +21,13 @@ from controller.limits.reasons import Reason
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.progress import bar
+from sim_harness.race_window import RaceAverages, race_averages, race_mask
 from sim_harness.replay.candump import CandumpWriter
 from sim_harness.sim.config import SimSettings
 from sim_harness.sim.driver import FINISHED
+from sim_harness.sim.limited import CutRecord, LimitedSpan, limited_spans, time_limited_s
 from sim_harness.sim.plant import Plant
-from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder, cut_name
+from sim_harness.sim.powertrain import CUT_NONE, LimitDecoder
 from sim_harness.sim.sensors import SensorFrames
 from sim_harness.sim.stage_times import StageTimer
 
@@ -39,6 +41,8 @@ COLUMNS: tuple[str, ...] = (
     "discharge_limit_kw", "charge_limit_kw", "motor_limit_rl_a", "motor_limit_rr_a", "reason",
     "status", "motor_reason_rl", "motor_reason_rr", "bms_dcl_a", "brake_force_n", "cut",
 )
+
+_COL = {name: i for i, name in enumerate(COLUMNS)}
 
 #: summary.json keys whose values depend on the wall clock (excluded from determinism checks).
 WALL_CLOCK_KEYS: tuple[str, ...] = ("sim_speed_x_realtime", "wall_time_s", "overruns",
@@ -55,6 +59,8 @@ class RunResult:
     can_log: Path | None = None
     #: stopped by Ctrl-C before the end of the scenario
     interrupted: bool = False
+    #: what cut the car's torque, span by span (the summary's time_limited_s sums these)
+    limited: list[LimitedSpan] = field(default_factory=list)
 
 
 class _Progress:
@@ -94,12 +100,15 @@ def _percentile(values: array[float], q: float) -> float:
 def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                     seed: int | None = None, duration_s: float | None = None,
                     laps: int | None = None, progress: bool = True,
-                    csv_every_n_ticks: int | None = None, stage_times: bool = False
-                    ) -> RunResult:
+                    csv_every_n_ticks: int | None = None, stage_times: bool = False,
+                    telemetry_port: int | None = None) -> RunResult:
     """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc.
 
     ``stage_times``: also time every stage of the loop in CPU time (slower;
     :mod:`sim_harness.sim.stage_times`) into the summary's ``tick_stage_cpu_us``.
+    With ``settings.telemetry.enabled`` (``sim endurance --telemetry``) the controller's state is
+    published for ``powerctl monitor`` at ``telemetry.rate_hz`` of WALL time (the simulation
+    runs faster than real time; a monitor wants the newest state, not every tick's).
     """
     seed = sim.seed if seed is None else seed
     db = load_settings_dbc(settings)
@@ -127,7 +136,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     perf = time.perf_counter
     tick_us = array("d")
     rows: list[tuple[float, ...]] = []
-    limited: dict[str, float] = {}
+    cut_record = CutRecord()
+    note_cut = cut_record.note
     # compliance excess (max over the run of current/power minus the published limit)
     ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
     max_wind = max_cell = max_hot = max_coolant = -math.inf
@@ -158,6 +168,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
         advance = timer.wrap("plant_advance", advance)
     i_rms = pt.i_rms_a
     cuts = pt.cut
+    tele = _wall_paced_publisher(settings, controller, telemetry_port)
+    tele_every_s = 1.0 / settings.telemetry.rate_hz
+    tele_next = 0.0
     started = perf()
     cpu_started = time.process_time()
     k = 0
@@ -178,6 +191,9 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
             if log_out is not None:
                 log_out(out)
             update_limits(out)
+            if tele is not None and perf() >= tele_next:
+                tele.offer(t)
+                tele_next = perf() + tele_every_s
             if driver.phase is FINISHED or k == n_ticks_max:  # plant.finished
                 break
             lo = controller.last_output
@@ -200,9 +216,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
                 if x > ex_motor_a:
                     ex_motor_a = x
             cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
-            if cut != CUT_NONE:
-                name = cut_name(cut)
-                limited[name] = limited.get(name, 0.0) + period
+            if cut != cut_record.last:
+                note_cut(k, cut)
             x = pack.soc
             if x < min_soc:
                 min_soc = x
@@ -232,6 +247,8 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     finally:
         if logger is not None:
             logger.stop()
+        if tele is not None:
+            tele.stop()
     excess = {"discharge_a": ex_dis_a, "charge_a": ex_chg_a, "discharge_kw": ex_dis_kw,
               "motor_rms_a": ex_motor_a}
     wall = perf() - started
@@ -239,8 +256,10 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     progress_bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
     progress_bar.close()
     sim_time = k * period
-    summary = _summary(plant, controller, sim_time, wall, tick_us, limited, excess, min_soc,
-                       min_group_soc, max_wind, max_hot, max_cell, max_coolant, period, seed)
+    spans = limited_spans(cut_record, k, period)
+    summary = _summary(plant, controller, sim_time, wall, tick_us, time_limited_s(spans), excess,
+                       min_soc, min_group_soc, max_wind, max_hot, max_cell, max_coolant, period,
+                       seed, rows)
     # CPU time of this process: the speed on an unshared core (the wall clock counts the
     # time other processes held the CPU)
     summary["cpu_time_s"] = round(cpu, 2)
@@ -249,7 +268,26 @@ def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
     summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
     # a run stopped by Ctrl-C: what it simulated, marked (its can.log ends where it stopped)
     summary["partial"] = interrupted
-    return RunResult(summary=summary, rows=rows, can_log=log_path, interrupted=interrupted)
+    return RunResult(summary=summary, rows=rows, can_log=log_path, limited=spans,
+                     interrupted=interrupted)
+
+
+def _wall_paced_publisher(settings: Settings, controller: Controller,
+                          port: int | None) -> Any:
+    """A started TelemetryPublisher that enqueues on every ``offer`` (the loop paces the calls
+    in wall time), or None when telemetry is off."""
+    if not settings.telemetry.enabled:
+        return None
+    import dataclasses
+
+    from controller.telemetry.publisher import TelemetryPublisher
+
+    every_tick = dataclasses.replace(settings.telemetry, rate_hz=1.0 / settings.loop.period_s)
+    pub = TelemetryPublisher(every_tick, settings.vehicle.name, settings.loop.period_s,
+                             base_dir=settings.base_dir, port=port)
+    pub.attach(controller)
+    pub.start()
+    return pub
 
 
 def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> tuple[float, ...]:
@@ -272,11 +310,24 @@ def _row(plant: Plant, controller: Controller, lim: Any, t: float, cut: int) -> 
     )
 
 
+def _race_averages(rows: list[tuple[float, ...]], check_laps: int,
+                   race_laps: int) -> RaceAverages:
+    """Average battery power and speed of the signal table over its race window."""
+    import numpy as np
+
+    if len(rows) < 2:
+        return RaceAverages(0.0, 0.0, 0.0, 0.0)
+    a = np.asarray(rows, dtype=float)
+    t, v = a[:, _COL["t_s"]], a[:, _COL["speed_mps"]]
+    mask = race_mask(t, v, a[:, _COL["lap"]], check_laps, race_laps)
+    return race_averages(t, v, 1000.0 * a[:, _COL["pack_power_kw"]], mask)
+
+
 def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
              tick_us: array[float], limited: dict[str, float],
              excess: dict[str, float], min_soc: float, min_group_soc: float, max_wind: float,
              max_hot: float, max_cell: float, max_coolant: float, period: float,
-             seed: int) -> dict[str, Any]:
+             seed: int, rows: list[tuple[float, ...]]) -> dict[str, Any]:
     d = plant.driver
     crossings = plant.lap_crossings_s
     starts = [plant.sim.scenario.start_hold_s, *crossings][: len(crossings)]
@@ -292,6 +343,7 @@ def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
     n_over = sum(1 for x in tick_us if x > period * 1e6)
     distance_km = plant.distance_m / 1000.0
     energy_kwh = (plant.energy_out_j - plant.energy_in_j) / 3.6e6
+    avg = _race_averages(rows, d.sc.check_laps, len(race))
     return {
         "seed": seed,
         "laps_completed": d.laps_done,
@@ -306,8 +358,11 @@ def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
         "energy_used_kwh": r3(energy_kwh),
         "energy_discharged_kwh": r3(plant.energy_out_j / 3.6e6),
         "energy_regenerated_kwh": r3(plant.energy_in_j / 3.6e6),
-        "average_battery_power_kw": r3(energy_kwh * 3600.0 / sim_time) if sim_time else 0.0,
-        "average_speed_kmh": r3(distance_km / (sim_time / 3600.0)) if sim_time else 0.0,
+        # race_window.py's definition, shared with `powerctl margin` (race laps, driver change
+        # and long standstills excluded), from the signal table it reads
+        "average_battery_power_kw": r3(avg.battery_power_kw),
+        "average_speed_kmh": r3(avg.speed_kmh),
+        "race_window_time_s": r3(avg.race_time_s),
         "min_soc_pct": r3(100.0 * min_soc),
         "min_group_soc_pct": r3(100.0 * min_group_soc),
         "final_soc_pct": r3(100.0 * plant.pack.soc),
