@@ -38,6 +38,8 @@ class SignalSpec:
 
     key: str
     message: str
+    #: The signal's name in the DBC (the key without the inverter suffix).
+    signal: str
     frame_id: int
     frame_length: int
     unit: str
@@ -70,7 +72,8 @@ def _specs(message: Message, frame_id: int, suffix: str, source: str) -> list[Si
         if sg.name in UNCOMPARED_SIGNALS:
             continue
         choices = tuple(sorted((int(k), str(v)) for k, v in (sg.choices or {}).items()))
-        out.append(SignalSpec(f"{sg.name}{suffix}", message.name, frame_id, message.length,
+        out.append(SignalSpec(f"{sg.name}{suffix}", message.name, sg.name, frame_id,
+                              message.length,
                               sg.unit or "", choices, field_layout(message, sg)))
     return out
 
