@@ -13,7 +13,7 @@ from controller.errors import InputError
 _REPO = Path(__file__).resolve().parents[2]
 # The section names (kept here so that --help does not import the suite's dependencies).
 _SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-             "closed_loop", "replay", "lateness")
+             "closed_loop", "replay", "lateness", "resim")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
 SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness")
+            "closed_loop", "replay", "lateness", "resim")
 
 
 @dataclass(frozen=True)
@@ -38,14 +38,19 @@ class Plan:
     replay_log_s: float
     replay_runs: int
     lateness_s: float
+    resim_logs: int
+    resim_log_s: float
+    resim_runs: int
 
 
 FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs=3,
             ekf_steps=10000, ekf_runs=5, thermal_samples=1000, thermal_runs=5, ecm_runs=5,
-            sim_runs=3, replay_log_s=1800.0, replay_runs=3, lateness_s=60.0)
+            sim_runs=3, replay_log_s=1800.0, replay_runs=3, lateness_s=60.0, resim_logs=8,
+            resim_log_s=300.0, resim_runs=3)
 QUICK = Plan(control_step_s=20.0, control_step_runs=3, limits_s=20.0, limits_runs=2,
              ekf_steps=3000, ekf_runs=3, thermal_samples=300, thermal_runs=3, ecm_runs=2,
-             sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0)
+             sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0, resim_logs=4,
+             resim_log_s=60.0, resim_runs=1)
 
 #: (figure, budget, sense): "max" = the median must not exceed the budget, "min" = not fall below.
 BUDGETS: tuple[tuple[str, float, str], ...] = (
@@ -157,6 +162,12 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
     if not skipped("lateness"):
         _section(result, "lateness", lambda: lateness.bench_lateness(config, plan.lateness_s),
                  progress)
+    if not skipped("resim"):
+        from sim_harness.bench.resim import bench_resim
+
+        _section(result, "resim", lambda: bench_resim(
+            config, work, plan.resim_logs, plan.resim_log_s, plan.resim_runs,
+            progress=progress), progress)
     if with_profile:
         from sim_harness.bench import profiling
 
@@ -212,6 +223,25 @@ def _hot_path_line(hot: dict[str, Any]) -> str:
         return (f"hot path: compiled with mypyc ({len(hot.get('compiled_modules', []))} of"
                 f" {hot.get('of')} modules; make compile)")
     return "hot path: pure Python (not compiled: make compile, or POWERCTL_PURE_PYTHON was set)"
+
+
+def _resim_notes(rs: dict[str, Any]) -> list[str]:
+    """The resim section's figures as notes (single runs: no median / p99)."""
+    if rs.get("dask_reason"):
+        return [f"resim: Dask figures not measured — {rs['dask_reason']}"]
+    eff = median_of(rs.get("scaling_efficiency_2"))
+    notes = [f"resim: {rs['logs']} logs x {rs['log_s']:.0f} s, {rs['runs']} run(s), the config"
+             f" against itself; scaling efficiency at 2 workers (median)"
+             f" {_fmt(100 * eff if eff is not None else None, 1)} % (aim >= 75 %); cluster start"
+             f" and worker imports {_fmt(rs['dask2'].get('cluster_start_s'))} s (2 workers, not"
+             " per log)"]
+    cm = rs.get("cost_model")
+    if cm:
+        cells = ", ".join(f"N={r['workers']}: {r['wall_h']:.3g} h wall ({r['core_h']:.3g}"
+                          " core-h)" for r in cm["rows"])
+        notes.append(f"resim cost model, {cm['archive_h']:,.0f} log-h in {cm['log_h']:g}-h logs:"
+                     f" {cells}; {cm['formula']}")
+    return notes
 
 
 def table_lines(result: dict[str, Any]) -> list[str]:
@@ -275,6 +305,15 @@ def table_lines(result: dict[str, Any]) -> list[str]:
     row("replay in memory (per run)", rp.get("in_memory_frames_per_s"), "frames/s")
     la = sec.get("lateness", {})
     row("loop lateness at 100 Hz (every tick)", la.get("lateness_us"), "µs")
+    rs = sec.get("resim", {})
+    for name, label in (("local", "sequential"), ("dask1", "Dask, 1 worker"),
+                        ("dask2", "Dask, 2 workers")):
+        if rs.get(name):
+            row(f"resim {label} (per run)", rs[name]["log_hours_per_wall_hour"],
+                "log-h/wall-h")
+    if rs.get("scaling_efficiency_2"):
+        row("resim scaling efficiency, 2 workers (per run)", rs["scaling_efficiency_2"], "×")
+        row("resim engine overhead per log (Dask, per run)", rs.get("overhead_per_log_s"), "s")
     out = [
         f"powerctl bench — {result['started_utc']}{' (quick)' if result.get('quick') else ''}",
         f"code: {(result.get('git') or {}).get('commit')}"
@@ -318,6 +357,8 @@ def table_lines(result: dict[str, Any]) -> list[str]:
                      f" (expected {la['expected_ticks']}), {la['overruns']} overruns,"
                      f" {la['skipped_ticks']} skipped, worst {la['worst_lateness_ms']:.1f} ms;"
                      f" histogram {hist} (reported, not asserted)")
+    if rs:
+        notes += _resim_notes(rs)
     per_section = ", ".join(
         f"{name} {s.get('load_average_start', ['?'])[0] if s.get('load_average_start') else '?'}"
         for name, s in sec.items())

@@ -45,7 +45,7 @@ def controller_version() -> dict[str, Any]:
     """The controller version this process runs (computed once per process)."""
     from controller import __version__
     from controller._compiled import (
-        compiled_modules,
+        HOT_PATH_MODULES,
         extension_paths,
         hot_path_is_compiled,
         package_sources,
@@ -57,7 +57,8 @@ def controller_version() -> dict[str, Any]:
             sources[f"sim_harness/{directory.name}/{path.name}"] = sha256_of(path)
     build = "python"
     if hot_path_is_compiled():
-        ext = {p.name: sha256_of(p) for m in compiled_modules() for p in extension_paths(m)}
+        # every module of the build (not only those imported so far: that depends on the caller)
+        ext = {p.name: sha256_of(p) for m in HOT_PATH_MODULES for p in extension_paths(m)}
         build = f"mypyc {canonical_sha256(ext)}"
     libs: dict[str, str | None] = {}
     for name in VERSIONED_LIBRARIES:
