@@ -288,6 +288,25 @@ def test_reference_run_compares_against_stored_outputs(archive: dict[str, Any],
     assert "no log with this content in the reference run" in reasons["corrupt.log"]
 
 
+def test_controller_version_does_not_depend_on_what_was_imported(
+        archive: dict[str, Any]) -> None:
+    """A fresh process (a new worker, nothing imported yet) computes the same version as this
+    one, which has run a replay (and imported whatever that imports lazily)."""
+    import subprocess
+    import sys
+
+    from sim_harness.resim.job import SetupRef, replay_setup
+
+    fp = identity.setup_identity(str(CONFIG_ET17), load_settings(CONFIG_ET17)).fingerprint
+    replay_setup(SetupRef(str(CONFIG_ET17), fp), str(archive["logs"] / "drive0.log"))
+    identity.controller_version.cache_clear()
+    code = ("from sim_harness.resim.identity import controller_version_id;"
+            " print(controller_version_id())")
+    fresh = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           cwd=REPO, timeout=120, check=True).stdout.strip()
+    assert fresh == identity.controller_version_id()
+
+
 def test_controller_version_names_build_and_sources() -> None:
     v = identity.controller_version()
     assert v["package"] and len(v["sources_sha256"]) == 64

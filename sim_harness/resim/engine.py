@@ -76,8 +76,10 @@ class DaskEngine:
                                  f" ({str(exc).splitlines()[0] if str(exc) else exc!r})"
                                  ) from None
         else:
+            # The scheduler's HTTP server on a free loopback port: never 8787 taken by another
+            # cluster (Dask warns then), never on every interface.
             self._cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1,
-                                         processes=True, dashboard_address=None)
+                                         processes=True, dashboard_address="127.0.0.1:0")
             self.client = Client(self._cluster)
         try:
             self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
