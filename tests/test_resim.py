@@ -415,3 +415,50 @@ def test_progress_lines_on_a_terminal_only() -> None:
         done("")
     text = tty.getvalue()
     assert "a.log: identical" in text and "re-simulating" in text and "2/2" in text
+
+
+def test_summary_aggregates_over_logs() -> None:
+    from sim_harness.resim.report import report_lines, summarize
+
+    def result(log: str, ticks: int, max_a: float, mean_a: float, valued: int, differ: int,
+               changes: list[dict[str, Any]]) -> dict[str, Any]:
+        where = [0] * WHERE_BINS
+        where[0] = differ
+        return {"log": log, "status": "ok", "ticks": ticks, "duration_s": ticks * 0.01,
+                "identical": differ == 0, "signals": {
+                    "DischargeCurrentLimit": {
+                        "unit": "A", "kind": "numeric", "ticks_differ": differ,
+                        "differ_fraction": differ / ticks,
+                        "first_differ_s": 0.0 if differ else None,
+                        "max_abs_a": max_a, "mean_abs_a": mean_a, "mean_diff_a": -mean_a,
+                        "ticks_valued": valued, "where_ticks_differ": where},
+                    "ActiveConstraint": {
+                        "unit": "", "kind": "enumeration", "ticks_differ": differ,
+                        "differ_fraction": differ / ticks, "first_differ_s": None,
+                        "changes": changes, "where_ticks_differ": where}}}
+
+    c1 = [{"from": "NONE", "to": "CELL_CURRENT", "ticks": 30, "time_s": 0.3}]
+    c2 = [{"from": "NONE", "to": "CELL_CURRENT", "ticks": 10, "time_s": 0.1},
+          {"from": "BMS_LIMIT", "to": "NONE", "ticks": 20, "time_s": 0.2}]
+    results = [result("a.log", 100, 4.0, 1.0, 100, 30, c1),
+               result("b.log", 300, 9.5, 2.0, 300, 30, c2),
+               {"log": "c.log", "status": "failed", "reason": "c.log: no CAN data frames"}]
+    header = {"config": {"config": "a.toml", "fingerprint": "f" * 64},
+              "baseline": {"config": "b.toml", "fingerprint": "e" * 64},
+              "controller": identity.controller_version(), "controller_id": "0" * 64}
+    s = summarize(results, header, None)
+    d = s["signals"]["DischargeCurrentLimit"]
+    assert s["logs"] == {"total": 3, "compared": 2, "identical": 0, "differ": 2, "failed": 1}
+    assert d["max_abs_a"] == 9.5 and d["max_abs_log"] == "b.log"
+    assert d["mean_abs_a"] == pytest.approx((1.0 * 100 + 2.0 * 300) / 400)
+    assert d["differ_fraction"] == pytest.approx(60 / 400)
+    # the first 2 % of each log: 2 + 6 ticks, all 60 differing ticks put there
+    assert d["where_differ_fraction"][0] == pytest.approx(60 / 8)
+    a = s["signals"]["ActiveConstraint"]["changes"]
+    assert a == [{"from": "NONE", "to": "CELL_CURRENT", "ticks": 40, "time_s": 0.4},
+                 {"from": "BMS_LIMIT", "to": "NONE", "ticks": 20, "time_s": 0.2}]
+    assert s["failed"] == [{"log": "c.log", "reason": "c.log: no CAN data frames"}]
+    text = "\n".join(report_lines(s, results))
+    assert "| DischargeCurrentLimit | A | 2 of 2 | 15 % | 9.5 | 1.75 | -1.75 | `b.log` |" in text
+    assert "| NONE | CELL_CURRENT | 40 | 0.4 s |" in text
+    assert "| `c.log` | c.log: no CAN data frames |" in text
