@@ -50,16 +50,23 @@ def write_config(folder: Path, name: str, cell_file: str, r0_scale: float = 1.0)
     return path
 
 
-@pytest.fixture(scope="module")
-def archive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("resim")
+def write_logs(root: Path, count: int, duration_s: float) -> Path:
+    """``root/logs/drive<seed>.log``: ``count`` synthetic ET-17 drives of ``duration_s``."""
     logs = root / "logs"
     logs.mkdir()
     settings = load_settings(CONFIG_ET17)
-    for seed in range(3):
-        write_log(settings, logs / f"drive{seed}.log", LOG_S, seed=seed)
+    for seed in range(count):
+        write_log(settings, logs / f"drive{seed}.log", duration_s, seed=seed)
+    return logs
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("resim")
+    logs = write_logs(root, 3, LOG_S)
     (logs / "corrupt.log").write_text("(1000.000000) can0 301#0102030405060708 R\nnot a frame\n")
     (logs / "empty.log").write_text("")
+    (logs / "junk.asc").write_text("not a vector log\n")  # python-can reads it as no frames
     return {
         "root": root,
         "logs": logs,
@@ -219,17 +226,19 @@ def test_changed_cell_file_differences_and_gate(archive: dict[str, Any], tmp_pat
 
 def test_failing_logs_are_reported_and_do_not_stop_the_others(archive: dict[str, Any],
                                                               tmp_path: Path) -> None:
-    run = resim(archive, tmp_path / "out", archive["aged"], CONFIG_ET17, logs="*.log")
+    run = resim(archive, tmp_path / "out", archive["aged"], CONFIG_ET17, logs="*.*")
     status = {Path(r["log"]).name: r for r in run.results}
     assert [status[f"drive{i}.log"]["status"] for i in range(3)] == ["ok"] * 3
     corrupt, empty = status["corrupt.log"], status["empty.log"]
     assert corrupt["status"] == empty["status"] == "failed"
     assert "corrupt.log:2: not a candump frame line" in corrupt["reason"]
     assert "empty.log: no CAN data frames" in empty["reason"]
-    for r in (corrupt, empty):
+    junk = status["junk.asc"]
+    assert junk["status"] == "failed" and "not a '.asc' log" in junk["reason"]
+    for r in (corrupt, empty, junk):
         assert "\n" not in r["reason"]
-    assert run.summary["logs"] == {"total": 5, "compared": 3, "identical": 0, "differ": 3,
-                                   "failed": 2}
+    assert run.summary["logs"] == {"total": 6, "compared": 3, "identical": 0, "differ": 3,
+                                   "failed": 3}
     assert run.exit_code == 0  # no gate: the failures are reported, not a verdict
     gated = resim(archive, tmp_path / "gated", archive["aged"], CONFIG_ET17, logs="*.log",
                   fail_if=("Status.ticks_differ > 0",))
@@ -394,7 +403,7 @@ def test_collect_logs_from_folders_and_globs(archive: dict[str, Any]) -> None:
     logs = archive["logs"]
     from_dir = collect_logs([str(logs)])
     assert [Path(p).name for p in from_dir] == ["corrupt.log", "drive0.log", "drive1.log",
-                                                "drive2.log", "empty.log"]
+                                                "drive2.log", "empty.log", "junk.asc"]
     assert collect_logs([str(logs / "drive*.log"), str(logs / "drive0.log")]) == from_dir[1:4]
 
 

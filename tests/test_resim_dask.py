@@ -16,22 +16,16 @@ import pytest
 
 pytest.importorskip("distributed", reason="Dask distributed is in the 'resim' and 'dev' extras")
 
-from controller.config.loader import load_settings
 from sim_harness.resim.engine import DaskEngine, LocalEngine
 from sim_harness.resim.run import Request, run_resim
-from sim_harness.synthetic import write_log
 from tests.conftest import CONFIG_ET17
-from tests.test_resim import tree, write_config
+from tests.test_resim import tree, write_config, write_logs
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("resim_dask")
-    logs = root / "logs"
-    logs.mkdir()
-    settings = load_settings(CONFIG_ET17)
-    for seed in range(4):
-        write_log(settings, logs / f"drive{seed}.log", 15.0, seed=seed)
+    logs = write_logs(root, 4, 15.0)
     (logs / "corrupt.log").write_text("(1000.000000) can0 301#0102 R\n(1000.01) can0 zz\n")
     aged = write_config(root, "aged.toml", "aged_cell.json", 1.3)
     request = Request(logs=[str(logs)], config=str(aged), against=str(CONFIG_ET17),

@@ -55,6 +55,7 @@ def _run(logs: list[Path], config: str, out: Path, engine: Any) -> dict[str, Any
     if failed:
         raise RuntimeError(f"bench log failed: {failed[0]}")
     busy = sum(p["wall_s"] for p in t["per_log"] if p["wall_s"] is not None)
+    cpu = sum(p["cpu_s"] for p in t["per_log"] if p["cpu_s"] is not None)
     per_log_phases = t["hash_wall_s"] + t["run_wall_s"]
     return {
         "wall_s": round(wall, 3),
@@ -64,8 +65,13 @@ def _run(logs: list[Path], config: str, out: Path, engine: Any) -> dict[str, Any
         "per_log_phases_s": round(per_log_phases, 3),
         "fixed_s": round(wall - per_log_phases, 3),
         "job_busy_s": round(busy, 3),
+        "job_cpu_s": round(cpu, 3),
         "hash_wall_s": t["hash_wall_s"],
     }
+
+
+def _start(out: dict[str, Any]) -> float:
+    return median_of(out["dask2"]["cluster_start_s"]) or 0.0
 
 
 def _median_fixed(runs: list[dict[str, Any]]) -> float:
@@ -109,29 +115,33 @@ def bench_resim(config: str, work_dir: Path, n_logs: int = 8, log_s: float = 300
                            "overhead_logs": overhead_logs, "overhead_log_s": overhead_log_s}
     per_run: dict[str, list[dict[str, Any]]] = {"local": [], "local_tiny": [], "dask1": [],
                                                  "dask1_tiny": [], "dask2": []}
-    start_s: dict[str, float] = {}
+    start_s: dict[str, list[float]] = {"dask1": [], "dask2": []}
+    try:
+        import distributed  # noqa: F401
+    except ImportError as exc:
+        out["dask_reason"] = f"Dask distributed not installed ({exc})"
     with tempfile.TemporaryDirectory(prefix="powerctl-bench-resim-") as tmp:
         root = Path(tmp)
-        progress(f"bench: resim sequential ({n_logs} logs x {log_s:.0f} s, {runs} run(s))")
+        # the engines interleaved run by run: a load that drifts over the section (a shared
+        # machine) then biases none of them
         for r in range(runs):
+            progress(f"bench: resim run {r + 1}/{runs}: sequential ({n_logs} logs x"
+                     f" {log_s:.0f} s)")
             per_run["local"].append(_run(logs, config, root / f"local{r}", LocalEngine()))
             per_run["local_tiny"].append(_run(tiny, config, root / f"local_tiny{r}",
                                               LocalEngine()))
-        try:
-            import distributed  # noqa: F401
-        except ImportError as exc:
-            out["dask_reason"] = f"Dask distributed not installed ({exc})"
-        else:
+            if "dask_reason" in out:
+                continue
             for workers in (1, 2):
-                progress(f"bench: resim on Dask, {workers} worker(s)")
-                engine, start_s[f"dask{workers}"] = _dask(workers)
+                progress(f"bench: resim run {r + 1}/{runs}: Dask, {workers} worker(s)")
+                engine, started = _dask(workers)
+                start_s[f"dask{workers}"].append(started)
                 try:
-                    for r in range(runs):
-                        per_run[f"dask{workers}"].append(
-                            _run(logs, config, root / f"dask{workers}_{r}", engine))
-                        if workers == 1:
-                            per_run["dask1_tiny"].append(
-                                _run(tiny, config, root / f"dask_tiny{r}", engine))
+                    per_run[f"dask{workers}"].append(
+                        _run(logs, config, root / f"dask{workers}_{r}", engine))
+                    if workers == 1:
+                        per_run["dask1_tiny"].append(
+                            _run(tiny, config, root / f"dask_tiny{r}", engine))
                 finally:
                     engine.close()
     for name in ("local", "dask1", "dask2"):
@@ -139,10 +149,16 @@ def bench_resim(config: str, work_dir: Path, n_logs: int = 8, log_s: float = 300
             out[name] = {
                 "log_hours_per_wall_hour": summarize_runs(
                     [f["log_hours_per_wall_hour"] for f in per_run[name]]),
+                # per log, what one job took on its worker: it grows when cores are not free
+                "job_s_per_log": summarize_runs(
+                    [f["job_busy_s"] / n_logs for f in per_run[name]]),
+                # its CPU time: the same on every engine when the engine adds no work
+                "job_cpu_s_per_log": summarize_runs(
+                    [f["job_cpu_s"] / n_logs for f in per_run[name]]),
                 "runs": per_run[name],
             }
-            if name in start_s:
-                out[name]["cluster_start_s"] = round(start_s[name], 3)
+            if start_s.get(name):
+                out[name]["cluster_start_s"] = summarize_runs(start_s[name])
     if not per_run["dask2"]:
         out["scaling_efficiency_2"] = None
         return out
@@ -164,11 +180,11 @@ def bench_resim(config: str, work_dir: Path, n_logs: int = 8, log_s: float = 300
             "one_worker_log_h_per_wall_h": r1,
             "efficiency": e,
             "overhead_per_log_s": o,
-            "start_s": start_s["dask2"] + _median_fixed(per_run["dask2"]),
+            "start_s": _start(out) + _median_fixed(per_run["dask2"]),
             "formula": "wall_h = start_s/3600 + archive_h / (R1 * N * e) + n_logs * overhead_s"
                        " / N / 3600 (e = the 2-worker efficiency for N >= 2, assumed to hold"
                        " with one free core per worker)",
-            "rows": cost_model(r1, e, o, start_s["dask2"] + _median_fixed(per_run["dask2"]),
+            "rows": cost_model(r1, e, o, _start(out) + _median_fixed(per_run["dask2"]),
                                COST_LOG_H),
         }
     return out

@@ -233,8 +233,13 @@ def _resim_notes(rs: dict[str, Any]) -> list[str]:
     notes = [f"resim: {rs['logs']} logs x {rs['log_s']:.0f} s, {rs['runs']} run(s), the config"
              f" against itself; scaling efficiency at 2 workers (median)"
              f" {_fmt(100 * eff if eff is not None else None, 1)} % (aim >= 75 %); cluster start"
-             f" and worker imports {_fmt(rs['dask2'].get('cluster_start_s'))} s (2 workers, not"
-             " per log)"]
+             f" and worker imports {_fmt(median_of(rs['dask2'].get('cluster_start_s')))} s"
+             " (2 workers, once per run); one log's job took (median, wall / CPU) "
+             + ", ".join(f"{_fmt(median_of(rs[k]['job_s_per_log']))} /"
+                         f" {_fmt(median_of(rs[k]['job_cpu_s_per_log']))} s {label}"
+                         for k, label in (("local", "sequential"), ("dask1", "on 1 worker"),
+                                          ("dask2", "on 2 workers")))
+             + " (wall above CPU: the cores were not free)"]
     cm = rs.get("cost_model")
     if cm:
         cells = ", ".join(f"N={r['workers']}: {r['wall_h']:.3g} h wall ({r['core_h']:.3g}"

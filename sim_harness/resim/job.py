@@ -71,6 +71,8 @@ class Outcome:
     result: dict[str, Any]
     outputs: bytes | None
     wall_s: float
+    #: CPU time of the job's process [s] (below wall_s when the core is shared).
+    cpu_s: float = 0.0
     host: str = field(default_factory=socket.gethostname)
     worker: str = ""
 
@@ -168,6 +170,7 @@ def failed_result(log: str, log_sha256: str | None, key: str | None, reason: str
 def run_log(job: Job) -> Outcome:
     """Re-simulate one log: both sides, compared (see the module docstring)."""
     started = time.perf_counter()
+    cpu = time.process_time()
     outputs: bytes | None = None
     try:
         mine = controller_version_id()
@@ -207,4 +210,5 @@ def run_log(job: Job) -> Outcome:
         reason = text.replace(job.log_path, job.log)
         result = failed_result(job.log, job.log_sha256, job.key, reason)
         outputs = None
-    return Outcome(result, outputs, time.perf_counter() - started, worker=_worker_name())
+    return Outcome(result, outputs, time.perf_counter() - started, time.process_time() - cpu,
+                   worker=_worker_name())

@@ -274,14 +274,16 @@ def run_resim(request: Request, engine: Engine) -> RunResult:
                 result = failed_result(job.log, job.log_sha256, job.key,
                                        f"{job.log}: the job failed ({type(value).__name__}:"
                                        f" {one_line(value)})")
-                per_log.append({"log": job.log, "wall_s": None, "host": None, "worker": None})
+                per_log.append({"log": job.log, "wall_s": None, "cpu_s": None, "host": None,
+                                "worker": None})
             else:
                 result = value.result
                 if result["status"] == "ok" and value.outputs is not None:
                     _write(out / "outputs" / f"{job.key}.zip", value.outputs)
                     _write(out / "results" / f"{job.key}.json", dump_json(result))
                 per_log.append({"log": job.log, "wall_s": round(value.wall_s, 3),
-                                "host": value.host, "worker": value.worker})
+                                "cpu_s": round(value.cpu_s, 3), "host": value.host,
+                                "worker": value.worker})
             results[i] = result
             done(_progress_line(result))
 
