@@ -62,6 +62,7 @@ class DaskEngine:
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None) -> None:
         try:
+            import dask
             from distributed import Client, LocalCluster
         except ImportError as exc:
             raise InputError(f"--engine dask needs Dask distributed ({exc}); install it with"
@@ -77,9 +78,12 @@ class DaskEngine:
                                  ) from None
         else:
             # The scheduler's HTTP server on a free loopback port: never 8787 taken by another
-            # cluster (Dask warns then), never on every interface.
-            self._cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1,
-                                         processes=True, dashboard_address="127.0.0.1:0")
+            # cluster (Dask warns then), never on every interface. The workers' statistical
+            # profiler (a thread sampling the task's stack every 10 ms) is off: it takes CPU
+            # from the jobs and nothing here reads it.
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                self._cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1,
+                                             processes=True, dashboard_address="127.0.0.1:0")
             self.client = Client(self._cluster)
         try:
             self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
