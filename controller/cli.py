@@ -40,6 +40,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("check-config",): "controller.config.command:COMMAND",
     ("replay",): "sim_harness.replay.command:COMMAND",
     ("margin",): "sim_harness.margin.command:COMMAND",
+    ("resim",): "sim_harness.resim.command:COMMAND",
     ("bench",): "sim_harness.bench.command:COMMAND",
     ("monitor",): "sim_harness.monitor.command:COMMAND",
     ("fit", "battery"): "sim_harness.identify.command:FIT_BATTERY",

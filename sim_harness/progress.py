@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from tqdm import tqdm
@@ -59,3 +60,16 @@ def note(line: str) -> None:
     """A progress line (a stage starting or done): on a terminal and not quiet, else nothing."""
     if not is_quiet() and sys.stderr.isatty():
         tqdm.write(line, file=sys.stderr)
+
+
+@contextmanager
+def items(total: int, *, desc: str, unit: str = "it") -> Iterator[Callable[[str], None]]:
+    """Yield ``done(line)``: call it once per finished item with a line about it ("" for none);
+    on a terminal and not quiet the line is printed above a bar of ``total`` items."""
+    with bar(desc=desc, total=total, unit=unit) as b:
+        def done(line: str) -> None:
+            if line and not b.disable:
+                b.write(line, file=sys.stderr)
+            b.update(1)
+
+        yield done

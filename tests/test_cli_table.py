@@ -110,6 +110,18 @@ ROWS: dict[tuple[str, ...], Row] = {
         skip={"--connect": "needs a Zenoh peer to connect to: tests/test_telemetry_monitor.py"},
         exit_code=1,
     ),
+    ("resim",): Row(
+        base={"--logs": ["{golden}"], "--config": "{et17}", "--against": "{et17}",
+              "--out": "{out}/resim"},
+        variants=({"--fail-if": ["DischargeCurrentLimit.max_abs_a > 5"], "--quiet": True},),
+        refused=(({"--fail-if": ["DischargeCurrentLimit.max_abs_a >> 5"]},
+                  "expected SIGNAL.METRIC OP NUMBER"),
+                 ({"--workers": "2"}, "need --engine dask")),
+        skip={"--engine": "starts a Dask cluster: tests/test_resim_dask.py",
+              "--workers": "with --engine dask: tests/test_resim_dask.py",
+              "--scheduler": "needs a running Dask scheduler: tests/test_resim_dask.py",
+              "--reference": "needs an earlier run's folder: tests/test_resim.py"},
+    ),
     ("fit", "battery"): Row(
         base={"--out": "{out}/cell.json", "--drive": "{cell_cal}", "--ocv": "{ocv}",
               "--capacity-ah": "{capacity}"},
