@@ -62,17 +62,24 @@ def _compute(
 def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     et17_settings, cell
 ) -> None:
+    """Holding the limit from the SoC estimate ends with V − k·σ_V within 1 % above V_min
+    (σ_V from the OCV slope at the end SoC and the cell file's model-error term)."""
+    k = et17_settings.limits.soc_sigma_k
     for soc, temp in ((0.15, 25.0), (0.2, 0.0), (0.2, -10.0), (0.15, 10.0), (0.3, 10.0)):
         pack = _pack(soc=soc, temp_c=temp, v_rc=0.02)
         out = _compute(et17_settings, cell, pack)
         assert out.discharge_reason is Reason.VOLTAGE_MIN, (soc, temp, out.discharge_reason)
         i_cell = out.discharge_current_a / et17_settings.battery.n_parallel
-        sim = EcmCell(cell, soc - et17_settings.limits.soc_sigma_k * pack.soc_sigma, [0.02])
+        sim = EcmCell(cell, soc, [0.02])
         for _ in range(1000):
             sim.step(i_cell, temp, 0.01)
         v_end = sim.terminal_voltage(i_cell, temp)
+        slope = cell.ocv_v.d_dsoc(sim.soc, round(temp, 1))
+        model = 0.0 if cell.voltage_margin is None else cell.voltage_margin.sigma_v(soc, temp, 10.0)
+        margin = k * math.hypot(slope * pack.soc_sigma, model)
         v_min = et17_settings.battery.pack_voltage_min_v / et17_settings.battery.n_series
-        assert v_min - 1e-3 <= v_end <= 1.01 * v_min, (soc, temp, v_end)
+        assert margin > 0.0
+        assert v_min - 1e-3 <= v_end - margin <= 1.01 * v_min, (soc, temp, v_end, margin)
         # Power = current × predicted voltage at that current at the horizon's end.
         assert out.discharge_power_kw == pytest.approx(
             out.discharge_current_a * v_end * et17_settings.battery.n_series / 1000, rel=0.01

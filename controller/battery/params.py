@@ -8,6 +8,8 @@ File format (``format_version`` 1), all at CELL level, SI units, SoC as a fracti
      "r_rc_ohm": [table, ...], "tau_rc_s": [table, ...],          # n_rc tables each
      "voltage_min_v", "voltage_max_v", "max_discharge_current_a", "max_charge_current_a",
      "nominal_voltage_v": optional number,
+     "voltage_margin": optional model-error term of the limits' voltage margin
+                       (voltage_margin.py),
      "extensions": optional {hysteresis_v, hysteresis_rate, charge_r0_ratio, ct_voltage_v,
                              ct_rc_branches, current_gain, current_offset_a}
                    (extensions.py),
@@ -30,6 +32,7 @@ import numpy as np
 
 from controller.battery.extensions import CellExtensions
 from controller.battery.tables import Table1D, Table2D
+from controller.battery.voltage_margin import ModelErrorTerm
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
@@ -50,7 +53,7 @@ _REQUIRED = (
     "max_charge_current_a",
     "provenance",
 )
-_OPTIONAL = ("nominal_voltage_v", "extensions")
+_OPTIONAL = ("nominal_voltage_v", "extensions", "voltage_margin")
 
 
 class ParameterError(ValueError):
@@ -81,6 +84,8 @@ class CellParameters:
     provenance: dict[str, Any]
     nominal_voltage_v: float | None = None
     extensions: CellExtensions | None = None
+    #: σ_model of the limits' voltage margin; None: no model-error term (SoC term only)
+    voltage_margin: ModelErrorTerm | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "r_rc_ohm", tuple(self.r_rc_ohm))
@@ -120,6 +125,8 @@ def _validate(p: CellParameters) -> None:
         raise ParameterError("n_rc", f"must be 1, 2 or 3, got {p.n_rc!r}")
     if p.extensions is not None and not isinstance(p.extensions, CellExtensions):
         raise ParameterError("extensions", "must be a CellExtensions object")
+    if p.voltage_margin is not None and not isinstance(p.voltage_margin, ModelErrorTerm):
+        raise ParameterError("voltage_margin", "must be a ModelErrorTerm object")
     if p.extensions is not None and p.extensions.ct_rc_branches > p.n_rc:
         raise ParameterError("extensions.ct_rc_branches",
                              f"must be ≤ n_rc = {p.n_rc}, got {p.extensions.ct_rc_branches}")
@@ -182,6 +189,8 @@ def parameters_to_dict(params: CellParameters) -> dict[str, Any]:
     out["tau_rc_s"] = [t.to_dict() for t in params.tau_rc_s]
     if params.extensions is not None:
         out["extensions"] = params.extensions.to_dict()
+    if params.voltage_margin is not None:
+        out["voltage_margin"] = params.voltage_margin.to_dict()
     out["provenance"] = params.provenance
     return out
 
@@ -227,6 +236,12 @@ def parameters_from_dict(data: Any) -> CellParameters:
             extensions = CellExtensions.from_dict(data["extensions"])
         except (TypeError, ValueError) as exc:
             raise ParameterError("extensions", str(exc).splitlines()[0]) from None
+    voltage_margin = None
+    if data.get("voltage_margin") is not None:
+        try:
+            voltage_margin = ModelErrorTerm.from_dict(data["voltage_margin"])
+        except ValueError as exc:
+            raise ParameterError("voltage_margin", str(exc).splitlines()[0]) from None
     return CellParameters(
         name=data["name"],
         chemistry=data["chemistry"],
@@ -247,6 +262,7 @@ def parameters_from_dict(data: Any) -> CellParameters:
             else _number(data["nominal_voltage_v"], "nominal_voltage_v")
         ),
         extensions=extensions,
+        voltage_margin=voltage_margin,
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from controller.battery.params import CellParameters
 from controller.commands import Command
 from controller.config.loader import load_settings
 
@@ -25,7 +26,17 @@ def _run(args: argparse.Namespace) -> int:
         f" messages, {len(settings.motor.units)} motors, cell model"
         f" '{controller.cell.name}' ({controller.cell.n_rc}RC)"
     )
+    print(voltage_margin_line(controller.cell, settings.limits.soc_sigma_k))
     return 0
+
+
+def voltage_margin_line(cell: CellParameters, k: float) -> str:
+    """The limits' voltage margin of ``cell`` in one line (k, the model-error term's kind)."""
+    term = cell.voltage_margin
+    if term is None:
+        return (f"voltage margin: k = {k:g} x sigma_V, SoC term only (the cell file has no "
+                "model-error term)")
+    return f"voltage margin: k = {k:g} x sigma_V; {term.describe()}"
 
 
 COMMAND = Command(

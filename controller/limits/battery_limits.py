@@ -10,6 +10,14 @@ the largest charge current keeping ``V ≤ V_max``) is the root of ``V(i) - V_bo
 found by a few regula-falsi steps. R0, R_k, τ_k are taken at the more demanding end of the SoC path
 (larger R, smaller τ), so the prediction errs on the safe side.
 
+Voltage margin: the bound is ``V − k·σ_V ≥ V_min`` (``V + k·σ_V ≤ V_max``) at both points, with
+``k·σ_V = sqrt(ΔOCV² + (k·σ_model)²)`` (:mod:`controller.battery.voltage_margin`): ``ΔOCV`` is
+how far the OCV at the point's SoC (the present SoC right after the step, the SoC reached at the
+horizon's end at the horizon's end) moves when the SoC is k·σ_soc lower (higher for the charge
+bound), the EKF's SoC uncertainty through the OCV curve; ``σ_model(soc, T, H)`` is the model's
+measured horizon error. The SoC itself is the estimate (no SoC shift of the whole prediction: the
+SoC uncertainty enters once, through ΔOCV).
+
 Hot path: the tables are collapsed once per cell temperature (0.1 °C steps, cached) onto one
 merged SoC grid, so each evaluation is one bisect and a lerp per table.
 """
@@ -69,6 +77,50 @@ class _Slice:
         return self.rows[bisect_right(self.grid, soc) - 1]
 
 
+def margin_v(ocv_shift_v: float, k_sigma: float, model_sigma_v: float) -> float:
+    """k·σ_V [V]: the OCV shift over k SoC σ and k model σ in quadrature."""
+    m = k_sigma * model_sigma_v
+    return math.sqrt(ocv_shift_v * ocv_shift_v + m * m)
+
+
+def _ocv(sl: _Slice, soc: float) -> float:
+    """OCV [V] of a slice at ``soc`` (clamped)."""
+    row = sl.row(soc)
+    return row[1] + row[2] * (soc - row[0])
+
+
+class _ModelError:
+    """σ_model(soc) [V] of one temperature step and horizon, clamped piecewise-linear in SoC."""
+
+    __slots__ = ("grid", "horizon_s", "temp_c", "values")
+
+    def __init__(self, params: CellParameters, temp_c: float, horizon_s: float) -> None:
+        #: the (unrounded) temperature it was last used at, and its horizon (fast path)
+        self.temp_c = temp_c
+        self.horizon_s = horizon_s
+        term = params.voltage_margin
+        if term is None or temp_c != temp_c:
+            self.grid = [0.0, 1.0]
+            self.values = [0.0, 0.0]
+            return
+        grid = sorted({float(x) for t in term.model_error_v for x in t.soc_grid})
+        if len(grid) == 1:
+            grid = [grid[0], grid[0] + 1.0]
+        self.grid = grid
+        self.values = [term.sigma_v(s, temp_c, horizon_s) for s in grid]
+
+    def at(self, soc: float) -> float:
+        """σ_model [V] at ``soc``."""
+        g = self.grid
+        if soc <= g[0]:
+            return self.values[0]
+        if soc >= g[-1]:
+            return self.values[-1]
+        j = bisect_right(g, soc) - 1
+        v = self.values
+        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
+
+
 class BatteryHorizonSolver:
     """Largest constant cell current over a horizon that keeps the voltage inside its bounds."""
 
@@ -76,6 +128,11 @@ class BatteryHorizonSolver:
         self.params = params
         self._n_rc = params.n_rc
         self._cache: dict[float, _Slice] = {}
+        self._error_cache: dict[tuple[float, float], _ModelError] = {}
+        self._last_error = _ModelError(params, math.nan, math.nan)
+        #: SoC and OCV [V] at the horizon's end of the last ``_voltage_end`` evaluation
+        self._end_soc = 0.0
+        self._end_ocv = 0.0
         self._last_root: dict[tuple[float, bool], float] = {}
         #: whether the voltage bound bound last time, per (horizon, direction)
         self._binding: dict[tuple[float, bool], bool] = {}
@@ -98,6 +155,51 @@ class BatteryHorizonSolver:
         self._last_temp_c = temp_c
         self._last_slice = sl
         return sl
+
+    def model_sigma_v(self, soc: float, temp_c: float, horizon_s: float) -> float:
+        """σ_model [V] of the cell file's voltage-margin term (0 without one), tables collapsed
+        per 0.1 °C step and horizon (cached)."""
+        last = self._last_error
+        if temp_c == last.temp_c and horizon_s == last.horizon_s:
+            return last.at(soc)  # the usual case: the published horizon, same temperature
+        key = (round(temp_c, 1) if temp_c == temp_c else temp_c, horizon_s)
+        table = self._error_cache.get(key)
+        if table is None:
+            if len(self._error_cache) >= 4 * _CACHE_SIZE:
+                self._error_cache.clear()
+            table = self._error_cache[key] = _ModelError(self.params, key[0], horizon_s)
+        table.temp_c = temp_c
+        self._last_error = table
+        return table.at(soc)
+
+    def prediction(
+        self,
+        soc: float,
+        temp_c: float,
+        v_rc_v: list[float],
+        current_a: float,
+        horizon_s: float,
+        soc_shift: float,
+    ) -> tuple[float, float, float, float]:
+        """(V right after the step, V at the horizon's end, and the OCV shift over
+        ``soc_shift`` (k·σ_soc, towards lower SoC; negative: higher) at each point's SoC) [V]
+        for a constant cell current: what :meth:`solve` checks (offline scoring; the margin at
+        a point is ``margin_v(|shift|, k, model_sigma_v(soc, T, H))``)."""
+        sl = self.slice_at(temp_c)
+        now = sl.row(soc)
+        d = soc - now[0]
+        v_sum = 0.0
+        for k in range(self._n_rc):
+            v_sum += v_rc_v[k]
+        ocv0 = now[1] + now[2] * d
+        v_start = ocv0 - (now[3] + now[4] * d) * current_a - v_sum
+        v_end = self.voltage_at(sl, soc, v_rc_v, current_a, horizon_s)
+        return (
+            v_start,
+            v_end,
+            ocv0 - _ocv(sl, soc - soc_shift),
+            self._end_ocv - _ocv(sl, self._end_soc - soc_shift),
+        )
 
     def voltage_at(
         self, sl: _Slice, soc: float, v_rc_v: list[float], current_a: float, horizon_s: float
@@ -135,7 +237,10 @@ class BatteryHorizonSolver:
             row = sl.rows[bisect_right(sl.grid, soc_end) - 1]
         d = soc_end - row[0]
         r0 = row[3] + row[4] * d
-        v = row[1] + row[2] * d - (r0 if r0 > r0_now else r0_now) * current_a
+        ocv = row[1] + row[2] * d
+        self._end_soc = soc_end
+        self._end_ocv = ocv
+        v = ocv - (r0 if r0 > r0_now else r0_now) * current_a
         j = 5
         for k in range(self._n_rc):
             r = row[j] + row[j + 1] * d
@@ -158,11 +263,14 @@ class BatteryHorizonSolver:
         bound_v: float,
         discharge: bool,
         cap_a: float,
+        k_sigma: float = 0.0,
+        soc_sigma: float = 0.0,
     ) -> tuple[float, float]:
         """(current [A, ≥ 0 magnitude], voltage at the horizon's end at that current [V]).
 
-        ``discharge``: keep ``V ≥ bound_v``; else charge (negative model current), keep
-        ``V ≤ bound_v``. The result is at most ``cap_a``; 0 where the bound is already violated
+        ``discharge``: keep ``V − k·σ_V ≥ bound_v``; else charge (negative model current), keep
+        ``V + k·σ_V ≤ bound_v`` (``k_sigma`` = k, ``soc_sigma`` the EKF's SoC σ; module
+        docstring). The result is at most ``cap_a``; 0 where the bound is already violated
         at zero current. Warm-started from the previous root of the same horizon and direction
         (the state moves little in one tick): one evaluation in the steady states (the cap when
         the voltage did not bind last tick, the previous root when it did), a few while it moves.
@@ -185,18 +293,30 @@ class BatteryHorizonSolver:
             tau_now[k] = now[j + 2] + now[j + 3] * d
         v_end = 0.0
         voltage_end = self._voltage_end
+        # SoC k·σ lower (discharge) or higher (charge): the OCV shift it makes is the SoC term.
+        shift = sign * k_sigma * soc_sigma
+        if k_sigma > 0.0:
+            sm = self.model_sigma_v(soc, temp_c, horizon_s)
+            m_start = margin_v(ocv0 - _ocv(sl, soc - shift), k_sigma, sm)
+        else:
+            sm = m_start = 0.0
 
         def excess(mag: float) -> float:
             nonlocal v_end
             i = sign * mag
             v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now)
             v_start = ocv0 - r0_0 * i - v_rc_sum
-            v = (
-                (v_end if v_end < v_start else v_start)
-                if discharge
-                else (v_end if v_end > v_start else v_start)
+            m_end = (
+                margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, sm)
+                if k_sigma > 0.0 else 0.0
             )
-            return sign * (v - bound_v)  # ≥ 0 means the bound holds
+            if discharge:
+                a = v_end - m_end
+                b = v_start - m_start
+                return (a if a < b else b) - bound_v  # ≥ 0 means the bound holds
+            a = v_end + m_end
+            b = v_start + m_start
+            return bound_v - (a if a > b else b)
 
         key = (horizon_s, discharge)
         guess = self._last_root.get(key, 0.5 * cap_a)

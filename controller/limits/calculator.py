@@ -6,9 +6,11 @@ rate and kept for diagnostics), the discharge and charge current limits are the 
 - ``HARDWARE_PACK``: the configured pack maxima;
 - ``CELL_CURRENT`` / ``CELL_TEMPERATURE``: cell rating × Np, derated over cell temperature;
 - ``VOLTAGE_MIN`` / ``VOLTAGE_MAX``: the largest constant current over the horizon keeping the
-  predicted terminal voltage inside the pack bounds (ECM state, closed form), using SoC ∓ k·σ;
-- ``SOC_MIN`` / ``SOC_MAX``: the current that reaches the SoC floor (ceiling) at the horizon's end,
-  with the floor as a hard stop except a limp current;
+  predicted terminal voltage minus (plus) the margin k·σ_V inside the pack bounds (ECM state,
+  closed form; σ_V combines the EKF's SoC σ through the OCV slope with the cell file's model
+  error, :mod:`controller.limits.battery_limits`), from the SoC estimate itself;
+- ``SOC_MIN`` / ``SOC_MAX``: the current that reaches the SoC floor (ceiling) at the horizon's end
+  from SoC ∓ k·σ, with the floor as a hard stop except a limp current;
 - ``BMS_LIMIT``: the BMS's own DCL/CCL when mapped and enabled.
 
 Powers are the current limit × the predicted terminal voltage at that current at the horizon's end.
@@ -173,7 +175,9 @@ class PredictiveLimitCalculator:
         npar = self.np
         temp = pack.model_temp_c
         sigma = pack.soc_sigma
-        k_sigma = self._k_sigma * (sigma if sigma == sigma else 1.0)
+        if sigma != sigma:
+            sigma = 1.0  # unknown uncertainty: the widest (a NaN σ never yields a higher limit)
+        k_sigma = self._k_sigma * sigma
         if discharge:
             soc_eff = pack.soc - k_sigma
             headroom = soc_eff - self._soc_min
@@ -197,9 +201,11 @@ class PredictiveLimitCalculator:
             cap = bms
         if cap < 0.0:
             cap = 0.0
-        soc_for_v = 0.0 if soc_eff < 0.0 else (1.0 if soc_eff > 1.0 else soc_eff)
+        soc = pack.soc
+        soc_for_v = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
         i_cell, v_cell = self.solver.solve(
-            soc_for_v, temp, pack.v_rc_v, horizon_s, bound_v, discharge, cap / npar
+            soc_for_v, temp, pack.v_rc_v, horizon_s, bound_v, discharge, cap / npar,
+            self._k_sigma, sigma,
         )
         limit = i_cell * npar
         v_a = limit if limit < cap else math.inf  # inf: the voltage does not bind

@@ -1,0 +1,132 @@
+"""The model-error term of the limits' voltage margin, as stored in a cell parameter file.
+
+The voltage constraints of the limit calculator keep ``V − k·σ_V ≥ V_min`` (``V + k·σ_V ≤ V_max``)
+over the horizon, with one standard deviation [V, cell level]::
+
+    σ_V(soc, T, H, i) = sqrt((dOCV/dsoc(soc_H) · σ_soc)² + σ_model(soc, T, H)²)
+
+``σ_soc`` is the EKF's SoC standard deviation, ``soc_H`` the SoC reached at the horizon's end under
+the current ``i``, ``σ_model`` the model's own horizon error stored here (``controller/limits/``
+applies it; ``docs/limits.md``). File layout (optional key ``voltage_margin`` of the cell file)::
+
+    "voltage_margin": {
+        "kind": "calibrated" | "a_priori",
+        "horizons_s": [2.0, 10.0, 30.0],
+        "model_error_v": [table, ...],     # one SoC × temperature table [V] per horizon
+        "provenance": {"method": str, ...}  # how the values were obtained (data sets by name)
+    }
+
+Between listed horizons σ_model is interpolated linearly in H, outside them clamped. A cell file
+without the key has no model-error term (σ_model = 0: the SoC term alone).
+"""
+
+from __future__ import annotations
+
+import itertools
+from bisect import bisect_right
+from dataclasses import dataclass
+from typing import Any
+
+from controller.battery.tables import Table2D
+
+KINDS = ("calibrated", "a_priori")
+
+
+@dataclass(frozen=True)
+class ModelErrorTerm:
+    """σ_model(soc, T, H) [V, cell level] per horizon [s] (see the module docstring)."""
+
+    kind: str
+    horizons_s: tuple[float, ...]
+    model_error_v: tuple[Table2D, ...]
+    provenance: dict[str, Any]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "horizons_s", tuple(float(h) for h in self.horizons_s))
+        object.__setattr__(self, "model_error_v", tuple(self.model_error_v))
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        h = self.horizons_s
+        if not h or any(not x > 0.0 for x in h) or any(b <= a for a, b in itertools.pairwise(h)):
+            raise ValueError(f"horizons_s must be increasing positive seconds, got {list(h)}")
+        if len(self.model_error_v) != len(h):
+            raise ValueError(
+                f"model_error_v needs one table per horizon ({len(h)}), "
+                f"got {len(self.model_error_v)}"
+            )
+        for k, t in enumerate(self.model_error_v):
+            if not isinstance(t, Table2D):
+                raise ValueError(f"model_error_v[{k}] must be a SoC × temperature table")
+            if not (t.values >= 0.0).all():
+                raise ValueError(f"model_error_v[{k}].values must all be >= 0 V")
+            if t.soc_grid[0] < 0.0 or t.soc_grid[-1] > 1.0:
+                raise ValueError(f"model_error_v[{k}].soc_grid must lie within 0..1")
+        if not isinstance(self.provenance, dict) or not isinstance(
+            self.provenance.get("method"), str
+        ):
+            raise ValueError("provenance must be an object with a 'method' string")
+
+    def sigma_v(self, soc: float, temp_c: float, horizon_s: float) -> float:
+        """σ_model [V] at ``soc`` (fraction), ``temp_c`` [°C], ``horizon_s`` [s]."""
+        h = self.horizons_s
+        tables = self.model_error_v
+        if horizon_s <= h[0]:
+            return tables[0](soc, temp_c)
+        if horizon_s >= h[-1]:
+            return tables[-1](soc, temp_c)
+        j = bisect_right(h, horizon_s) - 1
+        w = (horizon_s - h[j]) / (h[j + 1] - h[j])
+        return (1.0 - w) * tables[j](soc, temp_c) + w * tables[j + 1](soc, temp_c)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the file layout of the module docstring)."""
+        return {
+            "kind": self.kind,
+            "horizons_s": list(self.horizons_s),
+            "model_error_v": [t.to_dict() for t in self.model_error_v],
+            "provenance": self.provenance,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any) -> ModelErrorTerm:
+        """Inverse of ``to_dict``; ``ValueError`` naming what is wrong."""
+        if not isinstance(data, dict):
+            raise ValueError(f"must be an object, got {type(data).__name__}")
+        keys = {"kind", "horizons_s", "model_error_v", "provenance"}
+        missing = sorted(keys - set(data))
+        if missing:
+            raise ValueError(f"missing key {missing[0]!r}")
+        extra = sorted(set(data) - keys)
+        if extra:
+            raise ValueError(f"unknown key {extra[0]!r}")
+        horizons = data["horizons_s"]
+        if not isinstance(horizons, list) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in horizons
+        ):
+            raise ValueError("horizons_s must be a list of numbers [s]")
+        tables = data["model_error_v"]
+        if not isinstance(tables, list):
+            raise ValueError("model_error_v must be a list of tables")
+        parsed = []
+        for k, t in enumerate(tables):
+            try:
+                parsed.append(Table2D.from_dict(t))
+            except ValueError as exc:
+                raise ValueError(f"model_error_v[{k}]: {exc}") from None
+        return cls(
+            kind=data["kind"],
+            horizons_s=tuple(horizons),
+            model_error_v=tuple(parsed),
+            provenance=data["provenance"],
+        )
+
+    def describe(self) -> str:
+        """One line for ``check-config``: kind and the range of σ_model per horizon [mV]."""
+        parts = []
+        for h, t in zip(self.horizons_s, self.model_error_v, strict=True):
+            lo, hi = float(t.values.min()) * 1e3, float(t.values.max()) * 1e3
+            parts.append(f"{h:g} s {lo:.0f}" + ("" if hi - lo < 0.5 else f"-{hi:.0f}") + " mV")
+        label = "calibrated on measured data" if self.kind == "calibrated" else (
+            "A PRIORI (no measured data for this cell)"
+        )
+        return f"voltage margin model error {label}: " + ", ".join(parts)
