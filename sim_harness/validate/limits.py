@@ -43,6 +43,7 @@ from sim_harness.validate.runner import ValidationOptions, mid_start_index, open
 
 #: Per-window arrays kept per horizon (pooled over files for the summary and the calibration).
 FIELDS = (
+    "tick",  # sample index of t
     "soc_ref",  # reference SoC at t
     "soc_est",  # EKF SoC at t
     "temp_c",  # cell temperature at t
@@ -217,6 +218,7 @@ def record_windows(
                 np.all(np.abs(seg - i_mean) <= opt.constant_band * abs(i_mean))
             )
             r = rows[h]
+            r["tick"].append(float(start))
             r["soc_ref"].append(float(soc_ref[start]))
             r["soc_est"].append(soc0)
             r["temp_c"].append(temp0)
