@@ -9,6 +9,8 @@ For cells without pulse data. The assumptions dict is stored verbatim in the par
 * R(SoC, T) = R_ref · (1 + a · e^(−SoC/s)) · exp(θ (1/T − 1/T_ref)) with T in kelvin, separate
   θ for R0 and for the RC resistances; τ constant.
 * Capacity: one value (no temperature dependence).
+* Voltage-margin model error (optional ``voltage_margin``): σ_model = base(H) × f(SoC) × g(T),
+  stated, not measured (``kind`` "a_priori"); the basis is written next to the numbers.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from numpy.typing import NDArray
 
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table1D, Table2D
+from controller.battery.voltage_margin import ModelErrorTerm
 
 _KELVIN = 273.15
 
@@ -70,6 +73,19 @@ def _resistance_table(
     return out
 
 
+def apriori_model_error(spec: Mapping[str, Any]) -> ModelErrorTerm:
+    """The stated model-error term: ``base_mv`` per horizon × ``soc_factor`` over ``soc_grid`` ×
+    ``temp_factor`` over ``temp_grid_c`` (``basis`` says where the numbers come from)."""
+    soc_f = np.asarray(spec["soc_factor"], dtype=np.float64)
+    temp_f = np.asarray(spec["temp_factor"], dtype=np.float64)
+    tables = tuple(
+        Table2D(spec["soc_grid"], spec["temp_grid_c"], 1e-3 * float(b) * np.outer(soc_f, temp_f))
+        for b in spec["base_mv"]
+    )
+    prov = {"method": "a priori (provenance.assumptions.voltage_margin): " + spec["basis"]}
+    return ModelErrorTerm("a_priori", tuple(spec["horizons_s"]), tables, prov)
+
+
 def build_apriori_parameters(
     assumptions: Mapping[str, Any], provenance: dict[str, Any]
 ) -> CellParameters:
@@ -104,4 +120,7 @@ def build_apriori_parameters(
         max_charge_current_a=float(a["max_charge_current_a"]),
         nominal_voltage_v=float(a["nominal_voltage_v"]),
         provenance={**provenance, "assumptions": dict(a)},
+        voltage_margin=(
+            apriori_model_error(a["voltage_margin"]) if "voltage_margin" in a else None
+        ),
     )

@@ -129,4 +129,4 @@ class ModelErrorTerm:
         label = "calibrated on measured data" if self.kind == "calibrated" else (
             "A PRIORI (no measured data for this cell)"
         )
-        return f"voltage margin model error {label}: " + ", ".join(parts)
+        return f"model error {label}: " + ", ".join(parts)
