@@ -80,9 +80,10 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
         v_min = et17_settings.battery.pack_voltage_min_v / et17_settings.battery.n_series
         assert margin > 0.0
         assert v_min - 1e-3 <= v_end - margin <= 1.01 * v_min, (soc, temp, v_end, margin)
-        # Power = current × predicted voltage at that current at the horizon's end.
+        # Power = current × predicted voltage at that current at the horizon's end − margin.
         assert out.discharge_power_kw == pytest.approx(
-            out.discharge_current_a * v_end * et17_settings.battery.n_series / 1000, rel=0.01
+            out.discharge_current_a * (v_end - margin) * et17_settings.battery.n_series / 1000,
+            rel=0.01,
         )
 
 

@@ -266,7 +266,8 @@ class BatteryHorizonSolver:
         k_sigma: float = 0.0,
         soc_sigma: float = 0.0,
     ) -> tuple[float, float]:
-        """(current [A, ≥ 0 magnitude], voltage at the horizon's end at that current [V]).
+        """(current [A, ≥ 0 magnitude], voltage at the horizon's end at that current [V], on the
+        bound's side of the margin: minus k·σ_V for discharge, plus for charge).
 
         ``discharge``: keep ``V − k·σ_V ≥ bound_v``; else charge (negative model current), keep
         ``V + k·σ_V ≤ bound_v`` (``k_sigma`` = k, ``soc_sigma`` the EKF's SoC σ; module
@@ -310,13 +311,14 @@ class BatteryHorizonSolver:
                 margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, sm)
                 if k_sigma > 0.0 else 0.0
             )
+            # v_end is reported on the bound's side of the margin (the voltage the power uses)
             if discharge:
-                a = v_end - m_end
+                v_end -= m_end
                 b = v_start - m_start
-                return (a if a < b else b) - bound_v  # ≥ 0 means the bound holds
-            a = v_end + m_end
+                return (v_end if v_end < b else b) - bound_v  # ≥ 0 means the bound holds
+            v_end += m_end
             b = v_start + m_start
-            return bound_v - (a if a > b else b)
+            return bound_v - (v_end if v_end > b else b)
 
         key = (horizon_s, discharge)
         guess = self._last_root.get(key, 0.5 * cap_a)

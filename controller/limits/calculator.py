@@ -13,7 +13,8 @@ rate and kept for diagnostics), the discharge and charge current limits are the 
   from SoC ∓ k·σ, with the floor as a hard stop except a limp current;
 - ``BMS_LIMIT``: the BMS's own DCL/CCL when mapped and enabled.
 
-Powers are the current limit × the predicted terminal voltage at that current at the horizon's end.
+Powers are the current limit × the predicted terminal voltage at that current at the horizon's end
+on the bound's side of the voltage margin (minus k·σ_V for discharge, plus for charge).
 Motor limits: the largest constant RMS current keeping the hottest node ≤ T_max over the motor
 horizon, bounded by the motor maximum. A fault (stale or implausible input) gives the configured
 safe values with the fault's reason; increases are slew-limited, decreases immediate.
