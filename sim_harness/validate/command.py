@@ -139,6 +139,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from controller.battery.params import load_cell_parameters
     from sim_harness.datasets.measurement import chain_of
+    from sim_harness.validate.jobs import map_jobs
     from sim_harness.validate.runner import FileResult, ValidationOptions
     from sim_harness.validate.settings import make_settings
 
@@ -159,13 +160,7 @@ def _run(args: argparse.Namespace) -> int:
     data_dir = None if registry is None else str(registry.root)
     jobs = [(str(args.params), str(f), asdict(settings), asdict(options), data_dir) for f in files]
     t0 = time.perf_counter()
-    if args.jobs > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(min(args.jobs, len(jobs))) as pool:
-            rows = pool.map(_one, jobs, chunksize=1)
-    else:
-        rows = [_one(j) for j in jobs]
+    rows = map_jobs(_one, jobs, args.jobs)
     elapsed = time.perf_counter() - t0
     rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)

@@ -82,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from controller.config.loader import load_settings
     from sim_harness.datasets.registry import default_data_dir, load_registry
+    from sim_harness.validate.jobs import map_jobs
     from sim_harness.validate.limits import LimitsOptions, pooled, scores
 
     params = load_cell_parameters(args.params)
@@ -115,13 +116,7 @@ def _run(args: argparse.Namespace) -> int:
     jobs = [(str(args.params), str(args.config), str(f), asdict(options), data_dir)
             for f in files]
     t0 = time.perf_counter()
-    if args.jobs > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(min(args.jobs, len(jobs))) as pool:
-            records = pool.map(_one, jobs, chunksize=1)
-    else:
-        records = [_one(j) for j in jobs]
+    records = map_jobs(_one, jobs, args.jobs)
     names = {id(r): _record_name(f, registry) for r, f in zip(records, files, strict=True)}
     horizons = [float(h) for h in settings.limits.horizons_s]
     if args.calibrate_out is not None:
