@@ -1,13 +1,14 @@
 """The model-error term of the limits' voltage margin, as stored in a cell parameter file.
 
 The voltage constraints of the limit calculator keep ``V − k·σ_V ≥ V_min`` (``V + k·σ_V ≤ V_max``)
-over the horizon, with one standard deviation [V, cell level]::
+over the horizon, with [V, cell level]::
 
-    σ_V(soc, T, H, i) = sqrt((dOCV/dsoc(soc_H) · σ_soc)² + σ_model(soc, T, H)²)
+    k·σ_V(soc, T, H, i) = sqrt(ΔOCV² + (k·σ_model(soc, T, H))²),
+    ΔOCV = OCV(soc_H) − OCV(soc_H ∓ k·σ_soc)
 
-``σ_soc`` is the EKF's SoC standard deviation, ``soc_H`` the SoC reached at the horizon's end under
-the current ``i``, ``σ_model`` the model's own horizon error stored here (``controller/limits/``
-applies it; ``docs/limits.md``). File layout (optional key ``voltage_margin`` of the cell file)::
+``σ_soc`` is the EKF's SoC standard deviation, ``soc_H`` the SoC at the checked point (reached at
+the horizon's end under the current ``i``), ``σ_model`` the model's own horizon error stored here
+(``controller/limits/battery_limits.py`` applies it; ``docs/limits.md``). File layout (optional key ``voltage_margin`` of the cell file)::
 
     "voltage_margin": {
         "kind": "calibrated" | "a_priori",

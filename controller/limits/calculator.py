@@ -7,7 +7,7 @@ rate and kept for diagnostics), the discharge and charge current limits are the 
 - ``CELL_CURRENT`` / ``CELL_TEMPERATURE``: cell rating × Np, derated over cell temperature;
 - ``VOLTAGE_MIN`` / ``VOLTAGE_MAX``: the largest constant current over the horizon keeping the
   predicted terminal voltage minus (plus) the margin k·σ_V inside the pack bounds (ECM state,
-  closed form; σ_V combines the EKF's SoC σ through the OCV slope with the cell file's model
+  closed form; σ_V combines the EKF's SoC σ through the OCV curve with the cell file's model
   error, :mod:`controller.limits.battery_limits`), from the SoC estimate itself;
 - ``SOC_MIN`` / ``SOC_MAX``: the current that reaches the SoC floor (ceiling) at the horizon's end
   from SoC ∓ k·σ, with the floor as a hard stop except a limp current;
