@@ -197,3 +197,29 @@ def test_uncertain_stale_or_implausible_input_never_raises_a_limit(
         assert stale[0] <= dis + 1e-6 and stale[1] <= chg + 1e-6
     nan_soc = _limits(et17_settings, cell, soc_sigma=sigma, **{**state, "soc": math.nan})
     assert nan_soc[0] <= dis + 1e-6 and nan_soc[1] <= chg + 1e-6
+
+
+@pytest.mark.parametrize("config", ["et17.toml", "two_wheeler.toml"])
+def test_check_config_shows_the_a_priori_margin(config: str) -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "controller.cli", "check-config",
+                          str(REPO / "config" / config)], capture_output=True, text=True,
+                         cwd=REPO, timeout=300)
+    assert res.returncode == 0, res.stderr
+    line = res.stdout.strip().splitlines()[-1]
+    assert line.startswith("voltage margin: k = 2 x sigma_V")
+    assert "A PRIORI (no measured data for this cell)" in line
+    assert "10 s 20-120 mV" in line
+
+
+def test_shipped_panasonic_margin_is_calibrated_with_relative_provenance() -> None:
+    cell = load_cell_parameters(CELLS / "panasonic_18650pf_diagnosed.json")
+    term = cell.voltage_margin
+    assert term is not None and term.kind == "calibrated"
+    records = term.provenance["calibration_records"]
+    assert len(records) == 10
+    assert all(r["name"].startswith("panasonic-18650pf/") and len(r["sha256"]) == 64
+               for r in records)
+    assert all("_Cycle_2_" in r["name"] or "_Cycle_3_" in r["name"] for r in records)
