@@ -8,7 +8,8 @@ over the horizon, with [V, cell level]::
 
 ``σ_soc`` is the EKF's SoC standard deviation, ``soc_H`` the SoC at the checked point (reached at
 the horizon's end under the current ``i``), ``σ_model`` the model's own horizon error stored here
-(``controller/limits/battery_limits.py`` applies it; ``docs/limits.md``). File layout (optional key ``voltage_margin`` of the cell file)::
+(``controller/limits/battery_limits.py`` applies it; ``docs/limits.md``). File layout (optional
+key ``voltage_margin`` of the cell file)::
 
     "voltage_margin": {
         "kind": "calibrated" | "a_priori",
