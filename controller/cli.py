@@ -47,6 +47,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("fit", "thermal"): "sim_harness.thermal.command:FIT_THERMAL",
     ("fit", "vehicle"): "sim_harness.vehicle.command:FIT_VEHICLE",
     ("validate", "battery"): "sim_harness.validate.command:VALIDATE_BATTERY",
+    ("validate", "limits"): "sim_harness.validate.limits_command:VALIDATE_LIMITS",
     ("validate", "vehicle"): "sim_harness.vehicle.command:VALIDATE_VEHICLE",
     ("thermal", "describe"): "sim_harness.thermal.command:DESCRIBE",
     ("thermal", "check"): "sim_harness.thermal.command:CHECK",

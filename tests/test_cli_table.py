@@ -163,6 +163,17 @@ ROWS: dict[tuple[str, ...], Row] = {
                  ({"--voltage-noise-v": "0"}, "voltage_noise_v")),
         skip={"--drive-cycles": NEEDS_DATA, "--data-dir": NEEDS_DATA},
     ),
+    ("validate", "limits"): Row(
+        base={"--params": "{cell}", "--data": ["{cell_cal}"], "--json": "{out}/l.json",
+              "--jobs": "1", "--tick-stride": "20", "--quiet": True},
+        variants=({"--config": "{et17}", "--plots": "{out}/plots",
+                   "--no-measurement-chain": True, "--initial-soc": "1"},),
+        refused=(({"--initial-soc": "1.5"}, "--initial-soc"),
+                 ({"--tick-stride": "0"}, "--tick-stride")),
+        skip={"--data-dir": NEEDS_DATA,
+              "--calibrate-out": "needs a record with enough windows per SoC band:"
+                                 " tests/test_validate_limits.py"},
+    ),
     ("validate", "vehicle"): Row(
         base={"--params": "{vehicle}", "--data": ["{trip}"]},
         variants=({"--json": "{out}/v.json", "--battery": "{cell}", "--series": "96",

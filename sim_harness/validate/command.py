@@ -18,13 +18,12 @@ from controller.cli_contract import (
     InputDir,
     InputFile,
     OutputFile,
-    ignore_interrupt_in_worker,
     positive_int,
     write_text_atomic,
 )
 from controller.commands import Command
 from controller.errors import InputError
-from sim_harness.progress import add_quiet_option, set_quiet, track
+from sim_harness.progress import add_quiet_option, set_quiet
 
 _EKF_HELP = {
     "soc_process_noise": "SoC random-walk density [1/√s] (default 1e-6)",
@@ -161,6 +160,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from controller.battery.params import load_cell_parameters
     from sim_harness.datasets.measurement import chain_of
+    from sim_harness.validate.jobs import map_jobs
     from sim_harness.validate.runner import FileResult, ValidationOptions
     from sim_harness.validate.settings import make_settings
 
@@ -182,16 +182,7 @@ def _run(args: argparse.Namespace) -> int:
     data_dir = None if registry is None else str(registry.root)
     jobs = [(str(args.params), str(f), asdict(settings), asdict(options), data_dir) for f in files]
     t0 = time.perf_counter()
-    if args.jobs > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        # Ctrl-C is the parent's: the workers ignore it, the pool is terminated on the way out
-        with multiprocessing.get_context("spawn").Pool(
-                min(args.jobs, len(jobs)), initializer=ignore_interrupt_in_worker) as pool:
-            rows = list(track(pool.imap(_one, jobs, chunksize=1), desc="validate battery",
-                              total=len(jobs), unit=" file"))
-    else:
-        rows = [_one(j) for j in track(jobs, desc="validate battery", unit=" file")]
+    rows = map_jobs(_one, jobs, args.jobs, "validate battery")
     elapsed = time.perf_counter() - t0
     rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
