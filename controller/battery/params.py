@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,31 +33,14 @@ import numpy as np
 from controller.battery.extensions import CellExtensions
 from controller.battery.tables import Table1D, Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
-from controller.cli_contract import write_text_atomic
+from controller.cli_contract import read_text, write_text_atomic
+from controller.config.typed import bounds, build_file
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
 
-_REQUIRED = (
-    "format_version",
-    "name",
-    "chemistry",
-    "n_rc",
-    "capacity_ah",
-    "ocv_v",
-    "r0_ohm",
-    "r_rc_ohm",
-    "tau_rc_s",
-    "voltage_min_v",
-    "voltage_max_v",
-    "max_discharge_current_a",
-    "max_charge_current_a",
-    "provenance",
-)
-_OPTIONAL = ("nominal_voltage_v", "extensions", "voltage_margin")
 
-
-class ParameterError(ValueError):
+class ParameterError(DataError, ValueError):
     """Invalid parameter set; ``key`` names the offending entry (e.g. ``r_rc_ohm[1].values``)."""
 
     def __init__(self, key: str, message: str) -> None:
@@ -72,18 +55,20 @@ class CellParameters:
 
     name: str
     chemistry: str
-    n_rc: int
+    n_rc: int = field(metadata=bounds(choices=(1, 2, 3)))
     capacity_ah: Table1D
     ocv_v: Table2D
     r0_ohm: Table2D
     r_rc_ohm: tuple[Table2D, ...]
     tau_rc_s: tuple[Table2D, ...]
-    voltage_min_v: float
-    voltage_max_v: float
-    max_discharge_current_a: float
-    max_charge_current_a: float
+    voltage_min_v: float = field(metadata=bounds(0.0, min_exclusive=True))
+    voltage_max_v: float = field(metadata=bounds(0.0, min_exclusive=True))
+    max_discharge_current_a: float = field(metadata=bounds(0.0, min_exclusive=True))
+    max_charge_current_a: float = field(metadata=bounds(0.0, min_exclusive=True))
     provenance: dict[str, Any]
-    nominal_voltage_v: float | None = None
+    nominal_voltage_v: float | None = field(
+        default=None, metadata=bounds(0.0, min_exclusive=True)
+    )
     extensions: CellExtensions | None = None
     #: σ_model of the limits' voltage margin; None: no model-error term (SoC term only)
     voltage_margin: ModelErrorTerm | None = None
@@ -118,10 +103,17 @@ def _number(value: Any, key: str, positive: bool = False) -> float:
 
 
 def _validate(p: CellParameters) -> None:
-    if not isinstance(p.name, str) or not p.name.strip():
-        raise ParameterError("name", "must be a non-empty string")
-    if not isinstance(p.chemistry, str) or not p.chemistry.strip():
-        raise ParameterError("chemistry", "must be a non-empty string")
+    """Checks across fields (the file's types and ranges come from the field metadata)."""
+    _check_identity(p)
+    _check_tables(p)
+    _check_limits(p)
+
+
+def _check_identity(p: CellParameters) -> None:
+    for key in ("name", "chemistry"):
+        value = getattr(p, key)
+        if not isinstance(value, str) or not value.strip():
+            raise ParameterError(key, "must be a non-empty string")
     if isinstance(p.n_rc, bool) or p.n_rc not in (1, 2, 3):
         raise ParameterError("n_rc", f"must be 1, 2 or 3, got {p.n_rc!r}")
     if p.extensions is not None and not isinstance(p.extensions, CellExtensions):
@@ -131,26 +123,33 @@ def _validate(p: CellParameters) -> None:
     if p.extensions is not None and p.extensions.ct_rc_branches > p.n_rc:
         raise ParameterError("extensions.ct_rc_branches",
                              f"must be ≤ n_rc = {p.n_rc}, got {p.extensions.ct_rc_branches}")
+    prov = p.provenance
+    if not isinstance(prov, dict):
+        raise ParameterError("provenance", "must be an object")
+    for key in ("source", "method"):
+        if not isinstance(prov.get(key), str) or not prov[key].strip():
+            raise ParameterError(f"provenance.{key}", "must be a non-empty string")
+
+
+def _check_tables(p: CellParameters) -> None:
     if not isinstance(p.capacity_ah, Table1D):
         raise ParameterError("capacity_ah", "must be a Table1D over temperature")
     _positive_table(p.capacity_ah, "capacity_ah")
-    for key in ("ocv_v", "r0_ohm"):
-        if not isinstance(getattr(p, key), Table2D):
-            raise ParameterError(key, "must be a Table2D over SoC × temperature")
+    soc_tables: list[tuple[str, Any]] = [("ocv_v", p.ocv_v), ("r0_ohm", p.r0_ohm)]
     for key, tables in (("r_rc_ohm", p.r_rc_ohm), ("tau_rc_s", p.tau_rc_s)):
         if len(tables) != p.n_rc:
             raise ParameterError(key, f"must hold n_rc = {p.n_rc} tables, got {len(tables)}")
-        for k, t in enumerate(tables):
-            if not isinstance(t, Table2D):
-                raise ParameterError(f"{key}[{k}]", "must be a Table2D over SoC × temperature")
-            _soc_range(t, f"{key}[{k}]")
-            _positive_table(t, f"{key}[{k}]")
-    _soc_range(p.ocv_v, "ocv_v")
-    _soc_range(p.r0_ohm, "r0_ohm")
-    _positive_table(p.ocv_v, "ocv_v")
-    _positive_table(p.r0_ohm, "r0_ohm")
+        soc_tables += [(f"{key}[{k}]", t) for k, t in enumerate(tables)]
+    for key, table in soc_tables:
+        if not isinstance(table, Table2D):
+            raise ParameterError(key, "must be a Table2D over SoC × temperature")
+        _soc_range(table, key)
+        _positive_table(table, key)
     if p.ocv_v.soc_grid.size > 1 and not np.all(np.diff(p.ocv_v.values, axis=0) >= 0.0):
         raise ParameterError("ocv_v.values", "OCV must not decrease with SoC in any column")
+
+
+def _check_limits(p: CellParameters) -> None:
     vmin = _number(p.voltage_min_v, "voltage_min_v", positive=True)
     vmax = _number(p.voltage_max_v, "voltage_max_v", positive=True)
     if not vmin < vmax:
@@ -161,12 +160,6 @@ def _validate(p: CellParameters) -> None:
         vnom = _number(p.nominal_voltage_v, "nominal_voltage_v", positive=True)
         if not vmin <= vnom <= vmax:
             raise ParameterError("nominal_voltage_v", f"must lie in [{vmin}, {vmax}] V")
-    prov = p.provenance
-    if not isinstance(prov, dict):
-        raise ParameterError("provenance", "must be an object")
-    for key in ("source", "method"):
-        if not isinstance(prov.get(key), str) or not prov[key].strip():
-            raise ParameterError(f"provenance.{key}", "must be a non-empty string")
 
 
 def parameters_to_dict(params: CellParameters) -> dict[str, Any]:
@@ -196,96 +189,22 @@ def parameters_to_dict(params: CellParameters) -> dict[str, Any]:
     return out
 
 
-def parameters_from_dict(data: Any) -> CellParameters:
-    """Inverse of ``parameters_to_dict``; raises ``ParameterError`` naming the key."""
-    if not isinstance(data, dict):
-        raise ParameterError("<top level>", f"must be a JSON object, got {type(data).__name__}")
-    if "format_version" not in data:
-        raise ParameterError("format_version", f"missing (expected {FORMAT_VERSION})")
-    if data["format_version"] != FORMAT_VERSION or isinstance(data["format_version"], bool):
-        raise ParameterError(
-            "format_version", f"unsupported {data['format_version']!r}, expected {FORMAT_VERSION}"
-        )
-    for key in _REQUIRED:
-        if key not in data:
-            raise ParameterError(key, "missing")
-    extra = sorted(set(data) - set(_REQUIRED) - set(_OPTIONAL))
-    if extra:
-        raise ParameterError(extra[0], "unknown key")
-
-    def table2(value: Any, key: str) -> Table2D:
-        try:
-            return Table2D.from_dict(value)
-        except ValueError as exc:
-            raise ParameterError(key, str(exc)) from None
-
-    def table_list(value: Any, key: str) -> tuple[Table2D, ...]:
-        if not isinstance(value, list):
-            raise ParameterError(key, f"must be a list of tables, got {type(value).__name__}")
-        return tuple(table2(v, f"{key}[{k}]") for k, v in enumerate(value))
-
-    try:
-        capacity = Table1D.from_dict(data["capacity_ah"])
-    except ValueError as exc:
-        raise ParameterError("capacity_ah", str(exc)) from None
-    n_rc = data["n_rc"]
-    if isinstance(n_rc, bool) or not isinstance(n_rc, int):
-        raise ParameterError("n_rc", f"must be 1, 2 or 3, got {n_rc!r}")
-    extensions = None
-    if data.get("extensions") is not None:
-        try:
-            extensions = CellExtensions.from_dict(data["extensions"])
-        except (TypeError, ValueError) as exc:
-            raise ParameterError("extensions", str(exc).splitlines()[0]) from None
-    voltage_margin = None
-    if data.get("voltage_margin") is not None:
-        try:
-            voltage_margin = ModelErrorTerm.from_dict(data["voltage_margin"])
-        except ValueError as exc:
-            raise ParameterError("voltage_margin", str(exc).splitlines()[0]) from None
-    return CellParameters(
-        name=data["name"],
-        chemistry=data["chemistry"],
-        n_rc=n_rc,
-        capacity_ah=capacity,
-        ocv_v=table2(data["ocv_v"], "ocv_v"),
-        r0_ohm=table2(data["r0_ohm"], "r0_ohm"),
-        r_rc_ohm=table_list(data["r_rc_ohm"], "r_rc_ohm"),
-        tau_rc_s=table_list(data["tau_rc_s"], "tau_rc_s"),
-        voltage_min_v=_number(data["voltage_min_v"], "voltage_min_v"),
-        voltage_max_v=_number(data["voltage_max_v"], "voltage_max_v"),
-        max_discharge_current_a=_number(data["max_discharge_current_a"], "max_discharge_current_a"),
-        max_charge_current_a=_number(data["max_charge_current_a"], "max_charge_current_a"),
-        provenance=data["provenance"],
-        nominal_voltage_v=(
-            None
-            if data.get("nominal_voltage_v") is None
-            else _number(data["nominal_voltage_v"], "nominal_voltage_v")
-        ),
-        extensions=extensions,
-        voltage_margin=voltage_margin,
-    )
+def parameters_from_dict(data: Any, source: str = "cell parameters") -> CellParameters:
+    """Inverse of ``parameters_to_dict``; ``DataError`` one-liner naming ``source`` and the key."""
+    return build_file(CellParameters, data, source, FORMAT_VERSION, error=DataError)
 
 
 def load_cell_parameters(path: str | Path) -> CellParameters:
     """Read a JSON parameter file; any problem → ``DataError`` one-liner naming file and key."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DataError(f"{p}: cannot read cell parameter file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise DataError(f"{p}: cell parameter file is not UTF-8 text") from None
+    text = read_text(p, "cell parameter file", DataError)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataError(
             f"{p}: not valid JSON (line {exc.lineno} column {exc.colno}: {exc.msg})"
         ) from None
-    try:
-        return parameters_from_dict(data)
-    except ParameterError as exc:
-        raise DataError(f"{p}: {exc}") from None
+    return parameters_from_dict(data, str(p))
 
 
 def save_cell_parameters(params: CellParameters, path: str | Path) -> None:

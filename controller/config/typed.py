@@ -1,19 +1,22 @@
-"""Build frozen dataclasses from TOML tables, strictly.
+"""Build frozen dataclasses from TOML tables or JSON objects, strictly: every input file's one path.
 
 An unknown key, a missing key, a wrong type or an out-of-range value raises :class:`ConfigError`
 with one line naming the file, the dotted key and what was expected. Ranges come from field
-metadata (``field(metadata=bounds(min=0.0))``).
+metadata (``field(metadata=bounds(min=0.0))``). A field whose type has a ``from_dict`` class
+method (a lookup table, for instance) is parsed by it; its ``ValueError`` becomes the one line.
+Versioned files carry ``format_version`` (:func:`check_format_version`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import types
 import typing
 from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
-from controller.errors import ConfigError
+from controller.errors import ConfigError, InputError
 
 T = TypeVar("T")
 
@@ -23,7 +26,7 @@ def bounds(
     max: float | None = None,
     *,
     min_exclusive: bool = False,
-    choices: tuple[str, ...] | None = None,
+    choices: tuple[Any, ...] | None = None,
 ) -> dict[str, Any]:
     """Field metadata declaring the valid range (SI units) or the allowed strings of a setting."""
     return {"min": min, "max": max, "min_exclusive": min_exclusive, "choices": choices}
@@ -46,6 +49,8 @@ def _type_name(tp: Any) -> str:
 
 
 def _convert(value: Any, tp: Any, key: str, source: str) -> Any:
+    if tp is Any:
+        return value
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
         args = get_args(tp)
@@ -61,6 +66,12 @@ def _convert(value: Any, tp: Any, key: str, source: str) -> Any:
                 last_error = exc
         assert last_error is not None
         raise last_error
+    if isinstance(tp, type) and hasattr(tp, "from_dict"):
+        try:
+            return tp.from_dict(value)
+        except (TypeError, ValueError) as exc:
+            detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ConfigError(f"{source}: key '{key}': {detail}") from None
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: key '{key}' must be a table, got {type(value).__name__}")
@@ -108,7 +119,7 @@ def _check_bounds(value: Any, meta: typing.Mapping[str, Any], key: str, source: 
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(
-            f"{source}: key '{key}' must be one of {', '.join(choices)}, got {value!r}"
+            f"{source}: key '{key}' must be one of {', '.join(map(str, choices))}, got {value!r}"
         )
     items = value if isinstance(value, tuple) else (value,)
     lo, hi = meta.get("min"), meta.get("max")
@@ -149,3 +160,62 @@ def build(cls: type[T], table: dict[str, Any], source: str, prefix: str = "") ->
         _check_bounds(value, f.metadata, key, source)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+#: The version key of every versioned input file (cell, motor and vehicle parameter files).
+VERSION_KEY = "format_version"
+#: Its old name in motor thermal files, still read (with a note on stderr).
+LEGACY_VERSION_KEY = "format"
+
+
+def check_format_version(
+    data: dict[str, Any], source: str, expected: int, legacy: tuple[Any, ...] = ()
+) -> dict[str, Any]:
+    """``data`` without its version key, after checking ``format_version == expected``.
+
+    A file with the old key ``format`` (its value ``expected`` or one of ``legacy``) is read as
+    ``format_version = expected``, with a one-line note on stderr asking to rename the key.
+    """
+    rest = dict(data)
+    if VERSION_KEY not in rest and LEGACY_VERSION_KEY in rest:
+        old = rest.pop(LEGACY_VERSION_KEY)
+        if old != expected and old not in legacy:
+            raise ConfigError(
+                f"{source}: key '{LEGACY_VERSION_KEY}' = {old!r} is not a supported version "
+                f"(expected {VERSION_KEY} = {expected})"
+            )
+        print(
+            f"{source}: note: key '{LEGACY_VERSION_KEY}' = {old!r} read as "
+            f"{VERSION_KEY} = {expected} (rename the key)",
+            file=sys.stderr,
+        )
+        return rest
+    if VERSION_KEY not in rest:
+        raise ConfigError(f"{source}: missing key '{VERSION_KEY}' (expected {expected})")
+    version = rest.pop(VERSION_KEY)
+    if isinstance(version, bool) or version != expected:
+        raise ConfigError(
+            f"{source}: key '{VERSION_KEY}' = {version!r} is not supported (expected {expected})"
+        )
+    return rest
+
+
+def build_file(
+    cls: type[T],
+    data: Any,
+    source: str,
+    version: int,
+    legacy: tuple[Any, ...] = (),
+    error: type[InputError] = ConfigError,
+) -> T:
+    """Check the version of a parsed file and build ``cls`` from the rest; ``error`` is raised."""
+    try:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a table/object, got {type(data).__name__}")
+        return build(cls, check_format_version(data, source, version, legacy), source)
+    except ConfigError as exc:
+        if error is ConfigError:
+            raise
+        raise error(str(exc)) from None
+    except (InputError, ValueError) as exc:  # a check across fields in ``cls.__post_init__``
+        raise error(f"{source}: {str(exc).splitlines()[0]}") from None
