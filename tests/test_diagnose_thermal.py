@@ -181,7 +181,7 @@ def test_motor_file_writer_handles_other_layouts(tmp_path: Path) -> None:
     text = Path(setup.params.source_path).read_text(encoding="utf-8")
     assert "\n[calibration]" in text
     text = text.replace("\n[calibration]", "\n  [ calibration ]  # spaced and indented", 1)
-    text += "\n  [extra_notes]\nkept = 1\n\n[[extra_list]]\nname = \"a\"\n"
+    text += "\n  [provenance.extra_notes]\nkept = 1\n\n[[provenance.extra_list]]\nname = \"a\"\n"
     motor = tmp_path / "motor_variant.toml"
     motor.write_text(text, encoding="utf-8")
     setup = dataclasses.replace(setup, params=load_motor_thermal_parameters(motor))
@@ -192,7 +192,7 @@ def test_motor_file_writer_handles_other_layouts(tmp_path: Path) -> None:
     params = load_motor_thermal_parameters(out)
     assert params.losses.k_h_w_per_hz == pytest.approx(fitted.values["k_h_w_per_hz"])
     written = out.read_text(encoding="utf-8")
-    assert "kept = 1" in written and "[[extra_list]]" in written
+    assert "kept = 1" in written and "[[provenance.extra_list]]" in written
     assert "[ calibration ]" not in written and written.count("\n[calibration]") == 1
 
 

@@ -388,3 +388,32 @@ def test_runtime_model_equals_the_diagnosis_model(base: MotorThermalParameters) 
         model.step(float(data.i_rms_a[j]), float(data.coolant_c[j]), float(data.speed_rpm[j]))
         ours.append(model.sensor_temp_c)
     np.testing.assert_allclose(ours, ref, atol=1e-9)
+
+
+def test_old_format_key_still_loads_with_a_note(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = MOTOR.read_text(encoding="utf-8")
+    assert "format_version = 1\n" in text
+    p = tmp_path / "old.toml"
+    p.write_text(text.replace("format_version = 1\n", 'format = "powerctl.motor_thermal/1"\n'),
+                 encoding="utf-8")
+    assert load_motor_thermal_parameters(p).n_teeth == load_motor_thermal_parameters(MOTOR).n_teeth
+    note = capsys.readouterr().err.strip()
+    assert note.count("\n") == 0 and "'format'" in note and "format_version = 1" in note
+    p.write_text(text.replace("format_version = 1\n", 'format = "powerctl.motor_thermal/9"\n'),
+                 encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"old.toml: key 'format' .*expected format_version = 1"):
+        load_motor_thermal_parameters(p)
+    p.write_text(text.replace("format_version = 1\n", "format_version = 2\n"), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"old.toml: key 'format_version' = 2 .*expected 1"):
+        load_motor_thermal_parameters(p)
+
+
+def test_misspelt_table_is_a_one_line_error(tmp_path: Path) -> None:
+    p = tmp_path / "typo.toml"
+    p.write_text(MOTOR.read_text(encoding="utf-8").replace("[ambient]", "[ambiant]"),
+                 encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"typo.toml: unknown key 'ambiant' \(expected") as info:
+        load_motor_thermal_parameters(p)
+    assert "\n" not in str(info.value)

@@ -27,9 +27,17 @@ def bounds(
     *,
     min_exclusive: bool = False,
     choices: tuple[Any, ...] | None = None,
+    nonempty: bool = False,
 ) -> dict[str, Any]:
-    """Field metadata declaring the valid range (SI units) or the allowed strings of a setting."""
-    return {"min": min, "max": max, "min_exclusive": min_exclusive, "choices": choices}
+    """Field metadata declaring the valid range (SI units), the allowed values of a setting, or
+    that a string must not be empty."""
+    return {
+        "min": min,
+        "max": max,
+        "min_exclusive": min_exclusive,
+        "choices": choices,
+        "nonempty": nonempty,
+    }
 
 
 def _type_name(tp: Any) -> str:
@@ -121,6 +129,8 @@ def _check_bounds(value: Any, meta: typing.Mapping[str, Any], key: str, source: 
         raise ConfigError(
             f"{source}: key '{key}' must be one of {', '.join(map(str, choices))}, got {value!r}"
         )
+    if meta.get("nonempty") and isinstance(value, str) and not value.strip():
+        raise ConfigError(f"{source}: key '{key}' must be a non-empty string")
     items = value if isinstance(value, tuple) else (value,)
     lo, hi = meta.get("min"), meta.get("max")
     for item in items:

@@ -8,15 +8,17 @@ table is read from a vehicle config, other tables are ignored.
 from __future__ import annotations
 
 import hashlib
-import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from controller.config.loader import read_toml
+from controller.config.typed import LEGACY_VERSION_KEY, VERSION_KEY, bounds, build, build_file
 from controller.errors import ConfigError
 
-FORMAT = "powerctl.motor_thermal/1"
+FORMAT_VERSION = 1
+#: The old ``format`` value of version 1, still read (with a note)
+LEGACY_FORMAT = "powerctl.motor_thermal/1"
 SYMMETRIES = ("half_tooth", "full_tooth")
 #: How conduction through the layered winding/insulation is combined: "k_eq" = seed 000 eq. 13
 #: (arithmetic equivalent conductivity) everywhere; "series" = eq. 13 along the layers, the nylon
@@ -29,34 +31,37 @@ MATERIALS = ("copper", "insulation", "aluminium", "iron")
 class Material:
     """Conductivity [W/(m K)], specific heat [J/(kg K)], density [kg/m^3] and its source."""
 
-    k_w_mk: float
-    cp_j_kgk: float
-    density_kg_m3: float
-    density_source: str
+    k_w_mk: float = field(metadata=bounds(1e-3, 1e4))
+    cp_j_kgk: float = field(metadata=bounds(1.0, 1e5))
+    density_kg_m3: float = field(metadata=bounds(1.0, 3e4))
+    density_source: str = field(metadata=bounds(nonempty=True))
+
+
+_LENGTH_M = bounds(1e-5, 1.0)
 
 
 @dataclass(frozen=True)
 class ToothGeometry:
     """Seed 000 'Motor geometric properties' in metres (+ hub inner radius, an assumption)."""
 
-    winding_thickness_m: float
-    insulation_thickness_m: float
-    hub_axial_length_m: float
-    tooth_axial_length_m: float
-    outer_radius_m: float
-    inner_radius_m: float
-    tooth_gap_m: float
-    cooling_pipe_diameter_m: float
-    pipe_to_winding_distance_m: float
-    hub_inner_radius_m: float
+    winding_thickness_m: float = field(metadata=_LENGTH_M)
+    insulation_thickness_m: float = field(metadata=_LENGTH_M)
+    hub_axial_length_m: float = field(metadata=_LENGTH_M)
+    tooth_axial_length_m: float = field(metadata=_LENGTH_M)
+    outer_radius_m: float = field(metadata=_LENGTH_M)
+    inner_radius_m: float = field(metadata=_LENGTH_M)
+    tooth_gap_m: float = field(metadata=_LENGTH_M)
+    cooling_pipe_diameter_m: float = field(metadata=_LENGTH_M)
+    pipe_to_winding_distance_m: float = field(metadata=_LENGTH_M)
+    hub_inner_radius_m: float = field(metadata=_LENGTH_M)
 
 
 @dataclass(frozen=True)
 class CurrentConversion:
     """Inverter AC current (peak, DTI "Apk") to the RMS current that heats the copper."""
 
-    peak_to_rms: float
-    pwm_ripple_factor: float
+    peak_to_rms: float = field(metadata=bounds(0.1, 1.0))
+    pwm_ripple_factor: float = field(metadata=bounds(1.0, 2.0))
 
     @property
     def factor(self) -> float:
@@ -77,9 +82,9 @@ class Calibration:
     resistance to the a priori ``contact_resistance_m2k_w`` (0 = no extra resistance).
     """
 
-    convection_scale: float = 1.0
-    contact_scale: float = 0.0
-    capacitance_scale: float = 1.0
+    convection_scale: float = field(default=1.0, metadata=bounds(1e-3, 1e3))
+    contact_scale: float = field(default=0.0, metadata=bounds(0.0, 1e3))
+    capacitance_scale: float = field(default=1.0, metadata=bounds(1e-3, 1e3))
 
 
 @dataclass(frozen=True)
@@ -144,38 +149,108 @@ class MotorThermalParameters:
         return replace(self, calibration=calibration)
 
 
-def _table(data: dict[str, Any], key: str, src: str) -> dict[str, Any]:
-    value = data.get(key)
-    if not isinstance(value, dict):
-        raise ConfigError(f"{src}: missing table [{key}] (expected a TOML table)")
-    return value
+# ----------------------------------------------------------------------------- the file's tables
+@dataclass(frozen=True)
+class _NetworkTable:
+    n_teeth: int = field(metadata=bounds(1, 1000))
+    symmetry: str = field(metadata=bounds(choices=SYMMETRIES))
+    winding_sections: int = field(metadata=bounds(2, 8))
+    sensor_node: str = field(metadata=bounds(nonempty=True))
+    n_phases: int = field(metadata=bounds(1, 12))
+    layer_conduction: str = field(default="k_eq", metadata=bounds(choices=LAYER_CONDUCTION))
 
 
-def _num(table: dict[str, Any], key: str, src: str, lo: float, hi: float, where: str) -> float:
-    if key not in table:
-        raise ConfigError(
-            f"{src}: missing key {where}.{key} (expected a number in [{lo:g}, {hi:g}])"
-        )
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{src}: {where}.{key} = {value!r} is not a finite number")
-    if not lo <= float(value) <= hi:
-        raise ConfigError(f"{src}: {where}.{key} = {value!r} is outside [{lo:g}, {hi:g}]")
-    return float(value)
+@dataclass(frozen=True)
+class _LimitsTable:
+    t_max_c: float = field(metadata=bounds(0.0, 300.0))
 
 
-def _int(table: dict[str, Any], key: str, src: str, lo: int, hi: int, where: str) -> int:
-    value = table.get(key)
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{src}: {where}.{key} = {value!r} (expected an integer in [{lo}, {hi}])")
-    return value
+@dataclass(frozen=True)
+class _ElectricalTable:
+    phase_resistance_ohm: float = field(metadata=bounds(1e-6, 10.0))
+    resistance_ref_temp_c: float = field(metadata=bounds(-50.0, 200.0))
+    alpha_per_k: float = field(metadata=bounds(0.0, 0.01))
 
 
-def _str(table: dict[str, Any], key: str, src: str, where: str) -> str:
-    value = table.get(key)
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"{src}: {where}.{key} = {value!r} (expected a non-empty string)")
-    return value
+@dataclass(frozen=True)
+class _MaterialsTable:
+    copper: Material
+    insulation: Material
+    aluminium: Material
+    iron: Material
+
+
+@dataclass(frozen=True)
+class _CoolantTable:
+    h_w_m2k: float = field(metadata=bounds(1.0, 1e6))
+    #: documentation only: the coolant is an imposed boundary
+    cp_j_kgk: float | None = field(default=None, metadata=bounds(1.0, 1e5))
+
+
+@dataclass(frozen=True)
+class _InterfaceTable:
+    contact_resistance_m2k_w: float = field(metadata=bounds(0.0, 1.0))
+    contact_typical_m2k_w: float = field(metadata=bounds(1e-7, 1.0))
+    contact_source: str = ""
+
+
+@dataclass(frozen=True)
+class _LossesTable:
+    pole_pairs: int = field(default=0, metadata=bounds(1, 100))
+    k_h_w_per_hz: float = field(default=0.0, metadata=bounds(0.0, 1e3))
+    k_e_w_per_hz2: float = field(default=0.0, metadata=bounds(0.0, 10.0))
+    k_ac_per_hz2: float = field(default=0.0, metadata=bounds(0.0, 1e-2))
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class _AmbientTable:
+    conductance_w_k: float = field(default=0.0, metadata=bounds(0.0, 1e4))
+    temp_c: float | None = field(default=None, metadata=bounds(-60.0, 100.0))
+    node: str = field(default="winding_outer", metadata=bounds(nonempty=True))
+
+
+@dataclass(frozen=True)
+class _CalibrationTable(Calibration):
+    """``[calibration]``: the factors and the record of the fit that produced them."""
+
+    fitted_method: str = ""
+    #: the log file(s) fitted on: one path or a list
+    fitted_from: str | tuple[str, ...] = ""
+    fitted_data_sha256: str | tuple[str, ...] = ""
+    fitted_target_node: str = ""
+    max_abs_error_before_c: float | None = None
+    max_abs_error_after_c: float | None = None
+    rmse_before_c: float | None = None
+    rmse_after_c: float | None = None
+    validation_rmse_k: float | None = None
+
+
+@dataclass(frozen=True)
+class _MotorFile:
+    """A motor thermal file (``format_version`` 1), table by table."""
+
+    motor: str = field(metadata=bounds(nonempty=True))
+    network: _NetworkTable
+    limits: _LimitsTable
+    electrical: _ElectricalTable
+    current: CurrentConversion
+    materials: _MaterialsTable
+    coolant: _CoolantTable
+    interface: _InterfaceTable
+    geometry: ToothGeometry
+    provenance: dict[str, Any] = field(default_factory=dict)
+    calibration: _CalibrationTable = _CalibrationTable()
+    losses: _LossesTable = _LossesTable()
+    ambient: _AmbientTable = _AmbientTable()
+
+
+@dataclass(frozen=True)
+class _VehicleMotorOverrides:
+    """The keys of a vehicle config's ``[motor]`` table that override the motor file."""
+
+    t_max_c: float | None = field(default=None, metadata=bounds(0.0, 300.0))
+    pole_pairs: int | None = field(default=None, metadata=bounds(1, 100))
 
 
 def _read_toml(path: Path) -> tuple[dict[str, Any], bytes]:
@@ -186,12 +261,12 @@ def resolve_motor_file(path: str | Path) -> tuple[Path, dict[str, Any]]:
     """(motor parameter file, the vehicle config's [motor] table or {}) for either file kind."""
     p = Path(path)
     data, _ = _read_toml(p)
-    if "format" in data:
+    if VERSION_KEY in data or LEGACY_VERSION_KEY in data:
         return p, {}
     motor = data.get("motor")
     if not isinstance(motor, dict) or not isinstance(motor.get("thermal_params"), str):
         raise ConfigError(
-            f"{p}: neither a motor thermal file (key 'format') nor a vehicle config with "
+            f"{p}: neither a motor thermal file (key '{VERSION_KEY}') nor a vehicle config with "
             '[motor] thermal_params = "motors/<file>.toml"'
         )
     return (p.parent / motor["thermal_params"]), motor
@@ -205,28 +280,47 @@ def load_motor_thermal_parameters(path: str | Path) -> MotorThermalParameters:
     motor_path, vehicle_motor = resolve_motor_file(path)
     data, raw = _read_toml(motor_path)
     src = str(motor_path)
-    if data.get("format") != FORMAT:
-        raise ConfigError(f"{src}: format = {data.get('format')!r} (expected {FORMAT!r})")
-    net = _table(data, "network", src)
-    symmetry = _str(net, "symmetry", src, "network")
-    if symmetry not in SYMMETRIES:
-        raise ConfigError(f"{src}: network.symmetry = {symmetry!r} (expected one of {SYMMETRIES})")
-    elec = _table(data, "electrical", src)
-    cur = _table(data, "current", src)
-    mats = _table(data, "materials", src)
-    materials: dict[str, Material] = {}
-    for name in MATERIALS:
-        m = _table(mats, name, src)
-        where = f"materials.{name}"
-        materials[name] = Material(
-            k_w_mk=_num(m, "k_w_mk", src, 1e-3, 1e4, where),
-            cp_j_kgk=_num(m, "cp_j_kgk", src, 1.0, 1e5, where),
-            density_kg_m3=_num(m, "density_kg_m3", src, 1.0, 3e4, where),
-            density_source=_str(m, "density_source", src, where),
-        )
-    geo = _table(data, "geometry", src)
-    g = {k: _num(geo, k, src, 1e-5, 1.0, "geometry") for k in ToothGeometry.__dataclass_fields__}
-    geometry = ToothGeometry(**g)
+    f = build_file(_MotorFile, data, src, FORMAT_VERSION, legacy=(LEGACY_FORMAT,))
+    overrides = build(
+        _VehicleMotorOverrides,
+        {k: vehicle_motor[k] for k in ("t_max_c", "pole_pairs") if k in vehicle_motor},
+        str(path),
+        "motor",
+    )
+    _check_geometry(f.geometry, src)
+    return MotorThermalParameters(
+        motor=f.motor,
+        source_path=src,
+        source_sha256=hashlib.sha256(raw).hexdigest(),
+        n_teeth=f.network.n_teeth,
+        symmetry=f.network.symmetry,
+        winding_sections=f.network.winding_sections,
+        sensor_node=f.network.sensor_node,
+        n_phases=f.network.n_phases,
+        t_max_c=f.limits.t_max_c if overrides.t_max_c is None else overrides.t_max_c,
+        phase_resistance_ohm=f.electrical.phase_resistance_ohm,
+        resistance_ref_temp_c=f.electrical.resistance_ref_temp_c,
+        alpha_per_k=f.electrical.alpha_per_k,
+        current=f.current,
+        copper=f.materials.copper,
+        insulation=f.materials.insulation,
+        aluminium=f.materials.aluminium,
+        iron=f.materials.iron,
+        coolant_h_w_m2k=f.coolant.h_w_m2k,
+        contact_resistance_m2k_w=f.interface.contact_resistance_m2k_w,
+        contact_typical_m2k_w=f.interface.contact_typical_m2k_w,
+        geometry=f.geometry,
+        calibration=Calibration(
+            f.calibration.convection_scale,
+            f.calibration.contact_scale,
+            f.calibration.capacitance_scale,
+        ),
+        layer_conduction=f.network.layer_conduction,
+        losses=_losses(f, overrides, src, str(path)),
+    )
+
+
+def _check_geometry(geometry: ToothGeometry, src: str) -> None:
     if not geometry.hub_inner_radius_m < geometry.inner_radius_m < geometry.outer_radius_m:
         raise ConfigError(
             f"{src}: geometry needs hub_inner_radius_m < inner_radius_m < outer_radius_m"
@@ -238,106 +332,38 @@ def load_motor_thermal_parameters(path: str | Path) -> MotorThermalParameters:
     )
     if pipe_inner_m <= geometry.hub_inner_radius_m:
         raise ConfigError(f"{src}: geometry: the cooling pipe does not fit inside the hub")
-    cal = data.get("calibration", {})
-    if not isinstance(cal, dict):
-        raise ConfigError(f"{src}: [calibration] must be a table")
-    defaults = Calibration()
-    calibration = Calibration(
-        **{
-            k: (
-                _num(cal, k, src, 0.0 if k == "contact_scale" else 1e-3, 1e3, "calibration")
-                if k in cal
-                else getattr(defaults, k)
-            )
-            for k in Calibration.__dataclass_fields__
-        }
-    )
-    layer = net.get("layer_conduction", "k_eq")
-    if layer not in LAYER_CONDUCTION:
-        raise ConfigError(
-            f"{src}: network.layer_conduction = {layer!r} (expected one of {LAYER_CONDUCTION})"
-        )
-    t_max_c = _num(_table(data, "limits", src), "t_max_c", src, 0.0, 300.0, "limits")
-    if "t_max_c" in vehicle_motor:
-        t_max_c = _num(vehicle_motor, "t_max_c", str(path), 0.0, 300.0, "motor")
-    iface = _table(data, "interface", src)
-    losses = _losses(data, vehicle_motor, src, str(path))
-    params = MotorThermalParameters(
-        motor=_str(data, "motor", src, "<top>"),
-        source_path=src,
-        source_sha256=hashlib.sha256(raw).hexdigest(),
-        n_teeth=_int(net, "n_teeth", src, 1, 1000, "network"),
-        symmetry=symmetry,
-        winding_sections=_int(net, "winding_sections", src, 2, 8, "network"),
-        sensor_node=_str(net, "sensor_node", src, "network"),
-        n_phases=_int(net, "n_phases", src, 1, 12, "network"),
-        t_max_c=t_max_c,
-        phase_resistance_ohm=_num(elec, "phase_resistance_ohm", src, 1e-6, 10.0, "electrical"),
-        resistance_ref_temp_c=_num(elec, "resistance_ref_temp_c", src, -50.0, 200.0, "electrical"),
-        alpha_per_k=_num(elec, "alpha_per_k", src, 0.0, 0.01, "electrical"),
-        current=CurrentConversion(
-            peak_to_rms=_num(cur, "peak_to_rms", src, 0.1, 1.0, "current"),
-            pwm_ripple_factor=_num(cur, "pwm_ripple_factor", src, 1.0, 2.0, "current"),
-        ),
-        copper=materials["copper"],
-        insulation=materials["insulation"],
-        aluminium=materials["aluminium"],
-        iron=materials["iron"],
-        coolant_h_w_m2k=_num(_table(data, "coolant", src), "h_w_m2k", src, 1.0, 1e6, "coolant"),
-        contact_resistance_m2k_w=_num(
-            iface, "contact_resistance_m2k_w", src, 0.0, 1.0, "interface"
-        ),
-        contact_typical_m2k_w=_num(iface, "contact_typical_m2k_w", src, 1e-7, 1.0, "interface"),
-        geometry=geometry,
-        calibration=calibration,
-        layer_conduction=layer,
-        losses=losses,
-    )
-    return params
 
 
 def _losses(
-    data: dict[str, Any], vehicle_motor: dict[str, Any], src: str, vehicle_src: str
+    f: _MotorFile, overrides: _VehicleMotorOverrides, src: str, vehicle_src: str
 ) -> LossParameters:
-    """``[losses]`` and ``[ambient]`` of a motor file (both optional; absent keys = 0)."""
-    lt = data.get("losses", {})
-    at = data.get("ambient", {})
-    if not isinstance(lt, dict) or not isinstance(at, dict):
-        raise ConfigError(f"{src}: [losses] and [ambient] must be TOML tables")
-    k = {
-        key: (_num(lt, key, src, 0.0, hi, "losses") if key in lt else 0.0)
-        for key, hi in (("k_h_w_per_hz", 1e3), ("k_e_w_per_hz2", 10.0), ("k_ac_per_hz2", 1e-2))
-    }
-    pole_pairs = _int(lt, "pole_pairs", src, 1, 100, "losses") if "pole_pairs" in lt else 0
-    if "pole_pairs" in vehicle_motor:
-        pp = _int(vehicle_motor, "pole_pairs", vehicle_src, 1, 100, "motor")
-        if pole_pairs and pp != pole_pairs:
+    """``[losses]`` and ``[ambient]`` of a motor file with their checks across keys."""
+    lt, at = f.losses, f.ambient
+    pole_pairs = lt.pole_pairs
+    if overrides.pole_pairs is not None:
+        if pole_pairs and overrides.pole_pairs != pole_pairs:
             raise ConfigError(
-                f"{vehicle_src}: motor.pole_pairs = {pp} but {src} has losses.pole_pairs = "
-                f"{pole_pairs} (expected the same motor)"
+                f"{vehicle_src}: motor.pole_pairs = {overrides.pole_pairs} but {src} has "
+                f"losses.pole_pairs = {pole_pairs} (expected the same motor)"
             )
-        pole_pairs = pp
-    if any(v > 0.0 for v in k.values()) and pole_pairs == 0:
+        pole_pairs = overrides.pole_pairs
+    if max(lt.k_h_w_per_hz, lt.k_e_w_per_hz2, lt.k_ac_per_hz2) > 0.0 and pole_pairs == 0:
         raise ConfigError(
             f"{src}: missing key losses.pole_pairs (expected an integer >= 1 for the speed-"
             "dependent losses)"
         )
-    g = _num(at, "conductance_w_k", src, 0.0, 1e4, "ambient") if "conductance_w_k" in at else 0.0
-    if g > 0.0 and "temp_c" not in at:
+    if at.conductance_w_k > 0.0 and at.temp_c is None:
         raise ConfigError(
             f"{src}: missing key ambient.temp_c (expected the ambient temperature in °C used "
             "when none is measured)"
         )
-    t_amb = _num(at, "temp_c", src, -60.0, 100.0, "ambient") if "temp_c" in at else 25.0
-    node = _str(at, "node", src, "ambient") if "node" in at else "winding_outer"
-    source = lt.get("source", "")
     return LossParameters(
         pole_pairs=pole_pairs,
-        k_h_w_per_hz=k["k_h_w_per_hz"],
-        k_e_w_per_hz2=k["k_e_w_per_hz2"],
-        k_ac_per_hz2=k["k_ac_per_hz2"],
-        ambient_conductance_w_k=g,
-        ambient_temp_c=t_amb,
-        ambient_node=node,
-        source=source if isinstance(source, str) else "",
+        k_h_w_per_hz=lt.k_h_w_per_hz,
+        k_e_w_per_hz2=lt.k_e_w_per_hz2,
+        k_ac_per_hz2=lt.k_ac_per_hz2,
+        ambient_conductance_w_k=at.conductance_w_k,
+        ambient_temp_c=25.0 if at.temp_c is None else at.temp_c,
+        ambient_node=at.node,
+        source=lt.source,
     )
