@@ -205,6 +205,29 @@ def test_ekf_settings_from_runtime_config() -> None:
     assert s2.voltage_noise_v == 0.03 and s2.soc_process_noise == DEFAULT_EKF["soc_process_noise"]
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("voltage_noise_v = 'x'\n", r"key 'voltage_noise_v' must be a number, got str"),
+        ("[ekf]\nvoltage_noise_v = 0.0\n", r"key 'ekf.voltage_noise_v' must be > 0.0, got 0.0"),
+        ("voltage_noise_v = 0.02\nvoltage_nois_v = 0.02\n", r"unknown key 'voltage_nois_v'"),
+        ("colour = 1\n", r"no EKF keys found"),
+    ],
+)
+def test_bad_ekf_settings_file_is_a_one_line_config_error(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    from controller.errors import ConfigError
+
+    f = tmp_path / "ekf.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
+        make_settings(str(f), {})
+    assert str(info.value).startswith(str(f)) and "\n" not in str(info.value)
+    (tmp_path / "ok.toml").write_text("[ekf]\nvoltage_noise_v = 0.05\n")
+    assert make_settings(str(tmp_path / "ok.toml"), {}).voltage_noise_v == 0.05
+
+
 # ------------------------------------------------------------------ measurement chain (tester skew)
 def test_delayed_current_is_fractional_and_keeps_every_sample() -> None:
     from sim_harness.datasets.measurement import delayed_current

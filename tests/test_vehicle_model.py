@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -105,7 +106,7 @@ def test_parameter_file_round_trip_and_bad_files(tmp_path: pytest.TempPathFactor
     data = json.loads(path.read_text())
     data["drive_efficiency"] = "high"
     path.write_text(json.dumps(data))
-    with pytest.raises(DataError, match="drive_efficiency = 'high', expected a number"):
+    with pytest.raises(DataError, match="key 'drive_efficiency' must be a number, got str 'high'"):
         load_vehicle_parameters(path)
     data["drive_efficiency"] = -0.5
     path.write_text(json.dumps(data))
@@ -167,3 +168,18 @@ def test_margin_rule_bad_input() -> None:
         first_order_margin(0.0, 43.1, 1791.95, 0.08)
     with pytest.raises(InputError, match="power_gain_fraction"):
         first_order_margin(14.5, 43.1, 1791.95, -2.0)
+
+
+def test_vehicle_file_version_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "v.json"
+    save_vehicle_parameters(TRUE_FULL, path)
+    data = json.loads(path.read_text())
+    data["format"] = data.pop("format_version")
+    path.write_text(json.dumps(data))
+    assert load_vehicle_parameters(path) == TRUE_FULL
+    assert "read as format_version = 1" in capsys.readouterr().err
+    data["format_version"] = 7
+    del data["format"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(DataError, match=r"v.json: key 'format_version' = 7 is not supported"):
+        load_vehicle_parameters(path)

@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from controller.cli_contract import read_text, write_text_atomic
+from controller.config.typed import bounds, build_file
 from controller.errors import DataError
 
 FORMAT_VERSION = 1
 GRAVITY_MPS2 = 9.80665
 KELVIN_OFFSET = 273.15
+#: η of the drive (and of regeneration): 0 < η ≤ 1.5 (above 1 only as a fitted lumped factor)
+_EFFICIENCY = bounds(0.0, 1.5, min_exclusive=True)
 
 
 @dataclass(frozen=True)
@@ -28,13 +31,13 @@ class VehicleParameters:
     """Parameters of (m + m_r) v dv/dt = P_wheel − v (A + B v + C v²) − m g sin(α) v."""
 
     name: str
-    mass_kg: float
-    rotating_mass_kg: float
+    mass_kg: float = field(metadata=bounds(0.0, min_exclusive=True))
+    rotating_mass_kg: float = field(metadata=bounds(0.0))
     road_load_a_n: float
     road_load_b_n_per_mps: float
     road_load_c_n_per_mps2: float
-    drive_efficiency: float
-    regen_efficiency: float | None = None
+    drive_efficiency: float = field(metadata=_EFFICIENCY)
+    regen_efficiency: float | None = field(default=None, metadata=_EFFICIENCY)
     aux_base_power_w: float = 0.0
     use_grade: bool = False
     use_aux: bool = False
@@ -89,33 +92,7 @@ class VehicleParameters:
         cls, data: dict[str, Any], source: str = "vehicle parameters"
     ) -> VehicleParameters:
         """Build from a dict (as written by :meth:`to_dict`); DataError one-liner on bad content."""
-        if data.get("format_version") != FORMAT_VERSION:
-            raise DataError(
-                f"{source}: format_version = {data.get('format_version')!r}, "
-                f"expected {FORMAT_VERSION}"
-            )
-        known = {f.name for f in fields(cls)}
-        required = {f.name for f in fields(cls)
-                    if f.default is MISSING and f.default_factory is MISSING}
-        missing = sorted(required - set(data))
-        if missing:
-            raise DataError(f"{source}: missing key {missing[0]!r}")
-        kwargs = {k: v for k, v in data.items() if k in known}
-        for key, value in kwargs.items():
-            if key in ("name", "provenance", "use_grade", "use_aux", "air_density_temperature"):
-                continue
-            if value is None and key == "regen_efficiency":
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise DataError(f"{source}: {key} = {value!r}, expected a number")
-            kwargs[key] = float(value)
-        for key in ("use_grade", "use_aux", "air_density_temperature"):
-            if key in kwargs and not isinstance(kwargs[key], bool):
-                raise DataError(f"{source}: {key} = {kwargs[key]!r}, expected true or false")
-        try:
-            return cls(**kwargs)
-        except DataError as exc:
-            raise DataError(f"{source}: {str(exc).removeprefix('vehicle parameters: ')}") from None
+        return build_file(cls, data, source, FORMAT_VERSION, error=DataError)
 
 
 def load_vehicle_parameters(path: str | Path) -> VehicleParameters:
@@ -127,9 +104,7 @@ def load_vehicle_parameters(path: str | Path) -> VehicleParameters:
     except json.JSONDecodeError as exc:
         raise DataError(
             f"vehicle parameter file {p}: not JSON ({exc.msg}, line {exc.lineno})") from None
-    if not isinstance(data, dict):
-        raise DataError(f"vehicle parameter file {p}: expected a JSON object")
-    return VehicleParameters.from_dict(data, source=f"vehicle parameter file {p}")
+    return VehicleParameters.from_dict(data, source=str(p))
 
 
 def save_vehicle_parameters(params: VehicleParameters, path: str | Path) -> None:

@@ -1,7 +1,8 @@
 """EKF noise settings for validation: documented defaults, a TOML/JSON file, CLI overrides.
 
 The file may be the runtime config itself (its ``[ekf]`` table is used) or a small file with the
-same six keys at the top level or under ``ekf``.
+same six keys at the top level or under ``ekf``; either way the keys are checked by the runtime
+config's own ``[ekf]`` schema (types, ranges, unknown keys).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from typing import Any
 
 from controller.battery.ekf import SLOW_BRANCH_TAU_S, EkfSettings
 from controller.cli_contract import read_text
+from controller.config.settings import EkfSettingsToml
+from controller.config.typed import build
 from controller.errors import ConfigError
 
 #: Defaults: SoC random walk 1e-6 /√s (coulomb counting with a well-known current sensor), RC
@@ -38,21 +41,15 @@ def load_ekf_file(path: str | Path) -> dict[str, float]:
         data: Any = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{p}: not valid {p.suffix.lstrip('.') or 'TOML'} ({exc})") from None
+    prefix = ""
     if isinstance(data, dict) and isinstance(data.get("ekf"), dict):
-        data = data["ekf"]
+        data, prefix = data["ekf"], "ekf"
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a table of EKF settings")
-    out: dict[str, float] = {}
-    for key in KEYS:
-        if key in data:
-            value = data[key]
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{p}: ekf.{key} must be a number, got {value!r}")
-            out[key] = float(value)
-    unknown = sorted(set(data) - set(KEYS))
-    if unknown and not out:
+    if data and not set(data) & set(KEYS):
         raise ConfigError(f"{p}: no EKF keys found (expected {', '.join(KEYS)})")
-    return out
+    checked = build(EkfSettingsToml, data, str(p), prefix)
+    return {key: float(getattr(checked, key)) for key in KEYS if key in data}
 
 
 def make_settings(file: str | None, overrides: dict[str, float | None]) -> EkfSettings:
