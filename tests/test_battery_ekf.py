@@ -17,9 +17,9 @@ from controller.battery import (
     load_cell_parameters,
     simulate,
 )
-from controller.battery.bench import bench_ekf_step, drive_profile
 from controller.battery.ekf import measurement_tables, open_loop_branches
-from controller.battery.filterpy_reference import FilterpySocEkf
+from sim_harness.bench.battery_models import bench_ekf_step, drive_profile
+from sim_harness.validate.filterpy_reference import FilterpySocEkf
 
 CELLS = Path(__file__).resolve().parents[1] / "config" / "cells"
 P50B = CELLS / "molicel_p50b.json"

@@ -29,11 +29,11 @@ from controller.battery import (
     simulate,
     soc_from_ocv,
 )
-from controller.battery.apriori import build_apriori_parameters
-from controller.battery.bench import drive_profile
 from controller.battery.ecm import first_order_recursion
 from controller.battery.params import parameters_to_dict
 from controller.errors import DataError
+from sim_harness.bench.battery_models import drive_profile
+from sim_harness.identify.apriori import build_apriori_parameters
 
 CELLS = Path(__file__).resolve().parents[1] / "config" / "cells"
 P50B = CELLS / "molicel_p50b.json"

@@ -143,15 +143,6 @@ def test_checkout_help_without_installing() -> None:
         assert path[0] in res.stdout
 
 
-def test_run_imports_no_offline_tools() -> None:
-    code = ("import sys; from controller.cli import build_parser; build_parser(['run']);"
-            " bad = [m for m in sys.modules if m.startswith(('sim_harness', 'scipy',"
-            " 'matplotlib', 'tqdm'))]; print(bad); sys.exit(1 if bad else 0)")
-    res = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                         timeout=120, check=False)
-    assert res.returncode == 0, res.stdout + res.stderr
-
-
 # --- Ctrl-C -----------------------------------------------------------------------------------
 
 

@@ -261,7 +261,7 @@ def test_ekf_runs_the_extensions() -> None:
 def test_ekf_with_three_rc_branches_matches_filterpy() -> None:
     """A 2RC + slow-diffusion cell (n_rc = 3): the generic EKF path equals filterpy to 1e-9."""
     from controller.battery.ekf import SocEkf
-    from controller.battery.filterpy_reference import FilterpySocEkf
+    from sim_harness.validate.filterpy_reference import FilterpySocEkf
 
     pair = battery_pair(seed=9, hidden=("second_rc", "slow_diffusion"), duration_s=600.0)
     p, d = pair.truth, pair.cal

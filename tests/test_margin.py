@@ -117,7 +117,7 @@ def test_thermal_binding_known_answer() -> None:
 def lap_record(laps: int = 5) -> tuple[EnduranceRecord, VehicleParameters]:
     """Accelerate on full power, brake for a corner, repeat — generated with the controller's
     longitudinal model (so the full-model trace at ×1 must reproduce it)."""
-    from controller.vehicle.dynamics import LongitudinalModel
+    from sim_harness.vehicle.dynamics import LongitudinalModel
 
     p = VehicleParameters(name="t", mass_kg=290.0, rotating_mass_kg=12.0, road_load_a_n=57.0,
                           road_load_b_n_per_mps=0.0, road_load_c_n_per_mps2=0.9,

@@ -252,7 +252,7 @@ def test_runtime_package_imports_neither_scipy_nor_sim_harness() -> None:
     import sys
 
     code = (
-        "import sys, controller.thermal, controller.thermal.bench;"
+        "import sys, controller.thermal;"
         "bad = [m for m in sys.modules if m.startswith(('scipy', 'sim_harness', 'matplotlib'))];"
         "print(bad); raise SystemExit(1 if bad else 0)"
     )

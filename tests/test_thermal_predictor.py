@@ -249,7 +249,7 @@ def test_non_finite_inputs_never_poison_the_state(
 
 
 def test_bench_functions_report_both_paths() -> None:
-    from controller.thermal.bench import bench_predictor, bench_thermal_step
+    from sim_harness.bench.thermal_models import bench_predictor, bench_thermal_step
 
     result = bench_thermal_step(20, batch=5)
     assert result["nodes_per_motor"] == 7.0

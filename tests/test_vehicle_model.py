@@ -10,17 +10,17 @@ from pathlib import Path
 import pytest
 
 from controller.errors import ConfigError, DataError
-from controller.vehicle.dynamics import (
-    LongitudinalModel,
-    battery_power_for_wheel_w,
-    road_load_force_n,
-    wheel_power_w,
-)
 from controller.vehicle.params import (
     load_vehicle_parameters,
     save_vehicle_parameters,
 )
 from controller.vehicle.range_estimator import RangeEstimator
+from sim_harness.vehicle.dynamics import (
+    LongitudinalModel,
+    battery_power_for_wheel_w,
+    road_load_force_n,
+    wheel_power_w,
+)
 from sim_harness.vehicle.margin_rule import first_order_margin
 from sim_harness.vehicle.synthetic import TRUE, TRUE_FULL
 

@@ -1,8 +1,8 @@
 """Battery models: n-RC equivalent circuit (tables over SoC × temperature), pack scaling, SoC EKF.
 
 Cell level unless a name says pack; discharge current
-positive; SoC a fraction 0..1; °C; s. Nothing here imports scipy (filterpy_reference and bench
-import filterpy lazily and are not used by the runtime).
+positive; SoC a fraction 0..1; °C; s. Nothing here imports scipy or filterpy (the filterpy
+reference EKF and the benchmarks live in ``sim_harness``).
 """
 
 from controller.battery.ecm import (

@@ -10,9 +10,9 @@ Speed (runtime path): ``temps_at_horizon`` is one 7x7 symmetric eigendecompositi
 vector operations (≈ 20 µs). ``max_constant_current_a`` uses a :class:`HorizonTable` built once per
 (network, horizon, upper current) — exact coefficient tensors on a grid of I^2, refined until cubic
 interpolation is within 0.02 K — so a call is a few small matrix-vector products (≈ 20-30 µs, see
-``controller/thermal/bench.py``). The first call for a new horizon builds the table (tens of ms):
-call :func:`prepare_horizons` at start-up. States outside the table's envelope (-50..400 °C) fall
-back to the exact root find (Illinois iterations on I^2, ≈ 0.5 ms).
+``sim_harness/bench/thermal_models.py``). The first call for a new horizon builds the table (tens of
+ms): call :func:`prepare_horizons` at start-up. States outside the table's envelope (-50..400 °C)
+fall back to the exact root find (Illinois iterations on I^2, ≈ 0.5 ms).
 
 Losses beyond copper (``ThermalNetwork.losses``): the present speed is held over the horizon (the
 limit is on current, not speed), so the iron loss is a constant heat input and the AC copper factor

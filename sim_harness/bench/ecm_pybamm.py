@@ -1,6 +1,6 @@
 """Our ECM simulation against PyBaMM's Thevenin equivalent-circuit model, same profile and tables.
 
-Profile: one hour of a seeded drive-like cell current at 10 Hz (``controller.battery.bench.
+Profile: one hour of a seeded drive-like cell current at 10 Hz (``sim_harness.bench.battery_models.
 drive_profile``: −1C…+3C holds of 0.5–20 s), constant cell temperature 25 °C, SoC₀ = 0.9.
 
 Mapping of our cell file onto ``pybamm.equivalent_circuit.Thevenin`` (1 RC element):
@@ -60,7 +60,7 @@ SOC0 = 0.9
 def profile(cell: CellParameters, duration_s: float = PROFILE_S, dt_s: float = SAMPLE_S
             ) -> tuple[np.ndarray, np.ndarray]:
     """Time [s] and cell current [A, discharge +] of the seeded drive-like profile."""
-    from controller.battery.bench import drive_profile
+    from sim_harness.bench.battery_models import drive_profile
 
     n = round(duration_s / dt_s) + 1
     current, _, time_s = drive_profile(cell, n, dt_s, seed=0)

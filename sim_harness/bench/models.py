@@ -38,7 +38,7 @@ def bench_ekf(config: str, runs: int = 5, steps: int = 5000) -> dict[str, Any]:
 
     ``ekf_over_filterpy`` = our median step time / filterpy's, one value per run (< 1: faster).
     """
-    from controller.battery.bench import bench_ekf_step
+    from sim_harness.bench.battery_models import bench_ekf_step
 
     settings = load_settings(config)
     cell_file = settings.resolve(settings.battery.cell_params)
@@ -61,7 +61,7 @@ def bench_ekf(config: str, runs: int = 5, steps: int = 5000) -> dict[str, Any]:
 def bench_thermal(runs: int = 3, samples: int = 500, predictor_calls: int = 1000
                   ) -> dict[str, Any]:
     """Thermal step of both motors (pair fast path and two single models) and the predictor."""
-    from controller.thermal import bench as tb
+    from sim_harness.bench import thermal_models as tb
 
     steps = [_gc_off(lambda: tb.bench_thermal_step(samples)) for _ in range(runs)]
     out: dict[str, Any] = {
@@ -82,7 +82,7 @@ def bench_thermal(runs: int = 3, samples: int = 500, predictor_calls: int = 1000
         out["predictor_worst_fast_vs_exact_a"] = max(r["worst_fast_vs_exact_a"] for r in preds)
     else:
         out["max_current_us"] = None
-        out["max_current_us_reason"] = "controller.thermal.bench has no bench_predictor"
+        out["max_current_us_reason"] = "sim_harness.bench.thermal_models has no bench_predictor"
     return out
 
 

@@ -175,9 +175,9 @@ def speed_profile(rng: np.random.Generator, duration_s: float, dt_s: float) -> F
 def vehicle_trip(rng: np.random.Generator, hidden: tuple[str, ...], duration_s: float,
                  name: str, dt_s: float = 0.5) -> Trip:
     """A generic trip whose battery power drives the true vehicle along the speed profile."""
-    from controller.vehicle.dynamics import battery_power_for_wheel_w, grade_force_n
-    from controller.vehicle.dynamics import road_load_force_n as f_road
     from controller.vehicle.params import VehicleParameters
+    from sim_harness.vehicle.dynamics import battery_power_for_wheel_w, grade_force_n
+    from sim_harness.vehicle.dynamics import road_load_force_n as f_road
 
     kw: dict[str, object] = dict(VEHICLE_TRUE)
     for e in hidden:

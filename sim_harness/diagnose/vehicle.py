@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 
 from controller.errors import DataError
-from controller.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from controller.vehicle.params import GRAVITY_MPS2, VehicleParameters
 from sim_harness.diagnose.core import FloatArray
+from sim_harness.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from sim_harness.vehicle.identify import WINDOW_S, energy_windows, identify
 from sim_harness.vehicle.metrics import distance_km, pct_error
 from sim_harness.vehicle.pipeline import start_parameters

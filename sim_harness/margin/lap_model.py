@@ -1,5 +1,5 @@
 """The recorded lap speed trace driven with scaled battery power through the longitudinal model
-(``controller.vehicle.dynamics``, seed 001 eq. 18) — the "full vehicle model" side of the study.
+(``sim_harness.vehicle.dynamics``, seed 001 eq. 18) — the "full vehicle model" side of the study.
 
 Per recorded sample k (position s_k, distance step ds_k = v_k dt_k):
 
@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.vehicle.dynamics import road_load_force_n, wheel_power_w
 from controller.vehicle.params import VehicleParameters
 from sim_harness.margin.constraints import LoadProfile
 from sim_harness.margin.record import BoolArray, EnduranceRecord, FloatArray
+from sim_harness.vehicle.dynamics import road_load_force_n, wheel_power_w
 
 V_MIN_MPS = 1.0
 BRAKE_PERCENTILE = 100.0

@@ -15,10 +15,10 @@ from __future__ import annotations
 import random
 from enum import IntEnum
 
-from controller.vehicle.dynamics import grade_force_n, road_load_force_n
 from controller.vehicle.params import VehicleParameters
 from sim_harness.sim.config import DriverSim, ScenarioSim
 from sim_harness.sim.track import Track
+from sim_harness.vehicle.dynamics import grade_force_n, road_load_force_n
 
 
 class Phase(IntEnum):

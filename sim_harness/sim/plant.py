@@ -3,7 +3,7 @@
 
 Vehicle: seed 001 eq. 18 plus grade in the force domain,
 (m + m_r) dv/dt = F_traction − (A + B v + C v²) − m g sin α − k m v² |κ| − F_brake, with the
-road-load and grade forces from :mod:`controller.vehicle.dynamics` (one implementation of eq. 16)
+road-load and grade forces from :mod:`sim_harness.vehicle.dynamics` (one implementation of eq. 16)
 and a tyre cornering drag (k ≈ slip angle; not in eq. 18, which the seed fitted on straight
 roads). Traction F = Σ T G η / r (regenerating: Σ T G / (η r)).
 

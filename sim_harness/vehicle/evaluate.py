@@ -12,8 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from controller.vehicle.params import VehicleParameters
+from sim_harness.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from sim_harness.vehicle.metrics import (
     TripMetrics,
     distance_km,

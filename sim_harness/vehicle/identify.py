@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from controller.errors import DataError
-from controller.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from controller.vehicle.params import VehicleParameters
+from sim_harness.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from sim_harness.vehicle.signals import ACCEL_WINDOW_S, TripSignals
 
 COAST_POWER_W = 400.0

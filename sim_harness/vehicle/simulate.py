@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.vehicle.dynamics import (
+from controller.vehicle.params import VehicleParameters
+from sim_harness.vehicle.dynamics import (
     LongitudinalModel,
     grade_force_n,
     road_load_force_n,
     wheel_power_w,
 )
-from controller.vehicle.params import VehicleParameters
 from sim_harness.vehicle.signals import TripSignals
 from sim_harness.vehicle.trip import FloatArray
 

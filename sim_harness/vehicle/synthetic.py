@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.vehicle.dynamics import LongitudinalModel, battery_power_for_wheel_w
 from controller.vehicle.params import VehicleParameters
+from sim_harness.vehicle.dynamics import LongitudinalModel, battery_power_for_wheel_w
 from sim_harness.vehicle.trip import Trip
 
 TRUE = VehicleParameters(

@@ -1,5 +1,5 @@
 """Step-time benchmarks of the battery models (called by the benchmark suite; prints with
-``python -m controller.battery.bench``). filterpy (which imports scipy) is imported lazily.
+``python -m sim_harness.bench.battery_models``). filterpy (which imports scipy) is imported lazily.
 
 All figures are wall-clock microseconds on the machine running them; a synthetic drive-like
 current profile (seeded) is used so runs are comparable.
@@ -64,7 +64,7 @@ def bench_ekf_step(
 
     Also reports the largest |SoC| difference between the two over the run.
     """
-    from controller.battery.filterpy_reference import FilterpySocEkf
+    from sim_harness.validate.filterpy_reference import FilterpySocEkf
 
     p = _load(params)
     current, temp, _ = drive_profile(p, n, dt_s)

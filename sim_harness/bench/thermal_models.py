@@ -1,6 +1,6 @@
 """Benchmarks (not timed tests): the per-tick thermal step for both motors, and the predictor.
 
-``python -m controller.thermal.bench [PARAMS.toml] [--speed RPM]`` prints both (default: the
+``python -m sim_harness.bench.thermal_models [PARAMS.toml] [--speed RPM]`` prints both (default: the
 shipped EMRAX file; ``--speed`` passes a motor speed to every step and prediction, which matters for
 a file with losses beyond copper — see docs/thermal.md "Losses beyond copper").
 """
