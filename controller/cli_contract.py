@@ -192,6 +192,15 @@ def can_interface(value: str) -> str:
     return value
 
 
+def key_value(value: str) -> tuple[str, str]:
+    """``KEY=VALUE`` (``type=`` of a repeatable option); one line if the ``=`` or the key is
+    missing."""
+    key, sep, rest = value.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{value!r}: expected KEY=VALUE, e.g. port=17500")
+    return key.strip(), rest
+
+
 def positive_float(value: str) -> float:
     """A finite number > 0 (``type=`` of durations, factors, periods)."""
     try:

@@ -24,6 +24,7 @@ from controller.cli_contract import (
     InputFile,
     OutputFile,
     can_interface,
+    key_value,
     one_line,
     positive_int,
 )
@@ -175,6 +176,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="python-can interface (overrides bus.interface), e.g. socketcan")
     p.add_argument("--channel", help="bus channel (overrides bus.channel), e.g. can0")
     p.add_argument("--bitrate", type=positive_int, help="bitrate [bit/s] (overrides bus.bitrate)")
+    p.add_argument("--bus-option", action="append", default=[], type=key_value,
+                   metavar="KEY=VALUE",
+                   help="python-can interface option, repeatable (adds to or overrides"
+                        " bus.options), e.g. port=17500 for the zenoh interface")
     p.add_argument(
         "--record",
         metavar="FILE",
@@ -211,7 +216,8 @@ def _run(args: argparse.Namespace) -> int:
     ):
         print(f"powerctl: warning: {warning}", file=sys.stderr)
     factory = bus_factory(
-        settings.bus, interface=args.interface, channel=args.channel, bitrate=args.bitrate
+        settings.bus, interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+        **dict(args.bus_option),
     )
     try:
         bus_io = BusIO(factory, settings.bus.reopen_delay_s, settings.bus.max_frames_per_tick)

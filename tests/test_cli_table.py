@@ -69,8 +69,10 @@ ROWS: dict[tuple[str, ...], Row] = {
         base={"--config": "{et17}", "--interface": "virtual", "--max-ticks": "3"},
         variants=({"--channel": "cli-table", "--bitrate": "500000", "--record": "{out}/rec.log",
                    "--verbose": True},
-                  {"--telemetry": True, "--telemetry-port": "{port}"}),
+                  {"--telemetry": True, "--telemetry-port": "{port}",
+                   "--bus-option": ["preserve_timestamps="]}),
         refused=(({"--interface": "typo"}, "unknown python-can interface 'typo'"),
+                 ({"--bus-option": ["port"]}, "expected KEY=VALUE"),
                  ({"--telemetry-port": "{port}"}, "needs --telemetry"),
                  ({"--max-ticks": "0"}, "--max-ticks"),
                  ({"--record": "{out}/rec.xyz"}, "ending in .log")),
@@ -95,7 +97,7 @@ ROWS: dict[tuple[str, ...], Row] = {
         base={"--skip": list(SECTIONS), "--quick": True, "--work-dir": "{out}/bench",
               "--quiet": True},
         variants=({"--config": "{et17}", "--json": "{out}/b.json",
-                   "--bench-python": "{python}"},),
+                   "--bench-python": "{python}", "--car-python": "{python}"},),
         refused=(({"--skip": ["nosuch"]}, "--skip"),),
         skip={"--profile": "profiles the control step for a minute: tests/test_perf_budgets.py"},
     ),
@@ -272,7 +274,7 @@ def _bad_kinds(action: argparse.Action) -> list[str]:
 
 
 #: Junk content would not be read before long work (an interpreter is run, not read).
-NO_JUNK = {(("bench",), "--bench-python")}
+NO_JUNK = {(("bench",), "--bench-python"), (("bench",), "--car-python")}
 
 BAD_PATH_CASES = [
     pytest.param(path, key, kind, id=f"{' '.join(path)} {key} {kind}")

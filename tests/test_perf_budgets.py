@@ -157,9 +157,13 @@ def test_suite_record_has_the_required_figures(tmp_path: Path) -> None:
     for pkg in ("python", "numpy", "cantools", "python-can", "filterpy"):
         assert r["versions"][pkg], pkg
     assert r["budgets"]["control_step_us"]["budget"] == 60.0
+    # start-up: `powerctl run` seen from this process on the zenoh bus (reported, not asserted)
+    assert {"median", "p99", "max"} <= set(r["first_frame_s"]), r.get("first_frame_s_reason")
+    assert r["sections"]["startup"]["offline_modules"] == []
+    assert r["budgets"]["first_frame_s"]["budget"] == 0.5
     json.dumps(r)  # serialisable as written
     text = "\n".join(table_lines(r))
-    assert "control step" in text and "load average" in text
+    assert "control step" in text and "load average" in text and "first PowerLimits" in text
 
 
 def test_ecm_comparison_degrades_without_pybamm(tmp_path: Path) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import ast
 import json
 import re
-import socket
 import subprocess
 import sys
 import tomllib
@@ -21,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from tests.cli_fixtures import CONFIG_ET17, REPO
+from tests.telemetry_rig import free_port
 
 #: Never on the car: offline tools and the libraries only they use.
 OFFLINE = ("sim_harness", "scipy", "matplotlib", "filterpy", "tqdm", "dask", "pybamm")
@@ -33,18 +33,12 @@ print(json.dumps({"rc": rc, "modules": sorted(sys.modules)}))
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="module")
 def run_modules(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
     """The modules a short `powerctl run` (recording, telemetry on) had imported at its end."""
     record = tmp_path_factory.mktemp("run") / "frames.log"
     args = ["run", "--config", str(CONFIG_ET17), "--interface", "virtual", "--max-ticks", "20",
-            "--record", str(record), "--telemetry", "--telemetry-port", str(_free_port())]
+            "--record", str(record), "--telemetry", "--telemetry-port", str(free_port())]
     res = subprocess.run([sys.executable, "-c", _RUN_AND_REPORT, *args], cwd=REPO,
                          capture_output=True, text=True, timeout=120, check=False)
     assert res.returncode == 0, res.stderr

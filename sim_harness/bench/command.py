@@ -14,7 +14,7 @@ from sim_harness.progress import add_quiet_option, note, set_quiet
 _REPO = Path(__file__).resolve().parents[2]
 # The section names (kept here so that --help does not import the suite's dependencies).
 _SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-             "closed_loop", "replay", "lateness", "resim")
+             "closed_loop", "replay", "lateness", "resim", "startup")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,6 +34,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bench-python", metavar="PY", type=InputFile(what="Python interpreter"),
                    help="interpreter with PyBaMM for the ECM comparison (default:"
                         " .venv-bench/bin/python of the repository)")
+    p.add_argument("--car-python", metavar="PY", type=InputFile(what="Python interpreter"),
+                   help="interpreter of a car-like install (`pip install .`, no offline extras)"
+                        " for the start-up section (default: this one)")
     p.add_argument("--profile", action="store_true",
                    help="also profile the control step (cProfile) and print the hot spots")
     add_quiet_option(p, also="no section start/end lines")
@@ -50,7 +53,8 @@ def _run(args: argparse.Namespace) -> int:
 
     result = run_suite(str(config), quick=args.quick, work_dir=Path(args.work_dir),
                        skip=tuple(args.skip), bench_python=args.bench_python,
-                       with_profile=args.profile, progress=progress)
+                       with_profile=args.profile, car_python=args.car_python,
+                       progress=progress)
     result["command"] = "powerctl bench " + " ".join(sys.argv[2:])
     for line in table_lines(result):
         print(line)
@@ -66,9 +70,11 @@ COMMAND = Command(
         "Time the control step (per stage) against the cantools decode floor, the EKF against"
         " filterpy, the ECM against PyBaMM's Thevenin model (from the .venv-bench venv), one limit"
         " computation, the thermal step, replay and closed-loop simulation throughput, and the"
-        " loop's lateness at its rate. Each figure is median, p99 and max over repeated runs,"
-        " with the machine, its load average and the versions recorded. Figures are reported,"
-        " never asserted (tests/test_perf_budgets.py holds the regression bounds)."
+        " loop's lateness at its rate, and the start-up (process start to the first PowerLimits"
+        " frame, seen from a second process on the zenoh bus). Each figure is median, p99 and"
+        " max over repeated runs, with the machine, its load average and the versions recorded."
+        " Figures are reported, never asserted (tests/test_perf_budgets.py holds the regression"
+        " bounds)."
     ),
     add_arguments=_add_arguments,
     run=_run,

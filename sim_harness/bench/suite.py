@@ -18,7 +18,7 @@ from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
 SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness", "resim")
+            "closed_loop", "replay", "lateness", "resim", "startup")
 
 
 @dataclass(frozen=True)
@@ -41,16 +41,17 @@ class Plan:
     resim_logs: int
     resim_log_s: float
     resim_runs: int
+    startup_runs: int
 
 
 FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs=3,
             ekf_steps=10000, ekf_runs=5, thermal_samples=1000, thermal_runs=5, ecm_runs=5,
             sim_runs=3, replay_log_s=1800.0, replay_runs=3, lateness_s=60.0, resim_logs=8,
-            resim_log_s=300.0, resim_runs=3)
+            resim_log_s=300.0, resim_runs=3, startup_runs=10)
 QUICK = Plan(control_step_s=20.0, control_step_runs=3, limits_s=20.0, limits_runs=2,
              ekf_steps=3000, ekf_runs=3, thermal_samples=300, thermal_runs=3, ecm_runs=2,
              sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0, resim_logs=4,
-             resim_log_s=60.0, resim_runs=1)
+             resim_log_s=60.0, resim_runs=1, startup_runs=3)
 
 #: (figure, budget, sense): "max" = the median must not exceed the budget, "min" = not fall below.
 BUDGETS: tuple[tuple[str, float, str], ...] = (
@@ -60,6 +61,7 @@ BUDGETS: tuple[tuple[str, float, str], ...] = (
     ("ekf_over_filterpy", 1.0, "max"),
     ("replay_x_realtime", 200.0, "min"),
     ("sim_x_realtime", 100.0, "min"),
+    ("first_frame_s", 0.5, "max"),
 )
 
 
@@ -80,7 +82,7 @@ def _section(result: dict[str, Any], name: str, fn: Callable[[], dict[str, Any]]
 
 def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
               skip: tuple[str, ...] = (), bench_python: str | None = None,
-              with_profile: bool = False,
+              with_profile: bool = False, car_python: str | None = None,
               progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run every section not in ``skip``; return the full record (JSON-serialisable)."""
     from sim_harness.bench import ecm_pybamm, lateness, loop_body, models, throughput
@@ -168,6 +170,11 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
         _section(result, "resim", lambda: bench_resim(
             config, work, plan.resim_logs, plan.resim_log_s, plan.resim_runs,
             progress=progress), progress)
+    if not skipped("startup"):
+        from sim_harness.bench.startup import bench_startup
+
+        _section(result, "startup", lambda: bench_startup(config, plan.startup_runs, car_python),
+                 progress)
     if with_profile:
         from sim_harness.bench import profiling
 
@@ -202,6 +209,7 @@ def _headline(result: dict[str, Any], sec: dict[str, Any]) -> None:
     put("ecm_over_pybamm", "ecm", "ecm_over_pybamm")
     put("replay_x_realtime", "replay", "replay_x_realtime")
     put("sim_x_realtime", "closed_loop", "sim_x_realtime")
+    put("first_frame_s", "startup", "first_frame_s")
     budgets = {}
     for name, bound, sense in BUDGETS:
         m = median_of(result.get(name))
@@ -319,6 +327,11 @@ def table_lines(result: dict[str, Any]) -> list[str]:
     if rs.get("scaling_efficiency_2"):
         row("resim scaling efficiency, 2 workers (per run)", rs["scaling_efficiency_2"], "×")
         row("resim engine overhead per log (Dask, per run)", rs.get("overhead_per_log_s"), "s")
+    su = sec.get("startup", {})
+    row("start-up: process start to first PowerLimits frame", result.get("first_frame_s"), "s",
+        verdict("first_frame_s"))
+    row("start-up: import controller.service", su.get("import_service_s"), "s")
+    row("start-up: peak RSS after that import", su.get("max_rss_mb"), "MB")
     out = [
         f"powerctl bench — {result['started_utc']}{' (quick)' if result.get('quick') else ''}",
         f"code: {(result.get('git') or {}).get('commit')}"
@@ -337,7 +350,8 @@ def table_lines(result: dict[str, Any]) -> list[str]:
         else:
             out.append(f"{label:<56} {'—':>10} {'—':>10} {'—':>10}  {unit:<12} {budget}")
     notes = []
-    for key in ("ecm_over_pybamm", "sim_x_realtime", "replay_x_realtime", "ekf_over_filterpy"):
+    for key in ("ecm_over_pybamm", "sim_x_realtime", "replay_x_realtime", "ekf_over_filterpy",
+                "first_frame_s"):
         if result.get(key) is None and result.get(f"{key}_reason"):
             notes.append(f"{key}: not measured — {result[f'{key}_reason']}")
     if ecm.get("voltage_rms_diff_mv") is not None:
@@ -364,6 +378,10 @@ def table_lines(result: dict[str, Any]) -> list[str]:
                      f" histogram {hist} (reported, not asserted)")
     if rs:
         notes += _resim_notes(rs)
+    if su:
+        from sim_harness.bench.startup import notes as startup_notes
+
+        notes += startup_notes(su)
     per_section = ", ".join(
         f"{name} {s.get('load_average_start', ['?'])[0] if s.get('load_average_start') else '?'}"
         for name, s in sec.items())
