@@ -31,10 +31,9 @@ from controller.cli_contract import (
 from controller.commands import Command
 from controller.config.loader import load_settings
 from controller.config.settings import Settings
+from controller.runtime.boot_frame import read_boot_frame, write_boot_frame
 from controller.runtime.bus_io import BusIO, bus_factory
 from controller.runtime.clock import Clock, MonotonicClock
-from controller.runtime.controller import Controller
-from controller.runtime.dbc import load_settings_dbc
 from controller.runtime.loop import FixedStepLoop
 from controller.runtime.realtime import apply_realtime
 from controller.runtime.recorder import FrameRecorder
@@ -42,6 +41,7 @@ from controller.runtime.watchdog import SystemdNotifier
 from controller.telemetry.switch import add_telemetry_arguments, telemetry_settings
 
 if TYPE_CHECKING:
+    from controller.runtime.controller import Controller
     from controller.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger("powerctl")
@@ -71,14 +71,19 @@ class ControllerService:
         recorder: FrameRecorder | None = None,
         notifier: SystemdNotifier | None = None,
         telemetry_port: int | None = None,
+        stop_event: threading.Event | None = None,
     ) -> None:
+        # the models, numpy and cantools: imported here, after the boot frame went out (_run)
+        from controller.runtime.controller import Controller
+        from controller.runtime.dbc import load_settings_dbc
+
         self.settings = settings
-        self.controller = Controller(settings, load_settings_dbc(settings))
+        self.controller: Controller = Controller(settings, load_settings_dbc(settings))
         self.bus_io = bus_io
         self.clock = clock or MonotonicClock()
         self.recorder = recorder
         self.notifier = notifier or SystemdNotifier({})
-        self.stop_event = threading.Event()
+        self.stop_event = stop_event or threading.Event()
         self.loop = FixedStepLoop(self.clock, settings.loop.period_s, self._tick)
         self.telemetry: TelemetryPublisher | None = None
         if settings.telemetry.enabled:
@@ -207,10 +212,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     settings, telemetry_port = telemetry_settings(
         load_settings(args.config), args.telemetry, args.telemetry_port)
-    compiled = compiled_modules_running()
-    logging.getLogger("powerctl").info(
-        "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
-        else "pure Python (make compile builds the compiled hot path)")
     for warning in apply_realtime(
         settings.loop.sched_fifo_priority, settings.loop.lock_memory, settings.loop.cpu_affinity
     ):
@@ -243,14 +244,26 @@ def _run(args: argparse.Namespace) -> int:
         print(f"powerctl: error: cannot record to {rec_path}: {one_line(exc)} (expected a"
               f" writable file ending in {', '.join(CAN_LOG_SUFFIXES)})", file=sys.stderr)
         return EXIT_BAD_INPUT
-    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier(),
-                                telemetry_port=telemetry_port)
+    stop = threading.Event()  # SIGTERM while the models load: stop at once, with the last frame
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        service.stop_event.set()
+        stop.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    boot = read_boot_frame(settings)
+    if boot is not None:  # a safe frame now, before the models are imported and built
+        bus_io.send(boot)
+        if recorder is not None:
+            recorder.record(boot, False)
+    compiled = compiled_modules_running()
+    logging.getLogger("powerctl").info(
+        "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
+        else "pure Python (make compile builds the compiled hot path)")
+    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier(),
+                                telemetry_port=telemetry_port, stop_event=stop)
+    if boot is None:
+        write_boot_frame(settings)  # for the next start
     return service.run(args.max_ticks)
 
 

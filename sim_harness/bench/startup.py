@@ -6,6 +6,11 @@ time is taken in this process only, from just before the child is spawned (fork 
 included) to the arrival of the child's first ``PowerLimits`` frame: one clock, no cross-process
 clock error. The child then gets SIGTERM (its last frame, Status = FAULT) and must exit 0.
 
+The first start runs with an empty boot-frame cache (a private folder: the first start on a car,
+or the first after its config or DBC changed) and is reported on its own; the other starts find
+the boot frame the first one cached (``controller/runtime/boot_frame.py``), as every later start
+of the car does. Every first frame is decoded: its limits must be 0.
+
 A second child measures what the start-up imports: ``import controller.service`` [s], the number
 of modules it loads and the process's peak RSS [MB] afterwards (``VmHWM``: ``ru_maxrss`` would
 carry the parent's size over the fork). An interpreter that has the
@@ -17,9 +22,11 @@ record says whether it was importable.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -49,31 +56,38 @@ print(json.dumps({
 """
 
 
-def _power_limits_id(config: str) -> int:
+def _power_limits(config: str) -> Any:
+    """The PowerLimits message (cantools) of the config's DBC files."""
     from controller.config.loader import load_settings
     from controller.runtime.dbc import load_settings_dbc
 
-    return int(load_settings_dbc(load_settings(config)).get_message_by_name(
-        "PowerLimits").frame_id)
+    return load_settings_dbc(load_settings(config)).get_message_by_name("PowerLimits")
 
 
 def _first_frame_s(bus: Any, python: str, config: str, channel: str, port: int,
-                   frame_id: int) -> tuple[float | None, str]:
-    """Seconds from spawning ``powerctl run`` to its first PowerLimits frame on ``bus``."""
+                   message: Any, env: dict[str, str]) -> tuple[float | None, str]:
+    """Seconds from spawning ``powerctl run`` to its first PowerLimits frame on ``bus``; a
+    problem (no frame, a limit above 0, a bad exit) as the second item."""
+    from controller.runtime.boot_frame import LIMIT_SIGNALS
+
     while bus.recv(timeout=0.0) is not None:  # frames of an earlier run
         pass
     cmd = [python, "-m", "controller.cli", "run", "--config", config, "--interface", "zenoh",
            "--channel", channel, "--bus-option", f"port={port}"]
     t0 = time.perf_counter()
     child = subprocess.Popen(cmd, cwd=_REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                             text=True)
+                             text=True, env=env)
     first: float | None = None
+    unsafe = ""
     try:
         deadline = t0 + _FIRST_FRAME_TIMEOUT_S
         while first is None and time.perf_counter() < deadline and child.poll() is None:
             msg = bus.recv(timeout=0.05)
-            if msg is not None and msg.arbitration_id == frame_id:
+            if msg is not None and msg.arbitration_id == message.frame_id:
                 first = time.perf_counter() - t0
+                values = message.decode(bytes(msg.data), decode_choices=False)
+                if any(values[name] != 0 for name in LIMIT_SIGNALS):
+                    unsafe = f"a first frame with a limit above 0: {values}"
     finally:
         if child.poll() is None:
             child.send_signal(signal.SIGTERM)
@@ -86,6 +100,8 @@ def _first_frame_s(bus: Any, python: str, config: str, channel: str, port: int,
         last = (err or "").strip().splitlines()[-1:] or ["no output"]
         return None, (f"no PowerLimits frame within {_FIRST_FRAME_TIMEOUT_S:g} s (exit"
                       f" {child.returncode}: {last[0]})")
+    if unsafe:
+        return first, unsafe
     if child.returncode != 0:
         return first, f"the controller exited {child.returncode} after SIGTERM"
     return first, ""
@@ -100,25 +116,34 @@ def _import_probe(python: str) -> dict[str, Any]:
 
 
 def bench_startup(config: str, runs: int, python: str | None = None) -> dict[str, Any]:
-    """First-frame latency over ``runs`` starts of ``powerctl run`` and the import figures."""
+    """First-frame latency over ``runs`` starts of ``powerctl run`` (after one start with an
+    empty boot-frame cache) and the import figures."""
     import can
 
+    from controller.runtime.boot_frame import CACHE_DIR_ENV
     from sim_harness.bench_zenoh import _free_port
 
     py = python or sys.executable
     port = _free_port()
     channel = f"powerctl-startup-{port}"
-    frame_id = _power_limits_id(config)
+    message = _power_limits(config)
     firsts: list[float] = []
+    uncached: float | None = None
     problems: list[str] = []
     bus = can.Bus(interface="zenoh", channel=channel, port=str(port), ignore_config=True)
     try:
-        for _ in range(runs):
-            first, problem = _first_frame_s(bus, py, config, channel, port, frame_id)
-            if first is not None:
-                firsts.append(first)
-            if problem:
-                problems.append(problem)
+        with tempfile.TemporaryDirectory(prefix="powerctl-boot-cache-") as cache:
+            # the car's install has its bytecode compiled (pip does at install time)
+            env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+            env[CACHE_DIR_ENV] = cache
+            for k in range(runs + 1):
+                first, problem = _first_frame_s(bus, py, config, channel, port, message, env)
+                if k == 0:
+                    uncached = first
+                elif first is not None:
+                    firsts.append(first)
+                if problem:
+                    problems.append(problem)
     finally:
         bus.shutdown()
     imports = [_import_probe(py) for _ in range(runs)]
@@ -127,6 +152,7 @@ def bench_startup(config: str, runs: int, python: str | None = None) -> dict[str
         "python": py,
         "runs": runs,
         "first_frame_s": summarize_runs(firsts) if firsts else None,
+        "first_frame_uncached_s": uncached,
         "first_frame_budget_s": FIRST_FRAME_BUDGET_S,
         "import_service_s": summarize_runs([r["import_s"] for r in ok]) if ok else None,
         "modules_imported": ok[0]["modules"] if ok else None,
@@ -143,8 +169,12 @@ def bench_startup(config: str, runs: int, python: str | None = None) -> dict[str
 
 def notes(st: dict[str, Any]) -> list[str]:
     """The section's remarks for the table (interpreter, extras, failures)."""
+    uncached = st.get("first_frame_uncached_s")
     out = [f"start-up: {st['runs']} start(s) of `powerctl run --interface zenoh` in {st['python']}"
-           f"; {st.get('modules_imported')} modules after `import controller.service`"]
+           f" with the boot frame cached by a first start (that one, which also wrote the bytecode"
+           f" cache if there was none: {'—' if uncached is None else format(uncached, '.2f')} s"
+           " to its first frame);"
+           f" {st.get('modules_imported')} modules after `import controller.service`"]
     if st.get("mf4_extra_installed"):
         out.append("start-up: this interpreter has the mf4 extra (asammdf, pandas), which"
                    " python-can imports at `import can`; the car's install (`pip install .`)"
