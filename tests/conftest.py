@@ -17,6 +17,21 @@ CONFIG_ET17 = REPO / "config" / "et17.toml"
 pytest_plugins = ["tests.sim_fixtures"]
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _boot_frame_cache(tmp_path_factory: pytest.TempPathFactory) -> object:
+    """`powerctl run` caches its boot frame: in a folder of this test session (child processes
+    inherit it), never in the user's cache."""
+    from controller.runtime.boot_frame import CACHE_DIR_ENV
+
+    old = os.environ.get(CACHE_DIR_ENV)
+    os.environ[CACHE_DIR_ENV] = str(tmp_path_factory.mktemp("boot-frame-cache"))
+    yield None
+    if old is None:
+        os.environ.pop(CACHE_DIR_ENV, None)
+    else:
+        os.environ[CACHE_DIR_ENV] = old
+
+
 def shared_dir(name: str) -> Path:
     """``../shared/<name>`` beside the repository (data: overridable by POWERCTL_DATA)."""
     if name == "data" and os.environ.get("POWERCTL_DATA"):
