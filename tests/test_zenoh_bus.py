@@ -248,8 +248,8 @@ def test_listeners_bind_loopback_only(buses: list[can.BusABC], port: int) -> Non
 
 
 def test_two_buses_exchange_frames_intact(buses: list[can.BusABC], port: int) -> None:
-    a = open_bus(buses, channel="pair", port=port)
-    b = open_bus(buses, channel="pair", port=port)
+    a = open_bus(buses, channel="pair", port=port, fd=True)
+    b = open_bus(buses, channel="pair", port=port, fd=True)
     assert a.is_hub and not b.is_hub
     assert a.wait_for_peers(5.0) and b.wait_for_peers(5.0)
     sent = []

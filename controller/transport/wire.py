@@ -15,14 +15,23 @@ Every sample published on ``<key_prefix>/<channel>`` carries exactly one frame, 
 
 A receiver drops (and counts) samples that are shorter than the header, carry another version or
 set reserved flag bits. A new incompatible layout gets a new version number.
+
+Control messages (queries to ``<key>/flush/<bus id>`` and their replies), little-endian::
+
+    query: u8 version (= 1), u8 kind (0 hello, 1 flush, 2 bye), u64 asking bus id,
+           u32 sequence number of the asker's last frame (flush, bye)
+    reply: u8 version (= 1), u8 1 if any frame of the asker was received, u64 answering bus id,
+           u32 sequence number of the last frame received from the asker
 """
 
 from __future__ import annotations
 
 import struct
+from enum import IntEnum
 from typing import NamedTuple
 
 import can
+from can.typechecking import Channel
 
 WIRE_VERSION = 1
 
@@ -39,6 +48,26 @@ HEADER_SIZE = _HEADER.size  # 27 bytes
 MAX_DATA_CLASSIC = 8
 MAX_DATA_FD = 64
 _SEQ_MASK = 0xFFFFFFFF
+
+
+_CONTROL = struct.Struct("<BBQI")
+CONTROL_SIZE = _CONTROL.size  # 14 bytes
+
+
+class ControlKind(IntEnum):
+    """What a control query asks: route check at open, delivery check, or departure notice."""
+
+    HELLO = 0
+    FLUSH = 1
+    BYE = 2
+
+
+class Control(NamedTuple):
+    """A decoded control query (``flag``: its kind) or reply (``flag``: 1 if any frame seen)."""
+
+    flag: int
+    bus_id: int
+    sequence: int
 
 
 class WireFormatError(ValueError):
@@ -83,7 +112,22 @@ def encode_frame(msg: can.Message, timestamp_s: float, sender_id: int, sequence:
     return header + data
 
 
-def decode_frame(payload: bytes, channel: str | None = None) -> DecodedFrame:
+def encode_control(flag: int, bus_id: int, sequence: int) -> bytes:
+    """A control query or reply (see the module docstring)."""
+    return _CONTROL.pack(WIRE_VERSION, flag, bus_id, sequence & _SEQ_MASK)
+
+
+def decode_control(payload: bytes) -> Control:
+    """Decode a control query or reply; raise :class:`WireFormatError` if it is not one."""
+    if len(payload) != CONTROL_SIZE:
+        raise WireFormatError(f"control message of {len(payload)} bytes; expected {CONTROL_SIZE}")
+    version, flag, bus_id, sequence = _CONTROL.unpack(payload)
+    if version != WIRE_VERSION:
+        raise WireFormatError(f"control version {version}; this build reads {WIRE_VERSION}")
+    return Control(flag, bus_id, sequence)
+
+
+def decode_frame(payload: bytes, channel: Channel | None = None) -> DecodedFrame:
     """Decode one sample payload; raise :class:`WireFormatError` if it is not a v1 frame."""
     if len(payload) < HEADER_SIZE:
         raise WireFormatError(f"sample of {len(payload)} bytes is shorter than the header")

@@ -11,34 +11,42 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import logging
 import random
-import threading
 import time
-from collections import deque
+import weakref
+from collections.abc import Sequence
 from typing import Any
 
 import can
 import zenoh
 from can import CanOperationError, CanProtocol
+from can.typechecking import AutoDetectedConfig, CanFilters, Channel
 
-from controller.transport.wire import WireFormatError, decode_frame, encode_frame
-from controller.transport.zenoh_session import (
-    DEFAULT_PORT,
-    ZenohConfigError,
-    ZenohLink,
-    ZenohOptions,
-    as_bool,
-    as_number,
+from controller.transport.wire import (
+    ControlKind,
+    WireFormatError,
+    decode_control,
+    encode_control,
+    encode_frame,
 )
+from controller.transport.zenoh_inbox import Inbox
+from controller.transport.zenoh_options import ZenohBusOptions
+from controller.transport.zenoh_outbox import Outbox
+from controller.transport.zenoh_session import ZenohConfigError, ZenohLink, detect_channels
 
-DEFAULT_KEY_PREFIX = "powerctl/can"
-DEFAULT_RX_QUEUE_SIZE = 16384
-_SEQ_MASK = 0xFFFFFFFF
+log = logging.getLogger(__name__)
+
+DEFAULT_CHANNEL = "vehicle"
 #: Liveliness tokens ``<key>/bus/<sender id hex>`` announce each open bus on a channel.
 _BUS_TOKEN = "bus"
 #: Queryables ``<key>/flush/<sender id hex>``: a bus answers once it has queued every earlier frame.
 _FLUSH = "flush"
+#: How long ``shutdown`` waits for receivers to acknowledge its departure notice (s).
+_BYE_TIMEOUT_S = 0.5
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
+#: Every bus open in this process (``_detect_available_configs``).
+_OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
 def channel_key(key_prefix: str, channel: str) -> str:
@@ -56,118 +64,144 @@ def channel_key(key_prefix: str, channel: str) -> str:
 
 
 class ZenohBus(can.BusABC):
-    """CAN over Zenoh. Options (all also accepted as strings from python-can config):
+    """CAN over Zenoh (options: :class:`~controller.transport.zenoh_options.ZenohBusOptions`,
+    given as keyword arguments or as ``options=``; ``docs/zenoh.md`` lists them).
 
-    ``channel``: bus name (``"vehicle"``); ``receive_own_messages``: echo own frames (``is_rx``
-    False); ``rx_queue_size``: bounded receive queue, oldest frame dropped and counted when full;
-    ``preserve_timestamps``: send ``msg.timestamp`` instead of the wall-clock send time;
-    ``key_prefix``; ``port``: loopback hub port (auto mode); ``listen`` / ``connect``: endpoint
-    lists; ``mode``: ``peer``/``client``/``router``; ``router``: a Zenoh router endpoint (client
-    mode); ``zenoh_config``: a JSON5 file; ``congestion_control``: ``block`` (default, lossless)
-    or ``drop``; ``express``: bypass Zenoh batching (default false: same latency when idle,
-    several times cheaper sends);
-    ``open_timeout_s``: how long to try reaching the hub; ``shutdown_flush_s``: how long
-    ``shutdown`` waits for the other buses to confirm they hold every frame sent (0: no wait).
-    ``fd`` marks the bus CAN FD.
+    ``can.Bus(...)`` returns once every bus already open on the channel has answered a query sent
+    after this bus declared itself: a frame sent next reaches each of them, and theirs reach this
+    one. ``send(msg, timeout)`` queues the frame for the transmit thread; it waits for room at most
+    ``timeout`` s (``None``: as long as it takes) and raises ``can.CanOperationError`` after that.
+    ``shutdown()`` hands every queued frame to Zenoh and waits until the other buses confirm they
+    hold it (``shutdown_flush_s``); what it cannot confirm it logs as a warning and counts in
+    ``unconfirmed_frames``, and the receivers count what never arrived in ``lost_frames``.
 
-    Received frames carry the sender's send time (seconds since the epoch) as ``timestamp``.
-    Counters: ``dropped_frames`` (receive queue full), ``lost_frames`` (gaps in a sender's
-    sequence), ``malformed_frames`` (samples that are not wire-format v1).
+    Received frames carry the sender's send time (seconds since the epoch) as ``timestamp`` and
+    this bus's ``channel`` as given. Counters: ``received_frames``, ``dropped_frames`` (receive
+    queue full), ``lost_frames``, ``malformed_frames``, ``send_timeouts``, ``unconfirmed_frames``.
     """
 
     def __init__(
         self,
-        channel: Any = "vehicle",
-        can_filters: can.typechecking.CanFilters | None = None,
-        receive_own_messages: Any = False,
-        rx_queue_size: Any = DEFAULT_RX_QUEUE_SIZE,
-        preserve_timestamps: Any = False,
-        key_prefix: str = DEFAULT_KEY_PREFIX,
-        port: Any = DEFAULT_PORT,
-        listen: Any = None,
-        connect: Any = None,
-        mode: Any = None,
-        router: Any = None,
-        zenoh_config: Any = None,
-        congestion_control: str = "block",
-        express: Any = False,
-        open_timeout_s: Any = 5.0,
-        shutdown_flush_s: Any = 2.0,
-        fd: Any = False,
+        channel: Channel | None = DEFAULT_CHANNEL,
+        can_filters: CanFilters | None = None,
+        options: ZenohBusOptions | None = None,
         **kwargs: Any,
     ) -> None:
-        if channel is None:
-            channel = "vehicle"
-        self.channel_name = str(channel)
-        self.key_expr = channel_key(str(key_prefix), self.channel_name)
-        self.receive_own_messages = as_bool(receive_own_messages, "receive_own_messages")
-        self.preserve_timestamps = as_bool(preserve_timestamps, "preserve_timestamps")
-        self.rx_queue_size = int(as_number(rx_queue_size, "rx_queue_size", 1, 10_000_000))
-        if congestion_control not in _CONGESTION:
-            raise ZenohConfigError(
-                f"zenoh bus option congestion_control: expected block or drop, "
-                f"got {congestion_control!r}"
-            )
-        self._express = as_bool(express, "express")
-        self.shutdown_flush_s = as_number(shutdown_flush_s, "shutdown_flush_s", 0.0, 60.0)
-        self._sent_since_flush = False
-        self._can_protocol = CanProtocol.CAN_FD if as_bool(fd, "fd") else CanProtocol.CAN_20
-        options = ZenohOptions.from_kwargs(
-            port=port,
-            listen=listen,
-            connect=connect,
-            mode=mode,
-            router=router,
-            zenoh_config=zenoh_config,
-            open_timeout_s=open_timeout_s,
-        )
-
+        parsed, rest = ZenohBusOptions.split_kwargs(kwargs)
+        opts = options if options is not None else parsed
+        self.options = opts
+        self.channel = DEFAULT_CHANNEL if channel is None else channel
+        self.channel_name = str(self.channel)
+        self.key_expr = channel_key(opts.key_prefix, self.channel_name)
+        self.receive_own_messages = opts.receive_own_messages
+        self.preserve_timestamps = opts.preserve_timestamps
+        self.rx_queue_size = opts.rx_queue_size
+        self.shutdown_flush_s = opts.shutdown_flush_s
+        self._can_protocol = CanProtocol.CAN_FD if opts.fd else CanProtocol.CAN_20
         self.sender_id = random.getrandbits(64)
         self._sequence = itertools.count()
-        self._queue: deque[can.Message] = deque()
-        self._cond = threading.Condition()
+        self._last_sent_seq = -1
+        self._confirmed_seq = -1
         self._closed = False
-        self._last_seq: dict[int, int] = {}
-        self._peers: set[int] = set()
-        self._peers_lock = threading.Lock()
-        self.dropped_frames = 0
-        self.lost_frames = 0
-        self.malformed_frames = 0
-        self.received_frames = 0
-
-        self._link = ZenohLink(options, name=f"zenoh-can-{self.channel_name}")
+        self.send_timeouts = 0
+        self.unconfirmed_frames = 0
+        self._flush_key = f"{self.key_expr}/{_FLUSH}/{self.sender_id:016x}"
+        self._inbox = Inbox(
+            self.sender_id, self.channel, opts.rx_queue_size, opts.receive_own_messages,
+            self._flush_key,
+        )
+        self._link = ZenohLink(opts.link, name=f"zenoh-can-{self.channel_name}")
         try:
-            session = self._link.session
-            self._subscriber = session.declare_subscriber(
-                self.key_expr, zenoh.handlers.Callback(self._on_sample, indirect=False)
-            )
-            self._publisher = session.declare_publisher(
-                self.key_expr,
-                congestion_control=_CONGESTION[congestion_control],
-                express=self._express,
-                reliability=zenoh.Reliability.RELIABLE,
-                allowed_destination=(
-                    zenoh.Locality.ANY if self.receive_own_messages else zenoh.Locality.REMOTE
-                ),
-            )
-            liveliness = session.liveliness()
-            self._peer_watch = liveliness.declare_subscriber(
-                f"{self.key_expr}/{_BUS_TOKEN}/*",
-                zenoh.handlers.Callback(self._on_liveliness, indirect=False),
-                history=True,
-            )
-            self._token = liveliness.declare_token(
-                f"{self.key_expr}/{_BUS_TOKEN}/{self.sender_id:016x}"
-            )
-            self._flush_key = f"{self.key_expr}/{_FLUSH}/{self.sender_id:016x}"
-            self._flush_answerer = session.declare_queryable(
-                self._flush_key, zenoh.handlers.Callback(self._on_flush, indirect=False)
-            )
+            self._declare(opts)
+            self._confirm_routes(opts.link.open_timeout_s)
         except zenoh.ZError as exc:
             self._link.close()
             raise can.CanInitializationError(f"zenoh bus {self.key_expr}: {exc}") from None
+        except can.CanInitializationError:
+            self._link.close()
+            raise
+        publisher = self._publisher
+        self._outbox = Outbox(publisher.put, opts.tx_queue_size, f"zenoh-can-{self.channel_name}")
         self.channel_info = f"Zenoh CAN {self.key_expr} via {self._link.describe()}"
-        super().__init__(channel=self.channel_name, can_filters=can_filters, **kwargs)
+        super().__init__(channel=self.channel, can_filters=can_filters, **rest)
+        _OPEN_BUSES.add(self)
+
+    def _declare(self, opts: ZenohBusOptions) -> None:
+        """Subscriber, publisher, flush queryable, then the liveliness token (in that order: a
+        peer that sees the token or answers a later query has seen the subscriber)."""
+        session = self._link.session
+        inbox = self._inbox
+        self._subscriber = session.declare_subscriber(
+            self.key_expr, zenoh.handlers.Callback(inbox.on_sample, indirect=False)
+        )
+        self._publisher = session.declare_publisher(
+            self.key_expr,
+            congestion_control=_CONGESTION[opts.congestion_control],
+            express=opts.express,
+            reliability=zenoh.Reliability.RELIABLE,
+            allowed_destination=(
+                zenoh.Locality.ANY if opts.receive_own_messages else zenoh.Locality.REMOTE
+            ),
+        )
+        self._flush_answerer = session.declare_queryable(
+            self._flush_key, zenoh.handlers.Callback(inbox.on_query, indirect=False)
+        )
+        liveliness = session.liveliness()
+        self._peer_watch = liveliness.declare_subscriber(
+            f"{self.key_expr}/{_BUS_TOKEN}/*",
+            zenoh.handlers.Callback(inbox.on_liveliness, indirect=False),
+            history=True,
+        )
+        self._token = liveliness.declare_token(
+            f"{self.key_expr}/{_BUS_TOKEN}/{self.sender_id:016x}"
+        )
+
+    def _ask(
+        self, kind: ControlKind, timeout_s: float, priority: zenoh.Priority | None = None
+    ) -> dict[int, int | None]:
+        """Query every other bus's flush queryable; {bus id: last sequence it holds from us}.
+
+        The query travels behind every frame sent before it (same link, same priority), so a
+        bus's answer means it holds them all; Zenoh ends the query once all known buses answered.
+        """
+        answers: dict[int, int | None] = {}
+        replies = self._link.session.get(
+            f"{self.key_expr}/{_FLUSH}/*",
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=max(timeout_s, 0.001),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
+            allowed_destination=zenoh.Locality.ANY,
+            payload=encode_control(int(kind), self.sender_id, max(self._last_sent_seq, 0)),
+            priority=priority,
+        )
+        for reply in replies:
+            ok = reply.ok
+            if ok is None or str(ok.key_expr) == self._flush_key:
+                continue
+            try:
+                ans = decode_control(ok.payload.to_bytes())
+            except WireFormatError:
+                continue
+            answers[ans.bus_id] = ans.sequence if ans.flag else None
+        return answers
+
+    def _confirm_routes(self, timeout_s: float) -> None:
+        """Return once every bus already open on the channel answered (see the class doc)."""
+        deadline = time.monotonic() + max(timeout_s, 0.1)
+        while True:
+            answered = self._ask(ControlKind.HELLO, deadline - time.monotonic())
+            with self._inbox.peers_lock:
+                known = set(self._inbox.peers)
+            if known <= set(answered):
+                return
+            if time.monotonic() >= deadline:
+                raise can.CanInitializationError(
+                    f"zenoh bus {self.key_expr}: {len(known - set(answered))} of the buses open "
+                    f"on the channel did not answer within {timeout_s:g} s"
+                )
+            time.sleep(0.005)
 
     @property
     def is_hub(self) -> bool:
@@ -184,10 +218,35 @@ class ZenohBus(can.BusABC):
         """The Zenoh session carrying this bus's frames (read-only use, e.g. ``info``)."""
         return self._link.session
 
+    @property
+    def received_frames(self) -> int:
+        """Frames put into the receive queue."""
+        return self._inbox.received_frames
+
+    @property
+    def dropped_frames(self) -> int:
+        """Frames dropped because the receive queue was full (the oldest goes)."""
+        return self._inbox.dropped_frames
+
+    @property
+    def lost_frames(self) -> int:
+        """Frames other buses sent that never arrived (sequence gaps, unconfirmed tails)."""
+        return self._inbox.lost_frames
+
+    @property
+    def malformed_frames(self) -> int:
+        """Samples on the channel's keys that are not wire-format v1."""
+        return self._inbox.malformed_frames
+
+    @property
+    def tx_pending(self) -> int:
+        """Frames queued for transmission and not yet handed to Zenoh."""
+        return self._outbox.pending
+
     def peer_count(self) -> int:
         """How many other ``ZenohBus`` instances are open on this channel (liveliness tokens)."""
-        with self._peers_lock:
-            return len(self._peers)
+        with self._inbox.peers_lock:
+            return len(self._inbox.peers)
 
     def has_subscribers(self) -> bool:
         """Whether another ``ZenohBus`` currently listens on this channel."""
@@ -196,9 +255,8 @@ class ZenohBus(can.BusABC):
     def wait_for_peers(self, timeout_s: float, count: int = 1) -> bool:
         """Wait up to ``timeout_s`` until at least ``count`` other buses are on this channel.
 
-        Frames sent while nobody listens are lost, as on a CAN bus with no other node; a sender
-        that must not lose its first frames calls this first. (Plain Zenoh subscribers that are
-        not a ``ZenohBus`` are not counted.)"""
+        Frames sent while nobody listens reach nobody, as on a CAN bus with no other node; a bus
+        opened later receives what is sent after its ``can.Bus(...)`` returned."""
         deadline = time.monotonic() + timeout_s
         while self.peer_count() < count:
             if time.monotonic() >= deadline:
@@ -206,121 +264,95 @@ class ZenohBus(can.BusABC):
             time.sleep(0.01)
         return True
 
-    def _on_liveliness(self, sample: zenoh.Sample) -> None:
-        """Track the other buses on this channel from their liveliness tokens."""
-        try:
-            bus_id = int(str(sample.key_expr).rsplit("/", 1)[1], 16)
-        except ValueError:
-            return
-        if bus_id == self.sender_id:
-            return
-        with self._peers_lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._peers.add(bus_id)
-            else:
-                self._peers.discard(bus_id)
-
-    def _on_flush(self, query: zenoh.Query) -> None:
-        """Zenoh network thread: every frame sent before this query is already queued here."""
-        with contextlib.suppress(zenoh.ZError):
-            query.reply(self._flush_key, b"")
-
     def flush(self, timeout_s: float = 2.0) -> bool:
         """Wait until every other bus on the channel holds all frames sent so far (or timeout).
 
-        Returns whether every bus known through liveliness answered. Zenoh drops what is still
-        queued when a session closes, so ``shutdown`` calls this after sending."""
-        expected = self.peer_count()
-        answered = 0
+        Returns whether every bus known through liveliness confirmed the last frame sent."""
+        deadline = time.monotonic() + timeout_s
+        if not self._outbox.wait_idle(timeout_s):
+            return False
+        last = self._last_sent_seq
+        if last < 0:
+            return True
         try:
-            replies = self._link.session.get(
-                f"{self.key_expr}/{_FLUSH}/*",
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                timeout=timeout_s,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                express=self._express,
-                allowed_destination=zenoh.Locality.REMOTE,
-            )
-            for reply in replies:
-                if reply.ok is not None and str(reply.ok.key_expr) != self._flush_key:
-                    answered += 1
+            answers = self._ask(ControlKind.FLUSH, deadline - time.monotonic())
         except zenoh.ZError:
             return False
-        self._sent_since_flush = False
-        return answered >= expected
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh network thread: decode, suppress own frames, enqueue (drop oldest when full)."""
-        try:
-            frame = decode_frame(sample.payload.to_bytes(), self.channel_name)
-        except WireFormatError:
-            self.malformed_frames += 1
-            return
-        msg = frame.message
-        sender = frame.sender_id
-        if sender == self.sender_id:
-            if not self.receive_own_messages:
-                return
-            msg.is_rx = False
-        else:
-            last = self._last_seq.get(sender)
-            if last is not None:
-                self.lost_frames += (frame.sequence - last - 1) & _SEQ_MASK
-            self._last_seq[sender] = frame.sequence
-        with self._cond:
-            if len(self._queue) >= self.rx_queue_size:
-                self._queue.popleft()
-                self.dropped_frames += 1
-            self._queue.append(msg)
-            self.received_frames += 1
-            self._cond.notify()
+        with self._inbox.peers_lock:
+            known = set(self._inbox.peers)
+        mask = 0xFFFFFFFF
+        confirmed = all(answers.get(peer) == last & mask for peer in known)
+        if confirmed:
+            self._confirmed_seq = last
+        return confirmed
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:  # fast path, no lock: deque.popleft is atomic
-            return self._queue.popleft(), False
-        except IndexError:
-            pass
-        with self._cond:
-            if not self._queue and not self._closed:
-                if timeout is None:
-                    while not self._queue and not self._closed:
-                        self._cond.wait()
-                elif timeout > 0:
-                    self._cond.wait_for(lambda: bool(self._queue) or self._closed, timeout)
-            if self._queue:
-                return self._queue.popleft(), False
-            if self._closed:
-                raise CanOperationError(f"zenoh bus {self.key_expr} is shut down")
-            return None, False
+        try:
+            return self._inbox.get(timeout), False
+        except CanOperationError:
+            raise CanOperationError(f"zenoh bus {self.key_expr} is shut down") from None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Publish ``msg``. ``timeout`` is accepted for API compatibility: with congestion control
-        ``block`` a put waits for the transmit queue (Zenoh closes a link blocked for 5 s)."""
+        """Queue ``msg`` for transmission, waiting at most ``timeout`` s for room in the transmit
+        queue (``None``: as long as it takes; 0: never wait). Raises ``can.CanOperationError``
+        when the timeout passes, the frame cannot be encoded, or the bus is shut down."""
         if self._closed:
             raise CanOperationError(f"zenoh bus {self.key_expr} is shut down")
+        if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
+            raise CanOperationError(
+                f"zenoh bus {self.key_expr}: CAN FD frame on a classic bus (open it with fd=True)"
+            )
         timestamp_s = msg.timestamp if self.preserve_timestamps else time.time()
+        outbox = self._outbox
+        if outbox.pending >= outbox.size and timeout is not None and timeout <= 0:
+            self.send_timeouts += 1
+            raise CanOperationError(
+                f"zenoh bus {self.key_expr}: send timed out, {outbox.pending} frames still queued"
+            )
+        seq = next(self._sequence)
         try:
-            payload = encode_frame(msg, timestamp_s, self.sender_id, next(self._sequence))
+            payload = encode_frame(msg, timestamp_s, self.sender_id, seq)
         except WireFormatError as exc:
+            self._sequence = itertools.count(seq)  # the number was not used
             raise CanOperationError(f"zenoh bus {self.key_expr}: {exc}") from None
-        self._sent_since_flush = True
-        try:
-            self._publisher.put(payload)
-        except zenoh.ZError as exc:
-            raise CanOperationError(f"zenoh bus {self.key_expr}: send failed: {exc}") from None
+        if not outbox.push(payload, timeout):
+            self._sequence = itertools.count(seq)
+            if self._closed:
+                raise CanOperationError(f"zenoh bus {self.key_expr} is shut down")
+            self.send_timeouts += 1
+            raise CanOperationError(
+                f"zenoh bus {self.key_expr}: send timed out after {timeout:g} s, "
+                f"{outbox.pending} frames still queued"
+            )
+        self._last_sent_seq = seq
 
     def shutdown(self) -> None:
-        """Flush what was sent (``shutdown_flush_s``), undeclare, close the session and release
-        the hub port; wakes blocked receivers."""
+        """Deliver what was sent (``shutdown_flush_s``), undeclare, close the session and release
+        the hub port; wakes blocked receivers. Undelivered frames are logged and counted."""
         super().shutdown()
-        if self._sent_since_flush and self.shutdown_flush_s > 0 and not self._closed:
-            self.flush(self.shutdown_flush_s)
-        with self._cond:
-            if self._closed:
-                return
-            self._closed = True
-            self._cond.notify_all()
+        if self._closed:
+            return
+        self._closed = True
+        _OPEN_BUSES.discard(self)
+        budget_s = self.shutdown_flush_s
+        deadline = time.monotonic() + budget_s
+        not_sent = self._outbox.close(budget_s)
+        last = self._last_sent_seq
+        unconfirmed = not_sent
+        if last > self._confirmed_seq:
+            if not_sent == 0 and budget_s > 0 and self.flush(max(deadline - time.monotonic(), 0)):
+                pass
+            else:
+                unconfirmed = max(not_sent, last - self._confirmed_seq)
+                self._announce_departure()
+        if unconfirmed:
+            self.unconfirmed_frames += unconfirmed
+            log.warning(
+                "zenoh bus %s: shut down with %d frame(s) not confirmed delivered to every bus "
+                "(%d never handed to Zenoh); receivers count what they missed in lost_frames",
+                self.key_expr, unconfirmed, not_sent,
+            )
+        self._inbox.close()
         for entity in (
             self._token,
             self._peer_watch,
@@ -331,3 +363,20 @@ class ZenohBus(can.BusABC):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
         self._link.close()
+
+    def _announce_departure(self) -> None:
+        """Tell the receivers our last sequence number ahead of any frame still in flight, so
+        they count the ones that will never arrive."""
+        with contextlib.suppress(zenoh.ZError):
+            self._ask(ControlKind.BYE, _BYE_TIMEOUT_S, priority=zenoh.Priority.REAL_TIME)
+
+    @staticmethod
+    def _detect_available_configs() -> Sequence[AutoDetectedConfig]:
+        """The channels with a bus open: in this process, and on the default loopback hub."""
+        channels = {bus.channel_name: bus.channel for bus in list(_OPEN_BUSES)}
+        for name in detect_channels(ZenohBusOptions().key_prefix):
+            channels.setdefault(name, name)
+        return [{"interface": "zenoh", "channel": ch} for ch in channels.values()]
+
+
+__all__ = ["ZenohBus", "ZenohBusOptions", "ZenohConfigError", "channel_key"]

@@ -4,10 +4,11 @@ Two ways to connect (see ``docs/zenoh.md``):
 
 * **auto** (no ``listen``/``connect``/``router``/``zenoh_config`` given): every process on the
   machine meets at one loopback TCP port (``DEFAULT_PORT``). Each bus first tries to open a *hub*
-  (a Zenoh router listening on ``tcp/127.0.0.1:<port>``; only one process can bind it), then opens
-  its own *client* session connecting to that port. When the process holding the hub exits, the
-  remaining buses notice that their client lost its router and race to bind the port again; the
-  winner hosts the new hub and every client reconnects to it by itself.
+  (a Zenoh router listening on ``tcp/127.0.0.1:<port>``; only one process can bind it) and, if it
+  wins, carries its own frames on that router session; otherwise it opens a *client* session
+  connecting to that port. When the bus holding the hub closes, the remaining buses notice that
+  their client lost its router and race to bind the port again; the winner hosts the new hub (next
+  to its client session, which reconnects to it) and every client reconnects by itself.
 * **explicit**: one session built from the given endpoints / mode / router / JSON5 file.
 
 Whatever the way, multicast and gossip scouting are off and listeners bind to 127.0.0.1 unless the
@@ -22,7 +23,7 @@ import random
 import re
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -117,17 +118,15 @@ class ZenohOptions:
         return not (self.listen or self.connect or self.router or self.zenoh_config)
 
     @classmethod
-    def from_kwargs(
-        cls,
-        port: Any = DEFAULT_PORT,
-        listen: Any = None,
-        connect: Any = None,
-        mode: Any = None,
-        router: Any = None,
-        zenoh_config: Any = None,
-        open_timeout_s: Any = 5.0,
-    ) -> ZenohOptions:
+    def from_kwargs(cls, **values: Any) -> ZenohOptions:
         """Validate options as they come from python-can (kwargs, config files, CLI strings)."""
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ZenohConfigError(f"zenoh bus: unknown session option(s) {', '.join(unknown)}")
+        port = values.get("port", DEFAULT_PORT)
+        mode = values.get("mode")
+        router = values.get("router")
+        zenoh_config = values.get("zenoh_config")
         port_int = int(as_number(port, "port", 1, 65535))
         if port_int != as_number(port, "port", 1, 65535):
             raise ZenohConfigError(f"zenoh bus option port: expected an integer, got {port!r}")
@@ -141,12 +140,12 @@ class ZenohOptions:
             raise ZenohConfigError(f"zenoh bus option zenoh_config: no such file {zenoh_config!s}")
         options = cls(
             port=port_int,
-            listen=_as_endpoints(listen, "listen"),
-            connect=_as_endpoints(connect, "connect"),
+            listen=_as_endpoints(values.get("listen"), "listen"),
+            connect=_as_endpoints(values.get("connect"), "connect"),
             mode=mode,
             router=router,
             zenoh_config=None if zenoh_config is None else str(zenoh_config),
-            open_timeout_s=as_number(open_timeout_s, "open_timeout_s", 0.0, 600.0),
+            open_timeout_s=as_number(values.get("open_timeout_s", 5.0), "open_timeout_s", 0.0, 600.0),
         )
         if options.auto and mode is not None:
             raise ZenohConfigError(
@@ -291,19 +290,21 @@ class ZenohLink:
         return "explicit " + " ".join(parts)
 
     def _open_auto(self) -> zenoh.Session:
+        """The hub's router session when this link wins the port (one hop to every client, no
+        client session of its own), else a client session of the hub."""
         port = self.options.port
         deadline = time.monotonic() + self.options.open_timeout_s
         last_error = "no attempt"
         while True:
-            if self.hub is None:
-                self.hub = try_open_hub(port)
+            self.hub = try_open_hub(port)
+            if self.hub is not None:
+                return self.hub
             try:
                 remaining_s = deadline - time.monotonic()
                 return _open(client_config(port, handshake_timeout_s=remaining_s))
             except zenoh.ZError as exc:
                 last_error = str(exc)
             if time.monotonic() >= deadline:
-                self._close_hub()
                 raise can.CanInitializationError(
                     f"zenoh bus: could neither listen on nor connect to tcp/{LOOPBACK_HOST}:{port} "
                     f"within {self.options.open_timeout_s:g} s ({last_error})"
@@ -351,6 +352,34 @@ class ZenohLink:
         self._stop.set()
         if self._supervisor is not None and self._supervisor is not threading.current_thread():
             self._supervisor.join(timeout=2.0)
+        if self.session is self.hub:
+            self.hub = None
         if not self.session.is_closed():
             self.session.close()
         self._close_hub()
+
+
+def detect_channels(key_prefix: str, port: int = DEFAULT_PORT, timeout_s: float = 0.5) -> list[str]:
+    """Channels with a bus open on the loopback hub at ``port`` (none if no hub answers)."""
+    cfg = client_config(port, handshake_timeout_s=timeout_s)
+    _insert(cfg, "connect/timeout_ms", int(timeout_s * 1000))
+    _insert(cfg, "connect/exit_on_failure", True)
+    try:
+        session = _open(cfg)
+    except zenoh.ZError:
+        return []
+    prefix = key_prefix.strip("/") + "/"
+    names: list[str] = []
+    try:
+        for reply in session.liveliness().get(f"{prefix}**/bus/*", timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            key = str(reply.ok.key_expr)
+            name = key[len(prefix):].rsplit("/bus/", 1)[0]
+            if key.startswith(prefix) and name not in names:
+                names.append(name)
+    except zenoh.ZError:
+        pass
+    finally:
+        session.close()
+    return names
