@@ -105,6 +105,7 @@ class ControllerService:
             send(msg)
             if rec is not None:
                 rec.record(msg, False)
+        self.controller.output_stalled = self.bus_io.tx_stalled
         n = self.notifier
         if (
             n.enabled
@@ -196,7 +197,12 @@ def _run(args: argparse.Namespace) -> int:
         settings.bus, interface=args.interface, channel=args.channel, bitrate=args.bitrate
     )
     try:
-        bus_io = BusIO(factory, settings.bus.reopen_delay_s, settings.bus.max_frames_per_tick)
+        bus_io = BusIO(
+        factory,
+        settings.bus.reopen_delay_s,
+        settings.bus.max_frames_per_tick,
+        settings.bus.stall_after_s,
+    )
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         iface = args.interface or settings.bus.interface
         chan = args.channel or settings.bus.channel

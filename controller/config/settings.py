@@ -66,6 +66,8 @@ class BusSettings:
     bitrate: int = field(default=1_000_000, metadata=bounds(10_000, 8_000_000))
     reopen_delay_s: float = field(default=0.5, metadata=bounds(0.0, 60.0))
     max_frames_per_tick: int = field(default=256, metadata=bounds(1, 100_000))
+    #: Sends refused for a full transmit queue this long (no send through) degrade the limits.
+    stall_after_s: float = field(default=0.1, metadata=bounds(0.01, 10.0))
     #: Extra keyword arguments for the python-can interface, e.g. for ``zenoh``:
     #: ``options = { port = "17447", router = "tcp/192.0.2.1:7447" }`` (strings; the interface
     #: parses them).

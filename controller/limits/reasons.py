@@ -34,6 +34,7 @@ class Reason(IntEnum):
     VOLTAGE_NOT_VALID = 19
     CONTROLLER_FAULT = 20
     SHUTDOWN = 21
+    TX_STALLED = 22
 
 
 class Status(IntEnum):

@@ -2,7 +2,11 @@
 
 Receive drains what is queued (``recv(timeout=0)``) up to a per-tick cap. Error frames and receive
 errors are counted; when the bus reports bus-off or fails, it is shut down and reopened after
-``reopen_delay_s``. A send that fails is counted, never fatal.
+``reopen_delay_s``. A send never waits (``send(msg, timeout=0)``): one that fails is counted, never
+fatal. A send refused because the transmit queue stayed full (the interface raises an error that is
+also a ``TimeoutError``, as the ``zenoh`` interface does when a peer stops reading) counts as a
+*stall*; sends stalled without a success in between for ``stall_after_s`` make ``tx_stalled`` true
+until a send goes through again.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ class BusCounters:
     reopens: int = 0
     reopen_failures: int = 0
     drain_capped: int = 0
+    send_stalls: int = 0
+    tx_stalled_episodes: int = 0
 
 
 BusFactory = Callable[[], can.BusABC]
@@ -60,14 +66,22 @@ class BusIO:
     """Owns one python-can bus: drain, send, count, and reopen after failures."""
 
     def __init__(
-        self, open_bus: BusFactory, reopen_delay_s: float = 0.5, max_frames_per_tick: int = 256
+        self,
+        open_bus: BusFactory,
+        reopen_delay_s: float = 0.5,
+        max_frames_per_tick: int = 256,
+        stall_after_s: float = 0.1,
     ) -> None:
         self._open_bus = open_bus
         self.reopen_delay_s = reopen_delay_s
         self.max_frames_per_tick = max_frames_per_tick
+        self.stall_after_s = stall_after_s
         self.counters = BusCounters()
         self.bus: can.BusABC | None = open_bus()
         self._down_since_s: float | None = None
+        self._now_s = 0.0
+        self._stalled_since_s: float | None = None
+        self.tx_stalled = False
 
     @property
     def is_up(self) -> bool:
@@ -76,6 +90,7 @@ class BusIO:
 
     def drain(self, now_s: float, on_frame: Callable[[can.Message], None]) -> int:
         """Hand every queued frame to ``on_frame`` (up to the cap); return how many."""
+        self._now_s = now_s
         bus = self.bus
         if bus is None:
             self._maybe_reopen(now_s)
@@ -112,11 +127,25 @@ class BusIO:
             return False
         try:
             bus.send(msg, timeout=0.0)
-        except (can.CanError, OSError):
+        except (can.CanError, OSError) as exc:
             self.counters.send_failures += 1
+            if isinstance(exc, TimeoutError):
+                self._stalled(self._now_s)
             return False
         self.counters.sent += 1
+        self._stalled_since_s = None
+        self.tx_stalled = False
         return True
+
+    def _stalled(self, now_s: float) -> None:
+        """A send refused for a full transmit queue at ``now_s`` (the last drain's time)."""
+        self.counters.send_stalls += 1
+        since = self._stalled_since_s
+        if since is None:
+            self._stalled_since_s = now_s
+        elif not self.tx_stalled and now_s - since >= self.stall_after_s:
+            self.tx_stalled = True
+            self.counters.tx_stalled_episodes += 1
 
     def _fail(self, now_s: float) -> None:
         self._shutdown_bus()

@@ -75,6 +75,8 @@ class Controller:
         )
         self.outputs = OutputFrames(settings, db)
         self.counters = ControllerCounters()
+        #: Set by the service while the bus refuses our frames (``BusIO.tx_stalled``).
+        self.output_stalled = False
         self.pack_inputs = PackInputs(v_rc_v=[0.0] * self.cell.n_rc)
         self.motor_inputs = [MotorInputs(source=m) for m in self.motors]
         self.last_output: LimitOutput | None = None
@@ -261,7 +263,12 @@ class Controller:
             pack_fault = Reason.IMPLAUSIBLE_INPUT
             self.counters.implausible_ticks += 1
         pack.fault = pack_fault
-        pack.degraded = Reason.NONE if voltage_valid else Reason.VOLTAGE_NOT_VALID
+        if not voltage_valid:
+            pack.degraded = Reason.VOLTAGE_NOT_VALID
+        elif self.output_stalled:
+            pack.degraded = Reason.TX_STALLED
+        else:
+            pack.degraded = Reason.NONE
         ekf = self.battery.ekf
         if ekf is not None:
             x = ekf.x  # [soc, v_rc_1, ...]

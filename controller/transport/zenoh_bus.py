@@ -49,6 +49,12 @@ _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionC
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
+class ZenohSendTimeout(CanOperationError, TimeoutError):
+    """``send(msg, timeout)``: the transmit queue stayed full for ``timeout`` s (a peer is not
+    reading, or the link is saturated). Also a ``TimeoutError``, so callers can tell a stall from
+    other send failures without knowing the interface."""
+
+
 def channel_key(key_prefix: str, channel: str) -> str:
     """The key expression of one CAN channel; rejects wildcards and empty chunks."""
     key = f"{key_prefix.strip('/')}/{channel}"
@@ -306,7 +312,7 @@ class ZenohBus(can.BusABC):
         outbox = self._outbox
         if outbox.pending >= outbox.size and timeout is not None and timeout <= 0:
             self.send_timeouts += 1
-            raise CanOperationError(
+            raise ZenohSendTimeout(
                 f"zenoh bus {self.key_expr}: send timed out, {outbox.pending} frames still queued"
             )
         seq = next(self._sequence)
@@ -320,7 +326,7 @@ class ZenohBus(can.BusABC):
             if self._closed:
                 raise CanOperationError(f"zenoh bus {self.key_expr} is shut down")
             self.send_timeouts += 1
-            raise CanOperationError(
+            raise ZenohSendTimeout(
                 f"zenoh bus {self.key_expr}: send timed out after {timeout:g} s, "
                 f"{outbox.pending} frames still queued"
             )
@@ -379,4 +385,4 @@ class ZenohBus(can.BusABC):
         return [{"interface": "zenoh", "channel": ch} for ch in channels.values()]
 
 
-__all__ = ["ZenohBus", "ZenohBusOptions", "ZenohConfigError", "channel_key"]
+__all__ = ["ZenohBus", "ZenohBusOptions", "ZenohConfigError", "ZenohSendTimeout", "channel_key"]

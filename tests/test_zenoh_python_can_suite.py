@@ -1,0 +1,42 @@
+"""python-can's own generic bus tests, unedited, against the ``zenoh`` interface (back-to-back
+classes 5 times in a row). The source distribution of the installed python-can comes from the
+package registry once and is cached (``tests/python_can_suite.py``); without the registry the test
+skips and says why."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from tests import python_can_suite
+
+
+@pytest.mark.timeout(1200)
+def test_python_can_generic_bus_tests_pass_on_zenoh() -> None:
+    try:
+        python_can_suite.sdist_tree()
+    except python_can_suite.SdistUnavailable as exc:
+        pytest.skip(str(exc))
+    proc = python_can_suite.run(back2back_repeat=5)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    opened = re.search(r"zenoh buses opened as 'virtual': (\d+)", out)
+    assert opened is not None and int(opened.group(1)) >= 20, out[-2000:]
+    summary = re.search(r"(\d+) passed", out)
+    assert summary is not None and int(summary.group(1)) >= 5 * 40, out[-2000:]
+    assert "failed" not in out.splitlines()[-1]
+
+
+def test_unknown_module_names_are_refused() -> None:
+    with pytest.raises(ValueError, match="unknown module"):
+        python_can_suite.pytest_command(python_can_suite.cache_dir(), only=["nope"])
+
+
+def test_a_missing_registry_is_reported_not_raised(monkeypatch, tmp_path) -> None:
+    """No cache and no registry: SdistUnavailable with pip's reason (the suite test then skips)."""
+    monkeypatch.setenv("POWERCTL_PYTHON_CAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("PIP_INDEX_URL", "http://127.0.0.1:9/simple")
+    monkeypatch.setenv("PIP_NO_INDEX", "1")
+    with pytest.raises(python_can_suite.SdistUnavailable, match="not downloadable"):
+        python_can_suite.sdist_tree("4.6.1")
