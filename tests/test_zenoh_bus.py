@@ -210,7 +210,8 @@ def test_options_from_python_can_environment_config(
 
 def test_session_configs_are_loopback_only_with_scouting_off(tmp_path: Path) -> None:
     hub = hub_config(17447)
-    assert config_value(hub, "listen/endpoints") == ["tcp/127.0.0.1:17447"]
+    (endpoint,) = config_value(hub, "listen/endpoints")
+    assert endpoint.split("#")[0] == "tcp/127.0.0.1:17447"  # plus bounded socket buffers
     peer = explicit_config(ZenohOptions.from_kwargs(connect=["tcp/127.0.0.1:9"]))
     assert config_value(peer, "mode") == "peer"
     assert config_value(peer, "listen/endpoints") == ["tcp/127.0.0.1:0"]

@@ -43,7 +43,7 @@ _BUS_TOKEN = "bus"
 #: Queryables ``<key>/flush/<sender id hex>``: a bus answers once it has queued every earlier frame.
 _FLUSH = "flush"
 #: How long ``shutdown`` waits for receivers to acknowledge its departure notice (s).
-_BYE_TIMEOUT_S = 0.5
+_BYE_TIMEOUT_S = 2.0
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 #: Every bus open in this process (``_detect_available_configs``).
 _OPEN_BUSES: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
@@ -271,26 +271,36 @@ class ZenohBus(can.BusABC):
         return True
 
     def flush(self, timeout_s: float = 2.0) -> bool:
-        """Wait until every other bus on the channel holds all frames sent so far (or timeout).
+        """Wait until every other bus on the channel holds all frames sent so far; give up after
+        ``timeout_s`` without progress (a bus that takes in no more of our frames).
 
         Returns whether every bus known through liveliness confirmed the last frame sent."""
-        deadline = time.monotonic() + timeout_s
         if not self._outbox.wait_idle(timeout_s):
             return False
         last = self._last_sent_seq
-        if last < 0:
+        if last <= self._confirmed_seq:
             return True
-        try:
-            answers = self._ask(ControlKind.FLUSH, deadline - time.monotonic())
-        except zenoh.ZError:
-            return False
-        with self._inbox.peers_lock:
-            known = set(self._inbox.peers)
-        mask = 0xFFFFFFFF
-        confirmed = all(answers.get(peer) == last & mask for peer in known)
-        if confirmed:
-            self._confirmed_seq = last
-        return confirmed
+        target = last & 0xFFFFFFFF
+        previous: dict[int, int | None] = {}
+        while True:
+            try:
+                # Ahead of the frames still queued in Zenoh: the answers show how far each got.
+                answers = self._ask(ControlKind.FLUSH, timeout_s, priority=zenoh.Priority.REAL_TIME)
+            except zenoh.ZError:
+                return False
+            with self._inbox.peers_lock:
+                known = set(self._inbox.peers)
+            if all(answers.get(peer) == target for peer in known):
+                self._confirmed_seq = last
+                return True
+            progressed = any(
+                answers.get(peer) is not None and answers.get(peer) != previous.get(peer)
+                for peer in known
+            )
+            if not progressed:
+                return False
+            previous = answers
+            time.sleep(0.02)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
@@ -341,15 +351,13 @@ class ZenohBus(can.BusABC):
         self._closed = True
         _OPEN_BUSES.discard(self)
         budget_s = self.shutdown_flush_s
-        deadline = time.monotonic() + budget_s
         not_sent = self._outbox.close(budget_s)
         last = self._last_sent_seq
-        unconfirmed = not_sent
+        unconfirmed = 0
         if last > self._confirmed_seq:
-            if not_sent == 0 and budget_s > 0 and self.flush(max(deadline - time.monotonic(), 0)):
-                pass
-            else:
-                unconfirmed = max(not_sent, last - self._confirmed_seq)
+            delivered = not_sent == 0 and budget_s > 0 and self.flush(budget_s)
+            if not delivered:
+                unconfirmed = last - self._confirmed_seq
                 self._announce_departure()
         if unconfirmed:
             self.unconfirmed_frames += unconfirmed

@@ -47,6 +47,12 @@ _TAKEOVER_GRACE_S = 0.1
 _TAKEOVER_JITTER_S = 0.1
 _RETRY_PAUSE_S = 0.05
 
+#: Socket buffers of the auto hub's loopback links (bytes). Linux would grow them to megabytes:
+#: seconds of frames queued in the kernel behind a slow reader, invisible to ``send(timeout)``,
+#: ``flush`` and a stall. 256 KiB hold about 6000 frames, a fraction of a second.
+_HUB_SOCKET_BUFFER_BYTES = 262144
+_HUB_LINK_TUNING = f"#so_sndbuf={_HUB_SOCKET_BUFFER_BYTES};so_rcvbuf={_HUB_SOCKET_BUFFER_BYTES}"
+
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 
 
@@ -179,7 +185,7 @@ def hub_config(port: int) -> zenoh.Config:
     """A router listening on tcp/127.0.0.1:<port> only, failing at once if the port is taken."""
     cfg = zenoh.Config()
     _insert(cfg, "mode", "router")
-    _insert(cfg, "listen/endpoints", [f"tcp/{LOOPBACK_HOST}:{port}"])
+    _insert(cfg, "listen/endpoints", [f"tcp/{LOOPBACK_HOST}:{port}{_HUB_LINK_TUNING}"])
     _insert(cfg, "listen/exit_on_failure", True)
     _insert(cfg, "listen/timeout_ms", 0)
     _insert(cfg, "connect/endpoints", [])
@@ -193,7 +199,7 @@ def client_config(port: int, handshake_timeout_s: float = 5.0) -> zenoh.Config:
     cfg = zenoh.Config()
     _insert(cfg, "transport/unicast/open_timeout", max(500, int(handshake_timeout_s * 1000)))
     _insert(cfg, "mode", "client")
-    _insert(cfg, "connect/endpoints", [f"tcp/{LOOPBACK_HOST}:{port}"])
+    _insert(cfg, "connect/endpoints", [f"tcp/{LOOPBACK_HOST}:{port}{_HUB_LINK_TUNING}"])
     _insert(cfg, "listen/endpoints", [])
     cfg.insert_json5("connect/retry", _RECONNECT_RETRY)
     _quiet_scouting(cfg, only_if_unset=False)
