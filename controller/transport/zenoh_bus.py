@@ -94,6 +94,8 @@ class ZenohBus(can.BusABC):
         **kwargs: Any,
     ) -> None:
         parsed, rest = ZenohBusOptions.split_kwargs(kwargs)
+        if options is not None and parsed != ZenohBusOptions():
+            raise ZenohConfigError("zenoh bus: give the options either as options= or as keywords")
         opts = options if options is not None else parsed
         self.options = opts
         self.channel = DEFAULT_CHANNEL if channel is None else channel
