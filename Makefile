@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench compile clean-compiled clean
+.PHONY: demo test lint typecheck bench compile clean-compiled clean python-can-stress
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ test: $(STAMP)
 	$(PY) tools/compile_hot_path.py --if-possible
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 	POWERCTL_PURE_PYTHON=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+
+# python-can's own back-to-back bus tests against the zenoh interface, 50 times in a row (its
+# source distribution is fetched once into .cache/python-can/). `make test` runs them 5 times.
+python-can-stress: $(STAMP)
+	$(PY) -m tests.python_can_suite --only back2back --repeat 50
 
 # The per-tick modules (controller/_compiled.py: HOT_PATH_MODULES) compiled in place by mypyc.
 compile: $(STAMP)

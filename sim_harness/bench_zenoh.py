@@ -1,64 +1,60 @@
-"""Benchmark the ``zenoh`` python-can interface between processes on this machine (loopback).
+"""Benchmark the ``zenoh`` python-can interface side by side with raw Zenoh and ``udp_multicast``.
 
-Run ``python -m sim_harness.bench_zenoh`` (``--help`` for options). A receiver process and a sender
-process open ``can.Bus(interface="zenoh")`` on a private port; the loopback hub lives in the
-receiver, the sender or a third process (``--hub``). Two phases:
+Run ``python -m sim_harness.bench_zenoh`` (``--help`` for options; ``powerctl bench`` runs it as
+its ``zenoh`` section). For each transport, in one run and two processes on this machine
+(loopback, multicast scouting off):
 
-* latency: ``--frames`` frames paced at ``--rate-hz``; each carries ``time.monotonic_ns()`` taken
-  just before ``bus.send``; the receiver subtracts it from ``monotonic_ns()`` when ``bus.recv``
-  returns (one clock for all processes on Linux), so the figure is application send -> application
-  receive, including encoding, Zenoh, the hub hop(s), decoding and the receive queue;
-* throughput: ``--burst-frames`` frames sent back to back; frames/s = frames delivered / (last
-  arrival - first send).
+* ``zenoh``: ``can.Bus(interface="zenoh")`` with default options (the echo process holds the
+  loopback hub, the driver is its client);
+* ``raw``: raw Zenoh put/subscribe of the same 35-byte payload (one wire-format frame), the same
+  topology (a router session in the echo process, a client session in the driver), the echo
+  answering inside its subscriber callback;
+* ``udp_multicast``: python-can's own ``udp_multicast`` interface (needs ``msgpack``).
 
-Prints a human summary and one JSON line (``--json`` prints only the JSON).
+Round trip: the driver sends a frame, the echo process receives it and sends it back, the driver
+receives it; ``--pings`` round trips (after 100 warm-up ones), one at a time, ``time.perf_counter``.
+Throughput: the driver sends frames back to back for ``--flood-s`` seconds; delivered frames/s =
+frames the echo received / (its last arrival - the first send); lost = sent - received.
+
+Prints one line per transport, the budgets with their verdicts, and a JSON line (``--json``: JSON
+only).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import queue
 import socket
 import struct
 import subprocess
 import sys
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import can
 
-LATENCY_ID = 0x100
-BURST_ID = 0x200
+TRANSPORTS = ("raw", "zenoh", "udp_multicast")
+PING_ID = 0x100
+PONG_ID = 0x101
+FLOOD_ID = 0x200
 END_ID = 0x7FF
-_STAMP = struct.Struct("<Q")
+WARMUP_PINGS = 100
+_SEQ = struct.Struct("<Q")
+_KEY_PING = "powerctl/bench/ping"
+_KEY_PONG = "powerctl/bench/pong"
+_MCAST_GROUP = "239.74.163.2"
+#: Budgets of the zenoh interface (docs/zenoh.md).
+RTT_MEDIAN_OVER_RAW_MAX = 2.0
+RTT_P99_MAX_US = 2000.0
 
 
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
-
-
-def _bus_options(pairs: list[str]) -> dict[str, str]:
-    options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"bench_zenoh: --bus-option {pair!r}: expected KEY=VALUE")
-        options[key] = value
-    return options
-
-
-def _open(args: argparse.Namespace, channel: str, rx_queue_size: int) -> can.BusABC:
-    return can.Bus(
-        interface="zenoh",
-        channel=channel,
-        port=args.port,
-        rx_queue_size=rx_queue_size,
-        ignore_config=True,
-        **_bus_options(args.bus_option),
-    )
 
 
 def _percentile(sorted_values: list[float], q: float) -> float:
@@ -69,243 +65,309 @@ def _percentile(sorted_values: list[float], q: float) -> float:
     return sorted_values[rank]
 
 
-def run_sender(args: argparse.Namespace) -> int:
-    """Send the paced latency frames, then the back-to-back burst, then an end marker."""
-    bus = _open(args, args.channel, 1024)
-    print("ready", flush=True)
-    try:
-        if not bus.wait_for_peers(10.0):  # type: ignore[attr-defined]
-            print("sender: no receiver within 10 s", file=sys.stderr)
-            return 1
-        period_ns = int(1e9 / args.rate_hz)
-        start_ns = time.monotonic_ns() + 50_000_000
-        for i in range(args.frames):
-            deadline_ns = start_ns + i * period_ns
-            delay_ns = deadline_ns - time.monotonic_ns()
-            if delay_ns > 0:
-                time.sleep(delay_ns / 1e9)
-            stamp = _STAMP.pack(time.monotonic_ns())
-            bus.send(can.Message(arbitration_id=LATENCY_ID, data=stamp, is_extended_id=False))
-        time.sleep(0.2)
-        t0 = time.monotonic_ns()
-        for _ in range(args.burst_frames):
-            stamp = _STAMP.pack(time.monotonic_ns())
-            bus.send(can.Message(arbitration_id=BURST_ID, data=stamp, is_extended_id=False))
-        send_s = (time.monotonic_ns() - t0) / 1e9
-        bus.send(can.Message(arbitration_id=END_ID, data=b"", is_extended_id=False))
-        print(json.dumps({"burst_send_s": send_s}), flush=True)
-    finally:
-        bus.shutdown()
-    return 0
+class _Link(Protocol):
+    """What the driver and echo roles need from a transport."""
+
+    def send(self, frame_id: int, seq: int) -> None: ...
+
+    def recv(self, timeout_s: float) -> tuple[int, int] | None: ...
+
+    def counters(self) -> dict[str, int]: ...
+
+    def close(self) -> None: ...
 
 
-def run_receiver(args: argparse.Namespace) -> int:
-    """Receive until the end marker (or a timeout) and print the measured figures as JSON."""
-    bus = _open(args, args.channel, args.burst_frames + args.frames + 16)
+class _CanLink:
+    """A python-can bus (``zenoh`` or ``udp_multicast``) carrying (frame id, 8-byte sequence)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+
+    def send(self, frame_id: int, seq: int) -> None:
+        self.bus.send(can.Message(arbitration_id=frame_id, data=_SEQ.pack(seq),
+                                  is_extended_id=False))
+
+    def recv(self, timeout_s: float) -> tuple[int, int] | None:
+        msg = self.bus.recv(timeout_s)
+        if msg is None:
+            return None
+        seq = _SEQ.unpack(bytes(msg.data))[0] if len(msg.data) == 8 else 0
+        return msg.arbitration_id, seq
+
+    def counters(self) -> dict[str, int]:
+        return {name: int(getattr(self.bus, name)) for name in
+                ("dropped_frames", "lost_frames", "unconfirmed_frames") if hasattr(self.bus, name)}
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class _RawZenohLink:
+    """Raw Zenoh: one publisher, one subscriber (callback into a queue), the same payload size."""
+
+    def __init__(self, port: int, echo: bool) -> None:
+        import zenoh
+
+        from controller.transport.wire import encode_frame
+        from controller.transport.zenoh_session import client_config, hub_config
+
+        self._encode = encode_frame
+        self._zenoh = zenoh
+        self.session = zenoh.open(hub_config(port) if echo else client_config(port))
+        out_key, in_key = (_KEY_PONG, _KEY_PING) if echo else (_KEY_PING, _KEY_PONG)
+        self.publisher = self.session.declare_publisher(
+            out_key, congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE)
+        self.inbox: queue.SimpleQueue[tuple[int, int]] = queue.SimpleQueue()
+        self.received = 0
+        self.subscriber = self.session.declare_subscriber(in_key, self._on_sample)
+        self._msg = can.Message(arbitration_id=PING_ID, data=bytes(8), is_extended_id=False)
+
+    def _on_sample(self, sample: Any) -> None:
+        payload = sample.payload.to_bytes()
+        frame_id = struct.unpack_from("<I", payload, 2)[0]
+        self.inbox.put((frame_id, _SEQ.unpack_from(payload, 27)[0]))
+
+    def send(self, frame_id: int, seq: int) -> None:
+        msg = self._msg
+        msg.arbitration_id = frame_id
+        msg.data = bytearray(_SEQ.pack(seq))
+        self.publisher.put(self._encode(msg, time.time(), 1, seq))
+
+    def recv(self, timeout_s: float) -> tuple[int, int] | None:
+        try:
+            return self.inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        self.publisher.undeclare()
+        self.session.close()
+
+
+def _open(transport: str, port: int, echo: bool) -> _Link:
+    if transport == "raw":
+        return _RawZenohLink(port, echo)
+    if transport == "zenoh":
+        return _CanLink(can.Bus(interface="zenoh", channel="bench", port=port,
+                                ignore_config=True))
+    return _CanLink(can.Bus(interface="udp_multicast", channel=_MCAST_GROUP, port=port,
+                            hop_limit=0, ignore_config=True))
+
+
+def run_echo(transport: str, port: int, timeout_s: float) -> dict[str, Any]:
+    """Answer pings with pongs; count flood frames until the end marker."""
+    link = _open(transport, port, echo=True)
     print("ready", flush=True)
-    latencies_us: list[float] = []
-    burst = 0
-    burst_first_sent_ns = 0
-    burst_last_arrival_ns = 0
-    deadline = time.monotonic() + args.timeout_s
-    end_seen = False
+    flood = 0
+    first_ns = last_ns = 0
+    flood_sent = -1
+    deadline = time.monotonic() + timeout_s
     try:
         while time.monotonic() < deadline:
-            msg = bus.recv(0.5)
-            if msg is None:
+            got = link.recv(0.5)
+            if got is None:
                 continue
-            now_ns = time.monotonic_ns()
-            if msg.arbitration_id == LATENCY_ID:
-                latencies_us.append((now_ns - _STAMP.unpack(msg.data)[0]) / 1e3)
-            elif msg.arbitration_id == BURST_ID:
-                if burst == 0:
-                    burst_first_sent_ns = _STAMP.unpack(msg.data)[0]
-                burst += 1
-                burst_last_arrival_ns = now_ns
-            elif msg.arbitration_id == END_ID:
-                end_seen = True
+            frame_id, seq = got
+            if frame_id == PING_ID:
+                link.send(PONG_ID, seq)
+            elif frame_id == FLOOD_ID:
+                now = time.monotonic_ns()
+                if flood == 0:
+                    first_ns = now
+                flood += 1
+                last_ns = now
+            elif frame_id == END_ID:
+                flood_sent = seq
                 break
-        latencies_us.sort()
-        span_s = max(1e-9, (burst_last_arrival_ns - burst_first_sent_ns) / 1e9)
-        result = {
-            "latency_frames_sent": args.frames,
-            "latency_frames_received": len(latencies_us),
-            "latency_rate_hz": args.rate_hz,
-            "latency_median_us": _percentile(latencies_us, 50),
-            "latency_p99_us": _percentile(latencies_us, 99),
-            "latency_max_us": latencies_us[-1] if latencies_us else float("nan"),
-            "burst_frames_sent": args.burst_frames,
-            "burst_frames_received": burst,
-            "throughput_frames_per_s": burst / span_s if burst else 0.0,
-            "end_marker_seen": end_seen,
-            "frames_received_total": getattr(bus, "received_frames", 0),
-            "dropped_frames": getattr(bus, "dropped_frames", 0),
-            "lost_frames": getattr(bus, "lost_frames", 0),
-        }
-        print(json.dumps(result), flush=True)
+        return {"flood_received": flood, "flood_sent": flood_sent, "flood_first_ns": first_ns,
+                "flood_last_ns": last_ns, **link.counters()}
     finally:
-        bus.shutdown()
-    return 0
+        link.close()
 
 
-def run_hub(args: argparse.Namespace) -> int:
-    """Hold the loopback hub (a bus on an unrelated channel) until stdin closes."""
-    bus = _open(args, f"{args.channel}-hub", 16)
-    print("ready", flush=True)
+def run_driver(transport: str, port: int, pings: int, flood_s: float) -> dict[str, Any]:
+    """Ping-pong ``pings`` times (after a warm-up), then flood for ``flood_s`` seconds."""
+    link = _open(transport, port, echo=False)
     try:
-        sys.stdin.read()
+        rtts_us: list[float] = []
+        timeouts = 0
+        seq = 0
+        # Warm-up doubles as the route check: udp_multicast and raw Zenoh have no open handshake.
+        while len(rtts_us) < WARMUP_PINGS + pings:
+            seq += 1
+            t0 = time.perf_counter()
+            link.send(PING_ID, seq)
+            while True:
+                got = link.recv(0.5)
+                if got is None:
+                    timeouts += 1
+                    break
+                if got == (PONG_ID, seq):
+                    rtts_us.append((time.perf_counter() - t0) * 1e6)
+                    break
+            if timeouts > 50 + pings // 10:
+                raise RuntimeError(f"{transport}: {timeouts} pings unanswered")
+            time.sleep(0.0005)
+        rtts = sorted(rtts_us[WARMUP_PINGS:])
+        time.sleep(0.2)
+        sent = 0
+        start_ns = time.monotonic_ns()
+        stop_ns = start_ns + int(flood_s * 1e9)
+        while time.monotonic_ns() < stop_ns:
+            for _ in range(100):
+                link.send(FLOOD_ID, sent)
+                sent += 1
+        send_s = (time.monotonic_ns() - start_ns) / 1e9
+        time.sleep(0.5)
+        link.send(END_ID, sent)
+        return {"rtt_median_us": _percentile(rtts, 50), "rtt_p99_us": _percentile(rtts, 99),
+                "rtt_max_us": rtts[-1] if rtts else float("nan"), "pings": len(rtts),
+                "ping_timeouts": timeouts, "flood_start_ns": start_ns, "flood_sent": sent,
+                "flood_send_s": send_s, **link.counters()}
     finally:
-        bus.shutdown()
-    return 0
+        link.close()
 
 
-def _spawn(role: str, args: argparse.Namespace) -> subprocess.Popen[str]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "sim_harness.bench_zenoh",
-        "--role",
-        role,
-        "--port",
-        str(args.port),
-        "--channel",
-        args.channel,
-        "--frames",
-        str(args.frames),
-        "--rate-hz",
-        str(args.rate_hz),
-        "--burst-frames",
-        str(args.burst_frames),
-        "--timeout-s",
-        str(args.timeout_s),
-    ]
-    for pair in args.bus_option:
-        cmd += ["--bus-option", pair]
-    if args.zenoh_log:
-        cmd += ["--zenoh-log", args.zenoh_log]
-    return subprocess.Popen(
-        cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+def _spawn(role: str, transport: str, port: int, args: argparse.Namespace) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "sim_harness.bench_zenoh", "--role", role, "--only", transport,
+           "--port", str(port), "--pings", str(args.pings), "--flood-s", str(args.flood_s)]
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
-def _wait_ready(proc: subprocess.Popen[str], role: str, timeout_s: float) -> None:
-    got: list[str] = []
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:  # Zenoh's own log lines (--zenoh-log) may come first
-            if line.startswith("ready"):
-                got.append(line)
-                return
-
-    thread = threading.Thread(target=read, daemon=True)
-    thread.start()
-    thread.join(timeout_s)
-    if not got:
-        proc.kill()
-        _, err = proc.communicate(timeout=10)
-        raise SystemExit(f"bench_zenoh: {role} process did not start: {err[-1000:]}")
-
-
-def _last_json(text: str) -> dict[str, Any]:
+def _last_json(text: str, what: str) -> dict[str, Any]:
     for line in reversed(text.splitlines()):
         if line.startswith("{"):
             return dict(json.loads(line))
-    raise SystemExit(f"bench_zenoh: no result in output: {text[-500:]!r}")
+    raise RuntimeError(f"{what}: no result in its output: {text[-500:]!r}")
 
 
-def orchestrate(args: argparse.Namespace) -> int:
-    """Start hub/receiver/sender processes in the order ``--hub`` asks and report."""
-    args.port = args.port or _free_port()
-    procs: list[subprocess.Popen[str]] = []
+def _measure(transport: str, args: argparse.Namespace) -> dict[str, Any]:
+    """Echo and driver processes for one transport; their figures merged."""
+    port = _free_port()
+    echo = _spawn("echo", transport, port, args)
     try:
-        hub = None
-        if args.hub == "separate":
-            hub = _spawn("hub", args)
-            procs.append(hub)
-            _wait_ready(hub, "hub", 30.0)
-        first, second = ("send", "receive") if args.hub == "sender" else ("receive", "send")
-        started = {}
-        for role in (first, second):
-            proc = _spawn(role, args)
-            procs.append(proc)
-            _wait_ready(proc, role, 30.0)
-            started[role] = proc
-        budget = args.timeout_s + 30.0
-        send_out, send_err = started["send"].communicate(timeout=budget)
-        recv_out, recv_err = started["receive"].communicate(timeout=budget)
-        if started["send"].returncode or started["receive"].returncode or args.zenoh_log:
-            print(send_err[-4000:], recv_err[-4000:], file=sys.stderr)
-        if started["send"].returncode or started["receive"].returncode:
-            return 1
-        result = {**_last_json(recv_out), **_last_json(send_out)}
-        result.update(
-            hub=args.hub, port=args.port, processes=3 if hub else 2, bus_options=args.bus_option
-        )
+        assert echo.stdout is not None
+        line = echo.stdout.readline()
+        if not line.startswith("ready"):
+            raise RuntimeError(f"{transport} echo did not start: {echo.communicate()[1][-800:]}")
+        driver = _spawn("driver", transport, port, args)
+        budget_s = 60.0 + args.flood_s * 3 + args.pings * 0.05
+        d_out, d_err = driver.communicate(timeout=budget_s)
+        if driver.returncode:
+            raise RuntimeError(f"{transport} driver failed: {d_err.strip()[-800:]}")
+        e_out, e_err = echo.communicate(timeout=budget_s)
+        if echo.returncode:
+            raise RuntimeError(f"{transport} echo failed: {e_err.strip()[-800:]}")
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                if proc.stdin is not None:
-                    proc.stdin.close()
-                try:
-                    proc.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-    if not args.json:
-        print(
-            f"zenoh CAN bus, loopback, hub in {args.hub} ({result['processes']} processes)\n"
-            f"  one-way latency send()->recv(): {result['latency_frames_received']}/"
-            f"{args.frames} frames at {args.rate_hz:g} Hz: median "
-            f"{result['latency_median_us']:.0f} us, p99 {result['latency_p99_us']:.0f} us, "
-            f"max {result['latency_max_us']:.0f} us\n"
-            f"  throughput: {result['burst_frames_received']}/{args.burst_frames} frames back to "
-            f"back: {result['throughput_frames_per_s']:.0f} frames/s delivered "
-            f"(sender {args.burst_frames / max(result['burst_send_s'], 1e-9):.0f} frames/s), "
-            f"dropped {result['dropped_frames']}, lost {result['lost_frames']}"
-        )
-    print(json.dumps(result))
-    return 0
+        if echo.poll() is None:
+            echo.kill()
+            echo.wait()
+    d = _last_json(d_out, f"{transport} driver")
+    e = _last_json(line + e_out, f"{transport} echo")
+    span_s = max(1e-9, (e["flood_last_ns"] - d["flood_start_ns"]) / 1e9)
+    return {
+        "rtt_median_us": round(d["rtt_median_us"], 1), "rtt_p99_us": round(d["rtt_p99_us"], 1),
+        "rtt_max_us": round(d["rtt_max_us"], 1), "pings": d["pings"],
+        "ping_timeouts": d["ping_timeouts"],
+        "flood_sent": d["flood_sent"], "flood_received": e["flood_received"],
+        "flood_lost": d["flood_sent"] - e["flood_received"],
+        "delivered_frames_per_s": round(e["flood_received"] / span_s),
+        "sender_frames_per_s": round(d["flood_sent"] / max(d["flood_send_s"], 1e-9)),
+        "receiver_counters": {k: v for k, v in e.items() if not k.startswith("flood")},
+    }
+
+
+def budgets(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The zenoh interface's budgets against the other two transports, with verdicts."""
+    z, raw, udp = results.get("zenoh"), results.get("raw"), results.get("udp_multicast")
+    checks: list[dict[str, Any]] = []
+
+    def check(name: str, value: float | None, limit: float | None, ok: Callable[[], bool]) -> None:
+        verdict = None if value is None or limit is None else bool(ok())
+        checks.append({"budget": name, "value": value, "limit": limit, "met": verdict})
+
+    zm = z["rtt_median_us"] if z else None
+    lim_raw = RTT_MEDIAN_OVER_RAW_MAX * raw["rtt_median_us"] if raw else None
+    check("RTT median <= 2 x raw Zenoh (us)", zm, lim_raw, lambda: zm <= lim_raw)  # type: ignore[operator]
+    lim_udp = udp["rtt_median_us"] if udp else None
+    check("RTT median <= udp_multicast (us)", zm, lim_udp, lambda: zm <= lim_udp)  # type: ignore[operator]
+    zp = z["rtt_p99_us"] if z else None
+    check("RTT p99 <= 2 ms (us)", zp, RTT_P99_MAX_US, lambda: zp <= RTT_P99_MAX_US)  # type: ignore[operator]
+    zt = z["delivered_frames_per_s"] if z else None
+    lim_t = udp["delivered_frames_per_s"] if udp else None
+    check("delivered frames/s >= udp_multicast", zt, lim_t, lambda: zt >= lim_t)  # type: ignore[operator]
+    zl = z["flood_lost"] if z else None
+    check("frames lost in the flood = 0", zl, 0, lambda: zl == 0)
+    return checks
+
+
+def compare(pings: int = 1000, flood_s: float = 10.0,
+            transports: tuple[str, ...] = TRANSPORTS) -> dict[str, Any]:
+    """Measure every transport in turn; the record with budgets (``powerctl bench`` section)."""
+    args = argparse.Namespace(pings=pings, flood_s=flood_s)
+    results: dict[str, dict[str, Any]] = {}
+    errors: dict[str, str] = {}
+    for transport in transports:
+        try:
+            results[transport] = _measure(transport, args)
+        except (RuntimeError, subprocess.TimeoutExpired) as exc:
+            errors[transport] = str(exc).splitlines()[-1] if str(exc) else type(exc).__name__
+    return {"pings": pings, "flood_s": flood_s, "transports": results, "errors": errors,
+            "budgets": budgets(results)}
+
+
+def summary_lines(record: dict[str, Any]) -> list[str]:
+    """Human-readable lines: one per transport, then each budget."""
+    lines = [f"round trip over {record['pings']} ping-pongs, flood {record['flood_s']:g} s, "
+             "two processes, loopback"]
+    for name, r in record["transports"].items():
+        lines.append(
+            f"  {name:14s} RTT median {r['rtt_median_us']:7.0f} us  p99 {r['rtt_p99_us']:7.0f} us"
+            f"  max {r['rtt_max_us']:7.0f} us | delivered {r['delivered_frames_per_s']:6d} frames/s"
+            f"  (sent {r['flood_sent']}, lost {r['flood_lost']})")
+    for name, err in record["errors"].items():
+        lines.append(f"  {name:14s} not measured: {err}")
+    for b in record["budgets"]:
+        verdict = {True: "met", False: "MISSED", None: "n/a"}[b["met"]]
+        value = "-" if b["value"] is None else f"{b['value']:g}"
+        limit = "-" if b["limit"] is None else f"{b['limit']:g}"
+        lines.append(f"  budget {b['budget']}: {value} vs {limit}: {verdict}")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=5000, help="paced latency frames")
-    parser.add_argument("--rate-hz", type=float, default=1000.0, help="latency frame rate")
-    parser.add_argument("--burst-frames", type=int, default=50000, help="throughput frames")
-    parser.add_argument(
-        "--hub",
-        choices=("receiver", "sender", "separate"),
-        default="receiver",
-        help="which process hosts the loopback hub",
-    )
-    parser.add_argument("--port", type=int, default=0, help="hub port (default: a free one)")
-    parser.add_argument("--channel", default="bench")
-    parser.add_argument("--timeout-s", type=float, default=120.0)
-    parser.add_argument(
-        "--bus-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="extra can.Bus option for every process, e.g. express=false (repeatable)",
-    )
-    parser.add_argument("--zenoh-log", default="", help="Zenoh log level for every process")
-    parser.add_argument("--json", action="store_true", help="print only the JSON result")
-    parser.add_argument("--role", choices=("send", "receive", "hub"), help=argparse.SUPPRESS)
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    parser.add_argument("--pings", type=int, default=1000, help="measured round trips")
+    parser.add_argument("--flood-s", type=float, default=10.0, help="back-to-back flood length")
+    parser.add_argument("--only", action="append", choices=TRANSPORTS,
+                        help="measure only this transport (repeatable)")
+    parser.add_argument("--json", action="store_true", help="print only the JSON record")
+    parser.add_argument("--role", choices=("echo", "driver"), help=argparse.SUPPRESS)
+    parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.zenoh_log:
-        import zenoh
-
-        zenoh.init_log_from_env_or(args.zenoh_log)
-    if args.frames < 1 or args.burst_frames < 1 or args.rate_hz <= 0:
-        parser.error("--frames, --burst-frames and --rate-hz must be positive")
-    if args.role == "send":
-        return run_sender(args)
-    if args.role == "receive":
-        return run_receiver(args)
-    if args.role == "hub":
-        return run_hub(args)
-    return orchestrate(args)
+    if args.pings < 1 or args.flood_s <= 0:
+        parser.error("--pings and --flood-s must be positive")
+    if args.role is not None:
+        transport = (args.only or ["zenoh"])[0]
+        if args.role == "echo":
+            out = run_echo(transport, args.port, timeout_s=120.0 + args.pings * 0.05 + args.flood_s)
+        else:
+            out = run_driver(transport, args.port, args.pings, args.flood_s)
+        print(json.dumps(out), flush=True)
+        return 0
+    record = compare(args.pings, args.flood_s, tuple(args.only or TRANSPORTS))
+    if not args.json:
+        for line in summary_lines(record):
+            print(line)
+    print(json.dumps(record))
+    return 0
 
 
 if __name__ == "__main__":

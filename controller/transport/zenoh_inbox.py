@@ -42,6 +42,7 @@ class Inbox:
         self.reply_key = reply_key
         self.queue: deque[can.Message] = deque()
         self.cond = threading.Condition()
+        self._readers_waiting = 0
         self.closed = False
         self.received_frames = 0
         self.dropped_frames = 0
@@ -87,7 +88,8 @@ class Inbox:
                 self.dropped_frames += 1
             self.queue.append(msg)
             self.received_frames += 1
-            self.cond.notify()
+            if self._readers_waiting:
+                self.cond.notify()
 
     def on_query(self, query: zenoh.Query) -> None:
         """Zenoh network thread: answer a hello/flush/bye with the last sequence seen from the
@@ -129,12 +131,16 @@ class Inbox:
             except IndexError:
                 pass
         with self.cond:
-            if not self.queue and not self.closed:
-                if timeout is None:
-                    while not self.queue and not self.closed:
-                        self.cond.wait()
-                elif timeout > 0:
-                    self.cond.wait_for(lambda: bool(self.queue) or self.closed, timeout)
+            if not self.queue and not self.closed and (timeout is None or timeout > 0):
+                self._readers_waiting += 1
+                try:
+                    if timeout is None:
+                        while not self.queue and not self.closed:
+                            self.cond.wait()
+                    else:
+                        self.cond.wait_for(lambda: bool(self.queue) or self.closed, timeout)
+                finally:
+                    self._readers_waiting -= 1
             if self.closed:
                 raise can.CanOperationError("zenoh bus is shut down")
             if self.queue:

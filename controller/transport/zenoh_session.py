@@ -49,8 +49,8 @@ _RETRY_PAUSE_S = 0.05
 
 #: Socket buffers of the auto hub's loopback links (bytes). Linux would grow them to megabytes:
 #: seconds of frames queued in the kernel behind a slow reader, invisible to ``send(timeout)``,
-#: ``flush`` and a stall. 256 KiB hold about 6000 frames, a fraction of a second.
-_HUB_SOCKET_BUFFER_BYTES = 262144
+#: ``flush`` and a stall. 64 KiB (the kernel doubles it) hold a few thousand frames.
+_HUB_SOCKET_BUFFER_BYTES = 65536
 _HUB_LINK_TUNING = f"#so_sndbuf={_HUB_SOCKET_BUFFER_BYTES};so_rcvbuf={_HUB_SOCKET_BUFFER_BYTES}"
 
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9-]*/\S+$")

@@ -13,7 +13,7 @@ from controller.errors import InputError
 _REPO = Path(__file__).resolve().parents[2]
 # The section names (kept here so that --help does not import the suite's dependencies).
 _SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-             "closed_loop", "replay", "lateness")
+             "closed_loop", "replay", "lateness", "zenoh")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,7 +69,8 @@ COMMAND = Command(
         "Time the control step (per stage) against the cantools decode floor, the EKF against"
         " filterpy, the ECM against PyBaMM's Thevenin model (from the .venv-bench venv), one limit"
         " computation, the thermal step, replay and closed-loop simulation throughput, and the"
-        " loop's lateness at its rate. Each figure is median, p99 and max over repeated runs,"
+        " loop's lateness at its rate, and the zenoh CAN interface against raw Zenoh and python-can's"
+        " udp_multicast (round trip, delivered throughput, loss). Each figure is median, p99 and max over repeated runs,"
         " with the machine, its load average and the versions recorded. Figures are reported,"
         " never asserted (tests/test_perf_budgets.py holds the regression bounds)."
     ),

@@ -18,7 +18,7 @@ from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
 SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness")
+            "closed_loop", "replay", "lateness", "zenoh")
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,8 @@ class Plan:
     replay_log_s: float
     replay_runs: int
     lateness_s: float
+    zenoh_pings: int = 1000
+    zenoh_flood_s: float = 10.0
 
 
 FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs=3,
@@ -45,7 +47,8 @@ FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs
             sim_runs=3, replay_log_s=1800.0, replay_runs=3, lateness_s=60.0)
 QUICK = Plan(control_step_s=20.0, control_step_runs=3, limits_s=20.0, limits_runs=2,
              ekf_steps=3000, ekf_runs=3, thermal_samples=300, thermal_runs=3, ecm_runs=2,
-             sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0)
+             sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0, zenoh_pings=1000,
+             zenoh_flood_s=3.0)
 
 #: (figure, budget, sense): "max" = the median must not exceed the budget, "min" = not fall below.
 BUDGETS: tuple[tuple[str, float, str], ...] = (
@@ -157,6 +160,11 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
     if not skipped("lateness"):
         _section(result, "lateness", lambda: lateness.bench_lateness(config, plan.lateness_s),
                  progress)
+    if not skipped("zenoh"):
+        from sim_harness import bench_zenoh
+
+        _section(result, "zenoh", lambda: bench_zenoh.compare(plan.zenoh_pings,
+                                                              plan.zenoh_flood_s), progress)
     if with_profile:
         from sim_harness.bench import profiling
 
@@ -318,6 +326,12 @@ def table_lines(result: dict[str, Any]) -> list[str]:
                      f" (expected {la['expected_ticks']}), {la['overruns']} overruns,"
                      f" {la['skipped_ticks']} skipped, worst {la['worst_lateness_ms']:.1f} ms;"
                      f" histogram {hist} (reported, not asserted)")
+    zen = sec.get("zenoh")
+    if zen:
+        from sim_harness.bench_zenoh import summary_lines
+
+        notes.append("CAN over Zenoh vs raw Zenoh vs python-can udp_multicast (sim_harness."
+                     "bench_zenoh):\n   " + "\n   ".join(summary_lines(zen)))
     per_section = ", ".join(
         f"{name} {s.get('load_average_start', ['?'])[0] if s.get('load_average_start') else '?'}"
         for name, s in sec.items())
