@@ -4,7 +4,8 @@ The tests come from python-can's source distribution of the installed version, d
 with pip into a cache directory (``.cache/python-can/`` in the repository, or
 ``$POWERCTL_PYTHON_CAN_CACHE``) and run unedited: the back-to-back classes through subclasses that
 set ``INTERFACE_1/2 = "zenoh"`` (``tests/python_can_zenoh_back2back.py``), the others with
-python-can's ``virtual`` backend name mapped to the Zenoh bus (``tests/python_can_zenoh_plugin.py``).
+python-can's ``virtual`` backend name mapped to the Zenoh bus
+(``tests/python_can_zenoh_plugin.py``).
 
     python -m tests.python_can_suite                     # every generic module once
     python -m tests.python_can_suite --repeat 50 --only back2back   # the stress run
@@ -109,7 +110,9 @@ def pytest_command(
     names = only or list(MODULES)
     unknown = sorted(set(names) - set(MODULES))
     if unknown:
-        raise ValueError(f"unknown module(s) {', '.join(unknown)}; expected some of {', '.join(MODULES)}")
+        raise ValueError(
+            f"unknown module(s) {', '.join(unknown)}; expected some of {', '.join(MODULES)}"
+        )
     args = [sys.executable, "-m", "pytest", "-q", "-p", "tests.python_can_zenoh_plugin",
             "-p", "no:cacheprovider", "-c", str(tree / "tox.ini"), "--rootdir", str(tree),
             "-o", "addopts=", "--timeout=120", "--keep-duplicates"]

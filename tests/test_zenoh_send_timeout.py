@@ -9,6 +9,7 @@ fill after about a thousand frames instead of megabytes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import subprocess
@@ -120,7 +121,7 @@ def test_send_timeout_is_honoured_against_a_peer_that_stops_reading(
         msg = can.Message(arbitration_id=0x101, data=b"\x01", is_extended_id=False)
         before = bus.send_timeouts
         t0 = time.monotonic()
-        with pytest.raises(can.CanOperationError, match="timed out after 0.2 s"):
+        with pytest.raises(can.CanOperationError, match=r"timed out after 0\.2 s"):
             bus.send(msg, timeout=0.2)
         waited_s = time.monotonic() - t0
         assert waited_s >= 0.2
@@ -133,10 +134,8 @@ def test_send_timeout_is_honoured_against_a_peer_that_stops_reading(
         done = threading.Event()
 
         def blocking_send() -> None:
-            try:
+            with contextlib.suppress(can.CanOperationError):
                 bus.send(msg)
-            except can.CanOperationError:
-                pass
             done.set()
 
         sender = threading.Thread(target=blocking_send, daemon=True)

@@ -57,7 +57,9 @@ def _parse(name: str, type_name: str, metadata: Any, value: Any) -> Any:
         number = as_number(value, name, lo, hi)
         if type_name == "int":
             if number != int(number):
-                raise ZenohConfigError(f"zenoh bus option {name}: expected an integer, got {value!r}")
+                raise ZenohConfigError(
+                    f"zenoh bus option {name}: expected an integer, got {value!r}"
+                )
             return int(number)
         return number
     text = str(value)

@@ -144,6 +144,7 @@ class ZenohOptions:
             )
         if zenoh_config is not None and not Path(str(zenoh_config)).is_file():
             raise ZenohConfigError(f"zenoh bus option zenoh_config: no such file {zenoh_config!s}")
+        open_timeout_s = as_number(values.get("open_timeout_s", 5.0), "open_timeout_s", 0.0, 600.0)
         options = cls(
             port=port_int,
             listen=_as_endpoints(values.get("listen"), "listen"),
@@ -151,7 +152,7 @@ class ZenohOptions:
             mode=mode,
             router=router,
             zenoh_config=None if zenoh_config is None else str(zenoh_config),
-            open_timeout_s=as_number(values.get("open_timeout_s", 5.0), "open_timeout_s", 0.0, 600.0),
+            open_timeout_s=open_timeout_s,
         )
         if options.auto and mode is not None:
             raise ZenohConfigError(

@@ -69,8 +69,9 @@ COMMAND = Command(
         "Time the control step (per stage) against the cantools decode floor, the EKF against"
         " filterpy, the ECM against PyBaMM's Thevenin model (from the .venv-bench venv), one limit"
         " computation, the thermal step, replay and closed-loop simulation throughput, and the"
-        " loop's lateness at its rate, and the zenoh CAN interface against raw Zenoh and python-can's"
-        " udp_multicast (round trip, delivered throughput, loss). Each figure is median, p99 and max over repeated runs,"
+        " loop's lateness at its rate, and the zenoh CAN interface against raw Zenoh and"
+        " python-can's udp_multicast (round trip, delivered throughput, loss). Each figure is"
+        " median, p99 and max over repeated runs,"
         " with the machine, its load average and the versions recorded. Figures are reported,"
         " never asserted (tests/test_perf_budgets.py holds the regression bounds)."
     ),
