@@ -282,6 +282,82 @@ def _measure(transport: str, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _median_us(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
+    """Median over ``repeats`` of the mean time of ``n`` calls of ``fn`` (µs per call)."""
+    means = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        means.append((time.perf_counter() - t0) / n * 1e6)
+    return sorted(means)[len(means) // 2]
+
+
+def _handover_us(n: int = 2000) -> tuple[float, float]:
+    """One-way thread hand-over, median µs: SimpleQueue (the transmit thread) and Condition
+    (a reader waiting in ``recv``), each as half of a two-thread ping-pong."""
+    import threading
+
+    def pingpong(make: Callable[[], tuple[Callable[[], None], Callable[[], None]]]) -> float:
+        send_a, wait_a = make()
+        send_b, wait_b = make()
+
+        def echo() -> None:
+            for _ in range(n):
+                wait_a()
+                send_b()
+
+        thread = threading.Thread(target=echo, daemon=True)
+        thread.start()
+        rtts = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            send_a()
+            wait_b()
+            rtts.append(time.perf_counter() - t0)
+        thread.join()
+        return sorted(rtts)[n // 2] / 2 * 1e6
+
+    def simple_queue() -> tuple[Callable[[], None], Callable[[], None]]:
+        q: queue.SimpleQueue[int] = queue.SimpleQueue()
+        return (lambda: q.put(1)), (lambda: q.get() and None)
+
+    def condition() -> tuple[Callable[[], None], Callable[[], None]]:
+        cond = threading.Condition()
+        box: list[int] = []
+
+        def put() -> None:
+            with cond:
+                box.append(1)
+                cond.notify()
+
+        def get() -> None:
+            with cond:
+                cond.wait_for(lambda: bool(box))
+                box.pop()
+
+        return put, get
+
+    return pingpong(simple_queue), pingpong(condition)
+
+
+def costs() -> dict[str, float]:
+    """Per-frame CPU costs inside one process of the interface's Python layer (µs)."""
+    from controller.transport.wire import decode_frame, encode_frame
+
+    msg = can.Message(arbitration_id=PING_ID, data=bytes(8), is_extended_id=False)
+    payload = encode_frame(msg, time.time(), 1, 1)
+    queue_us, condition_us = _handover_us()
+    return {
+        "encode_frame_us": round(_median_us(lambda: encode_frame(msg, 0.0, 1, 1), 20000), 2),
+        "decode_frame_us": round(_median_us(lambda: decode_frame(payload, "bench"), 20000), 2),
+        "can_message_us": round(_median_us(lambda: can.Message(
+            arbitration_id=1, data=payload[27:], check=False), 20000), 2),
+        "handover_simplequeue_us": round(queue_us, 1),
+        "handover_condition_us": round(condition_us, 1),
+    }
+
+
 def budgets(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """The zenoh interface's budgets against the other two transports, with verdicts."""
     z, raw, udp = results.get("zenoh"), results.get("raw"), results.get("udp_multicast")
@@ -318,7 +394,7 @@ def compare(pings: int = 1000, flood_s: float = 10.0,
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             errors[transport] = str(exc).splitlines()[-1] if str(exc) else type(exc).__name__
     return {"pings": pings, "flood_s": flood_s, "transports": results, "errors": errors,
-            "budgets": budgets(results)}
+            "budgets": budgets(results), "costs": costs()}
 
 
 def summary_lines(record: dict[str, Any]) -> list[str]:
@@ -332,6 +408,13 @@ def summary_lines(record: dict[str, Any]) -> list[str]:
             f"  (sent {r['flood_sent']}, lost {r['flood_lost']})")
     for name, err in record["errors"].items():
         lines.append(f"  {name:14s} not measured: {err}")
+    c = record.get("costs")
+    if c:
+        lines.append(
+            f"  per frame, one process: encode {c['encode_frame_us']:.1f} us, decode (incl."
+            f" can.Message {c['can_message_us']:.1f} us) {c['decode_frame_us']:.1f} us; thread"
+            f" hand-over one way: SimpleQueue {c['handover_simplequeue_us']:.0f} us, Condition"
+            f" {c['handover_condition_us']:.0f} us")
     for b in record["budgets"]:
         verdict = {True: "met", False: "MISSED", None: "n/a"}[b["met"]]
         value = "-" if b["value"] is None else f"{b['value']:g}"

@@ -202,7 +202,8 @@ class ZenohBus(can.BusABC):
             answered = self._ask(ControlKind.HELLO, deadline - time.monotonic())
             with self._inbox.peers_lock:
                 known = set(self._inbox.peers)
-            if known <= set(answered):
+            # ...and our publisher sees their subscribers (Zenoh's own matching status).
+            if known <= set(answered) and (not known or self._publisher.matching_status.matching):
                 return
             if time.monotonic() >= deadline:
                 raise can.CanInitializationError(
