@@ -127,6 +127,27 @@ def decode_control(payload: bytes) -> Control:
     return Control(flag, bus_id, sequence)
 
 
+_ORIGIN = struct.Struct("<Q I")  # sender id and sequence, at offset 15
+
+
+def check_frame(payload: bytes) -> tuple[int, int]:
+    """Validate a sample's header cheaply; return its (sender id, sequence number).
+
+    Raises :class:`WireFormatError` for exactly the samples :func:`decode_frame` rejects."""
+    n = len(payload)
+    if n < HEADER_SIZE:
+        raise WireFormatError(f"sample of {n} bytes is shorter than the header")
+    version, flags = payload[0], payload[1]
+    if version != WIRE_VERSION:
+        raise WireFormatError(f"wire version {version}; this build reads {WIRE_VERSION}")
+    if flags & ~_FLAGS_KNOWN:
+        raise WireFormatError(f"reserved flag bits set: {flags:#04x}")
+    if n - HEADER_SIZE > (MAX_DATA_FD if flags & FLAG_FD else MAX_DATA_CLASSIC):
+        raise WireFormatError(f"frame data is {n - HEADER_SIZE} bytes")
+    sender_id, sequence = _ORIGIN.unpack_from(payload, 15)
+    return sender_id, sequence
+
+
 def decode_frame(payload: bytes, channel: Channel | None = None) -> DecodedFrame:
     """Decode one sample payload; raise :class:`WireFormatError` if it is not a v1 frame."""
     if len(payload) < HEADER_SIZE:

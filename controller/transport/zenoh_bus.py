@@ -140,7 +140,7 @@ class ZenohBus(can.BusABC):
         session = self._link.session
         inbox = self._inbox
         self._subscriber = session.declare_subscriber(
-            self.key_expr, zenoh.handlers.Callback(inbox.on_sample, indirect=False)
+            self.key_expr, zenoh.handlers.Callback(inbox.on_sample, indirect=True)
         )
         self._publisher = session.declare_publisher(
             self.key_expr,

@@ -17,6 +17,7 @@ from can.typechecking import Channel
 from controller.transport.wire import (
     ControlKind,
     WireFormatError,
+    check_frame,
     decode_control,
     decode_frame,
     encode_control,
@@ -40,7 +41,7 @@ class Inbox:
         self.size = size
         self.receive_own = receive_own
         self.reply_key = reply_key
-        self.queue: deque[can.Message] = deque()
+        self.queue: deque[bytes] = deque()  # checked samples; decoded by the reader
         self.cond = threading.Condition()
         self._readers_waiting = 0
         self.closed = False
@@ -65,31 +66,36 @@ class Inbox:
             return self.gap_frames + tail
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh network thread: decode, suppress own frames, enqueue (drop oldest when full)."""
+        """Zenoh network thread: check, count, suppress own frames, enqueue (drop oldest when
+        full). Decoding into a ``can.Message`` is left to the reader: this thread stays short."""
+        payload = sample.payload.to_bytes()
         try:
-            frame = decode_frame(sample.payload.to_bytes(), self.channel)
+            sender, sequence = check_frame(payload)
         except WireFormatError:
             self.malformed_frames += 1
             return
-        msg = frame.message
-        sender = frame.sender_id
         with self.cond:
             if sender == self.own_id:
                 if not self.receive_own:
                     return
-                msg.is_rx = False
             else:
                 last = self._last_seq.get(sender)
                 if last is not None:
-                    self.gap_frames += (frame.sequence - last - 1) & _SEQ_MASK
-                self._last_seq[sender] = frame.sequence
+                    self.gap_frames += (sequence - last - 1) & _SEQ_MASK
+                self._last_seq[sender] = sequence
             if len(self.queue) >= self.size:
                 self.queue.popleft()
                 self.dropped_frames += 1
-            self.queue.append(msg)
+            self.queue.append(payload)
             self.received_frames += 1
             if self._readers_waiting:
                 self.cond.notify()
+
+    def _message(self, payload: bytes) -> can.Message:
+        frame = decode_frame(payload, self.channel)
+        if frame.sender_id == self.own_id:
+            frame.message.is_rx = False
+        return frame.message
 
     def on_query(self, query: zenoh.Query) -> None:
         """Zenoh network thread: answer a hello/flush/bye with the last sequence seen from the
@@ -127,7 +133,7 @@ class Inbox:
         nothing came. Raises ``can.CanOperationError`` once closed (as python-can's buses do)."""
         if not self.closed:
             try:  # fast path, no lock: deque.popleft is atomic
-                return self.queue.popleft()
+                return self._message(self.queue.popleft())
             except IndexError:
                 pass
         with self.cond:
@@ -143,9 +149,8 @@ class Inbox:
                     self._readers_waiting -= 1
             if self.closed:
                 raise can.CanOperationError("zenoh bus is shut down")
-            if self.queue:
-                return self.queue.popleft()
-            return None
+            payload = self.queue.popleft() if self.queue else None
+        return None if payload is None else self._message(payload)
 
     def close(self) -> None:
         """Wake every blocked reader; later reads fail once the queue is empty."""

@@ -97,6 +97,7 @@ class Outbox:
     def _run(self) -> None:
         get = self._queue.get
         room = self._room
+        low_water = self.size // 2
         while True:
             payload = get()
             if payload is None or self._discard:
@@ -107,6 +108,8 @@ class Outbox:
                 self.put_errors += 1
                 log.debug("zenoh put failed", exc_info=True)
             self._done += 1
-            if self._room_waiters:
+            # Wake a waiting sender only once the queue is half empty (or empty): it then queues
+            # a batch while this thread puts one, instead of trading the GIL for every frame.
+            if self._room_waiters and self._queued - self._done <= low_water:
                 with room:
                     room.notify_all()
