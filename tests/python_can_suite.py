@@ -19,12 +19,13 @@ import argparse
 import importlib.metadata
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tarfile
 import uuid
 from pathlib import Path
+
+from tests.zenoh_rig import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CACHE = REPO / ".cache" / "python-can"
@@ -97,12 +98,6 @@ def sdist_tree(version: str | None = None) -> Path:
     return tree
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def pytest_command(
     tree: Path, only: list[str] | None = None, repeat: int = 1, back2back_repeat: int | None = None
 ) -> list[str]:
@@ -128,7 +123,7 @@ def pytest_command(
 
 def environment() -> dict[str, str]:
     """The test run's environment: a private hub port and key prefix for every bus it opens."""
-    port = _free_port()
+    port = free_port()
     prefix = f"pycan-{uuid.uuid4().hex[:8]}"
     return {
         **os.environ,

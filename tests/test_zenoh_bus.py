@@ -16,7 +16,6 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,39 +33,14 @@ from controller.transport.zenoh_session import (
     hub_config,
 )
 from tests.telemetry_rig import listening_sockets_of_this_process
+from tests.zenoh_rig import free_port, open_bus
+
+pytest_plugins = ("tests.zenoh_fixtures",)  # the port and buses fixtures
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 
 pytestmark = pytest.mark.timeout(60)  # each test; the multi-process ones allow 150 s
-
-
-def free_port() -> int:
-    """A loopback TCP port that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-@pytest.fixture
-def port() -> int:
-    return free_port()
-
-
-@pytest.fixture
-def buses() -> Iterator[list[can.BusABC]]:
-    """Buses opened by a test, shut down afterwards whatever happens."""
-    opened: list[can.BusABC] = []
-    yield opened
-    for bus in opened:
-        bus.shutdown()
-
-
-def open_bus(opened: list[can.BusABC], **kwargs: Any) -> ZenohBus:
-    bus = can.Bus(interface="zenoh", ignore_config=True, **kwargs)
-    assert isinstance(bus, ZenohBus)
-    opened.append(bus)
-    return bus
 
 
 def recv_all(bus: can.BusABC, count: int, timeout_s: float = 5.0) -> list[can.Message]:

@@ -7,7 +7,6 @@ frame is received, dropped (counted) or lost (counted) — before and after the 
 from __future__ import annotations
 
 import logging
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -17,22 +16,17 @@ import can
 import pytest
 
 from controller.transport.zenoh_bus import ZenohBus
+from tests.zenoh_rig import free_port
 
 pytestmark = pytest.mark.timeout(300)
 
 FLOOD_FRAMES = 300_000
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @pytest.fixture
 def bus_factory() -> Iterator[Any]:
     """Opens zenoh buses on a private port; shuts down whatever the test left open."""
-    port = _free_port()
+    port = free_port()
     opened: list[ZenohBus] = []
 
     def open_bus(channel: str, **kwargs: Any) -> ZenohBus:

@@ -10,15 +10,12 @@ import os
 import pty
 import select
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 import uuid
 import weakref
-from collections.abc import Iterator
-from typing import Any
 
 import can
 import pytest
@@ -26,34 +23,11 @@ import pytest
 from controller.transport.zenoh_bus import ZenohBus
 from controller.transport.zenoh_options import ZenohBusOptions
 from controller.transport.zenoh_session import ZenohConfigError
+from tests.zenoh_rig import free_port, open_bus
+
+pytest_plugins = ("tests.zenoh_fixtures",)  # the port and buses fixtures
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-@pytest.fixture
-def port() -> int:
-    return _free_port()
-
-
-@pytest.fixture
-def buses() -> Iterator[list[can.BusABC]]:
-    opened: list[can.BusABC] = []
-    yield opened
-    for bus in opened:
-        bus.shutdown()
-
-
-def _open(opened: list[can.BusABC], **kwargs: Any) -> ZenohBus:
-    bus = can.Bus(interface="zenoh", ignore_config=True, **kwargs)
-    assert isinstance(bus, ZenohBus)
-    opened.append(bus)
-    return bus
 
 
 def test_a_dropped_bus_is_collected_and_releases_its_session_and_port(
@@ -84,19 +58,19 @@ def test_a_dropped_bus_is_collected_and_releases_its_session_and_port(
 
 
 def test_channel_is_kept_as_given(buses: list[can.BusABC], port: int) -> None:
-    a = _open(buses, channel=0, port=port)
-    b = _open(buses, channel=0, port=port)
+    a = open_bus(buses, channel=0, port=port)
+    b = open_bus(buses, channel=0, port=port)
     assert a.channel == 0 and a.channel_info.endswith(f"tcp/127.0.0.1:{port} (hub)")
     a.send(can.Message(arbitration_id=0x10, data=b"\x01"))
     msg = b.recv(2.0)
     assert msg is not None and msg.channel == 0
-    named = _open(buses, channel="vehicle-x", port=port)
+    named = open_bus(buses, channel="vehicle-x", port=port)
     assert named.channel == "vehicle-x"
 
 
 def test_fd_frames_need_an_fd_bus(buses: list[can.BusABC], port: int) -> None:
-    classic = _open(buses, channel="fd", port=port)
-    fd_bus = _open(buses, channel="fd", port=port, fd=True)
+    classic = open_bus(buses, channel="fd", port=port)
+    fd_bus = open_bus(buses, channel="fd", port=port, fd=True)
     frame = can.Message(arbitration_id=0x10, data=bytes(12), is_fd=True)
     with pytest.raises(can.CanOperationError, match="CAN FD frame on a classic bus"):
         classic.send(frame)
@@ -109,8 +83,8 @@ def test_fd_frames_need_an_fd_bus(buses: list[can.BusABC], port: int) -> None:
 
 def test_detect_available_configs_lists_the_open_channels(buses: list[can.BusABC]) -> None:
     channel = f"detect-{uuid.uuid4().hex[:8]}"
-    _open(buses, channel=channel)  # default port: found through the machine's hub as well
-    _open(buses, channel="private", port=_free_port())
+    open_bus(buses, channel=channel)  # default port: found through the machine's hub as well
+    open_bus(buses, channel="private", port=free_port())
     found = can.detect_available_configs(interfaces=["zenoh"])
     channels = {c["channel"] for c in found}
     assert {channel, "private"} <= channels
@@ -155,7 +129,7 @@ def test_python_can_viewer_runs_on_zenoh(buses: list[can.BusABC], port: int) -> 
         while time.monotonic() < deadline and b"123" not in screen:
             if tx is None and proc.poll() is None:
                 try:
-                    tx = _open(buses, channel=channel, port=port)
+                    tx = open_bus(buses, channel=channel, port=port)
                 except can.CanInitializationError:
                     time.sleep(0.1)
             if tx is not None and tx.peer_count() > 0:

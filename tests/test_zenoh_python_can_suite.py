@@ -24,7 +24,8 @@ def test_python_can_generic_bus_tests_pass_on_zenoh() -> None:
     opened = re.search(r"zenoh buses opened as 'virtual': (\d+)", out)
     assert opened is not None and int(opened.group(1)) >= 20, out[-2000:]
     summary = re.search(r"(\d+) passed", out)
-    assert summary is not None and int(summary.group(1)) >= 5 * 40, out[-2000:]
+    # back-to-back: 30 tests pass per run (python-can skips 4 itself), 5 runs; the others: 32
+    assert summary is not None and int(summary.group(1)) >= 5 * 30 + 30, out[-2000:]
     assert "failed" not in out.splitlines()[-1]
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -30,6 +29,7 @@ from controller.telemetry.capture import StateCapture
 from controller.telemetry.schema import state_document
 from controller.transport.zenoh_bus import ZenohBus, ZenohSendTimeout
 from sim_harness.frames import FrameFactory
+from tests.zenoh_rig import free_port
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -55,16 +55,10 @@ time.sleep(600)
 """
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @pytest.fixture
 def stuck_peer(tmp_path: Path) -> Iterator[dict[str, object]]:
     """Bus options reaching a peer that stops reading after ``STOP_AFTER`` frames."""
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-c", _STUCK_PEER, str(port), "powerctl/can/stall", str(STOP_AFTER)],
         stdout=subprocess.PIPE, text=True,
