@@ -44,6 +44,7 @@ ACTIVE_CONSTRAINT = {
     19: "VOLTAGE_NOT_VALID",
     20: "CONTROLLER_FAULT",
     21: "SHUTDOWN",
+    22: "TX_STALLED",
 }
 
 # (file, frame ID, extended, DLC, cycle time ms or None, signal names)
