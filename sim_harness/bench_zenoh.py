@@ -235,6 +235,8 @@ def run_driver(transport: str, port: int, pings: int, flood_s: float) -> dict[st
 def _spawn(role: str, transport: str, port: int, args: argparse.Namespace) -> subprocess.Popen[str]:
     cmd = [sys.executable, "-m", "sim_harness.bench_zenoh", "--role", role, "--only", transport,
            "--port", str(port), "--pings", str(args.pings), "--flood-s", str(args.flood_s)]
+    if args.switch_interval_s:
+        cmd += ["--switch-interval-s", str(args.switch_interval_s)]
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -383,9 +385,10 @@ def budgets(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def compare(pings: int = 1000, flood_s: float = 10.0,
-            transports: tuple[str, ...] = TRANSPORTS) -> dict[str, Any]:
+            transports: tuple[str, ...] = TRANSPORTS,
+            switch_interval_s: float | None = None) -> dict[str, Any]:
     """Measure every transport in turn; the record with budgets (``powerctl bench`` section)."""
-    args = argparse.Namespace(pings=pings, flood_s=flood_s)
+    args = argparse.Namespace(pings=pings, flood_s=flood_s, switch_interval_s=switch_interval_s)
     results: dict[str, dict[str, Any]] = {}
     errors: dict[str, str] = {}
     for transport in transports:
@@ -393,7 +396,8 @@ def compare(pings: int = 1000, flood_s: float = 10.0,
             results[transport] = _measure(transport, args)
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             errors[transport] = str(exc).splitlines()[-1] if str(exc) else type(exc).__name__
-    return {"pings": pings, "flood_s": flood_s, "transports": results, "errors": errors,
+    return {"pings": pings, "flood_s": flood_s, "switch_interval_s": switch_interval_s or
+            sys.getswitchinterval(), "transports": results, "errors": errors,
             "budgets": budgets(results), "costs": costs()}
 
 
@@ -405,7 +409,8 @@ def summary_lines(record: dict[str, Any]) -> list[str]:
         lines.append(
             f"  {name:14s} RTT median {r['rtt_median_us']:7.0f} us  p99 {r['rtt_p99_us']:7.0f} us"
             f"  max {r['rtt_max_us']:7.0f} us | delivered {r['delivered_frames_per_s']:6d} frames/s"
-            f"  (sent {r['flood_sent']}, lost {r['flood_lost']})")
+            f"  (sent {r['flood_sent']}, lost {r['flood_lost']}"
+            + "".join(f", {k} {v}" for k, v in r["receiver_counters"].items()) + ")")
     for name, err in record["errors"].items():
         lines.append(f"  {name:14s} not measured: {err}")
     c = record.get("costs")
@@ -430,12 +435,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flood-s", type=float, default=10.0, help="back-to-back flood length")
     parser.add_argument("--only", action="append", choices=TRANSPORTS,
                         help="measure only this transport (repeatable)")
+    parser.add_argument("--switch-interval-s", type=float, default=None,
+                        help="sys.setswitchinterval in both processes (default: Python's 0.005)")
     parser.add_argument("--json", action="store_true", help="print only the JSON record")
     parser.add_argument("--role", choices=("echo", "driver"), help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.pings < 1 or args.flood_s <= 0:
         parser.error("--pings and --flood-s must be positive")
+    if args.switch_interval_s is not None and args.switch_interval_s <= 0:
+        parser.error(f"--switch-interval-s {args.switch_interval_s:g}: expected seconds > 0")
+    if args.switch_interval_s:
+        sys.setswitchinterval(args.switch_interval_s)
     if args.role is not None:
         transport = (args.only or ["zenoh"])[0]
         if args.role == "echo":
@@ -444,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
             out = run_driver(transport, args.port, args.pings, args.flood_s)
         print(json.dumps(out), flush=True)
         return 0
-    record = compare(args.pings, args.flood_s, tuple(args.only or TRANSPORTS))
+    record = compare(args.pings, args.flood_s, tuple(args.only or TRANSPORTS),
+                     args.switch_interval_s)
     if not args.json:
         for line in summary_lines(record):
             print(line)
