@@ -284,7 +284,7 @@ def _measure(transport: str, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _median_us(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
+def _median_us(fn: Callable[[], object], n: int, repeats: int = 5) -> float:
     """Median over ``repeats`` of the mean time of ``n`` calls of ``fn`` (µs per call)."""
     means = []
     for _ in range(repeats):
@@ -322,7 +322,10 @@ def _handover_us(n: int = 2000) -> tuple[float, float]:
 
     def simple_queue() -> tuple[Callable[[], None], Callable[[], None]]:
         q: queue.SimpleQueue[int] = queue.SimpleQueue()
-        return (lambda: q.put(1)), (lambda: q.get() and None)
+        def get() -> None:
+            q.get()
+
+        return (lambda: q.put(1)), get
 
     def condition() -> tuple[Callable[[], None], Callable[[], None]]:
         cond = threading.Condition()

@@ -203,7 +203,7 @@ class ZenohBus(can.BusABC):
             with self._inbox.peers_lock:
                 known = set(self._inbox.peers)
             # ...and our publisher sees their subscribers (Zenoh's own matching status).
-            if known <= set(answered) and (not known or self._publisher.matching_status.matching):
+            if known <= set(answered) and (not known or self._publisher_matches()):
                 return
             if time.monotonic() >= deadline:
                 raise can.CanInitializationError(
@@ -211,6 +211,12 @@ class ZenohBus(can.BusABC):
                     f"on the channel did not answer within {timeout_s:g} s"
                 )
             time.sleep(0.005)
+
+    def _publisher_matches(self) -> bool:
+        """Zenoh's matching status of our publisher (an object with ``matching`` in 1.x; the
+        type stubs say bool)."""
+        status: Any = self._publisher.matching_status
+        return bool(getattr(status, "matching", status))
 
     @property
     def is_hub(self) -> bool:
