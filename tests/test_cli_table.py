@@ -32,12 +32,11 @@ import pytest
 
 from controller.cli import build_parser, main
 from controller.cli_contract import InputDir, InputFile, InputPath, OutputDir, OutputFile
+from sim_harness.bench.suite import SECTIONS
 from tests.cli_fixtures import build
 
 Value = str | list[str] | bool | None  # None in an override: leave the option out
 
-SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness")
 NEEDS_DATA = "needs the Panasonic data set (../shared/data); its own test module runs it"
 
 
