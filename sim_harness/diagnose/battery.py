@@ -49,7 +49,7 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray
+from sim_harness.diagnose.core import FloatArray, effective_samples
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -71,6 +71,18 @@ REST_WINDOW_S = 120.0
 KELVIN = 273.15
 #: CAL records whose mean temperatures span more than this get the branches' temperature laws [K].
 MULTI_TEMP_SPAN_K = 10.0
+#: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
+#: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
+PROFILE_CHI2 = 3.841
+PROFILE_STEP = 0.001
+PROFILE_TRIES = 7
+#: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
+#: fraction) and the |cos| of their CAL sensitivities above which they are not told apart (one
+#: Panasonic drive cycle alone: 0.988–0.994, where an offset fit absorbs the record's own
+#: capacity error; two cycles of different mean current: 0.92–0.97, where the loop sizes both;
+#: docs/diagnose.md).
+DRIFT_PROBE_C_RATE = 0.01
+DRIFT_COSINE_MAX = 0.985
 
 
 @dataclass(frozen=True)
@@ -182,9 +194,12 @@ class BatteryProblem:
                  ocv_soc: FloatArray | None, ocv_v: FloatArray | None, capacity_ah: float,
                  base_params: CellParameters | None = None,
                  candidates: tuple[str, ...] = CANDIDATES,
-                 initial_soc: float | None = None) -> None:
+                 initial_soc: float | None = None,
+                 scores: Sequence[CellData] = ()) -> None:
         self.cals = (cal,) if isinstance(cal, CellData) else tuple(cal)
         self.vals = (val,) if isinstance(val, CellData) else tuple(val)
+        # the untouched score records: never fitted on, never used to choose
+        self.scores = tuple(scores)
         if not self.cals or not self.vals:
             raise DataError("diagnose battery: at least one calibration and one validation record")
         self.cal, self.val = self.cals[0], self.vals[0]
@@ -368,15 +383,18 @@ class BatteryProblem:
             return [self.initial_soc] * len(self.cals)
         return [v[name] for name in self._soc0_names()]
 
-    def fit(self, effects: tuple[str, ...], start: BatteryFit | None) -> BatteryFit:
-        """Least squares (trf) on CAL: structure parameters and the CAL start SoC."""
+    def fit(self, effects: tuple[str, ...], start: BatteryFit | None,
+            fixed: dict[str, float] | None = None) -> BatteryFit:
+        """Least squares (trf) on CAL: structure parameters and the CAL start SoC; the
+        parameters in ``fixed`` (name → value) are held at their value (the profile)."""
         from scipy.optimize import least_squares
 
+        fixed = fixed or {}
         specs = self.specs(effects)
         prev = start.values if start is not None else {}
         x0, lo, hi = [], [], []
         for s in specs:
-            val = prev.get(s.name, s.x0)
+            val = fixed.get(s.name, prev.get(s.name, s.x0))
             a, b = (math.log(s.lo), math.log(s.hi)) if s.log else (s.lo, s.hi)
             xv = math.log(val) if s.log else val
             x0.append(min(max(xv, a + 1e-9), b - 1e-9))
@@ -390,9 +408,18 @@ class BatteryProblem:
             hi.append(1.2)
         cals = self.cals
         n_mask = sum(int(c.mask.sum()) for c in cals)
+        # the free coordinates: every one but the fixed parameters'
+        free = np.asarray([k >= len(specs) or specs[k].name not in fixed
+                           for k in range(len(x0))], dtype=bool)
+        x_all = np.asarray(x0)
 
-        def residual(x: FloatArray) -> FloatArray:
-            v = self._unpack(specs, x)
+        def full(xf: FloatArray) -> FloatArray:
+            x = x_all.copy()
+            x[free] = xf
+            return x
+
+        def residual(xf: FloatArray) -> FloatArray:
+            v = self._unpack(specs, full(xf))
             p = self.build(effects, v)
             parts = []
             for soc0, cal in zip(self._cal_soc0(v), cals, strict=True):
@@ -400,31 +427,114 @@ class BatteryProblem:
                 parts.append((sim.voltage_v - cal.voltage_v)[cal.mask])
             return np.concatenate(parts)
 
-        best_x, best_cost = np.asarray(x0), math.inf
-        starts = [np.asarray(x0)]
+        x0f = x_all[free]
+        lof, hif = np.asarray(lo)[free], np.asarray(hi)[free]
+        best_x, best_cost = x0f, math.inf
+        starts = [x0f]
         # time constants and rates: try a second start (log space) — local minima are common
-        for k, s in enumerate(specs):
+        free_specs = [s for s in specs if s.name not in fixed]
+        for k, s in enumerate(free_specs):
             if s.name in ("tau2_s", "hysteresis_rate", "ct_voltage_v") and s.name not in prev:
-                alt = np.asarray(x0).copy()
-                alt[k] = 0.5 * (lo[k] + hi[k])
+                alt = x0f.copy()
+                alt[k] = 0.5 * (lof[k] + hif[k])
                 starts.append(alt)
-        if not x0:  # nothing to fit (given model, given start SoC): score it as it is
+        if not x0f.size:  # nothing to fit (given model, given start SoC): score it as it is
             r = residual(np.zeros(0))
             best_cost, starts = 0.5 * float(np.dot(r, r)), []
             best_x = np.zeros(0)
         for xs in starts:
-            sol = least_squares(residual, xs, bounds=(lo, hi), method="trf", x_scale="jac",
+            sol = least_squares(residual, xs, bounds=(lof, hif), method="trf", x_scale="jac",
                                 tr_solver="lsmr" if len(xs) > 2 else "exact",
                                 max_nfev=60 * (len(xs) + 1))
             if sol.cost < best_cost:
                 best_x, best_cost = sol.x, sol.cost
-        values = self._unpack(specs, best_x)
+        values = self._unpack(specs, full(best_x))
         params = self.build(effects, values)
         soc0_vals = tuple(self.estimate_soc0(params, rec) for rec in self.vals)
         rmse = float(np.sqrt(2.0 * best_cost / max(1, n_mask)))
+        extra: dict[str, Any] = {"cal_n_eff": effective_samples(residual(best_x))}
         return BatteryFit(effects=effects, values=values, n_params=len(specs) + len(soc_names),
                           params=params, soc0_val=soc0_vals[0], cal_rmse_v=rmse,
-                          soc0_vals=soc0_vals)
+                          soc0_vals=soc0_vals, extra=extra)
+
+    # ------------------------------------------------------------------ identifiability
+    def drift_cosine(self, fitted: BatteryFit) -> float:
+        """|cos| between what a current offset and what a capacity error do to the CAL voltage
+        (finite-difference sensitivities at ``fitted``, records concatenated): near 1, the CAL
+        records cannot tell the two apart (elapsed time and discharged charge proportional)."""
+        q = self.capacity_ah
+        base_ext = fitted.params.extensions or CellExtensions()
+        shifted_i = replace(fitted.params, extensions=replace(
+            base_ext, current_offset_a=base_ext.current_offset_a + DRIFT_PROBE_C_RATE * q))
+        cap = fitted.params.capacity_ah
+        shifted_q = replace(fitted.params, capacity_ah=Table1D(
+            cap.temp_grid_c, cap.values * (1.0 - DRIFT_PROBE_C_RATE)))
+        d_off, d_cap = [], []
+        for soc0, cal in zip(self._cal_soc0(fitted.values), self.cals, strict=True):
+            v0 = simulate(fitted.params, cal.time_s, cal.current_a, cal.temperature_c, soc0)
+            vi = simulate(shifted_i, cal.time_s, cal.current_a, cal.temperature_c, soc0)
+            vq = simulate(shifted_q, cal.time_s, cal.current_a, cal.temperature_c, soc0)
+            d_off.append((vi.voltage_v - v0.voltage_v)[cal.mask])
+            d_cap.append((vq.voltage_v - v0.voltage_v)[cal.mask])
+        a, b = np.concatenate(d_off), np.concatenate(d_cap)
+        den = math.sqrt(float(np.dot(a, a)) * float(np.dot(b, b)))
+        return abs(float(np.dot(a, b))) / den if den > 0 else 1.0
+
+    def identifiability(self, fitted: BatteryFit) -> list[str]:
+        """Notes on effects the CAL records cannot tell apart (empty when none)."""
+        notes = []
+        cos = self.drift_cosine(fitted)
+        if cos > DRIFT_COSINE_MAX:
+            notes.append(
+                f"current_sensor_offset vs capacity_error/current_sensor_gain: not separable on "
+                f"the calibration records (their CAL voltage sensitivities have |cos| = {cos:.4f} "
+                f"> {DRIFT_COSINE_MAX}: elapsed time and discharged charge are proportional); a "
+                "fit of either absorbs both, so neither is sized — add a calibration record with "
+                "another mean current (or rests)")
+        return notes
+
+    # ------------------------------------------------------------------ sizes with uncertainty
+    def effect_intervals(self, fitted: BatteryFit, effect: str) -> dict[str, tuple[float, float]]:
+        """95 % profile-likelihood interval of each parameter of ``effect`` on CAL (module
+        docstring): name → (low, high), in the parameter's unit."""
+        return {s.name: self._profile(fitted, s) for s in PARAMS[effect]}
+
+    def _profile(self, fitted: BatteryFit, spec: ParamSpec) -> tuple[float, float]:
+        """Where Δ(θ) = n_eff ln(SSE(θ)/SSE(θ̂)) reaches ``PROFILE_CHI2`` on each side of θ̂
+        (the other parameters refitted at every θ, n_eff the CAL residual's effective sample
+        count), √Δ interpolated linearly between the last two points; steps in the fitted
+        coordinate (ln θ for a log parameter) growing ×3 from ``PROFILE_STEP`` of the search
+        range; a side that stays below after ``PROFILE_TRIES`` refits ends at the search bound."""
+        n_eff = float(fitted.extra.get("cal_n_eff", 10.0))
+        sse0 = max(fitted.cal_rmse_v**2, 1e-30)
+
+        def coord(value: float) -> float:
+            return math.log(value) if spec.log else value
+
+        def value_of(x: float) -> float:
+            return math.exp(x) if spec.log else x
+
+        x_hat, x_lo, x_hi = coord(fitted.values[spec.name]), coord(spec.lo), coord(spec.hi)
+
+        def delta(x: float) -> float:
+            refit = self.fit(fitted.effects, fitted, fixed={spec.name: value_of(x)})
+            return max(0.0, n_eff * math.log(max(refit.cal_rmse_v**2, 1e-30) / sse0))
+
+        ends = []
+        for side, bound in ((-1.0, x_lo), (1.0, x_hi)):
+            step, t_prev, r_prev, end = PROFILE_STEP * (x_hi - x_lo), 0.0, 0.0, bound
+            for _ in range(PROFILE_TRIES):
+                t = min(step, abs(bound - x_hat) * (1.0 - 1e-9))
+                r = math.sqrt(delta(x_hat + side * t))
+                if r >= math.sqrt(PROFILE_CHI2):
+                    frac = (math.sqrt(PROFILE_CHI2) - r_prev) / max(r - r_prev, 1e-12)
+                    end = x_hat + side * (t_prev + frac * (t - t_prev))
+                    break
+                if t >= abs(bound - x_hat) * (1.0 - 1e-9):
+                    break
+                t_prev, r_prev, step = t, r, 3.0 * t
+            ends.append(value_of(min(max(end, x_lo), x_hi)))
+        return float(ends[0]), float(ends[1])
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
@@ -442,6 +552,18 @@ class BatteryProblem:
         sims = self.simulate_val(fitted)
         return np.concatenate([np.asarray((val.voltage_v - sim.voltage_v)[val.mask], dtype=float)
                                for val, sim in zip(self.vals, sims, strict=True)])
+
+    def score_residual(self, fitted: BatteryFit) -> FloatArray | None:
+        """measured − model on the score records [V] (their start SoC estimated like VAL's, the
+        model fixed); None without score records."""
+        if not self.scores:
+            return None
+        parts = []
+        for rec in self.scores:
+            sim = simulate(fitted.params, rec.time_s, rec.current_a, rec.temperature_c,
+                           self.estimate_soc0(fitted.params, rec))
+            parts.append(np.asarray((rec.voltage_v - sim.voltage_v)[rec.mask], dtype=float))
+        return np.concatenate(parts)
 
     def regressors(self, fitted: BatteryFit) -> dict[str, FloatArray]:
         """Candidate regressors on VAL (evaluation masks applied, records concatenated)."""
@@ -513,6 +635,7 @@ class BatteryProblem:
                                         (fitted.soc0_vals or (fitted.soc0_val,))],
             "calibration_records": [c.name for c in self.cals],
             "validation_records": [v.name for v in self.vals],
+            "score_records": [r.name for r in self.scores],
             "validation_records_rmse_mv": self._record_rmse_mv(fitted),
             "reference_temp_c": self.t_ref_c,
             "cal_rmse_mv": round(1e3 * fitted.cal_rmse_v, 4),

@@ -4,7 +4,7 @@ Contract (keep stable; acceptance checks use it)::
 
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
-        [--plots DIR] [--save-params FINAL.json]
+        [--plots DIR] [--save-params FINAL.json] [--score SCORE.csv ...]
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
@@ -12,7 +12,8 @@ Contract (keep stable; acceptance checks use it)::
 
 OUT.json: ``{"model", "baseline": {"rmse", "mae", "max", "unit"}, "steps": [{"effect",
 "evidence", "rmse_before", "rmse_after", "params"}], "final": {...}, "unexplained"}``, all scores on
-the validation data. Bad input → one line, exit code 2.
+the validation data; with ``--score`` also ``"score": {"baseline", "final"}`` on records never
+fitted on nor used to choose. Bad input → one line, exit code 2.
 """
 
 from __future__ import annotations
@@ -57,6 +58,9 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-period-s", type=float, default=1.0,
                         help="block-average faster records to this period before fitting [s] "
                         "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
+    parser.add_argument("--score", default=None, nargs="+",
+                        help="untouched score CSV(s): never fitted on nor used to choose; "
+                        "baseline and final are reported on them")
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -141,10 +145,16 @@ def _run_battery(args: argparse.Namespace) -> int:
         raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
     cal = [load_cell_csv(p, q, v_min, period) for p in args.data]
     val = [load_cell_csv(p, q, v_min, period) for p in args.validate]
+    both = {Path(p).resolve() for p in [*args.data, *args.validate]}
+    for p in args.score or []:
+        if Path(p).resolve() in both:
+            raise InputError(f"--score {p}: also given as --data or --validate, expected a "
+                             "record the loop never fits on nor chooses with")
+    scores = [load_cell_csv(p, q, v_min, period) for p in args.score or []]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
-                             initial_soc=args.initial_soc)
+                             initial_soc=args.initial_soc, scores=scores)
 
     def one_or_list(items: list[str]) -> str | list[str]:
         return items[0] if len(items) == 1 else items
@@ -170,7 +180,8 @@ def _run_battery(args: argparse.Namespace) -> int:
                                            "validate": one_or_list(args.validate),
                                            "ocv": args.ocv, "capacity_ah": q,
                                            "params": args.params,
-                                           "initial_soc": args.initial_soc})
+                                           "initial_soc": args.initial_soc,
+                                           "score": args.score})
 
 
 def _run_thermal(args: argparse.Namespace) -> int:

@@ -209,6 +209,9 @@ class Step:
     stats_after: ErrorStats
     residual_after: FloatArray
     fitted: Any = field(default=None, repr=False)
+    params_fit: Any = field(default=None, repr=False)  # the fit ``params`` come from
+    #: name → (low, high) 95 % interval of each of ``params`` (problems that size them)
+    intervals: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -238,6 +241,14 @@ class LoopResult:
     rounds: list[list[CandidateScore]]
     unexplained: str | None
     noise_floor: float = 0.0
+    #: untouched score records (problems that have them): baseline and final statistics
+    score_baseline: ErrorStats | None = None
+    score_final: ErrorStats | None = None
+    #: the final structure's effect parameters with their intervals (problems that size them)
+    final_params: dict[str, float] = field(default_factory=dict)
+    final_intervals: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: effects the CAL records cannot tell apart (problems that check it)
+    identifiability: list[str] = field(default_factory=list)
 
 
 def _evidence(problem: Problem, effect: str, char: Characterisation) -> str:
@@ -285,7 +296,7 @@ def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: flo
     return Step(effect=effect, evidence=_evidence(problem, effect, char) + note,
                 rmse_before=rmse_before * problem.scale, rmse_after=stats.rmse,
                 params=params, stats_after=stats, residual_after=score.residual,
-                fitted=score.fitted)
+                fitted=score.fitted, params_fit=(params_of or score).fitted)
 
 
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
@@ -358,8 +369,31 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         current, res_cur = pair.fitted, pair.residual
         char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
+    sizes = getattr(problem, "effect_intervals", None)
+    final_params: dict[str, float] = {}
+    final_intervals: dict[str, tuple[float, float]] = {}
+    if sizes is not None:
+        for s in steps:
+            say(f"interval of {s.effect}")
+            s.intervals = sizes(s.params_fit, s.effect)
+        for effect in current.effects:
+            final_params.update(problem.effect_params(current, effect))
+            last = next((s for s in steps if s.params_fit is current and s.effect == effect),
+                        None)
+            final_intervals.update(last.intervals if last is not None
+                                   else sizes(current, effect))
+    check = getattr(problem, "identifiability", None)
+    notes: list[str] = check(current) if check is not None else []
+    score_of = getattr(problem, "score_residual", None)
+    score_base = score_final = None
+    if score_of is not None:
+        r_base, r_final = score_of(base), score_of(current)
+        if r_base is not None and r_final is not None:
+            score_base = error_stats(r_base, problem.scale)
+            score_final = error_stats(r_final, problem.scale)
     return LoopResult(base, res0, stats0, char0, steps, current, res_cur, char_cur,
-                      rounds, unexplained, sigma)
+                      rounds, unexplained, sigma, score_base, score_final, final_params,
+                      final_intervals, notes)
 
 
 def describe_unexplained(problem: Problem, char: Characterisation) -> str | None:
@@ -394,7 +428,13 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
             "params": {k: _r(v, 9) for k, v in s.params.items()},
             "mae_after": _r(s.stats_after.mae),
             "max_after": _r(s.stats_after.max),
+            **({"params_interval": {k: [_r(lo, 9), _r(hi, 9)]
+                                    for k, (lo, hi) in s.intervals.items()}}
+               if s.intervals else {}),
         })
+    score = ({"baseline": result.score_baseline.to_dict(unit),
+              "final": result.score_final.to_dict(unit)}
+             if result.score_baseline is not None and result.score_final is not None else None)
     return {
         "model": problem.model_name,
         "baseline": result.baseline_stats.to_dict(unit),
@@ -404,9 +444,15 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
             "rmse_change_pct": _r(100.0 * (final_stats.rmse - base_rmse) / base_rmse, 2)
             if base_rmse > 0 else None,
             "effects": list(result.final.effects),
+            **({"params": {k: _r(v, 9) for k, v in result.final_params.items()},
+                "params_interval": {k: [_r(lo, 9), _r(hi, 9)]
+                                    for k, (lo, hi) in result.final_intervals.items()}}
+               if result.final_intervals else {}),
             "model": problem.export(result.final),
             "residual": result.final_char.to_dict(unit),
         },
+        **({"score": score} if score is not None else {}),
+        **({"identifiability": result.identifiability} if result.identifiability else {}),
         "unexplained": result.unexplained,
         "noise_floor": _r(result.noise_floor * problem.scale),
         "baseline_model": problem.export(result.baseline),
@@ -431,5 +477,21 @@ def format_table(problem: Problem, result: LoopResult) -> str:
         out.append(f"{name:<32} {st.rmse:10.4g} {st.mae:10.4g} {st.max:10.4g} {pct:7.1f}%")
     for s in result.steps:
         out.append(f"  {s.effect}: {s.evidence}")
+        for k, v in s.params.items():
+            if k in s.intervals:
+                lo, hi = s.intervals[k]
+                out.append(f"    {k} = {v:.4g}  (95 % interval {lo:.4g} … {hi:.4g})")
+    if result.final_intervals and len(result.steps) > 1:
+        out.append("final model (every effect refitted together):")
+        for k, v in result.final_params.items():
+            lo, hi = result.final_intervals[k]
+            out.append(f"    {k} = {v:.4g}  (95 % interval {lo:.4g} … {hi:.4g})")
+    for note in result.identifiability:
+        out.append(f"identifiability: {note}")
+    if result.score_baseline is not None and result.score_final is not None:
+        b, f = result.score_baseline, result.score_final
+        out.append(f"score records (never fitted on nor used to choose): RMSE {b.rmse:.4g} → "
+                   f"{f.rmse:.4g} {u}, MAE {b.mae:.4g} → {f.mae:.4g}, max {b.max:.4g} → "
+                   f"{f.max:.4g}")
     out.append(f"unexplained: {result.unexplained or 'none'}")
     return "\n".join(out)
