@@ -225,6 +225,11 @@ class BatteryProblem:
         else:
             self._ocv0 = base_params.ocv_v
 
+    @property
+    def ocv_table(self) -> Table2D:
+        """The baseline's OCV (SoC × temperature) [V]."""
+        return self._ocv0
+
     # ------------------------------------------------------------------ structure → parameters
     def specs(self, effects: tuple[str, ...]) -> list[ParamSpec]:
         """Fitted parameters of a structure (CAL start SoC last)."""

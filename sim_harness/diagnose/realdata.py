@@ -3,6 +3,7 @@
     .venv/bin/python -m sim_harness.diagnose.realdata panasonic --out OUT [--data-dir D]
     .venv/bin/python -m sim_harness.diagnose.realdata bmw --out OUT [--data-dir D]
     .venv/bin/python -m sim_harness.diagnose.realdata panasonic-multi --out OUT [--data-dir D]
+    .venv/bin/python -m sim_harness.diagnose.realdata blind --out OUT [--data-dir D]
 
 ``panasonic``: writes the generic CSVs (1 s block means) and the OCV CSV (25 °C C/20, discharge
 and charge branches each normalised by its own Ah, averaged), then runs
@@ -10,6 +11,12 @@ and charge branches each normalised by its own Ah, averaged), then runs
 the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 °C and on −10 °C
 (CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with seed 001's
 baseline fitted on the calibration trips of docs/vehicle.md, validated on its validation trips.
+``blind``: the real-data blind cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two
+record sets each (CAL two cycles of different mean current, VAL a third), a current offset, a
+current gain, an OCV offset and a capacity fade injected one at a time, each against a control
+run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US06, VAL LA92,
+start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
+trip pairs. Prints the table, writes ``OUT/blind.json``.
 ``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
@@ -27,6 +34,7 @@ import argparse
 import csv
 import json
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +72,36 @@ BMW_CAL = ["TripA01", "TripA03", "TripA05", "TripA07", "TripA09", "TripB02", "Tr
 BMW_VAL = ["TripA02", "TripA04", "TripA06", "TripA08", "TripA10", "TripB03", "TripB06",
            "TripB13", "TripB17"]
 BMW_MASS_KG = 1270.0  # kerb mass 1195 kg (DIN) + 75 kg driver, as docs/vehicle.md
+# blind: record sets per temperature (name → (CAL cycles, VAL cycle)), the injected sizes, the
+# fit period and step budget of the matrix (drift effects are slow: 5 s blocks keep them)
+BLIND_RECORDS = {
+    "25C_US06": PANASONIC_CYCLES["25C_US06"],
+    "25C_LA92": PANASONIC_CYCLES["25C_LA92"],
+    "25C_HWFET": "25degC/drive_cycles/03-20-17_05.56 25degC_HWFTa_Pan18650PF.mat",
+    "25C_Cycle_1": PANASONIC_MULTI_CAL["25C_Cycle_1"],
+    "25C_Cycle_2": "25degC/drive_cycles/03-19-17_03.25 25degC_Cycle_2_Pan18650PF.mat",
+    "10C_US06": "10degC/drive_cycles/03-27-17_09.06 10degC_US06_Pan18650PF.mat",
+    "10C_LA92": PANASONIC_CYCLES["10C_LA92"],
+    "10C_HWFET": "10degC/drive_cycles/03-27-17_09.06 10degC_HWFET_Pan18650PF.mat",
+    "10C_Cycle_1": PANASONIC_MULTI_CAL["10C_Cycle_1"],
+    "10C_Cycle_2": "10degC/drive_cycles/03-28-17_18.18 10degC_Cycle_2_Pan18650PF.mat",
+    "0C_US06": PANASONIC_CYCLES["0C_US06"],
+    "0C_LA92": PANASONIC_CYCLES["0C_LA92"],
+    "0C_HWFET": "0degC/drive_cycles/06-02-17_10.43 0degC_HWFET_Pan18650PF.mat",
+    "0C_Cycle_1": PANASONIC_MULTI_CAL["0C_Cycle_1"],
+    "0C_Cycle_2": "0degC/drive_cycles/05-30-17_20.16 0degC_Cycle_2_Pan18650PF.mat",
+}
+BLIND_SETS = {f"{t}_{k}": ([f"{t}_{a}" for a in cal], f"{t}_{v}")
+              for t in ("25C", "10C", "0C")
+              for k, (cal, v) in {"A": (("US06", "HWFET"), "LA92"),
+                                  "B": (("Cycle_1", "US06"), "Cycle_2")}.items()}
+BLIND_SIZES = {"current_offset": 0.08, "current_gain": 1.05, "ocv_offset": 0.02,
+               "capacity_fade": 0.95}
+BLIND_FIT_PERIOD_S = 5.0
+BLIND_MAX_STEPS = 2
+BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
+BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
+BLIND_AUX_W = 500.0
 
 
 def _write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
@@ -217,10 +255,97 @@ def run_bmw(data_dir: Path, out: Path) -> dict[str, object]:
     return res
 
 
+def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
+    """The OCV from the C/20 discharge branch alone, +6 mV for its IR drop (the other route a
+    user takes), as an OCV CSV."""
+    from sim_harness.datasets.loaders import load_panasonic_mat
+    from sim_harness.identify.ocv import ocv_from_slow_cycle
+
+    ocv = ocv_from_slow_cycle(load_panasonic_mat(data_dir / "panasonic-18650pf" / PANASONIC_C20),
+                              n_points=101)
+    v = np.maximum.accumulate(ocv.discharge_v + 0.006 + 1e-9 * np.arange(ocv.soc.size))
+    p = out / "ocv_discharge_branch.csv"
+    with p.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["soc", "ocv_v"])
+        for soc, x in zip(ocv.soc, v, strict=True):
+            w.writerow([f"{soc:.4f}", f"{x:.5f}"])
+    return p
+
+
+def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
+    """The blind matrix (module docstring); prints the tables."""
+    from dataclasses import asdict
+
+    from sim_harness.diagnose.battery import BatteryProblem, CellData
+    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.diagnose.blind import battery_case, format_rows, vehicle_case
+    from sim_harness.diagnose.vehicle import load_vehicle_records
+    from sim_harness.identify.drive import load_ocv_csv
+
+    rows = []
+    f1 = panasonic_inputs(data_dir, out, {k: BLIND_RECORDS[k] for k in ("25C_US06", "25C_LA92")})
+    (out / "blocks").mkdir(exist_ok=True)
+    f5 = panasonic_inputs(data_dir, out / "blocks", BLIND_RECORDS, period_s=BLIND_FIT_PERIOD_S)
+    routes = {"averaged branches": f1["ocv"], "discharge branch": _discharge_branch_ocv(data_dir,
+                                                                                        out)}
+
+    def problem_of(ocv_path: Path) -> Callable[[Sequence[CellData], Sequence[CellData]],
+                                               BatteryProblem]:
+        ocv = load_ocv_csv(ocv_path)
+
+        def make(cal: Sequence[CellData], val: Sequence[CellData]) -> BatteryProblem:
+            return BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, CAPACITY_AH, initial_soc=1.0)
+        return make
+
+    def load(path: Path, period: float) -> CellData:
+        return load_cell_csv(path, CAPACITY_AH, 2.5, period)
+
+    # the issue's failing cases: one CAL cycle, 1 s, both OCV routes, the default loop
+    for route, ocv_path in routes.items():
+        make = problem_of(ocv_path)
+        cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
+        control = None
+        for size in BLIND_ISSUE_OFFSETS_A:
+            row, control = battery_case(f"25C CAL US06 ({route})", "current_offset", size,
+                                        make, cal, val, make(cal, val).ocv_table, CAPACITY_AH,
+                                        control)
+            rows.append(row)
+            print(format_rows([row], "mV"), flush=True)
+    make = problem_of(f1["ocv"])
+    for case, (cal_names, val_name) in BLIND_SETS.items():
+        cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
+        val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
+        label = f"{case[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
+        control = None
+        for effect, size in BLIND_SIZES.items():
+            row, control = battery_case(label, effect, size, make, cal, val,
+                                        make(cal, val).ocv_table, CAPACITY_AH, control,
+                                        max_steps=BLIND_MAX_STEPS)
+            rows.append(row)
+            print(format_rows([row], "mV"), flush=True)
+    root = data_dir / "bmw-i3-real-driving"
+    vrows = []
+    for cal_trip, val_trip in BLIND_TRIPS:
+        vrows.append(vehicle_case(f"BMW i3 CAL {cal_trip} VAL {val_trip}", BLIND_AUX_W,
+                                  load_vehicle_records([str(root / f"{cal_trip}.csv")]),
+                                  load_vehicle_records([str(root / f"{val_trip}.csv")]),
+                                  BMW_MASS_KG))
+        print(format_rows(vrows[-1:], "m/s"), flush=True)
+    print()
+    print(format_rows(rows, "mV"))
+    print(format_rows(vrows, "m/s"))
+    res: dict[str, object] = {"battery": [asdict(r) for r in rows],
+                              "vehicle": [asdict(r) for r in vrows]}
+    (out / "blind.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
+    return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
+        r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line (module docstring)."""
     ap = argparse.ArgumentParser(prog="python -m sim_harness.diagnose.realdata")
-    ap.add_argument("dataset", choices=("panasonic", "panasonic-multi", "bmw"))
+    ap.add_argument("dataset", choices=("panasonic", "panasonic-multi", "bmw", "blind"))
     ap.add_argument("--out", required=True)
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--params25", default=None,
@@ -234,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
             res = run_panasonic(data_dir, out, args.params25)
         elif args.dataset == "panasonic-multi":
             res = run_panasonic_multi(data_dir, out)
+        elif args.dataset == "blind":
+            res = run_blind(data_dir, out)
         else:
             res = run_bmw(data_dir, out)
     except InputError as exc:
