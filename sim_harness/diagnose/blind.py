@@ -88,7 +88,7 @@ class BlindRow:
     rmse_control: float  # final validation RMSE of the control run [report unit]
     rmse_baseline: float  # baseline validation RMSE of the injected run
     rmse_final: float  # final validation RMSE of the injected run
-    r0_ratio: float = math.nan  # fitted R0 injected / control (gain vs capacity)
+    r0_ratio: float = math.nan  # IR drop per measured A, injected / control (gain vs capacity)
     note: str = ""
 
 
@@ -104,27 +104,32 @@ def _final_rmse(problem: Any, result: LoopResult) -> float:
 
 
 def _r0(fit: BatteryFit) -> float:
-    return float(np.mean(fit.params.r0_ohm.values))
+    """The IR drop per measured ampere: mean R0 × the fitted sensor gain (1 without one) [Ω]."""
+    return float(np.mean(fit.params.r0_ohm.values)) * fit.values.get("current_gain", 1.0)
 
 
 def battery_case(case: str, effect: str, size: float, make_problem: Callable[
         [Sequence[CellData], Sequence[CellData]], BatteryProblem],
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
                  capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
+                 start_soc: float = 1.0,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
-    """Run the loop on the control and on the injected records; the row and the control run
-    (pass it back for the next effect on the same records)."""
+    """Run the loop on the control and on the injected records (every record starting at
+    ``start_soc``, the capacity fade's reference); the row and the control run (pass it back
+    for the next effect on the same records)."""
     if control is None:
         p_ctrl = make_problem(cal, val)
         control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
     p_ctrl, r_ctrl = control
-    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah) for r in cal]
-    val_i = [inject_battery(r, effect, size, ocv, capacity_ah) for r in val]
+    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, start_soc) for r in cal]
+    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, start_soc) for r in val]
     p_inj = make_problem(cal_i, val_i)
     r_inj = run_loop(p_inj, **loop_kw)
     name, param, size_of = BATTERY_EFFECTS[effect]
     # both sized on one structure: what either run named, plus the effect (forced)
     both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
+    if name in SOC_SCALE_EFFECTS:  # the other one is the same voltage: sized as this one alone
+        both = tuple(e for e in both if e == name or e not in SOC_SCALE_EFFECTS)
     f_inj, f_ctrl = _sized(p_inj, r_inj, both), _sized(p_ctrl, r_ctrl, both)
     fitted = size_of(f_inj.values[param], f_ctrl.values[param])
     named = tuple(r_inj.final.effects)

@@ -1,0 +1,260 @@
+"""Blind cases with an injected effect (sim_harness.diagnose.blind), the sizes' profile-likelihood
+intervals, the untouched --score records, the offset/capacity separability check, and the
+real-data failing case of a single calibration cycle (docs/diagnose.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.battery.ecm import simulate
+from controller.battery.tables import Table2D
+from controller.cli import main
+from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
+from sim_harness.diagnose.blind import battery_case, gain_or_capacity, inject_battery
+from sim_harness.diagnose.core import run_loop
+from sim_harness.diagnose.synthetic import (
+    CAPACITY_AH,
+    HIDDEN,
+    battery_pair,
+    battery_record,
+    ocv_table,
+    true_cell,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _make(cal: object, val: object) -> BatteryProblem:
+    soc, ocv = ocv_table()
+    return BatteryProblem(cal, val, soc, ocv, CAPACITY_AH)  # type: ignore[arg-type]
+
+
+def _ocv() -> Table2D:
+    return _make(*_records()).ocv_table
+
+
+def _records(seed: int = 11, soc0: float | None = None) -> tuple[list[CellData], list[CellData]]:
+    """A clean synthetic CAL and VAL (start SoC 0.85 and 0.8, or both ``soc0``)."""
+    if soc0 is None:
+        pair = battery_pair(seed=seed, hidden=())
+        return [pair.cal], [pair.val]
+    rng = np.random.default_rng(seed)
+    truth, _ = true_cell({})
+    return ([battery_record(rng, truth, 1600.0, soc0, "cal")],
+            [battery_record(rng, truth, 1600.0, soc0, "val")])
+
+
+# ----------------------------------------------------------------------------- injections
+def test_injections_are_the_sensor_faults() -> None:
+    (rec,), _ = _records()
+    ocv = _ocv()
+    assert np.allclose(inject_battery(rec, "current_offset", 0.08, ocv, CAPACITY_AH).current_a,
+                       rec.current_a + 0.08)
+    assert np.allclose(inject_battery(rec, "current_gain", 1.05, ocv, CAPACITY_AH).current_a,
+                       1.05 * rec.current_a)
+    assert np.allclose(inject_battery(rec, "ocv_offset", 0.02, ocv, CAPACITY_AH).voltage_v,
+                       rec.voltage_v + 0.02)
+    faded = inject_battery(rec, "capacity_fade", 0.95, ocv, CAPACITY_AH)
+    shift = faded.voltage_v - rec.voltage_v
+    assert np.allclose(faded.current_a, rec.current_a)
+    assert shift[0] == pytest.approx(0.0, abs=1e-9)  # nothing discharged yet
+    net_ah = float(np.sum(rec.current_a * np.diff(rec.time_s, prepend=0.0))) / 3600.0
+    assert net_ah > 0 and shift[-1] < -1e-4  # less capacity: deeper in the OCV, lower
+    with pytest.raises(ValueError, match="unknown injection"):
+        inject_battery(rec, "current_lag", 1.0, ocv, CAPACITY_AH)
+
+
+def test_offset_is_sized_against_the_control_and_named() -> None:
+    cal, val = _records()
+    row, control = battery_case("synthetic", "current_offset", 0.08, _make, cal, val, _ocv(),
+                                CAPACITY_AH, max_steps=1)
+    assert row.fitted == pytest.approx(0.08, abs=0.004)
+    assert row.ok_size and row.ok_name, row
+    assert "current_sensor_offset" in row.named_injected
+    # the control is reused for the next effect on the same records
+    row2, again = battery_case("synthetic", "ocv_offset", 0.02, _make, cal, val, _ocv(),
+                               CAPACITY_AH, control, max_steps=1)
+    assert again is control
+    assert row2.fitted == pytest.approx(0.02, abs=0.002) and row2.ok_size
+
+
+def test_gain_and_capacity_fade_are_told_apart_by_the_ir_drop() -> None:
+    cal, val = _records(soc0=0.9)
+    gain, control = battery_case("synthetic", "current_gain", 1.05, _make, cal, val, _ocv(),
+                                 CAPACITY_AH, start_soc=0.9, max_steps=1)
+    fade, _ = battery_case("synthetic", "capacity_fade", 0.95, _make, cal, val, _ocv(),
+                           CAPACITY_AH, control, start_soc=0.9, max_steps=1)
+    assert gain.r0_ratio == pytest.approx(1 / 1.05, abs=0.01)
+    assert fade.r0_ratio == pytest.approx(1.0, abs=0.01)
+    assert gain_or_capacity(gain.r0_ratio, 1.05) == "current_gain"
+    assert gain_or_capacity(fade.r0_ratio, 1.05) == "capacity_fade"
+    assert gain.ok_size and fade.ok_size, (gain, fade)
+
+
+# ----------------------------------------------------------------------------- intervals
+def test_profile_interval_brackets_the_hidden_offset() -> None:
+    pair = battery_pair(seed=11, hidden=("current_sensor_offset",))
+    res = run_loop(_make(pair.cal, pair.val), max_steps=1)
+    assert res.steps and res.steps[0].effect == "current_sensor_offset"
+    b = res.steps[0].params["current_offset_a"]
+    lo, hi = res.steps[0].intervals["current_offset_a"]
+    truth = HIDDEN["current_sensor_offset"]["current_offset_a"]
+    assert lo < b < hi
+    assert lo <= truth <= hi
+    assert not lo <= 0.0 <= hi  # the size is told from nothing
+    assert res.final_intervals["current_offset_a"] == (lo, hi)
+
+
+def test_no_separability_note_on_a_varied_record_but_one_on_constant_current() -> None:
+    cal, val = _records()
+    prob = _make(cal, val)
+    base = prob.fit((), None)
+    assert prob.drift_cosine(base) < DRIFT_COSINE_MAX
+    assert prob.identifiability(base) == []
+    # a long steady discharge: elapsed time and charge proportional, no rest
+    truth, _ = true_cell({})
+    t = np.arange(0.0, 4 * 3600.0, 5.0)
+    i = np.full(t.size, 0.2 * CAPACITY_AH)
+    temp = np.full(t.size, 25.0)
+    v = simulate(truth, t, i, temp, 0.95).voltage_v
+    steady = CellData("steady", t, i, v, temp, np.ones(t.size, dtype=bool))
+    prob_c = _make([steady], val)
+    base_c = prob_c.fit((), None)
+    assert prob_c.drift_cosine(base_c) > DRIFT_COSINE_MAX
+    (note,) = prob_c.identifiability(base_c)
+    assert "not separable" in note
+
+
+# ----------------------------------------------------------------------------- CLI: --score
+def _write(path: Path, rec: CellData) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
+        for row in zip(rec.time_s, rec.current_a, rec.voltage_v, rec.temperature_c, strict=True):
+            w.writerow([f"{x:.6f}" for x in row])
+
+
+def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                         ) -> None:
+    pair = battery_pair(seed=11, hidden=("current_sensor_offset",))
+    third = battery_pair(seed=12, hidden=("current_sensor_offset",))
+    files = {}
+    for name, rec in (("cal", pair.cal), ("val", pair.val), ("score", third.val)):
+        files[name] = tmp_path / f"{name}.csv"
+        _write(files[name], rec)
+    ocv = tmp_path / "ocv.csv"
+    with ocv.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["soc", "ocv_v"])
+        for s, v in zip(*ocv_table(), strict=True):
+            w.writerow([f"{s:.4f}", f"{v:.6f}"])
+    out = tmp_path / "out.json"
+    common = ["diagnose", "battery", "--data", str(files["cal"]), "--validate",
+              str(files["val"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
+              "--max-steps", "1", "--quiet", "--json", str(out)]
+    assert main([*common, "--score", str(files["score"])]) == 0
+    text = capsys.readouterr().out
+    rep = json.loads(out.read_text())
+    assert rep["steps"][0]["effect"] == "current_sensor_offset"
+    lo, hi = rep["steps"][0]["params_interval"]["current_offset_a"]
+    assert lo < rep["steps"][0]["params"]["current_offset_a"] < hi
+    assert rep["final"]["params_interval"]["current_offset_a"] == [lo, hi]
+    score = rep["score"]
+    assert set(score) == {"baseline", "final"}
+    assert score["final"]["rmse"] < 0.5 * score["baseline"]["rmse"]  # the offset holds there
+    assert score["baseline"]["rmse"] != rep["baseline"]["rmse"]  # another record
+    assert "score records" in text and "95 % interval" in text
+    assert rep["inputs"]["score"] == [str(files["score"])]
+    # a score record that is also fitted on is refused
+    assert main([*common, "--score", str(files["cal"])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--score" in err and "--data or --validate" in err
+
+
+# ----------------------------------------------------------------------------- real data
+def _data_dir() -> Path | None:
+    env = os.environ.get("POWERCTL_DATA")
+    d = Path(env) if env else REPO.parent / "shared" / "data"
+    return d if (d / "panasonic-18650pf").is_dir() else None
+
+
+@pytest.fixture(scope="module")
+def panasonic_25c(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    data = _data_dir()
+    if data is None:
+        pytest.skip("Panasonic 18650PF data not found (set POWERCTL_DATA or ../shared/data)")
+    from sim_harness.diagnose.realdata import BLIND_RECORDS, panasonic_inputs
+
+    out = tmp_path_factory.mktemp("panasonic")
+    names = ("25C_US06", "25C_LA92", "25C_HWFET")
+    f1 = panasonic_inputs(data, out, {k: BLIND_RECORDS[k] for k in names[:2]})
+    (out / "b5").mkdir()
+    f5 = panasonic_inputs(data, out / "b5", {k: BLIND_RECORDS[k] for k in names}, period_s=5.0)
+    return {"ocv": f1["ocv"], **{k: f1[k] for k in names[:2]},
+            **{f"{k}_5s": f5[k] for k in names}}
+
+
+def _problem(files: dict[str, Path], cal: list[str], val: str, period: float,
+             offset_a: float) -> BatteryProblem:
+    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.identify.drive import load_ocv_csv
+
+    ocv = load_ocv_csv(files["ocv"])
+
+    def load(key: str) -> CellData:
+        rec = load_cell_csv(files[key], 2.9, 2.5, period)
+        return replace(rec, current_a=rec.current_a + offset_a)
+
+    return BatteryProblem([load(k) for k in cal], [load(val)], ocv.soc, ocv.ocv_v, 2.9,
+                          initial_soc=1.0)
+
+
+@pytest.mark.data
+def test_single_cycle_offset_fit_is_exact_but_absorbs_the_records_own_drift(
+        panasonic_25c: dict[str, Path]) -> None:
+    """The issue's failing case (25 °C, CAL US06, VAL LA92, 1 s, start SoC 1.0, +0.08 A): the
+    offset fit recovers the injection exactly against the clean records (−0.080 A), so the
+    corrected current and the validation score are the same whatever is injected (183.4 mV);
+    the fit fails because one cycle cannot tell the offset from the records' own capacity
+    error, which the separability check reports."""
+    fits, scores = [], []
+    for offset in (0.0, 0.08):
+        prob = _problem(panasonic_25c, ["25C_US06"], "25C_LA92", 1.0, offset)
+        base = prob.fit((), None)
+        fit = prob.fit(("current_sensor_offset",), base)
+        fits.append(fit.values["current_offset_a"])
+        scores.append(1e3 * float(np.sqrt(np.mean(prob.residual(fit) ** 2))))
+        assert prob.drift_cosine(base) > DRIFT_COSINE_MAX
+        assert any("not separable" in n for n in prob.identifiability(base))
+    assert fits[1] - fits[0] == pytest.approx(-0.08, abs=1e-3)
+    assert scores[0] == pytest.approx(scores[1], abs=0.05)
+    assert scores[0] == pytest.approx(183.4, abs=2.0)
+
+
+@pytest.mark.data
+def test_two_calibration_cycles_name_and_size_the_offset(
+        panasonic_25c: dict[str, Path]) -> None:
+    """With a second CAL cycle of another mean current (US06 + HWFET) the loop names the
+    injected +0.08 A offset and sizes it against the control run within 20 %."""
+    from sim_harness.diagnose.blind import battery_case
+
+    clean = _problem(panasonic_25c, ["25C_US06_5s", "25C_HWFET_5s"], "25C_LA92_5s", 5.0, 0.0)
+
+    def make(cal: object, val: object) -> BatteryProblem:
+        ocv = clean.ocv_table
+        return BatteryProblem(cal, val, ocv.soc_grid, ocv.values[:, 0], 2.9,  # type: ignore[arg-type]
+                              initial_soc=1.0)
+
+    row, _ = battery_case("25C", "current_offset", 0.08, make, clean.cals, clean.vals,
+                          clean.ocv_table, 2.9, max_steps=2)
+    assert row.ok_name, row
+    assert row.ok_size and math.isfinite(row.fitted), row
+    assert clean.drift_cosine(clean.fit((), None)) < DRIFT_COSINE_MAX
