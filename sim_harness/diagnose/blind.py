@@ -208,3 +208,21 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
                     ok_size=abs(fitted - power_w) <= SIZE_TOLERANCE * abs(power_w),
                     rmse_control=rmse_ctrl, rmse_baseline=float(r_inj.baseline_stats.rmse),
                     rmse_final=rmse_inj)
+
+
+def format_detection(rows: Sequence[BlindRow]) -> str:
+    """Per injection: the sizes tried on one record set, which the loop named, and the smallest
+    named one above which every size tried was named."""
+    out = []
+    for effect in dict.fromkeys(r.effect for r in rows):
+        tried = sorted((r for r in rows if r.effect == effect),
+                       key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
+        marks = ", ".join(f"{r.injected:g}{'' if r.ok_name else ' (not named)'}" for r in tried)
+        smallest = None
+        for r in reversed(tried):
+            if not r.ok_name:
+                break
+            smallest = r.injected
+        out.append(f"{effect}: {marks} → smallest detected: "
+                   f"{'none of these' if smallest is None else f'{smallest:g}'}")
+    return "\n".join(out)

@@ -97,6 +97,9 @@ BLIND_SETS = {f"{t}_{k}": ([f"{t}_{a}" for a in cal], f"{t}_{v}")
                                   "B": (("Cycle_1", "US06"), "Cycle_2")}.items()}
 BLIND_SIZES = {"current_offset": 0.08, "current_gain": 1.05, "ocv_offset": 0.02,
                "capacity_fade": 0.95}
+# the detection sweep: sizes of each injection on the first record set (25 °C, set A)
+BLIND_SWEEP = {"current_offset": (0.01, 0.02, 0.04), "current_gain": (1.02, 1.1),
+               "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.9)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
@@ -279,7 +282,13 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
 
     from sim_harness.diagnose.battery import BatteryProblem, CellData
     from sim_harness.diagnose.battery_data import load_cell_csv
-    from sim_harness.diagnose.blind import battery_case, format_rows, vehicle_case
+    from sim_harness.diagnose.blind import (
+        BlindRow,
+        battery_case,
+        format_detection,
+        format_rows,
+        vehicle_case,
+    )
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -313,6 +322,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
             rows.append(row)
             print(format_rows([row], "mV"), flush=True)
     make = problem_of(f1["ocv"])
+    sweep: list[object] = []
     for case, (cal_names, val_name) in BLIND_SETS.items():
         cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
         val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
@@ -324,6 +334,15 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
                                         max_steps=BLIND_MAX_STEPS)
             rows.append(row)
             print(format_rows([row], "mV"), flush=True)
+        if sweep:
+            continue
+        for effect, sizes in BLIND_SWEEP.items():  # the detection sweep, first record set
+            for size in sizes:
+                row, control = battery_case(label, effect, size, make, cal, val,
+                                            make(cal, val).ocv_table, CAPACITY_AH, control,
+                                            max_steps=BLIND_MAX_STEPS)
+                sweep.append(row)
+                print(format_rows([row], "mV"), flush=True)
     root = data_dir / "bmw-i3-real-driving"
     vrows = []
     for cal_trip, val_trip in BLIND_TRIPS:
@@ -332,11 +351,17 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
                                   load_vehicle_records([str(root / f"{val_trip}.csv")]),
                                   BMW_MASS_KG))
         print(format_rows(vrows[-1:], "m/s"), flush=True)
+    sweep_rows = [r for r in sweep if isinstance(r, BlindRow)]
+    main_rows = [r for r in rows if r.case.startswith(next(iter(BLIND_SETS))[:-2])]
     print()
     print(format_rows(rows, "mV"))
     print(format_rows(vrows, "m/s"))
+    print("detection sweep (default --min-gain):")
+    print(format_rows(sweep_rows, "mV"))
+    print(format_detection(sweep_rows + main_rows))
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
-                              "vehicle": [asdict(r) for r in vrows]}
+                              "vehicle": [asdict(r) for r in vrows],
+                              "sweep": [asdict(r) for r in sweep_rows]}
     (out / "blind.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
     return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
         r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
