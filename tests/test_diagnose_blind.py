@@ -20,6 +20,7 @@ from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import battery_case, gain_or_capacity, inject_battery
 from sim_harness.diagnose.core import run_loop
+from sim_harness.diagnose.realdata import write_cell_csv
 from sim_harness.diagnose.synthetic import (
     CAPACITY_AH,
     HIDDEN,
@@ -134,14 +135,6 @@ def test_no_separability_note_on_a_varied_record_but_one_on_constant_current() -
 
 
 # ----------------------------------------------------------------------------- CLI: --score
-def _write(path: Path, rec: CellData) -> None:
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
-        for row in zip(rec.time_s, rec.current_a, rec.voltage_v, rec.temperature_c, strict=True):
-            w.writerow([f"{x:.6f}" for x in row])
-
-
 def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                          ) -> None:
     pair = battery_pair(seed=11, hidden=("current_sensor_offset",))
@@ -149,7 +142,8 @@ def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureF
     files = {}
     for name, rec in (("cal", pair.cal), ("val", pair.val), ("score", third.val)):
         files[name] = tmp_path / f"{name}.csv"
-        _write(files[name], rec)
+        write_cell_csv(files[name], rec.time_s, rec.current_a, rec.voltage_v,
+                       rec.temperature_c)
     ocv = tmp_path / "ocv.csv"
     with ocv.open("w", newline="") as fh:
         w = csv.writer(fh)

@@ -107,8 +107,9 @@ BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
 BLIND_AUX_W = 500.0
 
 
-def _write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
-                    temp: np.ndarray) -> None:
+def write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
+                   temp: np.ndarray) -> None:
+    """A generic cell CSV (time_s, current_a discharge positive, voltage_v, temperature_c)."""
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
@@ -145,7 +146,7 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
         t, (i, v, temp) = decimate(rec.time_s, [current_a, rec.voltage_v, rec.temperature_c],
                                    FIT_PERIOD_S if period_s is None else period_s)
         p = out / f"panasonic_{name}.csv"
-        _write_cell_csv(p, t - t[0], i, v, temp)
+        write_cell_csv(p, t - t[0], i, v, temp)
         paths[name] = p
     return paths
 
