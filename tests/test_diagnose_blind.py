@@ -25,7 +25,6 @@ from sim_harness.diagnose.synthetic import (
     CAPACITY_AH,
     HIDDEN,
     battery_pair,
-    battery_record,
     ocv_table,
     true_cell,
 )
@@ -42,15 +41,10 @@ def _ocv() -> Table2D:
     return _make(*_records()).ocv_table
 
 
-def _records(seed: int = 11, soc0: float | None = None) -> tuple[list[CellData], list[CellData]]:
-    """A clean synthetic CAL and VAL (start SoC 0.85 and 0.8, or both ``soc0``)."""
-    if soc0 is None:
-        pair = battery_pair(seed=seed, hidden=())
-        return [pair.cal], [pair.val]
-    rng = np.random.default_rng(seed)
-    truth, _ = true_cell({})
-    return ([battery_record(rng, truth, 1600.0, soc0, "cal")],
-            [battery_record(rng, truth, 1600.0, soc0, "val")])
+def _records(seed: int = 11) -> tuple[list[CellData], list[CellData]]:
+    """A clean synthetic CAL and VAL (start SoC 0.85 and 0.8)."""
+    pair = battery_pair(seed=seed, hidden=())
+    return [pair.cal], [pair.val]
 
 
 # ----------------------------------------------------------------------------- injections
@@ -80,6 +74,7 @@ def test_offset_is_sized_against_the_control_and_named() -> None:
     assert row.fitted == pytest.approx(0.08, abs=0.004)
     assert row.ok_size and row.ok_name, row
     assert "current_sensor_offset" in row.named_injected
+    assert row.ok_name_on_control and "current_sensor_offset" in row.added_on_control
     # the control is reused for the next effect on the same records
     row2, again = battery_case("synthetic", "ocv_offset", 0.02, _make, cal, val, _ocv(),
                                CAPACITY_AH, control, max_steps=1)
@@ -88,16 +83,26 @@ def test_offset_is_sized_against_the_control_and_named() -> None:
 
 
 def test_gain_and_capacity_fade_are_told_apart_by_the_ir_drop() -> None:
-    cal, val = _records(soc0=0.9)
+    cal, val = _records()
     gain, control = battery_case("synthetic", "current_gain", 1.05, _make, cal, val, _ocv(),
-                                 CAPACITY_AH, start_soc=0.9, max_steps=1)
+                                 CAPACITY_AH, max_steps=1)
     fade, _ = battery_case("synthetic", "capacity_fade", 0.95, _make, cal, val, _ocv(),
-                           CAPACITY_AH, control, start_soc=0.9, max_steps=1)
+                           CAPACITY_AH, control, max_steps=1)
     assert gain.r0_ratio == pytest.approx(1 / 1.05, abs=0.01)
     assert fade.r0_ratio == pytest.approx(1.0, abs=0.01)
     assert gain_or_capacity(gain.r0_ratio, 1.05) == "current_gain"
     assert gain_or_capacity(fade.r0_ratio, 1.05) == "capacity_fade"
     assert gain.ok_size and fade.ok_size, (gain, fade)
+
+
+def test_base_effects_are_in_every_structure_and_not_candidates() -> None:
+    cal, val = _records()
+    prob = _make(cal, val)
+    prob.base_effects = ("slow_diffusion",)
+    assert "slow_diffusion" not in prob.candidates()
+    base = prob.fit((), None)
+    assert base.effects == ("slow_diffusion",) and "tau_slow_s" in base.values
+    assert prob.fit(("ocv_offset",), base).effects == ("slow_diffusion", "ocv_offset")
 
 
 # ----------------------------------------------------------------------------- intervals

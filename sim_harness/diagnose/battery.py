@@ -200,6 +200,8 @@ class BatteryProblem:
         self.vals = (val,) if isinstance(val, CellData) else tuple(val)
         # the untouched score records: never fitted on, never used to choose
         self.scores = tuple(scores)
+        # effects every structure carries (the baseline is the base model plus these)
+        self.base_effects: tuple[str, ...] = ()
         if not self.cals or not self.vals:
             raise DataError("diagnose battery: at least one calibration and one validation record")
         self.cal, self.val = self.cals[0], self.vals[0]
@@ -382,6 +384,10 @@ class BatteryProblem:
             out[name] = float(xv)
         return out
 
+    def cal_start_socs(self, fitted: BatteryFit) -> list[float]:
+        """Start SoC of every CAL record of a fit."""
+        return self._cal_soc0(fitted.values)
+
     def _cal_soc0(self, v: dict[str, float]) -> list[float]:
         """Start SoC of every CAL record (fitted, or the given one)."""
         if self.initial_soc is not None:
@@ -395,6 +401,7 @@ class BatteryProblem:
         from scipy.optimize import least_squares
 
         fixed = fixed or {}
+        effects = tuple(dict.fromkeys((*self.base_effects, *effects)))
         specs = self.specs(effects)
         prev = start.values if start is not None else {}
         x0, lo, hi = [], [], []
@@ -543,8 +550,8 @@ class BatteryProblem:
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
-        """The effect library (fixed vocabulary)."""
-        return self._candidates
+        """The effect library (fixed vocabulary), less the effects every structure carries."""
+        return tuple(e for e in self._candidates if e not in self.base_effects)
 
     def simulate_val(self, fitted: BatteryFit) -> list[Any]:
         """Model run on every VAL record."""

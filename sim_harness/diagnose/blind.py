@@ -33,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from controller.battery.ecm import simulate
 from controller.battery.tables import Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
-from sim_harness.diagnose.core import LoopResult, error_stats, run_loop
+from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
 
 #: Accepted size error: this fraction of the injected size.
 SIZE_TOLERANCE = 0.2
@@ -54,9 +55,11 @@ NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capac
 
 
 def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
-                   capacity_ah: float, start_soc: float = 1.0) -> CellData:
-    """``rec`` with ``effect`` of ``size`` injected (module docstring); ``ocv`` the OCV table
-    (SoC × temperature) of the capacity fade, counted from ``start_soc``."""
+                   capacity_ah: float, soc_path: FloatArray | None = None) -> CellData:
+    """``rec`` with ``effect`` of ``size`` injected (module docstring); the capacity fade
+    shifts the voltage by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC over
+    the record (``soc_path``, e.g. the control model's; default coulomb counting of ``rec``
+    from full) and z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
     if effect == "current_offset":
         return replace(rec, current_a=rec.current_a + size)
     if effect == "current_gain":
@@ -64,9 +67,11 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
     if effect == "ocv_offset":
         return replace(rec, voltage_v=rec.voltage_v + size)
     if effect == "capacity_fade":
-        dt = np.diff(rec.time_s, prepend=rec.time_s[0])
-        q_ah = np.cumsum(rec.current_a * dt) / 3600.0
-        z, z_fade = start_soc - q_ah / capacity_ah, start_soc - q_ah / (size * capacity_ah)
+        if soc_path is None:
+            dt = np.diff(rec.time_s, prepend=rec.time_s[0])
+            soc_path = 1.0 - np.cumsum(rec.current_a * dt) / 3600.0 / capacity_ah
+        z = np.asarray(soc_path, dtype=float)
+        z_fade = z[0] - (z[0] - z) / size
         temp = rec.temperature_c
         shift = ocv.evaluate(z_fade, temp) - ocv.evaluate(z, temp)
         return replace(rec, voltage_v=rec.voltage_v + shift)
@@ -83,13 +88,18 @@ class BlindRow:
     fitted: float
     named_control: tuple[str, ...]
     named_injected: tuple[str, ...]
-    ok_name: bool
+    ok_name: bool  # the injected run named it (or its equivalent) and the control did not
     ok_size: bool
     rmse_control: float  # final validation RMSE of the control run [report unit]
     rmse_baseline: float  # baseline validation RMSE of the injected run
     rmse_final: float  # final validation RMSE of the injected run
     r0_ratio: float = math.nan  # IR drop per measured A, injected / control (gain vs capacity)
     note: str = ""
+    #: the loop on the injected records started from the control's final structure: the
+    #: effects it added, whether the injected one is among them, its final validation RMSE
+    added_on_control: tuple[str, ...] = ()
+    ok_name_on_control: bool = False
+    rmse_on_control: float = math.nan
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -108,23 +118,41 @@ def _r0(fit: BatteryFit) -> float:
     return float(np.mean(fit.params.r0_ohm.values)) * fit.values.get("current_gain", 1.0)
 
 
+def _soc_paths(problem: BatteryProblem, result: LoopResult) -> tuple[list[FloatArray],
+                                                                     list[FloatArray]]:
+    """The control model's SoC over every CAL and VAL record (its own start SoCs)."""
+    fit: BatteryFit = result.final
+    cal = [simulate(fit.params, r.time_s, r.current_a, r.temperature_c, s0).soc
+           for r, s0 in zip(problem.cals, problem.cal_start_socs(fit), strict=True)]
+    val = [sim.soc for sim in problem.simulate_val(fit)]
+    return cal, val
+
+
 def battery_case(case: str, effect: str, size: float, make_problem: Callable[
         [Sequence[CellData], Sequence[CellData]], BatteryProblem],
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
                  capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
-                 start_soc: float = 1.0,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
-    """Run the loop on the control and on the injected records (every record starting at
-    ``start_soc``, the capacity fade's reference); the row and the control run (pass it back
-    for the next effect on the same records)."""
+    """Run the loop on the control, on the injected records from the plain baseline, and on
+    the injected records from the control's structure; the row and the control run (pass it
+    back for the next effect on the same records). The capacity fade follows the control
+    model's SoC over each record."""
+    loop_kw = {"intervals": False, **loop_kw}
     if control is None:
         p_ctrl = make_problem(cal, val)
         control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
     p_ctrl, r_ctrl = control
-    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, start_soc) for r in cal]
-    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, start_soc) for r in val]
+    paths = (_soc_paths(p_ctrl, r_ctrl) if effect == "capacity_fade"
+             else ([None] * len(cal), [None] * len(val)))
+    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
+             for r, z in zip(cal, paths[0], strict=True)]
+    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
+             for r, z in zip(val, paths[1], strict=True)]
     p_inj = make_problem(cal_i, val_i)
     r_inj = run_loop(p_inj, **loop_kw)
+    p_top = make_problem(cal_i, val_i)
+    p_top.base_effects = tuple(r_ctrl.final.effects)
+    r_top = run_loop(p_top, **loop_kw)
     name, param, size_of = BATTERY_EFFECTS[effect]
     # both sized on one structure: what either run named, plus the effect (forced)
     both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
@@ -134,16 +162,22 @@ def battery_case(case: str, effect: str, size: float, make_problem: Callable[
     fitted = size_of(f_inj.values[param], f_ctrl.values[param])
     named = tuple(r_inj.final.effects)
     accepted = SOC_SCALE_EFFECTS if name in SOC_SCALE_EFFECTS else (name,)
-    ok_name = any(e in named for e in accepted)
+    # named because of the injection: in the injected run, not already in the control
+    in_control = any(e in r_ctrl.final.effects for e in accepted)
+    ok_name = any(e in named for e in accepted) and not in_control
+    added = tuple(e for e in r_top.final.effects if e not in r_ctrl.final.effects)
     neutral = NEUTRAL[effect]
     ok_size = abs(fitted - size) <= SIZE_TOLERANCE * abs(size - neutral)
     row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
                    ok_name=ok_name, ok_size=ok_size,
-                   rmse_control=float(r_ctrl.final_char.stats.rmse),
+                   rmse_control=_final_rmse(p_ctrl, r_ctrl),
                    rmse_baseline=float(r_inj.baseline_stats.rmse),
-                   rmse_final=float(r_inj.final_char.stats.rmse),
-                   r0_ratio=_r0(f_inj) / _r0(f_ctrl), note="; ".join(r_inj.identifiability))
+                   rmse_final=_final_rmse(p_inj, r_inj),
+                   r0_ratio=_r0(f_inj) / _r0(f_ctrl), note="; ".join(r_inj.identifiability),
+                   added_on_control=added,
+                   ok_name_on_control=any(e in added for e in accepted),
+                   rmse_on_control=_final_rmse(p_top, r_top))
     return row, control
 
 
@@ -152,6 +186,15 @@ def gain_or_capacity(r0_ratio: float, gain: float) -> str:
     a gain moves it to 1/gain, a fade leaves it at 1 (nearer of the two)."""
     return ("current_gain" if abs(r0_ratio - 1.0 / gain) < abs(r0_ratio - 1.0)
             else "capacity_fade")
+
+
+def _name_mark(row: BlindRow) -> str:
+    """ok; ctrl: named in both runs (the name shows nothing, the size does); NO."""
+    if row.ok_name:
+        return "ok"
+    accepted = (SOC_SCALE_EFFECTS if BATTERY_EFFECTS.get(row.effect, ("",))[0] in
+                SOC_SCALE_EFFECTS else (BATTERY_EFFECTS.get(row.effect, (row.effect,))[0],))
+    return "ctrl" if any(e in row.named_injected for e in accepted) else "NO"
 
 
 def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
@@ -164,13 +207,23 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
         ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
         out.append(f"{r.case:<34} {r.effect:<15} {r.injected:9.4g} {r.fitted:9.4g} "
                    f"{'ok' if r.ok_size else 'NO':>4} {named:<44} "
-                   f"{'ok' if r.ok_name else 'NO':>4} {ratio:>7} "
+                   f"{_name_mark(r):>4} {ratio:>7} "
                    f"{r.rmse_control:10.4g} / {r.rmse_baseline:7.4g} → {r.rmse_final:7.4g}")
         out.append(f"  control run named: {', '.join(r.named_control) or '—'}")
+        if math.isfinite(r.rmse_on_control):
+            out.append(f"  from the control's structure: added "
+                       f"{', '.join(r.added_on_control) or '—'} "
+                       f"({'ok' if r.ok_name_on_control else 'NO'}), VAL RMSE "
+                       f"{r.rmse_on_control:.4g} {unit}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
-    out.append(f"named {sum(r.ok_name for r in rows)}/{n}, sized within "
+    on_top = [r for r in rows if math.isfinite(r.rmse_on_control)]
+    if on_top:
+        out.append(f"named from the control's structure {sum(r.ok_name_on_control for r in on_top)}"
+                   f"/{len(on_top)}")
+    out.append(f"named {sum(r.ok_name for r in rows)}/{n} (ctrl: also named in the control run; "
+               f"NO: not named), sized within "
                f"{100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
     return "\n".join(out)
 
@@ -204,7 +257,8 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
     named = tuple(r_inj.final.effects)
     return BlindRow(case=case, effect="auxiliary_load", injected=power_w, fitted=fitted,
                     named_control=tuple(r_ctrl.final.effects), named_injected=named,
-                    ok_name="auxiliary_load" in named,
+                    ok_name=("auxiliary_load" in named
+                             and "auxiliary_load" not in r_ctrl.final.effects),
                     ok_size=abs(fitted - power_w) <= SIZE_TOLERANCE * abs(power_w),
                     rmse_control=rmse_ctrl, rmse_baseline=float(r_inj.baseline_stats.rmse),
                     rmse_final=rmse_inj)

@@ -300,8 +300,10 @@ def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: flo
 
 
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
-             progress: Callable[[str], None] | None = None) -> LoopResult:
-    """The greedy add-refit-repeat loop (module docstring)."""
+             progress: Callable[[str], None] | None = None,
+             intervals: bool = True) -> LoopResult:
+    """The greedy add-refit-repeat loop (module docstring); ``intervals``: size the named
+    effects with their intervals (problems that can)."""
     say = progress or (lambda _m: None)
     base = problem.fit((), None)
     res0 = problem.residual(base)
@@ -369,7 +371,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         current, res_cur = pair.fitted, pair.residual
         char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
-    sizes = getattr(problem, "effect_intervals", None)
+    sizes = getattr(problem, "effect_intervals", None) if intervals else None
     final_params: dict[str, float] = {}
     final_intervals: dict[str, tuple[float, float]] = {}
     if sizes is not None:

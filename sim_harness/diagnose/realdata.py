@@ -353,7 +353,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
                                   BMW_MASS_KG))
         print(format_rows(vrows[-1:], "m/s"), flush=True)
     sweep_rows = [r for r in sweep if isinstance(r, BlindRow)]
-    main_rows = [r for r in rows if r.case.startswith(next(iter(BLIND_SETS))[:-2])]
+    main_rows = [r for r in rows if sweep_rows and r.case == sweep_rows[0].case]
     print()
     print(format_rows(rows, "mV"))
     print(format_rows(vrows, "m/s"))
