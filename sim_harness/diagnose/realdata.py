@@ -279,7 +279,7 @@ def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
 
 def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     """The blind matrix (module docstring); prints the tables."""
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from sim_harness.diagnose.battery import BatteryProblem, CellData
     from sim_harness.diagnose.battery_data import load_cell_csv
@@ -290,6 +290,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
         format_rows,
         vehicle_case,
     )
+    from sim_harness.diagnose.core import format_table, run_loop
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -344,6 +345,18 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
                                             max_steps=BLIND_MAX_STEPS)
                 sweep.append(row)
                 print(format_rows([row], "mV"), flush=True)
+    # one full report with sizes, intervals and an untouched score record: the first record set
+    # with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score record
+    first_cal, first_val = next(iter(BLIND_SETS.values()))
+    shifted = [replace(load(f5[k], BLIND_FIT_PERIOD_S),
+                       current_a=load(f5[k], BLIND_FIT_PERIOD_S).current_a
+                       + BLIND_SIZES["current_offset"])
+               for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
+    shown = make(shifted[:-2], shifted[-2:-1])
+    shown.scores = tuple(shifted[-1:])
+    print(f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, score "
+          f"Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:")
+    print(format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)), flush=True)
     root = data_dir / "bmw-i3-real-driving"
     vrows = []
     for cal_trip, val_trip in BLIND_TRIPS:
