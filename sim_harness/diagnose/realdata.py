@@ -348,10 +348,9 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     # one full report with sizes, intervals and an untouched score record: the first record set
     # with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score record
     first_cal, first_val = next(iter(BLIND_SETS.values()))
-    shifted = [replace(load(f5[k], BLIND_FIT_PERIOD_S),
-                       current_a=load(f5[k], BLIND_FIT_PERIOD_S).current_a
-                       + BLIND_SIZES["current_offset"])
-               for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
+    clean = [load(f5[k], BLIND_FIT_PERIOD_S)
+             for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
+    shifted = [replace(r, current_a=r.current_a + BLIND_SIZES["current_offset"]) for r in clean]
     shown = make(shifted[:-2], shifted[-2:-1])
     shown.scores = tuple(shifted[-1:])
     print(f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, score "
