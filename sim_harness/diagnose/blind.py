@@ -264,19 +264,45 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
                     rmse_final=rmse_inj)
 
 
+def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
+    """The smallest size tried above which every size tried was named (or none)."""
+    smallest = None
+    for r in reversed(tried):
+        if not named(r):
+            break
+        smallest = r.injected
+    return "none of these" if smallest is None else f"{smallest:g}"
+
+
 def format_detection(rows: Sequence[BlindRow]) -> str:
-    """Per injection: the sizes tried on one record set, which the loop named, and the smallest
-    named one above which every size tried was named."""
+    """Per injection: the sizes tried on one record set, whether the loop named each (y/n: from
+    the plain baseline / from the control's structure), and the smallest size above which every
+    size tried was named."""
     out = []
     for effect in dict.fromkeys(r.effect for r in rows):
         tried = sorted((r for r in rows if r.effect == effect),
                        key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
-        marks = ", ".join(f"{r.injected:g}{'' if r.ok_name else ' (not named)'}" for r in tried)
-        smallest = None
-        for r in reversed(tried):
-            if not r.ok_name:
-                break
-            smallest = r.injected
-        out.append(f"{effect}: {marks} → smallest detected: "
-                   f"{'none of these' if smallest is None else f'{smallest:g}'}")
+        marks = ", ".join(f"{r.injected:g} ({'y' if r.ok_name else 'n'}/"
+                          f"{'y' if r.ok_name_on_control else 'n'})" for r in tried)
+        out.append(f"{effect}: {marks} → smallest named from the baseline: "
+                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's structure: "
+                   f"{_smallest(tried, lambda r: r.ok_name_on_control)}")
+    return "\n".join(out)
+
+
+def markdown_rows(rows: Sequence[BlindRow]) -> str:
+    """The rows as a Markdown table (the manual's copy of the printed table)."""
+    out = ["| case | injection | injected | fitted | size | named from the baseline "
+           "| added from the control's structure | R0 i/c | VAL RMSE: control / injected "
+           "baseline → final |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
+        on_top = ("" if not math.isfinite(r.rmse_on_control) else
+                  f"{', '.join(r.added_on_control) or '—'} "
+                  f"({'ok' if r.ok_name_on_control else 'NO'})")
+        out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
+                   f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
+                   f"({_name_mark(r)}) | {on_top} | {ratio} | "
+                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
     return "\n".join(out)

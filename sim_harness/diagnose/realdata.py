@@ -16,7 +16,8 @@ record sets each (CAL two cycles of different mean current, VAL a third), a curr
 current gain, an OCV offset and a capacity fade injected one at a time, each against a control
 run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US06, VAL LA92,
 start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
-trip pairs. Prints the table, writes ``OUT/blind.json``.
+trip pairs. Prints the table, writes ``OUT/blind.json`` and ``OUT/blind.md`` (the tables as
+Markdown, as docs/diagnose.md shows them).
 ``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
@@ -288,6 +289,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
         battery_case,
         format_detection,
         format_rows,
+        markdown_rows,
         vehicle_case,
     )
     from sim_harness.diagnose.core import format_table, run_loop
@@ -376,6 +378,9 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
                               "vehicle": [asdict(r) for r in vrows],
                               "sweep": [asdict(r) for r in sweep_rows]}
     (out / "blind.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
+    (out / "blind.md").write_text(
+        "\n\n".join([markdown_rows(rows), markdown_rows(vrows), markdown_rows(sweep_rows),
+                      format_detection(sweep_rows + main_rows)]) + "\n", encoding="utf-8")
     return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
         r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
 
