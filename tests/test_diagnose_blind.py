@@ -136,7 +136,7 @@ def test_no_separability_note_on_a_varied_record_but_one_on_constant_current() -
     base_c = prob_c.fit((), None)
     assert prob_c.drift_cosine(base_c) > DRIFT_COSINE_MAX
     (note,) = prob_c.identifiability(base_c)
-    assert "not separable" in note
+    assert "nearly collinear" in note
 
 
 # ----------------------------------------------------------------------------- CLI: --score
@@ -232,8 +232,9 @@ def test_single_cycle_offset_fit_is_exact_but_absorbs_the_records_own_drift(
         fits.append(fit.values["current_offset_a"])
         scores.append(1e3 * float(np.sqrt(np.mean(prob.residual(fit) ** 2))))
         assert prob.drift_cosine(base) > DRIFT_COSINE_MAX
-        assert any("not separable" in n for n in prob.identifiability(base))
+        assert any("nearly collinear" in n for n in prob.identifiability(base))
     assert fits[1] - fits[0] == pytest.approx(-0.08, abs=1e-3)
+    assert fits[0] == pytest.approx(0.12, abs=0.01)  # the clean records' own drift, as an offset
     assert scores[0] == pytest.approx(scores[1], abs=0.05)
     assert scores[0] == pytest.approx(183.4, abs=2.0)
 

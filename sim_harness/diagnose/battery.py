@@ -77,10 +77,8 @@ PROFILE_CHI2 = 3.841
 PROFILE_STEP = 0.001
 PROFILE_TRIES = 7
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
-#: fraction) and the |cos| of their CAL sensitivities above which they are not told apart (one
-#: Panasonic drive cycle alone: 0.988–0.994, where an offset fit absorbs the record's own
-#: capacity error; two cycles of different mean current: 0.92–0.97, where the loop sizes both;
-#: docs/diagnose.md).
+#: fraction) and the |cos| of their CAL sensitivities above which the report warns that they are
+#: nearly collinear (one Panasonic drive cycle: 0.989–0.994; docs/diagnose.md).
 DRIFT_PROBE_C_RATE = 0.01
 DRIFT_COSINE_MAX = 0.985
 
@@ -498,11 +496,12 @@ class BatteryProblem:
         cos = self.drift_cosine(fitted)
         if cos > DRIFT_COSINE_MAX:
             notes.append(
-                f"current_sensor_offset vs capacity_error/current_sensor_gain: not separable on "
-                f"the calibration records (their CAL voltage sensitivities have |cos| = {cos:.4f} "
-                f"> {DRIFT_COSINE_MAX}: elapsed time and discharged charge are proportional); a "
-                "fit of either absorbs both, so neither is sized — add a calibration record with "
-                "another mean current (or rests)")
+                f"current_sensor_offset vs capacity_error/current_sensor_gain: nearly collinear "
+                f"on the calibration records (their CAL voltage sensitivities have |cos| = "
+                f"{cos:.4f} > {DRIFT_COSINE_MAX}: elapsed time and discharged charge nearly "
+                "proportional); a fit of either absorbs part of the other, so read their sizes "
+                "with their intervals — a calibration record with another mean current (or "
+                "rests) separates them")
         return notes
 
     # ------------------------------------------------------------------ sizes with uncertainty
