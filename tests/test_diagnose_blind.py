@@ -203,13 +203,13 @@ def panasonic_25c(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 def _problem(files: dict[str, Path], cal: list[str], val: str, period: float,
              offset_a: float) -> BatteryProblem:
-    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.identify.drive import load_ocv_csv
 
     ocv = load_ocv_csv(files["ocv"])
 
     def load(key: str) -> CellData:
-        rec = load_cell_csv(files[key], 2.9, 2.5, period)
+        rec = load_cell_data(files[key], 2.9, 2.5, period)
         return replace(rec, current_a=rec.current_a + offset_a)
 
     return BatteryProblem([load(k) for k in cal], [load(val)], ocv.soc, ocv.ocv_v, 2.9,

@@ -1,6 +1,6 @@
-"""``powerctl diagnose battery|thermal|vehicle``: the residual loop of issue 7 (docs/diagnose.md).
+"""``powerctl diagnose battery|thermal|vehicle``: the residual loop (docs/diagnose.md).
 
-Contract (keep stable; acceptance checks use it)::
+Usage::
 
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
@@ -23,34 +23,55 @@ import json
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, note, set_quiet
+
+#: The description shown by ``--help``: what the loop does and what it writes.
+DESCRIPTION = (
+    "Fit the model on the calibration data, look at its residual on the validation data, try the"
+    " physical effects the model lacks one by one (kept only if they cut the validation RMSE by"
+    " --min-gain), and report the error before and after each step. OUT.json holds the baseline,"
+    " every step (effect, evidence, RMSE before/after, fitted values), the final model and what"
+    " stays unexplained; --plots writes the residual plots; --save-params the final parameter"
+    " file. See docs/diagnose.md."
+)
 
 
-def _common(parser: argparse.ArgumentParser, many: bool = False) -> None:
+def _common(parser: argparse.ArgumentParser, many: bool = False,
+            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV") -> None:
+    record = InputFile(*suffixes, what="record")
     if many:
-        parser.add_argument("--data", required=True, nargs="+",
-                            help="calibration CSV(s) (the fit uses them)")
-        parser.add_argument("--validate", required=True, nargs="+",
-                            help="validation CSV(s) (every score)")
+        parser.add_argument("--data", required=True, nargs="+", type=record,
+                            help=f"calibration {files}(s) (the fit uses them)")
+        parser.add_argument("--validate", required=True, nargs="+", type=record,
+                            help=f"validation {files}(s) (every score)")
     else:
-        parser.add_argument("--data", required=True, help="calibration CSV (the fit uses it)")
-        parser.add_argument("--validate", required=True, help="validation CSV (every score)")
-    parser.add_argument("--json", required=True, help="OUT.json to write")
-    parser.add_argument("--plots", default=None, help="folder for PNG residual plots")
+        parser.add_argument("--data", required=True, type=record,
+                            help="calibration CSV (the fit uses it)")
+        parser.add_argument("--validate", required=True, type=record,
+                            help="validation CSV (every score)")
+    parser.add_argument("--json", required=True, type=OutputFile(".json"), help="OUT.json to write")
+    parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
+                        help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
                         help="fraction of validation RMSE a candidate must cut (default 0.10)")
     parser.add_argument("--max-steps", type=int, default=None, help="most effects added (3)")
-    parser.add_argument("--quiet", action="store_true", help="print only the table")
+    add_quiet_option(parser, also="print only the table")
 
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
-    _common(parser, many=True)
-    parser.add_argument("--ocv", required=True, help="OCV CSV: soc (0..1), ocv_v")
+    _common(parser, many=True, suffixes=(".csv", ".mat"),
+            files="cell record (generic CSV or Panasonic .mat)")
+    parser.add_argument("--ocv", required=True, type=InputFile(".csv", what="OCV table"),
+                        help="OCV CSV: soc (0..1), ocv_v")
     parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
     parser.add_argument("--params", default=None,
+                        type=InputFile(".json", what="cell parameter file"),
                         help="baseline cell parameter file (default: 1RC fitted on CAL)")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")
     parser.add_argument("--initial-soc", type=float, default=None,
                         help="known start SoC (0..1) of every record, e.g. 1.0 after a full "
@@ -59,14 +80,17 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
                         help="block-average faster records to this period before fitting [s] "
                         "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
     parser.add_argument("--score", default=None, nargs="+",
-                        help="untouched score CSV(s): never fitted on nor used to choose; "
-                        "baseline and final are reported on them")
+                        type=InputFile(".csv", ".mat", what="record"),
+                        help="untouched score cell record(s): never fitted on nor used to "
+                        "choose; baseline and final are reported on them")
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
     _common(parser)
-    parser.add_argument("--config", required=True, help="car config TOML (e.g. config/et17.toml)")
+    parser.add_argument("--config", required=True, type=InputFile(".toml", what="car config"),
+                        help="car config TOML (e.g. config/et17.toml)")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".toml", what="motor thermal file"),
                         help="write the final motor thermal file (the car's motor file with the "
                         "fitted [losses], [ambient], [calibration]) here")
 
@@ -75,6 +99,7 @@ def _vehicle_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True)
     parser.add_argument("--mass-kg", type=float, required=True, help="vehicle test mass [kg]")
     parser.add_argument("--save-params", default=None,
+                        type=OutputFile(".json", what="vehicle parameter file"),
                         help="write the final vehicle parameter file (controller format) here")
 
 
@@ -88,8 +113,8 @@ def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         if args.max_steps < 0:
             raise InputError(f"--max-steps {args.max_steps}: expected ≥ 0")
         kw["max_steps"] = args.max_steps
-    if not args.quiet:
-        kw["progress"] = print
+    set_quiet(args.quiet)
+    kw["progress"] = note  # each candidate as it is tried: on a terminal, not when piped
     return kw
 
 
@@ -114,13 +139,8 @@ def _finish(args: argparse.Namespace, problem: Any, result: Any, extra: dict[str
 
         out["plots"] = residual_plots(problem, result, Path(args.plots))
     path = Path(args.json)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_finite(out), indent=1, ensure_ascii=False,
-                                   allow_nan=False) + "\n",
-                        encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"--json {path}: cannot write ({exc.strerror})") from None
+    write_text_atomic(path, json.dumps(_finite(out), indent=1, ensure_ascii=False,
+                                       allow_nan=False) + "\n")
     print(format_table(problem, result))
     print(f"wrote {path}")
     return 0
@@ -130,7 +150,7 @@ def _run_battery(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from sim_harness.datasets.registry import sha256_of
     from sim_harness.diagnose.battery import BatteryProblem
-    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.core import run_loop
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -143,14 +163,14 @@ def _run_battery(args: argparse.Namespace) -> int:
     period = args.fit_period_s
     if not 0.0 < period <= 60.0:
         raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
-    cal = [load_cell_csv(p, q, v_min, period) for p in args.data]
-    val = [load_cell_csv(p, q, v_min, period) for p in args.validate]
+    cal = [load_cell_data(p, q, v_min, period) for p in args.data]
+    val = [load_cell_data(p, q, v_min, period) for p in args.validate]
     both = {Path(p).resolve() for p in [*args.data, *args.validate]}
     for p in args.score or []:
         if Path(p).resolve() in both:
             raise InputError(f"--score {p}: also given as --data or --validate, expected a "
                              "record the loop never fits on nor chooses with")
-    scores = [load_cell_csv(p, q, v_min, period) for p in args.score or []]
+    scores = [load_cell_data(p, q, v_min, period) for p in args.score or []]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
@@ -193,9 +213,6 @@ def _run_thermal(args: argparse.Namespace) -> int:
         write_motor_file,
     )
 
-    if args.save_params and not Path(args.save_params).parent.is_dir():
-        raise InputError(f"--save-params {args.save_params}: folder "
-                         f"{Path(args.save_params).parent} does not exist")
     setup = motor_setup(args.config)
     cal = load_thermal_csv(args.data)
     val = load_thermal_csv(args.validate)
@@ -232,17 +249,17 @@ DIAGNOSE_BATTERY = Command(
     help="residual loop on a battery ECM: find, add and score missing effects",
     add_arguments=_battery_args,
     run=_run_battery,
-    description=__doc__,
+    description=DESCRIPTION,
 )
 DIAGNOSE_THERMAL = Command(
     help="residual loop on the motor LPTN: find, add and score missing heat paths/losses",
     add_arguments=_thermal_args,
     run=_run_thermal,
-    description=__doc__,
+    description=DESCRIPTION,
 )
 DIAGNOSE_VEHICLE = Command(
     help="residual loop on the longitudinal vehicle model: find, add and score missing effects",
     add_arguments=_vehicle_args,
     run=_run_vehicle,
-    description=__doc__,
+    description=DESCRIPTION,
 )

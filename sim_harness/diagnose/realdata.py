@@ -283,7 +283,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     from dataclasses import asdict, replace
 
     from sim_harness.diagnose.battery import BatteryProblem, CellData
-    from sim_harness.diagnose.battery_data import load_cell_csv
+    from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
         BlindRow,
         battery_case,
@@ -312,7 +312,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
         return make
 
     def load(path: Path, period: float) -> CellData:
-        return load_cell_csv(path, CAPACITY_AH, 2.5, period)
+        return load_cell_data(path, CAPACITY_AH, 2.5, period)
 
     # the failing cases: one CAL cycle, 1 s, both OCV routes, the default loop
     for route, ocv_path in routes.items():

@@ -7,8 +7,17 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from controller.cli_contract import (
+    InputFile,
+    Interrupted,
+    OutputDir,
+    positive_float,
+    positive_int,
+)
 from controller.commands import Command
 from controller.errors import InputError
+from controller.telemetry.switch import add_telemetry_arguments, telemetry_settings
+from sim_harness.progress import add_quiet_option, set_quiet
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SIM_CONFIG = REPO / "config" / "sim" / "et17_endurance.toml"
@@ -17,24 +26,31 @@ DEFAULT_CONFIG = REPO / "config" / "et17.toml"
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(DEFAULT_CONFIG),
+                   type=InputFile(".toml", what="vehicle config"),
                    help="controller (vehicle) config file (TOML); default config/et17.toml")
     p.add_argument("--sim-config", default=str(DEFAULT_SIM_CONFIG),
+                   type=InputFile(".toml", what="simulator config"),
                    help="plant/scenario config (TOML); default config/sim/et17_endurance.toml")
-    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--out", required=True, type=OutputDir(what="output directory"),
+                   help="output directory (created)")
     p.add_argument("--seed", type=int, help="random seed (default: the sim config's seed)")
-    p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
-    p.add_argument("--laps", type=int, help="stop after this many laps (system-check lap incl.)")
+    p.add_argument("--duration", type=positive_float,
+                   help="stop after this much simulated time [s]")
+    p.add_argument("--laps", type=positive_int,
+                   help="stop after this many laps (system-check lap incl.)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
+    add_quiet_option(p, also="no summary print")
     p.add_argument("--stage-times", action="store_true",
                    help="also record the CPU time per loop stage (plant, frames, controller,"
                         " log) in summary.json's tick_stage_cpu_us (the run is slower)")
+    add_telemetry_arguments(p)
 
 
 def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
                   seed: int | None = None, duration_s: float | None = None,
                   laps: int | None = None, plots: bool = True, progress: bool = True,
-                  stage_times: bool = False) -> dict[str, Any]:
+                  stage_times: bool = False, telemetry: bool = False,
+                  telemetry_port: int | None = None) -> dict[str, Any]:
     """Run, write can.log, signals.csv, summary.json and plots into ``out``; return the summary."""
     import time
 
@@ -42,12 +58,14 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
     from sim_harness.sim.config import load_sim_settings
     from sim_harness.sim.outputs import write_plots, write_signals, write_summary
     from sim_harness.sim.run import run_closed_loop
+    from sim_harness.sim.thermal_offset import thermal_offset_note
 
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration must be > 0 s, got {duration_s}")
     if laps is not None and laps < 1:
         raise InputError(f"--laps must be >= 1, got {laps}")
-    settings = load_settings(config)
+    settings, telemetry_port = telemetry_settings(load_settings(config), telemetry,
+                                                  telemetry_port)
     sim = load_sim_settings(sim_config)
     if len(settings.motor.units) < 1:
         raise InputError(f"{config}: the simulator needs at least one [[motor.units]]")
@@ -57,21 +75,27 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
     except OSError as exc:
         raise InputError(f"--out {out_dir}: cannot create directory ({exc.strerror})") from None
     result = run_closed_loop(settings, sim, out_dir, seed, duration_s, laps, progress,
-                             stage_times=stage_times)
+                             stage_times=stage_times, telemetry_port=telemetry_port)
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
-    plot_paths = write_plots(out_dir, result.rows) if plots and sim.output.plots else []
+    plots = plots and sim.output.plots and not result.interrupted
+    plot_paths = (write_plots(out_dir, result.rows, result.limited, thermal_offset_note(sim))
+                  if plots else [])
     summary = dict(result.summary)
     summary["output_write_s"] = round(time.perf_counter() - t0, 2)
     summary["files"] = sorted(
         [p.name for p in plot_paths] + ["signals.csv", "summary.json"]
         + (["can.log"] if result.can_log is not None else []))
     write_summary(out_dir / "summary.json", summary)
+    if result.interrupted:
+        raise Interrupted(f"partial results ({summary['total_time_s']} s simulated, marked"
+                          f" \"partial\": true) in {out_dir}: summary.json, signals.csv, can.log")
     return summary
 
 
 def format_summary(summary: dict[str, Any]) -> list[str]:
     """A short human-readable report of a summary."""
+    from sim_harness.race_window import RACE_WINDOW_TEXT
 
     def _f(x: Any, digits: int) -> str:
         return "-" if x is None else f"{x:.{digits}f}"
@@ -84,8 +108,10 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
         f"  (endurance time {_f(summary['endurance_time_s'], 1)} s, driver change excluded)",
         "lap times [s]: " + (", ".join(f"{x:.1f}" for x in laps) if laps else "-"),
         f"energy used {_f(summary['energy_used_kwh'], 3)} kWh"
-        f" (regenerated {_f(summary['energy_regenerated_kwh'], 3)}),"
-        f" average battery power {_f(summary['average_battery_power_kw'], 2)} kW",
+        f" (regenerated {_f(summary['energy_regenerated_kwh'], 3)})",
+        f"average battery power {_f(summary['average_battery_power_kw'], 2)} kW, average speed"
+        f" {_f(summary['average_speed_kmh'], 2)} km/h {RACE_WINDOW_TEXT}"
+        f" ({_f(summary.get('race_window_time_s'), 1)} s; as `powerctl margin` computes them)",
         f"SoC min {_f(s['min_soc_pct'], 2)} % (weakest group {_f(s['min_group_soc_pct'], 2)}"
         f" %), max winding {_f(summary['max_winding_temp_c'], 1)} °C,"
         f" max cell {_f(summary['max_cell_temp_c'], 1)} °C,"
@@ -105,9 +131,11 @@ def format_summary(summary: dict[str, Any]) -> list[str]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    set_quiet(args.quiet)
     summary = run_endurance(args.config, args.sim_config, args.out, args.seed, args.duration,
                             args.laps, plots=not args.no_plots, progress=not args.quiet,
-                            stage_times=args.stage_times)
+                            stage_times=args.stage_times, telemetry=args.telemetry,
+                            telemetry_port=args.telemetry_port)
     if not args.quiet:
         for line in format_summary(summary):
             print(line)
