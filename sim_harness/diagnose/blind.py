@@ -10,18 +10,20 @@ effect              injection into the measured record           size expected f
 current offset      i + e  (the sensor reads e too much)         −(b_inj − b_ctrl) = e
 current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj = k
 OCV offset          v + c                                        c_inj − c_ctrl = c
-capacity fade       v + OCV(1 − q/(f Q)) − OCV(1 − q/Q), q the   f_inj / f_ctrl = f
-                    charge counted from the full start
+capacity fade       v + OCV(z_f) − OCV(z), z the control         f_inj / f_ctrl = f
+                    model's SoC, z_f = z0 − (z0 − z)/f
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
 The current and voltage injections are exactly what a sensor fault does to a record; the capacity
-fade changes the measured voltage by the OCV shift it causes (the record's OCV table), the one
-injection that uses a model. Both runs are sized on one structure — the effects either run
+fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
+run's OCV table), the one injection that uses a model. The loop runs on the injected records
+twice: from the plain baseline, and from the control's final structure (``base_effects``, the
+records' own effects already in the model). Both runs are sized on one structure — the effects either run
 named, plus the injected one (forced where the loop did not name it) — so every case has a size.
 Gain and capacity fade give the same voltage once the resistances are refitted
-(docs/diagnose.md); they are told apart by the IR drop: a gain scales the fitted R0 by 1/k
-against the control, a capacity fade leaves it.
+(docs/diagnose.md); they are told apart by the IR drop: a gain scales the IR drop per
+measured ampere (R0 × fitted gain) by 1/k against the control, a capacity fade leaves it.
 """
 
 from __future__ import annotations

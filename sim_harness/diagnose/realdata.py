@@ -314,7 +314,7 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     def load(path: Path, period: float) -> CellData:
         return load_cell_data(path, CAPACITY_AH, 2.5, period)
 
-    # the failing cases: one CAL cycle, 1 s, both OCV routes, the default loop
+    # the single-cycle cases of the original report: 1 s, both OCV routes, the default loop
     for route, ocv_path in routes.items():
         make = problem_of(ocv_path)
         cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
