@@ -219,7 +219,7 @@ def _problem(files: dict[str, Path], cal: list[str], val: str, period: float,
 @pytest.mark.data
 def test_single_cycle_offset_fit_is_exact_but_absorbs_the_records_own_drift(
         panasonic_25c: dict[str, Path]) -> None:
-    """The issue's failing case (25 °C, CAL US06, VAL LA92, 1 s, start SoC 1.0, +0.08 A): the
+    """The single-cycle failing case (25 °C, CAL US06, VAL LA92, 1 s, start SoC 1.0, +0.08 A): the
     offset fit recovers the injection exactly against the clean records (−0.080 A), so the
     corrected current and the validation score are the same whatever is injected (183.4 mV);
     the fit fails because one cycle cannot tell the offset from the records' own capacity

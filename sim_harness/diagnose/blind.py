@@ -19,8 +19,9 @@ The current and voltage injections are exactly what a sensor fault does to a rec
 fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
 run's OCV table), the one injection that uses a model. The loop runs on the injected records
 twice: from the plain baseline, and from the control's final structure (``base_effects``, the
-records' own effects already in the model). Both runs are sized on one structure — the effects either run
-named, plus the injected one (forced where the loop did not name it) — so every case has a size.
+records' own effects already in the model). The injected and the control run are sized on one
+structure — the effects either named, plus the injected one (forced where the loop did not name
+it) — so every case has a size.
 Gain and capacity fade give the same voltage once the resistances are refitted
 (docs/diagnose.md); they are told apart by the IR drop: a gain scales the IR drop per
 measured ampere (R0 × fitted gain) by 1/k against the control, a capacity fade leaves it.
