@@ -4,7 +4,6 @@ real-data failing case of a single calibration cycle (docs/diagnose.md)."""
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -28,6 +27,7 @@ from sim_harness.diagnose.synthetic import (
     ocv_table,
     true_cell,
 )
+from tests.conftest import write_ocv_csv
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -149,12 +149,7 @@ def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureF
         files[name] = tmp_path / f"{name}.csv"
         write_cell_csv(files[name], rec.time_s, rec.current_a, rec.voltage_v,
                        rec.temperature_c)
-    ocv = tmp_path / "ocv.csv"
-    with ocv.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["soc", "ocv_v"])
-        for s, v in zip(*ocv_table(), strict=True):
-            w.writerow([f"{s:.4f}", f"{v:.6f}"])
+    ocv = write_ocv_csv(tmp_path / "ocv.csv")
     out = tmp_path / "out.json"
     common = ["diagnose", "battery", "--data", str(files["cal"]), "--validate",
               str(files["val"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
