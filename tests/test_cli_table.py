@@ -202,9 +202,10 @@ ROWS: dict[tuple[str, ...], Row] = {
               "--quiet": True},
         variants=({"--plots": "{out}/plots", "--min-gain": "0.2", "--max-steps": "1",
                    "--params": "{cell}", "--save-params": "{out}/cell.json",
-                   "--initial-soc": "1", "--fit-period-s": "2"},),
+                   "--initial-soc": "1", "--fit-period-s": "2", "--score": ["{cell_mat}"]},),
         refused=(({"--capacity-ah": "3000"}, "--capacity-ah"),
-                 ({"--min-gain": "1.5"}, "--min-gain")),
+                 ({"--min-gain": "1.5"}, "--min-gain"),
+                 ({"--score": ["{cell_cal}"]}, "--score")),
     ),
     ("diagnose", "thermal"): Row(
         base={"--data": "{heat_cal}", "--validate": "{heat_val}", "--config": "{et17}",
