@@ -234,18 +234,33 @@ def test_the_simulators_can_log_reads_back_after_kill_9(tmp_path: Path) -> None:
     assert not (out / "summary.json").exists()  # the summary of a run is written at its end
 
 
+def _children(pid: int) -> list[str]:
+    """The child process ids of ``pid`` (Linux /proc; none where it cannot be read)."""
+    try:
+        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+
+
 def test_ctrl_c_on_validate_jobs_2_has_no_worker_tracebacks(tmp_path: Path) -> None:
     fx = build_cell(tmp_path / "fx")
     records = []
-    for k in range(200):  # enough work that Ctrl-C lands while the workers run
-        p = tmp_path / f"rec{k:03d}.csv"
+    for k in range(3000):  # far more work than the time to Ctrl-C, on either build
+        p = tmp_path / f"rec{k:04d}.csv"
         shutil.copyfile(fx["cell_cal"], p)
         records.append(str(p))
     proc = _start(["validate", "battery", "--params", fx["cell"], "--jobs", "2",
                    "--json", str(tmp_path / "v.json"), "--data", *records], tmp_path)
-    time.sleep(4.0)  # interpreter, imports and the two spawned workers (no timing asserted)
-    assert proc.poll() is None, "finished before Ctrl-C: give it more records"
-    code, _, err = _interrupt(proc)
+    try:
+        # the spawned workers (and multiprocessing's resource tracker) are running
+        _wait_for(lambda: len(_children(proc.pid)) >= 3, proc)
+        time.sleep(0.5)  # the workers import and take their first records
+        assert proc.poll() is None, "finished before Ctrl-C: give it more records"
+        code, _, err = _interrupt(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=120)  # the pipes closed whatever happened
     lines = [line for line in err.splitlines() if line.strip()]
     assert code == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
