@@ -122,6 +122,7 @@ class ControllerService:
             send(msg)
             if rec is not None:
                 rec.record(msg, False)
+        self.controller.output_stalled = self.bus_io.tx_stalled
         n = self.notifier
         if (
             n.enabled
@@ -221,7 +222,8 @@ def _run(args: argparse.Namespace) -> int:
         **dict(args.bus_option),
     )
     try:
-        bus_io = BusIO(factory, settings.bus.reopen_delay_s, settings.bus.max_frames_per_tick)
+        bus_io = BusIO(factory, settings.bus.reopen_delay_s, settings.bus.max_frames_per_tick,
+                       settings.bus.stall_after_s)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         iface = args.interface or settings.bus.interface
         chan = args.channel or settings.bus.channel

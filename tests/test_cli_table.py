@@ -32,12 +32,11 @@ import pytest
 
 from controller.cli import build_parser, main
 from controller.cli_contract import InputDir, InputFile, InputPath, OutputDir, OutputFile
+from sim_harness.bench.suite import SECTIONS
 from tests.cli_fixtures import build
 
 Value = str | list[str] | bool | None  # None in an override: leave the option out
 
-SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness")
 NEEDS_DATA = "needs the Panasonic data set (../shared/data); its own test module runs it"
 
 
@@ -205,9 +204,10 @@ ROWS: dict[tuple[str, ...], Row] = {
               "--quiet": True},
         variants=({"--plots": "{out}/plots", "--min-gain": "0.2", "--max-steps": "1",
                    "--params": "{cell}", "--save-params": "{out}/cell.json",
-                   "--initial-soc": "1", "--fit-period-s": "2"},),
+                   "--initial-soc": "1", "--fit-period-s": "2", "--score": ["{cell_mat}"]},),
         refused=(({"--capacity-ah": "3000"}, "--capacity-ah"),
-                 ({"--min-gain": "1.5"}, "--min-gain")),
+                 ({"--min-gain": "1.5"}, "--min-gain"),
+                 ({"--score": ["{cell_cal}"]}, "--score")),
     ),
     ("diagnose", "thermal"): Row(
         base={"--data": "{heat_cal}", "--validate": "{heat_val}", "--config": "{et17}",

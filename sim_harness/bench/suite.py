@@ -18,7 +18,7 @@ from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
 SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness", "resim", "startup")
+            "closed_loop", "replay", "lateness", "resim", "zenoh", "startup")
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,8 @@ class Plan:
     resim_log_s: float
     resim_runs: int
     startup_runs: int
+    zenoh_pings: int = 1000
+    zenoh_flood_s: float = 10.0
 
 
 FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs=3,
@@ -51,7 +53,8 @@ FULL = Plan(control_step_s=60.0, control_step_runs=5, limits_s=60.0, limits_runs
 QUICK = Plan(control_step_s=20.0, control_step_runs=3, limits_s=20.0, limits_runs=2,
              ekf_steps=3000, ekf_runs=3, thermal_samples=300, thermal_runs=3, ecm_runs=2,
              sim_runs=1, replay_log_s=300.0, replay_runs=1, lateness_s=5.0, resim_logs=4,
-             resim_log_s=60.0, resim_runs=1, startup_runs=3)
+             resim_log_s=60.0, resim_runs=1, zenoh_pings=1000, zenoh_flood_s=3.0,
+             startup_runs=3)
 
 #: (figure, budget, sense): "max" = the median must not exceed the budget, "min" = not fall below.
 BUDGETS: tuple[tuple[str, float, str], ...] = (
@@ -170,6 +173,11 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
         _section(result, "resim", lambda: bench_resim(
             config, work, plan.resim_logs, plan.resim_log_s, plan.resim_runs,
             progress=progress), progress)
+    if not skipped("zenoh"):
+        from sim_harness import bench_zenoh
+
+        _section(result, "zenoh", lambda: bench_zenoh.compare(plan.zenoh_pings,
+                                                              plan.zenoh_flood_s), progress)
     if not skipped("startup"):
         from sim_harness.bench.startup import bench_startup
 
@@ -378,6 +386,12 @@ def table_lines(result: dict[str, Any]) -> list[str]:
                      f" histogram {hist} (reported, not asserted)")
     if rs:
         notes += _resim_notes(rs)
+    zen = sec.get("zenoh")
+    if zen:
+        from sim_harness.bench_zenoh import summary_lines
+
+        notes.append("CAN over Zenoh vs raw Zenoh vs python-can udp_multicast (sim_harness."
+                     "bench_zenoh):\n   " + "\n   ".join(summary_lines(zen)))
     if su:
         from sim_harness.bench.startup import notes as startup_notes
 

@@ -1,0 +1,311 @@
+"""Real-data blind cases: measured records with one injected effect of known size, sized against a
+control run on the same records without it (docs/diagnose.md, "Real records with an injected
+effect").
+
+Injections (every record of a case, CAL and VAL alike):
+
+==================  ===========================================  ===============================
+effect              injection into the measured record           size expected from the fits
+==================  ===========================================  ===============================
+current offset      i + e  (the sensor reads e too much)         −(b_inj − b_ctrl) = e
+current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj = k
+OCV offset          v + c                                        c_inj − c_ctrl = c
+capacity fade       v + OCV(z_f) − OCV(z), z the control         f_inj / f_ctrl = f
+                    model's SoC, z_f = z0 − (z0 − z)/f
+auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
+==================  ===========================================  ===============================
+
+The current and voltage injections are exactly what a sensor fault does to a record; the capacity
+fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
+run's OCV table), the one injection that uses a model. The loop runs on the injected records
+twice: from the plain baseline, and from the control's final structure (``base_effects``, the
+records' own effects already in the model). The injected and the control run are sized on one
+structure — the effects either named, plus the injected one (forced where the loop did not name
+it) — so every case has a size.
+Gain and capacity fade give the same voltage once the resistances are refitted
+(docs/diagnose.md); they are told apart by the IR drop: a gain scales the IR drop per
+measured ampere (R0 × fitted gain) by 1/k against the control, a capacity fade leaves it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from controller.battery.ecm import simulate
+from controller.battery.tables import Table2D
+from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
+from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
+
+#: Accepted size error: this fraction of the injected size.
+SIZE_TOLERANCE = 0.2
+#: The effect a battery injection stands for, the parameter it is read from, and how a size is
+#: derived from the injected and the control fits (see the module docstring).
+BATTERY_EFFECTS: dict[str, tuple[str, str, Callable[[float, float], float]]] = {
+    "current_offset": ("current_sensor_offset", "current_offset_a", lambda i, c: -(i - c)),
+    "current_gain": ("current_sensor_gain", "current_gain", lambda i, c: c / i),
+    "ocv_offset": ("ocv_offset", "ocv_offset_v", lambda i, c: i - c),
+    "capacity_fade": ("capacity_error", "capacity_factor", lambda i, c: i / c),
+}
+#: Gain and capacity fade: either name is accepted from the loop (identical voltage).
+SOC_SCALE_EFFECTS = ("current_sensor_gain", "capacity_error")
+#: The value of each injection when nothing is injected (offsets 0, factors 1).
+NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0}
+
+
+def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
+                   capacity_ah: float, soc_path: FloatArray | None = None) -> CellData:
+    """``rec`` with ``effect`` of ``size`` injected (module docstring); the capacity fade
+    shifts the voltage by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC over
+    the record (``soc_path``, e.g. the control model's; default coulomb counting of ``rec``
+    from full) and z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
+    if effect == "current_offset":
+        return replace(rec, current_a=rec.current_a + size)
+    if effect == "current_gain":
+        return replace(rec, current_a=rec.current_a * size)
+    if effect == "ocv_offset":
+        return replace(rec, voltage_v=rec.voltage_v + size)
+    if effect == "capacity_fade":
+        if soc_path is None:
+            dt = np.diff(rec.time_s, prepend=rec.time_s[0])
+            soc_path = 1.0 - np.cumsum(rec.current_a * dt) / 3600.0 / capacity_ah
+        z = np.asarray(soc_path, dtype=float)
+        z_fade = z[0] - (z[0] - z) / size
+        temp = rec.temperature_c
+        shift = ocv.evaluate(z_fade, temp) - ocv.evaluate(z, temp)
+        return replace(rec, voltage_v=rec.voltage_v + shift)
+    raise ValueError(f"unknown injection {effect!r}")
+
+
+@dataclass
+class BlindRow:
+    """One injected case against its control."""
+
+    case: str
+    effect: str
+    injected: float
+    fitted: float
+    named_control: tuple[str, ...]
+    named_injected: tuple[str, ...]
+    ok_name: bool  # the injected run named it (or its equivalent) and the control did not
+    ok_size: bool
+    rmse_control: float  # final validation RMSE of the control run [report unit]
+    rmse_baseline: float  # baseline validation RMSE of the injected run
+    rmse_final: float  # final validation RMSE of the injected run
+    r0_ratio: float = math.nan  # IR drop per measured A, injected / control (gain vs capacity)
+    note: str = ""
+    #: the loop on the injected records started from the control's final structure: the
+    #: effects it added, whether the injected one is among them, its final validation RMSE
+    added_on_control: tuple[str, ...] = ()
+    ok_name_on_control: bool = False
+    rmse_on_control: float = math.nan
+
+
+def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
+    """The run's final model refitted as ``effects`` (itself when the structure is the same)."""
+    final: BatteryFit = result.final
+    return final if set(final.effects) == set(effects) else problem.fit(effects, final)
+
+
+def _final_rmse(problem: Any, result: LoopResult) -> float:
+    """Validation RMSE of the final model in the report unit (the score the loop chooses by)."""
+    return error_stats(result.final_residual, problem.scale).rmse
+
+
+def _r0(fit: BatteryFit) -> float:
+    """The IR drop per measured ampere: mean R0 × the fitted sensor gain (1 without one) [Ω]."""
+    return float(np.mean(fit.params.r0_ohm.values)) * fit.values.get("current_gain", 1.0)
+
+
+def _soc_paths(problem: BatteryProblem, result: LoopResult) -> tuple[list[FloatArray],
+                                                                     list[FloatArray]]:
+    """The control model's SoC over every CAL and VAL record (its own start SoCs)."""
+    fit: BatteryFit = result.final
+    cal = [simulate(fit.params, r.time_s, r.current_a, r.temperature_c, s0).soc
+           for r, s0 in zip(problem.cals, problem.cal_start_socs(fit), strict=True)]
+    val = [sim.soc for sim in problem.simulate_val(fit)]
+    return cal, val
+
+
+def battery_case(case: str, effect: str, size: float, make_problem: Callable[
+        [Sequence[CellData], Sequence[CellData]], BatteryProblem],
+                 cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
+                 capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
+                 **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
+    """Run the loop on the control, on the injected records from the plain baseline, and on
+    the injected records from the control's structure; the row and the control run (pass it
+    back for the next effect on the same records). The capacity fade follows the control
+    model's SoC over each record."""
+    loop_kw = {"intervals": False, **loop_kw}
+    if control is None:
+        p_ctrl = make_problem(cal, val)
+        control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
+    p_ctrl, r_ctrl = control
+    paths = (_soc_paths(p_ctrl, r_ctrl) if effect == "capacity_fade"
+             else ([None] * len(cal), [None] * len(val)))
+    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
+             for r, z in zip(cal, paths[0], strict=True)]
+    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
+             for r, z in zip(val, paths[1], strict=True)]
+    p_inj = make_problem(cal_i, val_i)
+    r_inj = run_loop(p_inj, **loop_kw)
+    p_top = make_problem(cal_i, val_i)
+    p_top.base_effects = tuple(r_ctrl.final.effects)
+    r_top = run_loop(p_top, **loop_kw)
+    name, param, size_of = BATTERY_EFFECTS[effect]
+    # both sized on one structure: what either run named, plus the effect (forced)
+    both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
+    if name in SOC_SCALE_EFFECTS:  # the other one is the same voltage: sized as this one alone
+        both = tuple(e for e in both if e == name or e not in SOC_SCALE_EFFECTS)
+    f_inj, f_ctrl = _sized(p_inj, r_inj, both), _sized(p_ctrl, r_ctrl, both)
+    fitted = size_of(f_inj.values[param], f_ctrl.values[param])
+    named = tuple(r_inj.final.effects)
+    accepted = SOC_SCALE_EFFECTS if name in SOC_SCALE_EFFECTS else (name,)
+    # named because of the injection: in the injected run, not already in the control
+    in_control = any(e in r_ctrl.final.effects for e in accepted)
+    ok_name = any(e in named for e in accepted) and not in_control
+    added = tuple(e for e in r_top.final.effects if e not in r_ctrl.final.effects)
+    neutral = NEUTRAL[effect]
+    ok_size = abs(fitted - size) <= SIZE_TOLERANCE * abs(size - neutral)
+    row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
+                   named_control=tuple(r_ctrl.final.effects), named_injected=named,
+                   ok_name=ok_name, ok_size=ok_size,
+                   rmse_control=_final_rmse(p_ctrl, r_ctrl),
+                   rmse_baseline=float(r_inj.baseline_stats.rmse),
+                   rmse_final=_final_rmse(p_inj, r_inj),
+                   r0_ratio=_r0(f_inj) / _r0(f_ctrl), note="; ".join(r_inj.identifiability),
+                   added_on_control=added,
+                   ok_name_on_control=any(e in added for e in accepted),
+                   rmse_on_control=_final_rmse(p_top, r_top))
+    return row, control
+
+
+def gain_or_capacity(r0_ratio: float, gain: float) -> str:
+    """Which of a gain ``gain`` and a capacity fade the R0 ratio (injected / control) points to:
+    a gain moves it to 1/gain, a fade leaves it at 1 (nearer of the two)."""
+    return ("current_gain" if abs(r0_ratio - 1.0 / gain) < abs(r0_ratio - 1.0)
+            else "capacity_fade")
+
+
+def _name_mark(row: BlindRow) -> str:
+    """ok; ctrl: named in both runs (the name shows nothing, the size does); NO."""
+    if row.ok_name:
+        return "ok"
+    accepted = (SOC_SCALE_EFFECTS if BATTERY_EFFECTS.get(row.effect, ("",))[0] in
+                SOC_SCALE_EFFECTS else (BATTERY_EFFECTS.get(row.effect, (row.effect,))[0],))
+    return "ctrl" if any(e in row.named_injected for e in accepted) else "NO"
+
+
+def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
+    """The printed table of the blind cases."""
+    out = [f"{'case':<34} {'injection':<15} {'injected':>9} {'fitted':>9} {'size':>4} "
+           f"{'named (injected run)':<44} {'name':>4} {'R0 i/c':>7} "
+           f"{'VAL RMSE ctrl / base → final':>30} [{unit}]"]
+    for r in rows:
+        named = ", ".join(r.named_injected) or "—"
+        ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
+        out.append(f"{r.case:<34} {r.effect:<15} {r.injected:9.4g} {r.fitted:9.4g} "
+                   f"{'ok' if r.ok_size else 'NO':>4} {named:<44} "
+                   f"{_name_mark(r):>4} {ratio:>7} "
+                   f"{r.rmse_control:10.4g} / {r.rmse_baseline:7.4g} → {r.rmse_final:7.4g}")
+        out.append(f"  control run named: {', '.join(r.named_control) or '—'}")
+        if math.isfinite(r.rmse_on_control):
+            out.append(f"  from the control's structure: added "
+                       f"{', '.join(r.added_on_control) or '—'} "
+                       f"({'ok' if r.ok_name_on_control else 'NO'}), VAL RMSE "
+                       f"{r.rmse_on_control:.4g} {unit}")
+        if r.note:
+            out.append(f"  note: {r.note}")
+    n = len(rows)
+    on_top = [r for r in rows if math.isfinite(r.rmse_on_control)]
+    if on_top:
+        out.append(f"named from the control's structure {sum(r.ok_name_on_control for r in on_top)}"
+                   f"/{len(on_top)}")
+    out.append(f"named {sum(r.ok_name for r in rows)}/{n} (ctrl: also named in the control run; "
+               f"NO: not named), sized within "
+               f"{100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
+    return "\n".join(out)
+
+
+def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[Any],
+                 mass_kg: float, **loop_kw: Any) -> BlindRow:
+    """A constant auxiliary load ``power_w`` [W] added to the battery current of every trip
+    (i + P/v), the loop run on the control and the injected trips."""
+    from sim_harness.diagnose.vehicle import VehicleProblem, VehicleRecord
+    from sim_harness.vehicle.signals import trip_signals
+
+    def injected(recs: Sequence[Any]) -> list[Any]:
+        out = []
+        for rec in recs:
+            trip = replace(rec.trip, current_a=rec.trip.current_a + power_w / rec.trip.voltage_v)
+            out.append(VehicleRecord(trip, trip_signals(trip)))
+        return out
+
+    runs = []
+    for c, v in ((list(cal), list(val)), (injected(cal), injected(val))):
+        problem = VehicleProblem(c, v, mass_kg)
+        result = run_loop(problem, **loop_kw)
+        runs.append((problem, result))
+    (pc, r_ctrl), (pi, r_inj) = runs
+    both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, "auxiliary_load")))
+    p_ctrl, p_inj = (float((r.final if set(r.final.effects) == set(both)
+                            else p.fit(both, r.final)).params.aux_base_power_w)
+                     for p, r in runs)
+    rmse_ctrl, rmse_inj = _final_rmse(pc, r_ctrl), _final_rmse(pi, r_inj)
+    fitted = p_inj - p_ctrl
+    named = tuple(r_inj.final.effects)
+    return BlindRow(case=case, effect="auxiliary_load", injected=power_w, fitted=fitted,
+                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
+                    ok_name=("auxiliary_load" in named
+                             and "auxiliary_load" not in r_ctrl.final.effects),
+                    ok_size=abs(fitted - power_w) <= SIZE_TOLERANCE * abs(power_w),
+                    rmse_control=rmse_ctrl, rmse_baseline=float(r_inj.baseline_stats.rmse),
+                    rmse_final=rmse_inj)
+
+
+def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
+    """The smallest size tried above which every size tried was named (or none)."""
+    smallest = None
+    for r in reversed(tried):
+        if not named(r):
+            break
+        smallest = r.injected
+    return "none of these" if smallest is None else f"{smallest:g}"
+
+
+def format_detection(rows: Sequence[BlindRow]) -> str:
+    """Per injection: the sizes tried on one record set, whether the loop named each (y/n: from
+    the plain baseline / from the control's structure), and the smallest size above which every
+    size tried was named."""
+    out = []
+    for effect in dict.fromkeys(r.effect for r in rows):
+        tried = sorted((r for r in rows if r.effect == effect),
+                       key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
+        marks = ", ".join(f"{r.injected:g} ({'y' if r.ok_name else 'n'}/"
+                          f"{'y' if r.ok_name_on_control else 'n'})" for r in tried)
+        out.append(f"{effect}: {marks} → smallest named from the baseline: "
+                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's structure: "
+                   f"{_smallest(tried, lambda r: r.ok_name_on_control)}")
+    return "\n".join(out)
+
+
+def markdown_rows(rows: Sequence[BlindRow]) -> str:
+    """The rows as a Markdown table (the manual's copy of the printed table)."""
+    out = ["| case | injection | injected | fitted | size | named from the baseline "
+           "| added from the control's structure | R0 i/c | VAL RMSE: control / injected "
+           "baseline → final |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
+        on_top = ("" if not math.isfinite(r.rmse_on_control) else
+                  f"{', '.join(r.added_on_control) or '—'} "
+                  f"({'ok' if r.ok_name_on_control else 'NO'})")
+        out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
+                   f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
+                   f"({_name_mark(r)}) | {on_top} | {ratio} | "
+                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
+    return "\n".join(out)
