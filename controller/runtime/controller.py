@@ -84,19 +84,16 @@ class Controller:
         self._last_step_s: float | None = None
         self._elapsed_periods = 0
         self._next_slow_periods = 0
+        #: Whether the current tick runs the estimator-rate work (set by _compute_limits).
+        self._slow_tick = False
+        #: Pack power [W] for the range estimate (0 while the voltage is not valid).
+        self._pack_power_w = 0.0
         self._slow_every = max(1, round(settings.loop.estimator_period_s / settings.loop.period_s))
         self._split_equal = settings.limits.split == "equal"
+        self._period_s = settings.loop.period_s
         self._build_health_tables()
-        s = self.snapshot
-        self._i_current = s.index("pack_current_a")
-        self._i_voltage = s.index("pack_voltage_v")
-        self._i_tmax = s.index("cell_temp_max_c")
-        self._i_tmin = s.index("cell_temp_min_c")
-        self._i_dcl = s.index("bms_discharge_limit_a")
-        self._i_ccl = s.index("bms_charge_limit_a")
-        self._i_dc_inv = [
-            s.index(f"dc_current_a_{u.inverter.lower()}") for u in settings.motor.units
-        ]
+        self._bind_inputs()
+        self._set_up_cross_checks()
         n_m = len(self.motors)
         self._inv_dc = [0.0] * n_m
         self._inv_dcb = [0.0] * n_m
@@ -106,26 +103,47 @@ class Controller:
         self._margin = [0.0] * n_m
         e = settings.energy
         self.range = RangeEstimator(e.lap_length_m, e.race_distance_m or None)
-        self._i_speed = s.index("vehicle_speed_mps")
-        self._i_rpm = [
-            s.index(f"motor_speed_rpm_{u.inverter.lower()}") for u in settings.motor.units
-        ]
         #: wheel speed [m/s] per motor rpm
         self._mps_per_rpm = 2.0 * math.pi / 60.0 / e.gear_ratio * e.wheel_radius_m
         self._pack_energy_wh = settings.battery.energy_kwh * 1000.0
+        self._motor_pair = (
+            MotorThermalPair(self.motors[0].model, self.motors[1].model)
+            if len(self.motors) == 2
+            and all(m.model.copper_only and m.dt_s == self._period_s for m in self.motors)
+            else None
+        )
+
+    # ------------------------------------------------------------------ set-up
+    def _bind_inputs(self) -> None:
+        """Snapshot positions of the inputs the tick reads (-1: not mapped)."""
+        s = self.snapshot
+        units = self.settings.motor.units
+        self._i_current = s.index("pack_current_a")
+        self._i_voltage = s.index("pack_voltage_v")
+        self._i_tmax = s.index("cell_temp_max_c")
+        self._i_tmin = s.index("cell_temp_min_c")
+        self._i_dcl = s.index("bms_discharge_limit_a")
+        self._i_ccl = s.index("bms_charge_limit_a")
+        self._i_dc_inv = [s.index(f"dc_current_a_{u.inverter.lower()}") for u in units]
+        self._i_speed = s.index("vehicle_speed_mps")
+        self._i_rpm = [s.index(f"motor_speed_rpm_{u.inverter.lower()}") for u in units]
         self._i_dc_link = [
-            s.index(f"dc_link_voltage_v_{u.inverter.lower()}") for u in settings.motor.units
+            i for i in (s.index(f"dc_link_voltage_v_{u.inverter.lower()}") for u in units)
+            if i >= 0
         ]
-        self._i_dc_link = [i for i in self._i_dc_link if i >= 0]
         # The current cross-check needs every inverter's DC current.
         self._i_dc_check = self._i_dc_inv if all(i >= 0 for i in self._i_dc_inv) else []
         self._i_cell_lo = s.index("cell_voltage_min_v")
         self._i_cell_hi = s.index("cell_voltage_max_v")
+
+    def _set_up_cross_checks(self) -> None:
+        """Tolerances of the redundant-measurement checks and the stand-ins for a stale BMS
+        current (see :meth:`_cross_check_failed`, :meth:`_fallback_current_a`)."""
+        settings = self.settings
         self._fresh_window_s = (
             max(m.timeout_s for m in self.signal_map.messages) if self.signal_map.messages else 1.0
         )
         self._mismatch_since_s = math.nan
-        self._period_s = settings.loop.period_s
         self._voltage_valid_min_v = settings.battery.voltage_valid_min_v
         self._n_series = settings.battery.n_series
         p = settings.plausibility
@@ -140,8 +158,9 @@ class Controller:
             if "pack_current_a" in inputs
             else 0.0
         )
+        names = self.snapshot.names
         self._dc_inputs = [
-            (i, messages[inputs[s.names[i]].message].timeout_s) for i in self._i_dc_check
+            (i, messages[inputs[names[i]].message].timeout_s) for i in self._i_dc_check
         ]
         self._unknown_current_sigma_a = settings.limits.pack_discharge_max_a
         # the inverters' sum misses the auxiliary loads: the cross-check tolerance bounds that
@@ -149,14 +168,7 @@ class Controller:
         self._inverter_sum_sigma_a = (
             p.current_mismatch_a if p.current_mismatch_a > 0.0 else self._unknown_current_sigma_a
         )
-        self._motor_pair = (
-            MotorThermalPair(self.motors[0].model, self.motors[1].model)
-            if len(self.motors) == 2
-            and all(m.model.copper_only and m.dt_s == self._period_s for m in self.motors)
-            else None
-        )
 
-    # ------------------------------------------------------------------ set-up
     def _build_health_tables(self) -> None:
         """Which mapped messages feed the pack limits and which feed each motor."""
         inputs = self.settings.inputs
@@ -208,9 +220,31 @@ class Controller:
     # ------------------------------------------------------------------ tick
     def step(self, now_s: float) -> list[can.Message]:
         """Run one control tick at ``now_s``; return the frames to send (reused objects)."""
-        stages = self.stage_ns
-        if stages is not None:
-            stages[0] = perf_counter_ns()
+        if self.stage_ns is not None:
+            return self._step_timed(now_s, self.stage_ns)
+        dt = self._advance_clock(now_s)
+        pack_fault = self._update_battery(now_s, dt)
+        self._update_motors(now_s, dt)
+        out = self._compute_limits(now_s, dt, pack_fault)
+        return self._publish(now_s, out)
+
+    def _step_timed(self, now_s: float, stages: list[int]) -> list[can.Message]:
+        """:meth:`step` with ``perf_counter_ns`` taken around its phases (see ``stage_ns``)."""
+        stages[0] = perf_counter_ns()
+        dt = self._advance_clock(now_s)
+        pack_fault = self._update_battery(now_s, dt)
+        stages[1] = perf_counter_ns()
+        self._update_motors(now_s, dt)
+        stages[2] = perf_counter_ns()
+        out = self._compute_limits(now_s, dt, pack_fault)
+        stages[3] = perf_counter_ns()
+        frames = self._publish(now_s, out)
+        stages[4] = perf_counter_ns()
+        return frames
+
+    def _advance_clock(self, now_s: float) -> float:
+        """The time step [s] since the last tick, snapped to the period grid (0 after a
+        duplicated tick time or a backward jump)."""
         period = self._period_s
         dt = period if self._last_step_s is None else now_s - self._last_step_s
         if dt < 0.0:
@@ -230,8 +264,12 @@ class Controller:
             self._elapsed_periods += max(1, n)
         self._last_step_s = now_s
         self.counters.ticks += 1
+        return dt
+
+    def _update_battery(self, now_s: float, dt_s: float) -> Reason:
+        """Pack input health, the EKF update and the cross-checks; fill :attr:`pack_inputs`.
+        Returns the pack fault (``Reason.NONE``: healthy)."""
         values = self.snapshot.values
-        pack = self.pack_inputs
         pack_fault = self._group_fault(self._pack_messages, now_s)
         voltage = values[self._i_voltage]
         voltage_valid = pack_fault is Reason.NONE and voltage >= self._voltage_valid_min_v
@@ -239,27 +277,53 @@ class Controller:
         # Unmapped cell temperatures: the model's own temperature stands in (25 °C until known).
         t_max = values[self._i_tmax] if self._i_tmax >= 0 else self.battery.temp_c
         t_min = values[self._i_tmin] if self._i_tmin >= 0 else t_max
-        model_temp = 0.5 * (t_max + t_min)
-        if pack_fault is Reason.NONE or self.battery.ready:
-            current_sigma_a = 0.0
-            model_current = current
-            if pack_fault is not Reason.NONE and not (
-                now_s - self.snapshot.stamps_s[self._i_current] <= self._current_timeout_s
-                and current == current
-            ):
-                model_current, current_sigma_a = self._fallback_current_a(now_s)
-            try:
-                self.battery.update(model_current, voltage, voltage_valid, model_temp, dt)
-                if current_sigma_a > 0.0:
-                    self.battery.widen_for_current_bias(current_sigma_a, dt)
-            except (ValueError, ZeroDivisionError, OverflowError):
-                self.counters.estimator_errors += 1
-                pack_fault = Reason.CONTROLLER_FAULT
+        if (pack_fault is Reason.NONE or self.battery.ready) and not self._update_ekf(
+            now_s, pack_fault, current, voltage, voltage_valid, 0.5 * (t_max + t_min), dt_s
+        ):
+            pack_fault = Reason.CONTROLLER_FAULT
         if pack_fault is Reason.NONE and self._cross_check_failed(
             now_s, current, voltage, voltage_valid
         ):
             pack_fault = Reason.IMPLAUSIBLE_INPUT
             self.counters.implausible_ticks += 1
+        self._pack_power_w = current * voltage if voltage_valid else 0.0
+        self._fill_pack_inputs(pack_fault, voltage_valid, t_max, t_min)
+        return pack_fault
+
+    def _update_ekf(
+        self,
+        now_s: float,
+        pack_fault: Reason,
+        current_a: float,
+        voltage_v: float,
+        voltage_valid: bool,
+        temp_c: float,
+        dt_s: float,
+    ) -> bool:
+        """One EKF update on the measured current, or on its stand-in while the BMS's current
+        is stale (with the covariance widened for the stand-in's bias). False: it failed."""
+        current_sigma_a = 0.0
+        model_current = current_a
+        if pack_fault is not Reason.NONE and not (
+            now_s - self.snapshot.stamps_s[self._i_current] <= self._current_timeout_s
+            and current_a == current_a
+        ):
+            model_current, current_sigma_a = self._fallback_current_a(now_s)
+        try:
+            self.battery.update(model_current, voltage_v, voltage_valid, temp_c, dt_s)
+            if current_sigma_a > 0.0:
+                self.battery.widen_for_current_bias(current_sigma_a, dt_s)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            self.counters.estimator_errors += 1
+            return False
+        return True
+
+    def _fill_pack_inputs(
+        self, pack_fault: Reason, voltage_valid: bool, t_max: float, t_min: float
+    ) -> None:
+        """The limit calculator's pack inputs: health, EKF state, temperatures, BMS limits."""
+        values = self.snapshot.values
+        pack = self.pack_inputs
         pack.fault = pack_fault
         pack.degraded = Reason.NONE if voltage_valid else Reason.VOLTAGE_NOT_VALID
         ekf = self.battery.ekf
@@ -277,10 +341,12 @@ class Controller:
         pack.cell_temp_min_c = t_min
         pack.bms_discharge_limit_a = values[self._i_dcl] if self._i_dcl >= 0 else math.nan
         pack.bms_charge_limit_a = values[self._i_ccl] if self._i_ccl >= 0 else math.nan
-        if stages is not None:
-            stages[1] = perf_counter_ns()
+
+    def _update_motors(self, now_s: float, dt_s: float) -> None:
+        """Each motor's input health and thermal network step."""
+        values = self.snapshot.values
         pair = self._motor_pair
-        if pair is not None and dt == period:
+        if pair is not None and dt_s == self._period_s:
             # Two copper-only networks, one period: both stepped by one generated call.
             a, b = self.motors
             fault_a = self._group_fault(self._motor_messages[0], now_s)
@@ -295,36 +361,37 @@ class Controller:
         else:
             for k, motor in enumerate(self.motors):
                 fault = self._group_fault(self._motor_messages[k], now_s)
-                motor.update(values, dt, fault is Reason.NONE)
+                motor.update(values, dt_s, fault is Reason.NONE)
                 self.motor_inputs[k].fault = fault
-        if stages is not None:
-            stages[2] = perf_counter_ns()
+
+    def _compute_limits(self, now_s: float, dt_s: float, pack_fault: Reason) -> LimitOutput:
+        """The range estimate and the limits; decides whether this is an estimator-rate tick."""
         # The estimator-rate work runs every N periods of elapsed time (counted on the grid).
-        slow = self._elapsed_periods >= self._next_slow_periods
-        if self.battery.ready and pack_fault is Reason.NONE and dt > 0.0:
+        self._slow_tick = self._elapsed_periods >= self._next_slow_periods
+        pack = self.pack_inputs
+        if self.battery.ready and pack_fault is Reason.NONE and dt_s > 0.0:
             self.range.update(
-                dt,
-                current * voltage if voltage_valid else 0.0,
+                dt_s,
+                self._pack_power_w,
                 self._speed_mps(now_s),
                 pack.soc,
                 self.settings.battery.soc_min_fraction,
                 self._pack_energy_wh,
             )
-        out = self.calculator.compute(pack, self.motor_inputs, dt, slow)
-        if stages is not None:
-            stages[3] = perf_counter_ns()
+        return self.calculator.compute(pack, self.motor_inputs, dt_s, self._slow_tick)
+
+    def _publish(self, now_s: float, out: LimitOutput) -> list[can.Message]:
+        """Count the status and encode the output frames (the estimator frames on slow ticks)."""
         self.last_output = out
         if out.status is Status.FAULT:
             self.counters.faults += 1
         elif out.status is Status.DEGRADED:
             self.counters.degraded += 1
         frames = self._encode(now_s, out)
-        if slow:
+        if self._slow_tick:
             # After a stall: back onto the grid, no burst of estimator frames.
             self._next_slow_periods = self._elapsed_periods + self._slow_every
             frames = frames + self._encode_slow(now_s)
-        if stages is not None:
-            stages[4] = perf_counter_ns()
         return frames
 
     def _cross_check_failed(
