@@ -124,6 +124,143 @@ class _Field:
                    layout.scale, layout.offset)
 
 
+@dataclass
+class PlannedMessage:
+    """One mapped message of the plan, with what the fused decoder is generated from."""
+
+    mapped: MappedMessage
+    dbc_message: Message
+    #: the signals its decoder returns, in order: the inputs', the counter, the quadratures
+    decoded: list[str]
+
+
+@dataclass
+class SignalPlan:
+    """How every mapped frame is decoded, checked and stored: from the config and DBC alone."""
+
+    input_names: tuple[str, ...]
+    messages: list[PlannedMessage]
+
+
+def build_signal_plan(settings: Settings, db: Database) -> SignalPlan:
+    """The decoding plan of the configured inputs (raises ConfigError naming what is wrong)."""
+    input_names = tuple(settings.inputs)
+    snapshot_index = {n: i for i, n in enumerate(input_names)}
+    by_message: dict[str, list[str]] = {}
+    for name, mapping in settings.inputs.items():
+        by_message.setdefault(mapping.message, []).append(name)
+    planned: list[PlannedMessage] = []
+    by_key: dict[int, MappedMessage] = {}
+    for msg_name, names in by_message.items():
+        p = _plan_message(settings, db, msg_name, names, len(planned), snapshot_index)
+        key = frame_key(p.mapped.frame_id, p.mapped.is_extended)
+        if key in by_key:
+            raise ConfigError(
+                f"{settings.source}: messages '{by_key[key].name}' and '{msg_name}' map"
+                f" the same frame ID 0x{p.mapped.frame_id:X}; map both inputs from one message"
+                " table"
+            )
+        by_key[key] = p.mapped
+        planned.append(p)
+    return SignalPlan(input_names, planned)
+
+
+def _plan_message(settings: Settings, db: Database, msg_name: str, input_names: list[str],
+                  message_index: int, snapshot_index: dict[str, int]) -> PlannedMessage:
+    """The plan of one configured message table and the inputs it carries."""
+    msg_cfg = settings.messages[msg_name]
+    dbc_name = msg_cfg.dbc_message or msg_name
+    message = find_message(db, dbc_name, settings.source, f"messages.{msg_name}")
+    node_ids = {inv.name: inv.node_id for inv in settings.inverters}
+    frame_id = message.frame_id | (node_ids[msg_cfg.inverter] if msg_cfg.inverter else 0)
+    signals = [settings.inputs[n].signal for n in input_names]
+    decoded = list(signals)
+    counter_modulus = 0
+    counter_index = -1
+    if msg_cfg.counter_signal:
+        try:
+            counter = message.get_signal_by_name(msg_cfg.counter_signal)
+        except KeyError:
+            raise ConfigError(
+                f"{settings.source}: 'messages.{msg_name}.counter_signal' ="
+                f" '{msg_cfg.counter_signal}' is not a signal of {dbc_name}"
+            ) from None
+        counter_index = len(decoded)
+        decoded.append(counter.name)
+        counter_modulus = 1 << counter.length
+    quad_pos: dict[str, int] = {}
+    for n in input_names:
+        q = settings.inputs[n].quadrature_signal
+        if q:
+            quad_pos[n] = len(decoded)
+            decoded.append(q)
+    _check_signals_exist(settings, message, dbc_name,
+                         input_names + list(quad_pos),
+                         signals + [settings.inputs[n].quadrature_signal for n in quad_pos])
+    # the bit layouts, checked against cantools (compile_decoder verifies them): a message
+    # whose layout would disagree is decoded by cantools, by every path
+    try:
+        decode = compile_decoder(message, decoded)
+        layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
+    except NotCompilable:
+        decode, layouts = _cantools_decoder(message, decoded), []
+    mapped = MappedMessage(
+        name=msg_name,
+        message_index=message_index,
+        frame_id=frame_id,
+        is_extended=bool(message.is_extended_frame),
+        length=message.length,
+        timeout_s=msg_cfg.timeout_s,
+        stale_reason=Reason[msg_cfg.stale_reason],
+        decode=decode,
+        orion_checksum=msg_cfg.checksum == "orion",
+        counter_modulus=counter_modulus,
+        counter_index=counter_index,
+    )
+    for n, sig_name in zip(input_names, signals, strict=True):
+        mapped.targets.append(_target(settings, message, n, sig_name, snapshot_index[n],
+                                      quad_pos.get(n, -1)))
+    if layouts:
+        mapped.fields = [_Field.of(f) for f in layouts]
+        mapped.has_little_endian = any(not f.big_endian for f in layouts)
+        mapped.has_big_endian = any(f.big_endian for f in layouts)
+    return PlannedMessage(mapped, message, decoded)
+
+
+def _check_signals_exist(settings: Settings, message: Message, dbc_name: str,
+                         input_names: list[str], wanted: list[str]) -> None:
+    """Every configured signal name is one of the DBC message's."""
+    for n, signal in zip(input_names, wanted, strict=True):
+        if signal not in {s.name for s in message.signals}:
+            known = ", ".join(s.name for s in message.signals)
+            raise ConfigError(
+                f"{settings.source}: 'inputs.{n}.signal' = '{signal}' is not a signal of"
+                f" {dbc_name} (signals: {known})"
+            )
+
+
+def _target(settings: Settings, message: Message, input_name: str, signal_name: str,
+            input_index: int, quad_index: int) -> _Target:
+    """Where one decoded signal goes and how it is scaled and checked."""
+    mapping = settings.inputs[input_name]
+    sig = message.get_signal_by_name(signal_name)
+    return _Target(
+        input_index=input_index,
+        scale=mapping.scale,
+        offset=mapping.offset,
+        sign=mapping.sign,
+        # A small tolerance: the DBC range is physical, decoding is float.
+        dbc_min=-math.inf if sig.minimum is None else float(sig.minimum) - 1e-9,
+        dbc_max=math.inf if sig.maximum is None else float(sig.maximum) + 1e-9,
+        si_min=mapping.min,
+        si_max=mapping.max,
+        signed_bits=mapping.signed_bits,
+        dbc_scale=float(sig.scale),
+        dbc_offset=float(sig.offset),
+        quad_index=quad_index,
+    )
+
+
 #: True when this module runs compiled (mypyc): its generic path, native code, then beats the
 #: generated per-message functions, which ``exec`` builds and which always run interpreted.
 RUNS_COMPILED = not __file__.endswith(".py")
@@ -137,113 +274,23 @@ class SignalMap:
         runs interpreted, see :data:`RUNS_COMPILED`)."""
         if compiled is None:
             compiled = not RUNS_COMPILED
-        self.snapshot = Snapshot(list(settings.inputs))
+        plan = build_signal_plan(settings, db)
+        self.snapshot = Snapshot(plan.input_names)
         self.counters = FrameCounters()
-        self.messages: list[MappedMessage] = []
-        self.message_stamps_s: list[float] = []
+        self.messages: list[MappedMessage] = [p.mapped for p in plan.messages]
+        self.message_stamps_s: list[float] = [-math.inf] * len(self.messages)
         #: Time of the last rejected frame of each message (-inf: none yet).
-        self.message_rejected_s: list[float] = []
-        self._by_key: dict[int, MappedMessage] = {}
-        node_ids = {inv.name: inv.node_id for inv in settings.inverters}
-        by_message: dict[str, list[str]] = {}
-        for name, mapping in settings.inputs.items():
-            by_message.setdefault(mapping.message, []).append(name)
-        for msg_name, input_names in by_message.items():
-            msg_cfg = settings.messages[msg_name]
-            dbc_name = msg_cfg.dbc_message or msg_name
-            message = find_message(db, dbc_name, settings.source, f"messages.{msg_name}")
-            frame_id = message.frame_id | (node_ids[msg_cfg.inverter] if msg_cfg.inverter else 0)
-            signals = [settings.inputs[n].signal for n in input_names]
-            decoded = list(signals)
-            counter_modulus = 0
-            counter_index = -1
-            if msg_cfg.counter_signal:
-                try:
-                    counter = message.get_signal_by_name(msg_cfg.counter_signal)
-                except KeyError:
-                    raise ConfigError(
-                        f"{settings.source}: 'messages.{msg_name}.counter_signal' ="
-                        f" '{msg_cfg.counter_signal}' is not a signal of {dbc_name}"
-                    ) from None
-                counter_index = len(decoded)
-                decoded.append(counter.name)
-                counter_modulus = 1 << counter.length
-            quad_pos: dict[str, int] = {}
-            for n in input_names:
-                q = settings.inputs[n].quadrature_signal
-                if q:
-                    quad_pos[n] = len(decoded)
-                    decoded.append(q)
-            for n, wanted in zip(
-                input_names + list(quad_pos),
-                signals + [settings.inputs[n].quadrature_signal for n in quad_pos],
-                strict=True,
-            ):
-                if wanted not in {s.name for s in message.signals}:
-                    known = ", ".join(s.name for s in message.signals)
-                    raise ConfigError(
-                        f"{settings.source}: 'inputs.{n}.signal' = '{wanted}' is not a signal of"
-                        f" {dbc_name} (signals: {known})"
-                    )
-            # the bit layouts, checked against cantools (compile_decoder verifies them): a message
-            # whose layout would disagree is decoded by cantools, by every path
-            try:
-                decode = compile_decoder(message, decoded)
-                layouts = [field_layout(message, message.get_signal_by_name(n)) for n in decoded]
-            except NotCompilable:
-                decode, layouts = _cantools_decoder(message, decoded), []
-            mapped = MappedMessage(
-                name=msg_name,
-                message_index=len(self.messages),
-                frame_id=frame_id,
-                is_extended=bool(message.is_extended_frame),
-                length=message.length,
-                timeout_s=msg_cfg.timeout_s,
-                stale_reason=Reason[msg_cfg.stale_reason],
-                decode=decode,
-                orion_checksum=msg_cfg.checksum == "orion",
-                counter_modulus=counter_modulus,
-                counter_index=counter_index,
-            )
-            for n, sig_name in zip(input_names, signals, strict=True):
-                mapping = settings.inputs[n]
-                sig = message.get_signal_by_name(sig_name)
-                mapped.targets.append(
-                    _Target(
-                        input_index=self.snapshot.index(n),
-                        scale=mapping.scale,
-                        offset=mapping.offset,
-                        sign=mapping.sign,
-                        # A small tolerance: the DBC range is physical, decoding is float.
-                        dbc_min=-math.inf if sig.minimum is None else float(sig.minimum) - 1e-9,
-                        dbc_max=math.inf if sig.maximum is None else float(sig.maximum) + 1e-9,
-                        si_min=mapping.min,
-                        si_max=mapping.max,
-                        signed_bits=mapping.signed_bits,
-                        dbc_scale=float(sig.scale),
-                        dbc_offset=float(sig.offset),
-                        quad_index=quad_pos.get(n, -1),
-                    )
-                )
-            key = frame_key(frame_id, mapped.is_extended)
-            if key in self._by_key:
-                raise ConfigError(
-                    f"{settings.source}: messages '{self._by_key[key].name}' and '{msg_name}' map"
-                    f" the same frame ID 0x{frame_id:X}; map both inputs from one message table"
-                )
-            self._by_key[key] = mapped
-            self.messages.append(mapped)
-            self.message_stamps_s.append(-math.inf)
-            self.message_rejected_s.append(-math.inf)
-            if layouts:
-                mapped.fields = [_Field.of(f) for f in layouts]
-                mapped.has_little_endian = any(not f.big_endian for f in layouts)
-                mapped.has_big_endian = any(f.big_endian for f in layouts)
-            if compiled and layouts:
-                try:
-                    mapped.fast = self._compile_ingest(message, mapped, decoded)
-                except NotCompilable:
-                    mapped.fast = None
+        self.message_rejected_s: list[float] = [-math.inf] * len(self.messages)
+        self._by_key: dict[int, MappedMessage] = {
+            frame_key(m.frame_id, m.is_extended): m for m in self.messages
+        }
+        if compiled:
+            for p in plan.messages:
+                if p.mapped.fields is not None:
+                    try:
+                        p.mapped.fast = self._compile_ingest(p.dbc_message, p.mapped, p.decoded)
+                    except NotCompilable:
+                        p.mapped.fast = None
         self._scratch = [0.0] * max((len(m.targets) for m in self.messages), default=0)
         self._raw = [0.0] * max((len(m.fields or ()) for m in self.messages), default=0)
 
