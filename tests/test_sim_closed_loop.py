@@ -18,7 +18,13 @@ from controller.runtime.dbc import load_settings_dbc
 from controller.runtime.motor_estimator import HEALTH_TOLERANCE_K
 from sim_harness.replay.engine import replay_stepped
 from sim_harness.sim.command import run_endurance
-from sim_harness.sim.run import COLUMNS, WALL_CLOCK_KEYS, RunResult, run_closed_loop
+from sim_harness.sim.run import (
+    COLUMNS,
+    WALL_CLOCK_KEYS,
+    RunOptions,
+    RunResult,
+    run_closed_loop,
+)
 from tests.conftest import CONFIG_ET17 as CONFIG
 from tests.sim_fixtures import SIM_CONFIG
 
@@ -30,7 +36,8 @@ def one_lap(settings, sim, tmp_path_factory) -> RunResult:  # type: ignore[no-un
     """One race lap from a standing start (no system-check lap: keeps the suite fast)."""
     out = tmp_path_factory.mktemp("one_lap")
     quick = dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))
-    return run_closed_loop(settings, quick, out, laps=1, progress=False, csv_every_n_ticks=1)
+    return run_closed_loop(settings, quick, out,
+                           RunOptions(laps=1, progress=False, csv_every_n_ticks=1))
 
 
 def _col(rows: list[tuple[float, ...]], name: str) -> list[float]:
@@ -153,7 +160,7 @@ def test_soc_floor_holds_from_a_low_start(settings, sim) -> None:  # type: ignor
     floor = settings.battery.soc_min_fraction
     low = _race(dataclasses.replace(sim, battery=dataclasses.replace(
         sim.battery, initial_soc_fraction=floor + 0.02)))
-    r = run_closed_loop(settings, low, None, duration_s=60.0, progress=False)
+    r = run_closed_loop(settings, low, None, RunOptions(duration_s=60.0, progress=False))
     # the floor binds (the car is slowed down) ...
     assert r.summary["time_limited_s"].get("SOC_MIN", 0.0) > 5.0
     # ... and holds within the SoC estimate's error (a plant ignoring the limits ends at ~8.7 %)
@@ -183,15 +190,16 @@ def test_hot_motor_stays_within_its_bound(settings, sim, monkeypatch) -> None:  
         coolant=dataclasses.replace(sim.coolant, initial_temp_c=60.0)))
     hot_settings = dataclasses.replace(settings, motor=dataclasses.replace(
         settings.motor, initial_temp_c=t0))
-    r = run_closed_loop(hot_settings, hot_sim, None, duration_s=60.0, progress=False,
-                        csv_every_n_ticks=1)
+    r = run_closed_loop(hot_settings, hot_sim, None,
+                        RunOptions(duration_s=60.0, progress=False, csv_every_n_ticks=1))
     assert float(Reason.MOTOR_THERMAL) in set(_col(r.rows, "motor_reason_rl"))
     assert r.summary["time_limited_s"].get("MOTOR_THERMAL", 0.0) > 5.0
     obeyed = r.summary["max_winding_temp_c"]
     assert obeyed <= settings.motor.t_max_c + HEALTH_TOLERANCE_K
     # the limit is what keeps the truth winding down: without it the same run gets hotter
     _ignore_motor_limits(monkeypatch)
-    broken = run_closed_loop(hot_settings, hot_sim, None, duration_s=60.0, progress=False)
+    broken = run_closed_loop(hot_settings, hot_sim, None,
+                             RunOptions(duration_s=60.0, progress=False))
     assert broken.summary["time_limited_s"].get("MOTOR_THERMAL", 0.0) == 0.0
     assert broken.summary["max_winding_temp_c"] > obeyed + 2.0
 
@@ -200,8 +208,8 @@ def test_hot_cells_stay_within_their_bound(settings, sim) -> None:  # type: igno
     # mean cell 48 °C: with the cooling spread the hottest group starts near 57 °C (derating)
     hot = _race(dataclasses.replace(sim, battery=dataclasses.replace(sim.battery,
                                                                      initial_temp_c=48.0)))
-    r = run_closed_loop(settings, hot, None, duration_s=60.0, progress=False,
-                        csv_every_n_ticks=1)
+    r = run_closed_loop(settings, hot, None,
+                        RunOptions(duration_s=60.0, progress=False, csv_every_n_ticks=1))
     assert float(Reason.CELL_TEMPERATURE) in set(_col(r.rows, "reason"))
     assert r.summary["time_limited_s"].get("CELL_TEMPERATURE", 0.0) > 1.0
     t_zero = max(p.temp_c for p in settings.limits.derating if p.fraction == 0.0)

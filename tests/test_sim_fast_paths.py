@@ -299,12 +299,13 @@ def test_struct_encoder_is_the_compiled_encoder(settings, name: str) -> None:  #
 
 
 def test_stage_times_leave_the_run_unchanged(settings, sim, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    from sim_harness.sim.run import WALL_CLOCK_KEYS, run_closed_loop
+    from sim_harness.sim.run import WALL_CLOCK_KEYS, RunOptions, run_closed_loop
     from sim_harness.sim.stage_times import STAGES
 
-    plain = run_closed_loop(settings, sim, tmp_path / "a", duration_s=3.0, progress=False)
-    timed = run_closed_loop(settings, sim, tmp_path / "b", duration_s=3.0, progress=False,
-                            stage_times=True)
+    plain = run_closed_loop(settings, sim, tmp_path / "a",
+                            RunOptions(duration_s=3.0, progress=False))
+    timed = run_closed_loop(settings, sim, tmp_path / "b",
+                            RunOptions(duration_s=3.0, progress=False, stage_times=True))
     assert (tmp_path / "a" / "can.log").read_bytes() == (tmp_path / "b" / "can.log").read_bytes()
     assert plain.rows == timed.rows
     assert {k: v for k, v in plain.summary.items() if k not in WALL_CLOCK_KEYS} == \

@@ -17,7 +17,7 @@ from sim_harness.sim.command import run_endurance
 from sim_harness.sim.limited import CutRecord, limited_spans, time_limited_s
 from sim_harness.sim.outputs import lap_marks, shade_causes, write_plots
 from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, cut_name
-from sim_harness.sim.run import COLUMNS, RunResult, run_closed_loop
+from sim_harness.sim.run import COLUMNS, RunOptions, RunResult, run_closed_loop
 from sim_harness.sim.thermal_offset import (
     offset_at_hottest,
     thermal_offset_note,
@@ -30,7 +30,8 @@ from tests.sim_fixtures import SIM_CONFIG
 def two_laps(settings, sim) -> RunResult:  # type: ignore[no-untyped-def]
     """Two race laps from a standing start, a signal row every tick."""
     quick = dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))
-    return run_closed_loop(settings, quick, None, laps=2, progress=False, csv_every_n_ticks=1)
+    return run_closed_loop(settings, quick, None,
+                           RunOptions(laps=2, progress=False, csv_every_n_ticks=1))
 
 
 def _col(rows: list[tuple[float, ...]], name: str) -> list[float]:
@@ -150,9 +151,8 @@ def test_estimate_runs_cold_because_of_the_truth_motor_differences(settings, sim
         quick, powertrain=dataclasses.replace(quick.powertrain, iron_loss_w_per_krpm2=0.0),
         motor_thermal=dataclasses.replace(quick.motor_thermal, convection_scale=1.0,
                                           contact_scale=1.0, capacitance_scale=1.0))
-    _, _, planted = offset_at_hottest(run_closed_loop(settings, quick, None, duration_s=400.0,
-                                                      progress=False).rows)
-    _, _, none = offset_at_hottest(run_closed_loop(settings, matched, None, duration_s=400.0,
-                                                   progress=False).rows)
+    quick_400s = RunOptions(duration_s=400.0, progress=False)
+    _, _, planted = offset_at_hottest(run_closed_loop(settings, quick, None, quick_400s).rows)
+    _, _, none = offset_at_hottest(run_closed_loop(settings, matched, None, quick_400s).rows)
     assert planted > 3.0
     assert abs(none) < 1.5

@@ -57,7 +57,7 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
     from controller.config.loader import load_settings
     from sim_harness.sim.config import load_sim_settings
     from sim_harness.sim.outputs import write_plots, write_signals, write_summary
-    from sim_harness.sim.run import run_closed_loop
+    from sim_harness.sim.run import RunOptions, run_closed_loop
     from sim_harness.sim.thermal_offset import thermal_offset_note
 
     if duration_s is not None and not duration_s > 0:
@@ -74,8 +74,9 @@ def run_endurance(config: str | Path, sim_config: str | Path, out: str | Path,
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out {out_dir}: cannot create directory ({exc.strerror})") from None
-    result = run_closed_loop(settings, sim, out_dir, seed, duration_s, laps, progress,
-                             stage_times=stage_times, telemetry_port=telemetry_port)
+    result = run_closed_loop(settings, sim, out_dir, RunOptions(
+        seed=seed, duration_s=duration_s, laps=laps, progress=progress,
+        stage_times=stage_times, telemetry_port=telemetry_port))
     t0 = time.perf_counter()
     write_signals(out_dir / "signals.csv", result.rows)
     plots = plots and sim.output.plots and not result.interrupted

@@ -97,179 +97,253 @@ def _percentile(values: array[float], q: float) -> float:
     return float(s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))])
 
 
-def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
-                    seed: int | None = None, duration_s: float | None = None,
-                    laps: int | None = None, progress: bool = True,
-                    csv_every_n_ticks: int | None = None, stage_times: bool = False,
-                    telemetry_port: int | None = None) -> RunResult:
-    """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc.
+@dataclass(frozen=True)
+class RunOptions:
+    """How a closed-loop run goes; None takes the scenario's own setting (``SimSettings``)."""
 
-    ``stage_times``: also time every stage of the loop in CPU time (slower;
-    :mod:`sim_harness.sim.stage_times`) into the summary's ``tick_stage_cpu_us``.
+    seed: int | None = None
+    #: simulated seconds at most (the scenario's ``max_duration_s`` bounds it too)
+    duration_s: float | None = None
+    laps: int | None = None
+    progress: bool = True
+    csv_every_n_ticks: int | None = None
+    #: also time every stage of the loop in CPU time (slower; :mod:`sim_harness.sim.stage_times`)
+    stage_times: bool = False
+    telemetry_port: int | None = None
+
+
+class _Extremes:
+    """What the run reached: the plant's extremes and the compliance excess (the maximum over
+    the run of current or power minus the limit published for that interval)."""
+
+    def __init__(self) -> None:
+        self.ex_dis_a = self.ex_chg_a = self.ex_dis_kw = self.ex_motor_a = -math.inf
+        self.max_wind = self.max_cell = self.max_hot = self.max_coolant = -math.inf
+        self.min_soc = self.min_group_soc = math.inf
+
+    def note(self, plant: Plant, lim: Any) -> None:
+        """Fold in the interval just simulated (comparisons, not max()/min(): the same results,
+        the first value wins ties)."""
+        pt, pack = plant.powertrain, plant.pack
+        i = pt.pack_current_a
+        x = i - lim.discharge_a
+        if x > self.ex_dis_a:
+            self.ex_dis_a = x
+        x = -i - lim.charge_a
+        if x > self.ex_chg_a:
+            self.ex_chg_a = x
+        x = i * pack.voltage_v / 1000.0 - lim.discharge_w / 1000.0
+        if x > self.ex_dis_kw:
+            self.ex_dis_kw = x
+        i_rms, limit_rms = pt.i_rms_a, lim.motor_rms_a
+        for m in range(plant.n):
+            x = i_rms[m] - limit_rms[m]
+            if x > self.ex_motor_a:
+                self.ex_motor_a = x
+        x = pack.soc
+        if x < self.min_soc:
+            self.min_soc = x
+        x = pack.group_soc_min
+        if x < self.min_group_soc:
+            self.min_group_soc = x
+        for x in plant.winding_temp_c:
+            if x > self.max_wind:
+                self.max_wind = x
+        for mm in plant.motors:
+            x = mm.hottest_temp_c
+            if x > self.max_hot:
+                self.max_hot = x
+        x = pack.cell_t_max
+        if x > self.max_cell:
+            self.max_cell = x
+        x = plant.coolant_c
+        if x > self.max_coolant:
+            self.max_coolant = x
+
+    def excess(self) -> dict[str, float]:
+        """The compliance excess by quantity [A, kW]."""
+        return {"discharge_a": self.ex_dis_a, "charge_a": self.ex_chg_a,
+                "discharge_kw": self.ex_dis_kw, "motor_rms_a": self.ex_motor_a}
+
+
+class ClosedLoop:
+    """One closed-loop run (see the module doc): set up by the constructor, advanced by
+    :meth:`tick`, reported by :meth:`result`; :meth:`run` does all three.
+
     With ``settings.telemetry.enabled`` (``sim endurance --telemetry``) the controller's state is
     published for ``powerctl monitor`` at ``telemetry.rate_hz`` of WALL time (the simulation
     runs faster than real time; a monitor wants the newest state, not every tick's).
     """
-    seed = sim.seed if seed is None else seed
-    db = load_settings_dbc(settings)
-    controller = Controller(settings, db)
-    plant = Plant(settings, db, sim, seed, laps)
-    sensors = SensorFrames(settings, db, sim.sensors, seed + 1)
-    decoder = LimitDecoder(settings, db)
-    lim = decoder.limits
-    period = settings.loop.period_s
-    every = csv_every_n_ticks or sim.output.csv_every_n_ticks
-    t0 = 0.0
-    max_t = min(sim.scenario.max_duration_s, duration_s if duration_s is not None else math.inf)
-    n_ticks_max = math.floor(max_t / period + 1e-9)
-    logger = None
-    log_path = None
-    if out_dir is not None and sim.output.can_log:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        log_path = out_dir / "can.log"
-        # the project's candump writer: same bytes as python-can's CanutilsLogWriter, faster
-        logger = CandumpWriter(log_path, channel=settings.bus.channel)
-    # the frames of a tick in order: the plant's (received), then the controller's (sent)
-    log_in = logger.write_frames if logger is not None else None
-    log_out = logger.write_messages if logger is not None else None
-    ingest, step = controller.signal_map.ingest, controller.step
-    perf = time.perf_counter
-    tick_us = array("d")
-    rows: list[tuple[float, ...]] = []
-    cut_record = CutRecord()
-    note_cut = cut_record.note
-    # compliance excess (max over the run of current/power minus the published limit)
-    ex_dis_a = ex_chg_a = ex_dis_kw = ex_motor_a = -math.inf
-    max_wind = max_cell = max_hot = max_coolant = -math.inf
-    min_soc = min_group_soc = math.inf
-    n_motors = plant.n
-    progress_bar = _Progress(plant.driver.planned_laps, progress,
-                    max_t if math.isfinite(max_t) and duration_s is not None else None)
-    pt = plant.powertrain
-    motors = plant.motors
-    winding = plant.winding_temp_c
-    pack = plant.pack
-    view = plant.view
-    build_raw = sensors.build_raw
-    div_slow = sensors.div_slow
-    advance = plant.advance
-    update_limits = decoder.update
-    refresh_bms = plant.refresh_bms
-    driver = plant.driver
-    timer = StageTimer() if stage_times else None
-    if timer is not None:
-        refresh_bms = timer.wrap("bms_refresh", refresh_bms)
-        build_raw = timer.wrap("sensor_frames", build_raw)
-        ingest = timer.wrap("controller_receive", ingest)
-        step = timer.wrap("controller_step", step)
-        log_in = timer.wrap("can_log", log_in) if log_in is not None else None
-        log_out = timer.wrap("can_log", log_out) if log_out is not None else None
-        update_limits = timer.wrap("limit_decode", update_limits)
-        advance = timer.wrap("plant_advance", advance)
-    i_rms = pt.i_rms_a
-    cuts = pt.cut
-    tele = _wall_paced_publisher(settings, controller, telemetry_port)
-    tele_every_s = 1.0 / settings.telemetry.rate_hz
-    tele_next = 0.0
-    started = perf()
-    cpu_started = time.process_time()
-    k = 0
-    interrupted = False
-    try:
-        while k <= n_ticks_max:
-            t = t0 + k * period
-            if k % div_slow == 0:
-                refresh_bms()
-            frames = build_raw(k, view)
-            for arb, ext, data in frames:
-                ingest(arb, ext, data, t)
-            if log_in is not None:
-                log_in(t, frames)
-            c0 = perf()
-            out = step(t)
-            tick_us.append((perf() - c0) * 1e6)
-            if log_out is not None:
-                log_out(out)
-            update_limits(out)
-            if tele is not None and perf() >= tele_next:
-                tele.offer(t)
-                tele_next = perf() + tele_every_s
-            if driver.phase is FINISHED or k == n_ticks_max:  # plant.finished
-                break
-            lo = controller.last_output
-            charge_reason = int(lo.charge_reason) if lo is not None else int(Reason.NONE)
-            advance(period, lim, charge_reason)
-            # compliance of the interval just simulated with the limits published at t_k
-            # (comparisons, not max()/min(): the same results, the first value wins ties)
-            i = pt.pack_current_a
-            x = i - lim.discharge_a
-            if x > ex_dis_a:
-                ex_dis_a = x
-            x = -i - lim.charge_a
-            if x > ex_chg_a:
-                ex_chg_a = x
-            x = i * pack.voltage_v / 1000.0 - lim.discharge_w / 1000.0
-            if x > ex_dis_kw:
-                ex_dis_kw = x
-            for m in range(n_motors):
-                x = i_rms[m] - lim.motor_rms_a[m]
-                if x > ex_motor_a:
-                    ex_motor_a = x
-            cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
-            if cut != cut_record.last:
-                note_cut(k, cut)
-            x = pack.soc
-            if x < min_soc:
-                min_soc = x
-            x = pack.group_soc_min
-            if x < min_group_soc:
-                min_group_soc = x
-            for x in winding:
-                if x > max_wind:
-                    max_wind = x
-            for mm in motors:
-                x = mm.hottest_temp_c
-                if x > max_hot:
-                    max_hot = x
-            x = pack.cell_t_max
-            if x > max_cell:
-                max_cell = x
-            x = plant.coolant_c
-            if x > max_coolant:
-                max_coolant = x
-            if k % every == 0:
-                rows.append(_row(plant, controller, lim, t + period, cut))
-            k += 1
-            if k % 500 == 0:
-                progress_bar.update(plant.driver.laps_done, plant.t_s, perf() - started)
-    except KeyboardInterrupt:
-        interrupted = True  # Ctrl-C: the summary of what was simulated, marked partial
-    finally:
-        if logger is not None:
-            logger.stop()
-        if tele is not None:
-            tele.stop()
-    excess = {"discharge_a": ex_dis_a, "charge_a": ex_chg_a, "discharge_kw": ex_dis_kw,
-              "motor_rms_a": ex_motor_a}
-    wall = perf() - started
-    cpu = time.process_time() - cpu_started
-    progress_bar.update(plant.driver.laps_done, plant.t_s, wall, force=True)
-    progress_bar.close()
-    sim_time = k * period
-    spans = limited_spans(cut_record, k, period)
-    summary = _summary(plant, controller, sim_time, wall, tick_us, time_limited_s(spans), excess,
-                       min_soc, min_group_soc, max_wind, max_hot, max_cell, max_coolant, period,
-                       seed, rows)
-    # CPU time of this process: the speed on an unshared core (the wall clock counts the
-    # time other processes held the CPU)
-    summary["cpu_time_s"] = round(cpu, 2)
-    if timer is not None:
-        summary["tick_stage_cpu_us"] = timer.per_tick_us(k + 1, cpu)
-    summary["sim_speed_x_cpu"] = round(sim_time / cpu, 1) if cpu > 0 else None
-    # a run stopped by Ctrl-C: what it simulated, marked (its can.log ends where it stopped)
-    summary["partial"] = interrupted
-    return RunResult(summary=summary, rows=rows, can_log=log_path, limited=spans,
-                     interrupted=interrupted)
+
+    def __init__(self, settings: Settings, sim: SimSettings, out_dir: Path | None,
+                 options: RunOptions | None = None) -> None:
+        """Build plant, sensors, controller and decoder; open ``out_dir``/can.log (None: no
+        files)."""
+        opt = options or RunOptions()
+        self.seed = sim.seed if opt.seed is None else opt.seed
+        db = load_settings_dbc(settings)
+        self.controller = Controller(settings, db)
+        self.plant = Plant(settings, db, sim, self.seed, opt.laps)
+        self.sensors = SensorFrames(settings, db, sim.sensors, self.seed + 1)
+        self.decoder = LimitDecoder(settings, db)
+        self.period_s = settings.loop.period_s
+        self.csv_every = opt.csv_every_n_ticks or sim.output.csv_every_n_ticks
+        max_t = min(sim.scenario.max_duration_s,
+                    opt.duration_s if opt.duration_s is not None else math.inf)
+        #: index of the last tick (the run ends there at the latest)
+        self.last_tick = math.floor(max_t / self.period_s + 1e-9)
+        self.progress = _Progress(self.plant.driver.planned_laps, opt.progress,
+                                  max_t if math.isfinite(max_t) and opt.duration_s is not None
+                                  else None)
+        self.can_log, self._logger = _open_can_log(settings, sim, out_dir)
+        self.timer = StageTimer() if opt.stage_times else None
+        self._bind_stages()
+        self._tele = _wall_paced_publisher(settings, self.controller, opt.telemetry_port)
+        self._tele_every_s = 1.0 / settings.telemetry.rate_hz
+        self._tele_next = 0.0
+        self.tick_us = array("d")
+        self.rows: list[tuple[float, ...]] = []
+        self.cuts = CutRecord()
+        self.extremes = _Extremes()
+
+    def _bind_stages(self) -> None:
+        """The loop's stage callables, each wrapped by the stage timer when there is one."""
+        logger, plant = self._logger, self.plant
+        # the frames of a tick in order: the plant's (received), then the controller's (sent)
+        stages: dict[str, Any] = {
+            "bms_refresh": plant.refresh_bms,
+            "sensor_frames": self.sensors.build_raw,
+            "controller_receive": self.controller.signal_map.ingest,
+            "controller_step": self.controller.step,
+            "log_in": logger.write_frames if logger is not None else None,
+            "log_out": logger.write_messages if logger is not None else None,
+            "limit_decode": self.decoder.update,
+            "plant_advance": plant.advance,
+        }
+        timer = self.timer
+        if timer is not None:
+            for name, fn in stages.items():
+                if fn is not None:
+                    stages[name] = timer.wrap("can_log" if name.startswith("log_") else name, fn)
+        self._refresh_bms = stages["bms_refresh"]
+        self._build_raw = stages["sensor_frames"]
+        self._ingest = stages["controller_receive"]
+        self._step = stages["controller_step"]
+        self._log_in = stages["log_in"]
+        self._log_out = stages["log_out"]
+        self._update_limits = stages["limit_decode"]
+        self._advance = stages["plant_advance"]
+
+    def tick(self, k: int) -> bool:
+        """Tick ``k`` at t_k = k·period: the plant's frames in, the controller's step, its limits
+        decoded, then the plant advanced one period under them. False: the run ends at ``k``
+        (the scenario finished or ``k`` is the last tick; the plant is not advanced)."""
+        t = k * self.period_s
+        if k % self.sensors.div_slow == 0:
+            self._refresh_bms()
+        frames = self._build_raw(k, self.plant.view)
+        ingest = self._ingest
+        for arb, ext, data in frames:
+            ingest(arb, ext, data, t)
+        if self._log_in is not None:
+            self._log_in(t, frames)
+        perf = time.perf_counter
+        c0 = perf()
+        out = self._step(t)
+        self.tick_us.append((perf() - c0) * 1e6)
+        if self._log_out is not None:
+            self._log_out(out)
+        self._update_limits(out)
+        if self._tele is not None and perf() >= self._tele_next:
+            self._tele.offer(t)
+            self._tele_next = perf() + self._tele_every_s
+        if self.plant.driver.phase is FINISHED or k == self.last_tick:  # plant.finished
+            return False
+        self._advance_plant(k, t)
+        return True
+
+    def _advance_plant(self, k: int, t: float) -> None:
+        """The plant's period under the limits just published, and what it reached."""
+        plant, lim = self.plant, self.decoder.limits
+        lo = self.controller.last_output
+        charge_reason = int(lo.charge_reason) if lo is not None else int(Reason.NONE)
+        self._advance(self.period_s, lim, charge_reason)
+        self.extremes.note(plant, lim)
+        cuts = plant.powertrain.cut
+        cut = cuts[0] if cuts[0] != CUT_NONE else cuts[-1]
+        if cut != self.cuts.last:
+            self.cuts.note(k, cut)
+        if k % self.csv_every == 0:
+            self.rows.append(_row(plant, self.controller, lim, t + self.period_s, cut))
+
+    def run(self) -> RunResult:
+        """Tick until the scenario finishes, the duration is reached or Ctrl-C; the result."""
+        perf = time.perf_counter
+        started = perf()
+        cpu_started = time.process_time()
+        k = 0
+        interrupted = False
+        plant = self.plant
+        try:
+            while k <= self.last_tick:
+                if not self.tick(k):
+                    break
+                k += 1
+                if k % 500 == 0:
+                    self.progress.update(plant.driver.laps_done, plant.t_s, perf() - started)
+        except KeyboardInterrupt:
+            interrupted = True  # Ctrl-C: the summary of what was simulated, marked partial
+        finally:
+            self.close()
+        wall = perf() - started
+        cpu = time.process_time() - cpu_started
+        self.progress.update(plant.driver.laps_done, plant.t_s, wall, force=True)
+        self.progress.close()
+        return self.result(k, wall, cpu, interrupted)
+
+    def close(self) -> None:
+        """Stop the CAN log writer and the telemetry publisher."""
+        if self._logger is not None:
+            self._logger.stop()
+        if self._tele is not None:
+            self._tele.stop()
+
+    def result(self, last_tick: int, wall_s: float, cpu_s: float,
+               interrupted: bool) -> RunResult:
+        """The summary of ticks 0 … ``last_tick`` (``wall_s``, ``cpu_s``: what they took)."""
+        sim_time = last_tick * self.period_s
+        spans = limited_spans(self.cuts, last_tick, self.period_s)
+        summary = _summary(self.plant, self.controller, self.extremes, sim_time, wall_s,
+                           self.tick_us, time_limited_s(spans), self.period_s, self.seed,
+                           self.rows)
+        # CPU time of this process: the speed on an unshared core (the wall clock counts the
+        # time other processes held the CPU)
+        summary["cpu_time_s"] = round(cpu_s, 2)
+        if self.timer is not None:
+            summary["tick_stage_cpu_us"] = self.timer.per_tick_us(last_tick + 1, cpu_s)
+        summary["sim_speed_x_cpu"] = round(sim_time / cpu_s, 1) if cpu_s > 0 else None
+        # a run stopped by Ctrl-C: what it simulated, marked (its can.log ends where it stopped)
+        summary["partial"] = interrupted
+        return RunResult(summary=summary, rows=self.rows, can_log=self.can_log, limited=spans,
+                         interrupted=interrupted)
+
+
+def run_closed_loop(settings: Settings, sim: SimSettings, out_dir: Path | None,
+                    options: RunOptions | None = None) -> RunResult:
+    """Run the scenario; write ``can.log`` into ``out_dir`` (None: no files). See module doc
+    and :class:`ClosedLoop`."""
+    return ClosedLoop(settings, sim, out_dir, options).run()
+
+
+def _open_can_log(settings: Settings, sim: SimSettings,
+                  out_dir: Path | None) -> tuple[Path | None, CandumpWriter | None]:
+    """``out_dir``/can.log and its writer, or (None, None) without files."""
+    if out_dir is None or not sim.output.can_log:
+        return None, None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "can.log"
+    # the project's candump writer: same bytes as python-can's CanutilsLogWriter, faster
+    return path, CandumpWriter(path, channel=settings.bus.channel)
 
 
 def _wall_paced_publisher(settings: Settings, controller: Controller,
@@ -323,10 +397,8 @@ def _race_averages(rows: list[tuple[float, ...]], check_laps: int,
     return race_averages(t, v, 1000.0 * a[:, _COL["pack_power_kw"]], mask)
 
 
-def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
-             tick_us: array[float], limited: dict[str, float],
-             excess: dict[str, float], min_soc: float, min_group_soc: float, max_wind: float,
-             max_hot: float, max_cell: float, max_coolant: float, period: float,
+def _summary(plant: Plant, controller: Controller, ext: _Extremes, sim_time: float,
+             wall: float, tick_us: array[float], limited: dict[str, float], period: float,
              seed: int, rows: list[tuple[float, ...]]) -> dict[str, Any]:
     d = plant.driver
     crossings = plant.lap_crossings_s
@@ -363,17 +435,17 @@ def _summary(plant: Plant, controller: Controller, sim_time: float, wall: float,
         "average_battery_power_kw": r3(avg.battery_power_kw),
         "average_speed_kmh": r3(avg.speed_kmh),
         "race_window_time_s": r3(avg.race_time_s),
-        "min_soc_pct": r3(100.0 * min_soc),
-        "min_group_soc_pct": r3(100.0 * min_group_soc),
+        "min_soc_pct": r3(100.0 * ext.min_soc),
+        "min_group_soc_pct": r3(100.0 * ext.min_group_soc),
         "final_soc_pct": r3(100.0 * plant.pack.soc),
         "final_ekf_soc_pct": r3(100.0 * controller.battery.ekf.soc)
         if controller.battery.ekf is not None else None,
-        "max_winding_temp_c": r3(max_wind),
-        "max_motor_node_temp_c": r3(max_hot),
-        "max_cell_temp_c": r3(max_cell),
-        "max_coolant_temp_c": r3(max_coolant),
+        "max_winding_temp_c": r3(ext.max_wind),
+        "max_motor_node_temp_c": r3(ext.max_hot),
+        "max_cell_temp_c": r3(ext.max_cell),
+        "max_coolant_temp_c": r3(ext.max_coolant),
         "time_limited_s": {k: r3(v) for k, v in sorted(limited.items())},
-        "limit_excess": {k: r3(v) for k, v in excess.items()},
+        "limit_excess": {k: r3(v) for k, v in ext.excess().items()},
         "controller_faults": controller.counters.faults,
         "overruns": n_over,
         "controller_tick_us": {"mean": round(sum(tick_us) / max(1, len(tick_us)), 1),

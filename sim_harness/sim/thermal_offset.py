@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     from controller.config.loader import load_settings
     from sim_harness.sim.command import DEFAULT_CONFIG, DEFAULT_SIM_CONFIG
     from sim_harness.sim.config import load_sim_settings
-    from sim_harness.sim.run import run_closed_loop
+    from sim_harness.sim.run import RunOptions, run_closed_loop
 
     p = argparse.ArgumentParser(prog="python -m sim_harness.sim.thermal_offset",
                                 description=__doc__.split("\n\n")[0])
@@ -86,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     sim = load_sim_settings(args.sim_config)
     print(f"{'truth motor':16s} {'hottest at':>10s} {'truth':>8s} {'truth − estimate':>17s}")
     for label, variant in _variants(sim):
-        run = run_closed_loop(settings, variant, None, duration_s=args.duration, progress=False)
+        run = run_closed_loop(settings, variant, None,
+                              RunOptions(duration_s=args.duration, progress=False))
         t, truth, diff = offset_at_hottest(run.rows)
         print(f"{label:16s} {t:8.0f} s {truth:6.1f} °C {diff:+14.1f} K", flush=True)
     return 0
