@@ -175,19 +175,7 @@ def _plan_message(settings: Settings, db: Database, msg_name: str, input_names: 
     frame_id = message.frame_id | (node_ids[msg_cfg.inverter] if msg_cfg.inverter else 0)
     signals = [settings.inputs[n].signal for n in input_names]
     decoded = list(signals)
-    counter_modulus = 0
-    counter_index = -1
-    if msg_cfg.counter_signal:
-        try:
-            counter = message.get_signal_by_name(msg_cfg.counter_signal)
-        except KeyError:
-            raise ConfigError(
-                f"{settings.source}: 'messages.{msg_name}.counter_signal' ="
-                f" '{msg_cfg.counter_signal}' is not a signal of {dbc_name}"
-            ) from None
-        counter_index = len(decoded)
-        decoded.append(counter.name)
-        counter_modulus = 1 << counter.length
+    counter_index, counter_modulus = _add_counter(settings, msg_name, message, dbc_name, decoded)
     quad_pos: dict[str, int] = {}
     for n in input_names:
         q = settings.inputs[n].quadrature_signal
@@ -225,6 +213,24 @@ def _plan_message(settings: Settings, db: Database, msg_name: str, input_names: 
         mapped.has_little_endian = any(not f.big_endian for f in layouts)
         mapped.has_big_endian = any(f.big_endian for f in layouts)
     return PlannedMessage(mapped, message, decoded)
+
+
+def _add_counter(settings: Settings, msg_name: str, message: Message, dbc_name: str,
+                 decoded: list[str]) -> tuple[int, int]:
+    """Append the message's rolling counter to ``decoded``: (its position, its modulus), or
+    (-1, 0) without a counter."""
+    counter_name = settings.messages[msg_name].counter_signal
+    if not counter_name:
+        return -1, 0
+    try:
+        counter = message.get_signal_by_name(counter_name)
+    except KeyError:
+        raise ConfigError(
+            f"{settings.source}: 'messages.{msg_name}.counter_signal' ="
+            f" '{counter_name}' is not a signal of {dbc_name}"
+        ) from None
+    decoded.append(counter.name)
+    return len(decoded) - 1, 1 << counter.length
 
 
 def _check_signals_exist(settings: Settings, message: Message, dbc_name: str,
@@ -285,14 +291,19 @@ class SignalMap:
             frame_key(m.frame_id, m.is_extended): m for m in self.messages
         }
         if compiled:
-            for p in plan.messages:
-                if p.mapped.fields is not None:
-                    try:
-                        p.mapped.fast = self._compile_ingest(p.dbc_message, p.mapped, p.decoded)
-                    except NotCompilable:
-                        p.mapped.fast = None
+            self._attach_fused(plan)
         self._scratch = [0.0] * max((len(m.targets) for m in self.messages), default=0)
         self._raw = [0.0] * max((len(m.fields or ()) for m in self.messages), default=0)
+
+    def _attach_fused(self, plan: SignalPlan) -> None:
+        """A generated ingest function for every message with bit fields (see
+        :meth:`_compile_ingest`); the others keep the generic path."""
+        for p in plan.messages:
+            if p.mapped.fields is not None:
+                try:
+                    p.mapped.fast = self._compile_ingest(p.dbc_message, p.mapped, p.decoded)
+                except NotCompilable:
+                    p.mapped.fast = None
 
     def message_for(self, arbitration_id: int, is_extended: bool) -> MappedMessage | None:
         """The mapped message of a frame, or None."""

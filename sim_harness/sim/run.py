@@ -124,6 +124,10 @@ class _Extremes:
     def note(self, plant: Plant, lim: Any) -> None:
         """Fold in the interval just simulated (comparisons, not max()/min(): the same results,
         the first value wins ties)."""
+        self._note_excess(plant, lim)
+        self._note_extremes(plant)
+
+    def _note_excess(self, plant: Plant, lim: Any) -> None:
         pt, pack = plant.powertrain, plant.pack
         i = pt.pack_current_a
         x = i - lim.discharge_a
@@ -140,6 +144,9 @@ class _Extremes:
             x = i_rms[m] - limit_rms[m]
             if x > self.ex_motor_a:
                 self.ex_motor_a = x
+
+    def _note_extremes(self, plant: Plant) -> None:
+        pack = plant.pack
         x = pack.soc
         if x < self.min_soc:
             self.min_soc = x
