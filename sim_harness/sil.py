@@ -78,8 +78,8 @@ class SilRig:
         """The frames the vehicle sends during the tick ending at ``t_s``."""
         p, sw, ff, t, k = self.plant, self.switches, self.ff, self.t_s, self.k
         v_cells = self.pack.terminal_voltage(p.pack_current_a, p.cell_temp_c)
-        # The pack voltage is measured at the DC link (seed 000): 0 V when it is de-energised,
-        # while the BMS still reads the cells.
+        # The pack voltage is measured at the DC link (Quilici et al. 2026): 0 V when it is
+        # de-energised, while the BMS still reads the cells.
         v_pack = v_cells if p.dc_link_voltage_override_v is None else p.dc_link_voltage_override_v
         frames: list[can.Message] = []
         if sw.bms_pack:

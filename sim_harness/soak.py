@@ -1,4 +1,4 @@
-"""Soak runs (issue 10): long simulated time and real time, checking memory and frame loss.
+"""Soak runs: long simulated time and real time, checking memory and frame loss.
 
     python -m sim_harness.soak sim --hours 2 [--json OUT]
     python -m sim_harness.soak realtime --minutes 10 [--json OUT]

@@ -321,12 +321,12 @@ def test_pack_144s3p_is_exactly_144x_voltage_and_3x_current() -> None:
     assert config.n_cells == 432
 
 
-def test_pack_parameters_follow_seed_000_eq_6_to_8() -> None:
+def test_pack_parameters_follow_quilici_2026_eq_6_to_8() -> None:
     """Eq. 6–8 pack-level parameters give the same response as 144 × cell at I/3."""
     p = load_cell_parameters(P50B)
     config = PackConfiguration(144, 3)
     pp = pack_parameters(p, config)
-    # seed 000 Table 1: 15 Ah, 360 V minimum
+    # Quilici et al. (2026), Table 1: 15 Ah, 360 V minimum
     assert pp.capacity_ah(25.0) == pytest.approx(15.0)
     assert pp.voltage_min_v == pytest.approx(360.0)
     assert pp.nominal_voltage_v == pytest.approx(532.8)

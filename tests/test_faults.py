@@ -1,4 +1,4 @@
-"""Fault injection in software-in-the-loop, in simulated time (issue 10; table in docs/faults.md).
+"""Fault injection in software-in-the-loop, in simulated time (table in docs/faults.md).
 
 Every scenario asserts: limits never rise because of the fault, the right reason and status, and
 recovery only through the rate limiter.

@@ -19,7 +19,7 @@ spec = importlib.util.spec_from_file_location("hwfet_bias", {str(TOOL)!r})
 tool = importlib.util.module_from_spec(spec); spec.loader.exec_module(tool)
 from controller.battery.ekf import EkfSettings, SocEkf
 from controller.battery.params import load_cell_parameters
-p = load_cell_parameters(tool.ISSUE3_2RC)
+p = load_cell_parameters(tool.PULSE_2RC)
 s = EkfSettings(soc_process_noise=1e-6, rc_process_noise_v=1e-4, voltage_noise_v=0.02,
                 initial_soc_sigma=0.2, initial_rc_sigma_v=0.02)
 a = tool.BiasStateEkf(p, s, 0.8, 655.0, 0.0)

@@ -1,4 +1,4 @@
-"""Endurance margin study (issue 8 item 6): scaling search with known answers, the full-model
+"""Endurance margin study: scaling search with known answers, the full-model
 trace, the simulator/replay loaders and the CLI's bad-input one-liners."""
 
 from __future__ import annotations

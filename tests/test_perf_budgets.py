@@ -1,6 +1,6 @@
 """Performance regression tests: generous bounds that a loaded 2-core VM cannot trip by chance.
 
-The issue-9 budgets (control step median ≤ 60 µs, step ≤ 2.5 × decode floor, limit computation
+The performance budgets (control step median ≤ 60 µs, step ≤ 2.5 × decode floor, limit computation
 ≤ 20 µs, replay ≥ 200× and closed-loop simulation ≥ 100× real time) are what ``powerctl bench``
 prints and judges. These tests only catch regressions: ratios measured in the same process where
 possible (step / cantools floor, ours / filterpy), medians over many samples, gc disabled while

@@ -1,4 +1,4 @@
-"""Issue 2 "must hold": staleness, malformed frames, 0 V DC link, in simulated time."""
+"""What the runtime must hold: staleness, malformed frames, 0 V DC link, in simulated time."""
 
 from __future__ import annotations
 

@@ -67,7 +67,7 @@ def test_steady_term_is_the_linear_drop_in_mid_soc_and_grows_at_the_knee() -> No
 
 
 def _synthetic_record(kappa_h: float, tau_s: float) -> tuple[CellRecord, CellParameters]:
-    """1 s record on the issue-3 2RC file: a 1 C / 2 C / rest / 0.5 C charge pattern down to
+    """1 s record on the pulse-test 2RC file: a 1 C / 2 C / rest / 0.5 C charge pattern down to
     SoC ≈ 0.08, voltage = the file's model + the concentration term of (κ, τ)."""
     from controller.battery.ecm import simulate
     from controller.battery.params import load_cell_parameters

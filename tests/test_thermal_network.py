@@ -32,7 +32,7 @@ def params() -> MotorThermalParameters:
 
 
 def test_derived_values_follow_the_formulas(params: MotorThermalParameters) -> None:
-    """Spot-check a few derived numbers by hand from the seed's tables."""
+    """Spot-check a few derived numbers by hand from the tables of Quilici et al. (2026)."""
     d = derive_tooth_network(params)
     rows = {r.name: r.value for r in d.rows}
     assert rows["k_eq"] == pytest.approx((385 * 3 + 0.25 * 0.5) / 3.5)
@@ -62,8 +62,9 @@ def test_calibration_multipliers_scale_the_right_quantities(params: MotorThermal
     assert rows["R[iron_inner–hub]"] == pytest.approx(base["R[iron_inner–hub]"] + added)
 
 
-def test_default_network_adds_nothing_beyond_the_seed(params: MotorThermalParameters) -> None:
-    """Seed 000 reading: eq. 13 k_eq through the winding/insulation, no contact resistance."""
+def test_default_network_adds_nothing_beyond_the_paper(params: MotorThermalParameters) -> None:
+    """The literal reading of Quilici et al. (2026): eq. 13 k_eq through the winding/insulation, no
+    contact resistance."""
     assert params.layer_conduction == "k_eq"
     assert params.contact_total_m2k_w == 0.0
     rows = {r.name: r.value for r in derive_tooth_network(params).rows}
@@ -91,7 +92,8 @@ def test_default_network_adds_nothing_beyond_the_seed(params: MotorThermalParame
 def test_default_network_has_a_steady_state_at_the_peak_current(
     params: MotorThermalParameters,
 ) -> None:
-    """Seed 000 Fig. 6b runs 200 A / 25 °C: the literal reading has a (very hot) steady state."""
+    """Quilici et al. (2026), Fig. 6b runs 200 A / 25 °C: the literal reading has a (very hot)
+    steady state."""
     net = derive_tooth_network(params).network
     ss = net.steady_state_c(200.0, [25.0])
     assert net.node_names[int(np.argmax(ss))] == "winding_outer"

@@ -85,7 +85,7 @@ def test_wheel_power_regen_and_aux_and_inverse() -> None:
     for wheel in (-8000.0, 0.0, 12000.0):
         batt = battery_power_for_wheel_w(p, wheel, 700.0)
         assert wheel_power_w(p, batt, 700.0) == pytest.approx(wheel)
-    # the seed's single efficiency applies η to both signs
+    # the single efficiency of Falai et al. (2022) applies η to both signs
     assert wheel_power_w(TRUE, -1000.0, 0.0) == pytest.approx(-850.0)
 
 
@@ -150,7 +150,7 @@ def test_range_estimator_rejects_bad_config() -> None:
         RangeEstimator(lap_length_m=1000.0, race_distance_m=-1.0)
 
 
-def test_margin_rule_reproduces_seed_000_table_4() -> None:
+def test_margin_rule_reproduces_quilici_2026_table_4() -> None:
     r = first_order_margin(14.5, 43.1, 1791.95, 0.08)
     assert round(r.avg_power_kw, 1) == 15.7
     assert round(100 * r.speed_gain_fraction, 1) == 2.6

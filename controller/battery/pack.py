@@ -1,4 +1,4 @@
-"""Cell → pack scaling for identical cells (seed 000 eq. 6–8).
+"""Cell → pack scaling for identical cells (Quilici et al. 2026, eq. 6–8).
 
 Ns cells in series, Np in parallel: pack V = Ns × cell V, pack I = Np × cell I; equivalently
 R_pack = R·Ns/Np, C_pack = C·Np/Ns (so τ is unchanged), OCV_pack = Ns·OCV, Q_pack = Np·Q.

@@ -240,7 +240,7 @@ class PlausibilitySettings:
 
 @dataclass(frozen=True)
 class EnergySettings:
-    """Race energy manager inputs (seed 000 predictive power management)."""
+    """Race energy manager inputs (Quilici et al. (2026) predictive power management)."""
 
     race_distance_m: float = field(default=22_000.0, metadata=bounds(0.0, 1e7))
     lap_length_m: float = field(default=1000.0, metadata=bounds(0.0, 1e6, min_exclusive=True))

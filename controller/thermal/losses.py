@@ -1,7 +1,8 @@
-"""Heat sources and paths beyond the seed's copper loss (issue 7: what ``powerctl diagnose`` fits).
+"""Heat sources and paths beyond the copper loss of Quilici et al. (2026): what ``powerctl
+diagnose`` fits.
 
 Whole-motor parameters from the motor file's ``[losses]`` and ``[ambient]`` tables (all default 0:
-the copper-only model of seed 000):
+the copper-only model of Quilici et al. (2026)):
 
 * iron loss (hysteresis + eddy): ``P_fe = k_h f + k_e f²`` [W], ``f = pole_pairs |n| / 60`` [Hz]
   the electrical frequency from the mechanical speed n [rpm]; the network carries ``P_fe / copies``,

@@ -1,6 +1,6 @@
 """Generic lumped-parameter thermal network (LPTN) and its exact discretisation.
 
-Continuous model (seed 000 eq. 15), one equation per node i::
+Continuous model (Quilici et al. 2026, eq. 15), one equation per node i::
 
     C_i dT_i/dt = sum_j G_ij (T_j - T_i) + sum_b G_ib (T_b - T_i) + Q_i
 
@@ -50,7 +50,7 @@ class BoundaryLink:
 
 @dataclass(frozen=True)
 class ExtraLosses:
-    """Network-level heat beyond the copper loss (issue 7; all zero = the seed's copper-only model).
+    """Network-level heat beyond the copper loss (all zero: the copper-only model).
 
     ``f = pole_pairs |n| / 60`` [Hz] from the mechanical speed n [rpm]. Iron loss
     ``k_h f + k_e f²`` [W] enters node i as ``iron_share[i]`` of it; the copper loss of every
@@ -93,7 +93,7 @@ class ThermalNetwork:
     to 1 over heated nodes). The network's copper loss is
     ``Q_i = loss_share_i R_ref (1 + alpha (T_i - T_ref)) I_rms^2`` with
     ``R_ref = resistance_ref_ohm`` the electrical resistance whose loss this network carries
-    (seed 000 eq. 16-17, evaluated per node at that node's temperature).
+    (Quilici et al. 2026, eq. 16-17, evaluated per node at that node's temperature).
     """
 
     node_names: tuple[str, ...]

@@ -91,7 +91,8 @@ def _compile(src: str, name: str) -> object:
 
 
 def is_copper_only(network: ThermalNetwork) -> bool:
-    """True for the seed's model: one boundary (coolant), no speed-dependent loss."""
+    """True for the copper-only model of Quilici et al. (2026): one boundary (coolant), no
+    speed-dependent loss."""
     return len(network.boundary_names) == 1 and not network.losses.speed_dependent
 
 
@@ -219,7 +220,7 @@ class MotorThermalModel:
         self.dt_s = float(dt_s)
         self.discrete = discretise(self.network, self.dt_s)
         lo = self.network.losses
-        #: True: the seed's copper-only network (speed and ambient are ignored by ``step``).
+        #: True: the copper-only network (speed and ambient are ignored by ``step``).
         self.copper_only = is_copper_only(self.network)
         if self.copper_only:
             self._step = compile_step(self.network, self.discrete)

@@ -18,9 +18,9 @@ from controller.errors import ConfigError
 
 FORMAT = "powerctl.motor_thermal/1"
 SYMMETRIES = ("half_tooth", "full_tooth")
-#: How conduction through the layered winding/insulation is combined: "k_eq" = seed 000 eq. 13
-#: (arithmetic equivalent conductivity) everywhere; "series" = eq. 13 along the layers, the nylon
-#: as a series layer (eq. 12 per layer) across them.
+#: How conduction through the layered winding/insulation is combined: "k_eq" = Quilici et al.
+#: (2026), eq. 13 (arithmetic equivalent conductivity) everywhere; "series" = eq. 13 along the
+#: layers, the nylon as a series layer (eq. 12 per layer) across them.
 LAYER_CONDUCTION = ("k_eq", "series")
 MATERIALS = ("copper", "insulation", "aluminium", "iron")
 
@@ -37,7 +37,8 @@ class Material:
 
 @dataclass(frozen=True)
 class ToothGeometry:
-    """Seed 000 'Motor geometric properties' in metres (+ hub inner radius, an assumption)."""
+    """Quilici et al. (2026), 'Motor geometric properties' in metres (+ hub inner radius, an
+    assumption)."""
 
     winding_thickness_m: float
     insulation_thickness_m: float
@@ -86,10 +87,10 @@ class Calibration:
 class LossParameters:
     """Whole-motor losses beyond copper and the ambient path (``[losses]``, ``[ambient]``).
 
-    Defaults = the seed's copper-only model. ``k_h_w_per_hz`` [W/Hz], ``k_e_w_per_hz2`` [W/Hz²]:
-    iron loss k_h f + k_e f², f = pole_pairs |n| / 60; ``k_ac_per_hz2`` [1/Hz²]: copper loss ×
-    (1 + k_ac f²); ``ambient_conductance_w_k`` [W/K] from ``ambient_node`` to an ambient at
-    ``ambient_temp_c`` [°C] (used when the caller gives no ambient temperature).
+    Defaults = the copper-only model of Quilici et al. (2026). ``k_h_w_per_hz`` [W/Hz],
+    ``k_e_w_per_hz2`` [W/Hz²]: iron loss k_h f + k_e f², f = pole_pairs |n| / 60; ``k_ac_per_hz2``
+    [1/Hz²]: copper loss × (1 + k_ac f²); ``ambient_conductance_w_k`` [W/K] from ``ambient_node`` to
+    an ambient at ``ambient_temp_c`` [°C] (used when the caller gives no ambient temperature).
     """
 
     pole_pairs: int = 0

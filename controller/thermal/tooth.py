@@ -1,4 +1,5 @@
-"""The EMRAX 188 HV stator-tooth network, DERIVED from geometry and materials (seed 000 eq. 9-14).
+"""The EMRAX 188 HV stator-tooth network, DERIVED from geometry and materials (Quilici et al. 2026,
+eq. 9-14).
 
 Geometry (one tooth of ``n_teeth``, pitch angle θ = 2π/n_teeth): the coil sides (thickness t_w)
 run radially from the internal to the external radius along both flanks of the iron tooth,
@@ -14,16 +15,16 @@ Heat paths: winding_k → insulation_k → iron_k (across the layers), winding_k
 the coil), iron_k → iron_k+1 (along the tapered tooth), inner iron section → hub (tooth root),
 inner winding section → hub (coil end), hub → coolant (aluminium, convection 1/(hA), eq. 14).
 
-Layered winding/insulation (``layer_conduction``): ``"k_eq"`` (default, seed 000 as written) uses
-eq. 13's equivalent conductivity k_eq = Σ k_n L_n / Σ L_n for every conduction path through the
-winding and its insulation; ``"series"`` uses k_eq along the layers only and puts the nylon in
-series across them (eq. 12 per layer; physically the correct combination for heat flowing through
-the layers, and about 1.3 K/W more per half tooth). The stator–hub contact resistance is
-``contact_total_m2k_w`` (0 in the seed's a priori model; calibration can add one).
+Layered winding/insulation (``layer_conduction``): ``"k_eq"`` (default, Quilici et al. (2026) as
+written) uses eq. 13's equivalent conductivity k_eq = Σ k_n L_n / Σ L_n for every conduction path
+through the winding and its insulation; ``"series"`` uses k_eq along the layers only and puts the
+nylon in series across them (eq. 12 per layer; physically the correct combination for heat flowing
+through the layers, and about 1.3 K/W more per half tooth). The stator–hub contact resistance is
+``contact_total_m2k_w`` (0 in the a priori model of Quilici et al. (2026); calibration can add one).
 
 Every conductance and capacitance is computed for the full tooth and then multiplied by the symmetry
-fraction (½ for the half tooth of seed 000 Fig. 6a): temperatures are the same, all C, G and the
-copper resistance carried are halved.
+fraction (½ for the half tooth of Quilici et al. (2026), Fig. 6a): temperatures are the same, all C,
+G and the copper resistance carried are halved.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Longitudinal dynamics of seed 001 eq. 18 with grade, solved in the kinetic-energy domain.
+"""Longitudinal dynamics of Falai et al. (2022), eq. 18 with grade, solved in the kinetic-energy
+domain.
 
     (m + m_r) v dv/dt = P_wheel − v (A + B v + C v²) − m g sin(α) v − v F_brake
 

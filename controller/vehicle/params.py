@@ -1,7 +1,7 @@
 """Vehicle-model parameters (SI units) and their JSON file format with provenance.
 
-The fields are those of seed 001 eq. 16–18 (m, m_r, A, B, C, η_b2r) plus the effects the
-flat-road model lacks, each switched off by its neutral value (the seed's baseline):
+The fields are those of Falai et al. (2022), eq. 16–18 (m, m_r, A, B, C, η_b2r) plus the effects the
+flat-road model lacks, each switched off by its neutral value (the baseline of Falai et al. 2022):
 grade (``use_grade``), auxiliary load (``use_aux``, ``aux_base_power_w``), a separate regeneration
 efficiency (``regen_efficiency``; ``None`` applies η_b2r to both signs as eq. 18 literally does) and
 a temperature-dependent road load (``rolling_temp_coeff_per_k``, ``air_density_temperature``).

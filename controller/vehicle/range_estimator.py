@@ -1,5 +1,5 @@
-"""Runtime range estimator and energy manager (issue 8 item 5, issue 5 item 5): plain floats, O(1)
-per tick, no allocation — safe for the 10 ms loop.
+"""Runtime range estimator and energy manager: plain floats, O(1) per tick, no allocation — safe
+for the 10 ms loop.
 
 Energy per distance is a rolling average with exponential forgetting over distance (window
 ``window_m``), seeded with a prior so that the first metres are not divided by ~0. Usable energy is

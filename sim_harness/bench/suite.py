@@ -1,7 +1,7 @@
 """The whole benchmark suite: every section, the machine and versions, budgets, and a text table.
 
 Each section records the load average before and after it (the machine is shared: a figure taken at
-load 6 on 2 cores is not one taken on an idle car computer). Budgets (issue 9) are evaluated and
+load 6 on 2 cores is not one taken on an idle car computer). Budgets are evaluated and
 printed, never asserted here; ``tests/test_perf_budgets.py`` holds the regression bounds.
 """
 

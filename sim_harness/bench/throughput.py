@@ -1,6 +1,6 @@
 """Offline throughput: closed-loop simulation × real time, and log replay frames/s and × real time.
 
-Closed loop: ``powerctl sim endurance --config F --out DIR --seed N --no-plots --quiet`` (issue 6's
+Closed loop: ``powerctl sim endurance --config F --out DIR --seed N --no-plots --quiet`` (the
 simulator) in a subprocess; its ``summary.json`` gives ``sim_speed_x_realtime`` (and
 ``total_time_s``); the wall time of the whole command, start-up included, is recorded beside it.
 When the simulator is not installed yet or fails, the figure is ``None`` with the reason.

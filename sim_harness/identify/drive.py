@@ -1,5 +1,5 @@
 """Fit R0, R_k (per SoC knot) and τ_k (constant) to a dynamic drive record, for cells without
-a pulse test (seed 001 fitted its cell on a driving mission).
+a pulse test (Falai et al. (2022) fitted their cell on a driving mission).
 
 Given the OCV curve (CSV ``soc, ocv_v``) and the capacity, the project's cell model
 (``controller.battery.ecm.simulate``) is run over the whole record and the parameters minimise

@@ -1,1 +1,1 @@
-"""Endurance margin study (issue 8 item 6, seed 000 Table 4): ``powerctl margin``."""
+"""Endurance margin study (Quilici et al. 2026, Table 4): ``powerctl margin``."""

@@ -1,9 +1,9 @@
-"""The two constraints of seed 000's margin study, evaluated on a (scaled) load profile with the
-controller's own models:
+"""The two constraints of Quilici et al.'s (2026) margin study, evaluated on a (scaled) load profile
+with the controller's own models:
 
 - **SoC**: coulomb count of the pack current through the ET-17 pack model
-  (``controller.battery``: cell ECM scaled to the pack, seed 000 eq. 6–8). The current follows
-  from the battery power: I = P / V(I), V from the same ECM (two fixed-point passes from the
+  (``controller.battery``: cell ECM scaled to the pack, Quilici et al. (2026), eq. 6–8). The current
+  follows from the battery power: I = P / V(I), V from the same ECM (two fixed-point passes from the
   recorded voltage), so a deeper sag at higher power costs more charge, as on the car.
 - **Motor temperature**: the motor thermal network (``controller.thermal.model.
   MotorThermalModel``) re-run on the RMS current with the recorded coolant temperature.

@@ -1,5 +1,6 @@
 """The recorded lap speed trace driven with scaled battery power through the longitudinal model
-(``controller.vehicle.dynamics``, seed 001 eq. 18) — the "full vehicle model" side of the study.
+(``controller.vehicle.dynamics``, Falai et al. (2022), eq. 18) — the "full vehicle model" side of
+the study.
 
 Per recorded sample k (position s_k, distance step ds_k = v_k dt_k):
 
@@ -8,11 +9,11 @@ Per recorded sample k (position s_k, distance step ds_k = v_k dt_k):
   is what the model lacks at that position in the record (cornering drag, grade, efficiency map;
   (m + m_r) a taken as the step's kinetic-energy change over ds, so the ×1 trace is exact):
   at k_P = 1 the trace reproduces the record, and a scaled car meets the same unmodelled forces;
-- **braking/coasting** samples (seed 001's braking treatment: braking taken from the record): the
-  car reaches the recorded speed there — corner speeds are grip-limited, not power-limited — and
-  brakes earlier for it: a backward pass from every recorded braking sample with the record's
-  hardest braking deceleration caps the speed before it; where that cap binds on a
-  traction sample the car brakes instead of driving (no traction power, no motor current).
+- **braking/coasting** samples (Falai et al.'s (2022) braking treatment: braking taken from the
+  record): the car reaches the recorded speed there — corner speeds are grip-limited, not
+  power-limited — and brakes earlier for it: a backward pass from every recorded braking sample
+  with the record's hardest braking deceleration caps the speed before it; where that cap binds on
+  a traction sample the car brakes instead of driving (no traction power, no motor current).
 
 The scaled car then holds each distance step for dt' = ds / v̄'; battery power is k_P·P on
 traction samples (the recorded power elsewhere: regeneration as recorded), the motor RMS current
@@ -133,8 +134,8 @@ def scaled_trace(rec: EnduranceRecord, params: VehicleParameters, power_scale: f
 
 
 def first_order_profile(rec: EnduranceRecord, power_scale: float) -> LoadProfile:
-    """Seed 000's scaling: the recorded time base with battery power and motor RMS current ×
-    ``power_scale``."""
+    """Quilici et al.'s (2026) scaling: the recorded time base with battery power and motor RMS
+    current × ``power_scale``."""
     return LoadProfile(time_s=rec.time_s, dt_s=rec.dt_s, power_w=power_scale * rec.pack_power_w,
                        voltage_guess_v=rec.pack_voltage_v, cell_temp_c=rec.cell_temp_c,
                        motor_rms_a=power_scale * rec.motor_rms_a, coolant_c=rec.coolant_c)

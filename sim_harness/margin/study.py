@@ -1,5 +1,5 @@
-"""The margin study: scale the record until SoC_min or T_max binds; seed 000 Table 4 figures with
-the first-order rule and with the full vehicle model."""
+"""The margin study: scale the record until SoC_min or T_max binds; Quilici et al. (2026), Table 4
+figures with the first-order rule and with the full vehicle model."""
 
 from __future__ import annotations
 
@@ -158,9 +158,9 @@ def _gain_pct(new: float, old: float) -> str:
 
 
 def format_table(s: MarginStudy, pack_current_limit_a: float | None = None) -> str:
-    """Seed 000 Table 4 layout, first-order rule and full vehicle model side by side (markdown).
-    ``pack_current_limit_a``: the controller's pack discharge cap, flagged when a scaled peak
-    exceeds it (the study's two constraints do not include it)."""
+    """Quilici et al. (2026), Table 4 layout, first-order rule and full vehicle model side by side
+    (markdown). ``pack_current_limit_a``: the controller's pack discharge cap, flagged when a scaled
+    peak exceeds it (the study's two constraints do not include it)."""
     r, m, f, v = s.record, s.record_model, s.first_order, s.full_model
     rows = [
         "| Variable | Record | First-order rule | Gain | Full vehicle model | Gain |",

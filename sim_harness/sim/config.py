@@ -21,7 +21,7 @@ _NONNEG = bounds(0.0, 1e9)
 
 @dataclass(frozen=True)
 class VehicleSim:
-    """Truth vehicle: mass, road load (seed 001 eq. 16/18), wheel, gearing.
+    """Truth vehicle: mass, road load (Falai et al. 2022, eq. 16/18), wheel, gearing.
 
     With ``parameters_file`` (relative to the sim config) the chassis values come from that
     vehicle file (``config/vehicles/et17_vehicle.toml`` format) and must not be repeated here.
@@ -187,7 +187,7 @@ class DriverSim:
 
 @dataclass(frozen=True)
 class ScenarioSim:
-    """FSAE endurance (seed 000): a system-check lap, N laps, driver change, N laps."""
+    """FSAE endurance (Quilici et al. 2026): a system-check lap, N laps, driver change, N laps."""
 
     check_laps: int = field(metadata=bounds(0, 10))
     laps_per_stint: int = field(metadata=bounds(1, 100))

@@ -1,8 +1,9 @@
 """Driver and scenario: follow the paced speed profile by torque demand, lap by lap.
 
-Scenario (seed 000's endurance test): a hold at the start (the controller's estimators settle),
-``check_laps`` system-check laps at a gentle pace, then ``stints`` stints of ``laps_per_stint`` laps
-separated by a stop for the driver change (brake to standstill, wait ``driver_change_s``).
+Scenario (Quilici et al.'s (2026) endurance test): a hold at the start (the controller's estimators
+settle), ``check_laps`` system-check laps at a gentle pace, then ``stints`` stints of
+``laps_per_stint`` laps separated by a stop for the driver change (brake to standstill, wait
+``driver_change_s``).
 
 Per tick the driver looks ``preview_s`` ahead on the profile: v* = pace · v_profile(s + v·t_p),
 demands the force m_eq · k (v* − v) + road load + grade, and turns it into a torque request per

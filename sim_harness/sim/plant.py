@@ -1,11 +1,11 @@
 """The ET-17 plant: vehicle, driver, two motors + inverters, truth pack and BMS, motor thermal
 "truth" networks, coolant loop; advanced one control period at a time in simulated time.
 
-Vehicle: seed 001 eq. 18 plus grade in the force domain,
+Vehicle: Falai et al. (2022), eq. 18 plus grade in the force domain,
 (m + m_r) dv/dt = F_traction − (A + B v + C v²) − m g sin α − k m v² |κ| − F_brake, with the
 road-load and grade forces from :mod:`controller.vehicle.dynamics` (one implementation of eq. 16)
-and a tyre cornering drag (k ≈ slip angle; not in eq. 18, which the seed fitted on straight
-roads). Traction F = Σ T G η / r (regenerating: Σ T G / (η r)).
+and a tyre cornering drag (k ≈ slip angle; not in eq. 18, which Falai et al. (2022) fitted on
+straight roads). Traction F = Σ T G η / r (regenerating: Σ T G / (η r)).
 
 Motor thermal truth: :class:`controller.thermal.MotorThermalModel` on the controller's motor file
 with other calibration multipliers (``[motor_thermal]``); iron loss enters as an equivalent

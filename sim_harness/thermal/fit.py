@@ -2,13 +2,13 @@
 
 Fitted: the convection coefficient and the heat capacities as multipliers (in log space, bounded to
 [0.1, 10]) and an extra stator-hub contact resistance in units of the parameter file's
-``contact_typical_m2k_w`` (linear, bounded to [0, 10]; seed 000's a priori model has none, so it
-starts at the file's value, 0 by default). All three live in the parameter file's [calibration]
-table. The model
+``contact_typical_m2k_w`` (linear, bounded to [0, 10]; Quilici et al.'s (2026) a priori model has
+none, so it starts at the file's value, 0 by default). All three live in the parameter file's
+[calibration] table. The model
 is the runtime model itself (``MotorThermalModel``), driven by the logged I_rms and coolant
 temperature; its sensor node (or ``target_node``) is compared with the logged ``winding_c``. The
 ``speed_rpm`` column is validated and reported but not used: the controller's model has copper loss
-only (seed 000), so speed-dependent losses show up as residual.
+only (Quilici et al. 2026), so speed-dependent losses show up as residual.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Identification of the vehicle model as seed 001 §2.4.2, on real driving records.
+"""Identification of the vehicle model as Falai et al. (2022), §2.4.2, on real driving records.
 
 1. Coastdown phases (wheel power ≈ 0: |P_batt − P_aux − P_base| below ``COAST_POWER_W``, moving,
    decelerating less than ``COAST_MAX_DECEL_MPS2``, ≥ ``COAST_MIN_S`` long) are cut out and
@@ -168,7 +168,8 @@ def fit_drive(params: VehicleParameters, sigs: list[TripSignals],
 
 def identify(sigs: list[TripSignals], start: VehicleParameters, fit_temperature: bool,
              fit_base: bool) -> tuple[VehicleParameters, dict[str, Any]]:
-    """The iterated procedure of seed 001 §2.4.2 from ``start`` (which sets the model switches)."""
+    """The iterated procedure of Falai et al. (2022), §2.4.2 from ``start`` (which sets the model
+    switches)."""
     params = replace(start, rotating_mass_kg=0.0)
     history: list[dict[str, float]] = []
     info: dict[str, Any] = {}

@@ -1,10 +1,10 @@
-"""Seed 000's first-order endurance-margin rule (its Table 4), as a pure function.
+"""Quilici et al.'s (2026) first-order endurance-margin rule (its Table 4), as a pure function.
 
 With traction power ∝ v³ (aerodynamic drag dominant), a power gain ΔP/P gives the speed gain
-(1 + ΔP/P)^(1/3) − 1 ≈ ΔP/(3P) (seed 000's Δv/v ≈ ⅓ ΔP/P), and over a fixed race distance the
-endurance time changes to first order by ΔT ≈ −T · Δv/v. Seed 000: 14.5 kW, 43.1 km/h, 1791.95 s,
-+8 % → 15.7 kW, 44.2 km/h (+2.6 %), 1745.36 s (= 1791.95 × (1 − 0.026), with Δv/v rounded to 2.6 %;
-unrounded 1745.38 s).
+(1 + ΔP/P)^(1/3) − 1 ≈ ΔP/(3P) (Quilici et al.'s (2026) Δv/v ≈ ⅓ ΔP/P), and over a fixed race
+distance the endurance time changes to first order by ΔT ≈ −T · Δv/v. Quilici et al. (2026):
+14.5 kW, 43.1 km/h, 1791.95 s, +8 % → 15.7 kW, 44.2 km/h (+2.6 %), 1745.36 s
+(= 1791.95 × (1 − 0.026), with Δv/v rounded to 2.6 %; unrounded 1745.38 s).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Seed 001's metrics (eq. 22–25, Tables 12–14): speed RMSE, R², distance and energy errors."""
+"""Falai et al.'s (2022) metrics (eq. 22–25, Tables 12–14): speed RMSE, R², distance and energy
+errors."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Pack-level ECM of a vehicle identified on its own driving records, for seed 001's global model
-(§3.3: measured current → battery model → power → vehicle model).
+"""Pack-level ECM of a vehicle identified on its own driving records, for Falai et al.'s (2022)
+global model (§3.3: measured current → battery model → power → vehicle model).
 
 One representative cell of an ``n_series``×1 pack (the BMW i3: 96s1p, 60 Ah cells): cell voltage
 = pack voltage / n_series, 1RC, OCV over SoC (monotone, 0.1 grid), R0 and R1 over battery

@@ -44,7 +44,7 @@ def load_checked(paths: list[str], use_accelerometer: bool = True
 
 
 def start_parameters(model: str, mass_kg: float, name: str) -> VehicleParameters:
-    """Initial guess and model switches: ``baseline`` is seed 001's model (flat road, no
+    """Initial guess and model switches: ``baseline`` is Falai et al.'s (2022) model (flat road, no
     auxiliaries, one efficiency); ``full`` adds grade, auxiliaries + base load, a regeneration
     efficiency and the temperature-dependent road load."""
     if model not in MODELS:
@@ -132,7 +132,7 @@ def validate_vehicle(params: VehicleParameters, paths: list[str]) -> list[TripMe
 
 
 def format_table(rows: list[TripMetrics]) -> str:
-    """Seed 001's table layout (Tables 12–14) plus the energy error and a mean row."""
+    """Falai et al.'s (2022) table layout (Tables 12–14) plus the energy error and a mean row."""
     head = (f"{'Trip':<10} {'RMSE (m/s)':>10} {'R²':>6} {'Dist. meas (km)':>15} "
             f"{'Dist. model (km)':>16} {'Dist. err (%)':>13} {'Energy err (%)':>14}")
     lines = [head]

@@ -1,5 +1,5 @@
-"""Data-quality checks and the documented repair rule (seed 001 §2.3), run on every trip before
-any fit or score.
+"""Data-quality checks and the documented repair rule (Falai et al. 2022, §2.3), run on every trip
+before any fit or score.
 
 Detectors (thresholds are module constants):
 - **gap**: a time step > 1.5 × the median step → the simulation restarts after it.

@@ -1,9 +1,10 @@
 """Every figure of docs/vehicle.md from the parameter files in config/vehicles and the data:
 ``python -m sim_harness.vehicle.report [--data-dir DIR]``.
 
-Prints (markdown): the data-quality report of all trips, then per-trip tables in seed 001's format
-for the baseline (seed 001's model and procedure), the best model and the global model (measured
-current → pack ECM → power → best vehicle model), on the fit and on the validation trips.
+Prints (markdown): the data-quality report of all trips, then per-trip tables in Falai et al.'s
+(2022) format for the baseline (Falai et al.'s (2022) model and procedure), the best model and the
+global model (measured current → pack ECM → power → best vehicle model), on the fit and on the
+validation trips.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ def data_root() -> Path | None:
 
 
 def markdown_table(rows: list[TripMetrics]) -> str:
-    """Seed 001 Tables 12–14 layout, plus energy error and a mean-of-absolute-values row."""
+    """Falai et al. (2022), Tables 12–14 layout, plus energy error and a mean-of-absolute-values
+    row."""
     out = ["| Trip | RMSE (m/s) | R² | Distance measured (km) | Distance model (km) | "
            "Distance error (%) | Energy error (%) |",
            "|---|---:|---:|---:|---:|---:|---:|"]

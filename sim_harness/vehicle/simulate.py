@@ -1,9 +1,10 @@
-"""Run the controller's :class:`LongitudinalModel` over a trip, with seed 001's braking treatment.
+"""Run the controller's :class:`LongitudinalModel` over a trip, with Falai et al.'s (2022) braking
+treatment.
 
-Braking (seed 001 §3.2: "the braking torque was derived directly from experimental data in terms of
-speed and acceleration in order to ensure compliance with the overall energy balance"): whenever the
-measured car is not driving (wheel power ≤ ``BRAKE_MAX_WHEEL_POWER_W``), decelerates, and
-decelerates harder than road load, grade and regeneration explain, the missing force is the
+Braking (Falai et al. 2022, §3.2: "the braking torque was derived directly from experimental data in
+terms of speed and acceleration in order to ensure compliance with the overall energy balance"):
+whenever the measured car is not driving (wheel power ≤ ``BRAKE_MAX_WHEEL_POWER_W``), decelerates,
+and decelerates harder than road load, grade and regeneration explain, the missing force is the
 friction brake,
 
     F_brake = max(0, −(m + m_r) a_meas − F_road(v_meas) − m g sin α + P_wheel / v_meas),

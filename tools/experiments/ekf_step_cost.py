@@ -8,7 +8,7 @@ Times ``SocEkf.step`` (compiled hot path when the build is current, else the Pyt
 first line says which) on a drive-like 0.1 s current profile, for the file as given and for the
 same file with the charge-transfer law off (``ct_voltage_v`` = 0), interleaved run by run;
 ``--law-v V`` puts the law (V_ct = V at 25 °C, on R0 and the file's fast branches) on a file that
-has none, e.g. the issue-3 2RC file (its filter stays on the unrolled path, as without the law);
+has none, e.g. the pulse-test 2RC file (its filter stays on the unrolled path, as without the law);
 prints the best and median µs per step of each and their difference. Real timing on
 a shared VM: compare the two columns of one run, not figures from different runs. Bad input
 (missing file, no extensions) → one line on stderr, exit 2.

@@ -1,4 +1,4 @@
-"""Issue 3, fourth pass: two rejected ideas for the 25 °C low-SoC bias (docs/battery.md).
+"""Fourth pass: two rejected ideas for the 25 °C low-SoC bias (docs/battery.md).
 
     python tools/experiments/hwfet_bias.py third-branch --columns all --out P.json
     powerctl validate battery --params P.json --drive-cycles \\
@@ -8,7 +8,7 @@
     python tools/experiments/hwfet_bias.py third-branch --columns 25 --out P25.json  # likewise
     python tools/experiments/hwfet_bias.py bias-state --sigma-v 0.01 --temperature 25
 
-``third-branch`` adds to the issue-3 HPPC 2RC file a third RC branch sized from the 25 °C C/20
+``third-branch`` adds to the HPPC 2RC file a third RC branch sized from the 25 °C C/20
 discharge (HPPC + C/20 only): in steady state at C/20 the terminal voltage is
 OCV − I (R0 + R1 + R2 + R3), so R3(SoC) = (OCV(SoC) − V_C20,dis(SoC)) / I_C20 − (R0 + R1 + R2),
 clipped at 1 µΩ (tables must be > 0), held at its SoC-0.05 value below 0.05 (the branch ends at
@@ -20,7 +20,7 @@ EKF settings file propagates the branch open loop (``slow_branch_tau_s`` 600 s <
 ``mid-trajectory`` prints validate's mid-record EKF run (20 points high) of one cycle at one
 temperature: the SoC error at 25 checkpoints and the spans where |error| ≥ 2 points.
 
-``bias-state`` runs validate's EKF protocol with the issue-3 2RC file and one more EKF state: a
+``bias-state`` runs validate's EKF protocol with the pulse-test 2RC file and one more EKF state: a
 Gauss–Markov slow polarisation b (b ← e^(−Δt/τ) b + w, Var w = σ² (1 − e^(−2Δt/τ)), terminal
 voltage − b), i.e. "what the tables miss, as coloured noise with the rests' time constant". Runs:
 from sample 0, 20 points high (SoC RMSE from 120 s on), and mid-record, 20 points high and low
@@ -59,8 +59,8 @@ from sim_harness.datasets.registry import (  # noqa: E402
     drive_cycle_name,
 )
 
-ISSUE3_2RC = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
-MISS_AFTER_S = 120.0  # issue 3: inside 2 points for good within this long after the start
+PULSE_2RC = ROOT / "config" / "cells" / "panasonic_18650pf_2rc.json"
+MISS_AFTER_S = 120.0  # the SoC target: inside 2 points for good within this long after the start
 
 
 class BiasStateEkf(SocEkf):
@@ -139,7 +139,7 @@ def _positive(value: float, name: str) -> None:
 
 
 def third_branch(columns: str, tau_s: float, out: Path) -> None:
-    """Write the issue-3 2RC file plus the C/20-sized third branch (module docstring)."""
+    """Write the pulse-test 2RC file plus the C/20-sized third branch (module docstring)."""
     from sim_harness.datasets.loaders import load_record
     from sim_harness.datasets.registry import PANASONIC, load_registry
     from sim_harness.identify.ocv import ocv_from_slow_cycle
@@ -147,8 +147,8 @@ def third_branch(columns: str, tau_s: float, out: Path) -> None:
     _positive(tau_s, "--tau-s")
     if not out.parent.is_dir():
         raise InputError(f"--out: folder {out.parent} does not exist")
-    params = load_cell_parameters(ISSUE3_2RC)
-    data: dict[str, Any] = json.loads(ISSUE3_2RC.read_text(encoding="utf-8"))
+    params = load_cell_parameters(PULSE_2RC)
+    data: dict[str, Any] = json.loads(PULSE_2RC.read_text(encoding="utf-8"))
     reg = load_registry()
     entry = reg.one(dataset=PANASONIC, test="c20_ocv_and_capacity", contains="C20")
     c20 = load_record(reg.path_of(entry), reg)
@@ -248,7 +248,7 @@ def bias_state(temperature_c: float, tau_s: float, sigma_v: float) -> None:
     _positive(tau_s, "--tau-s")
     if not (math.isfinite(sigma_v) and sigma_v >= 0.0):
         raise InputError(f"--sigma-v must be a finite number >= 0, got {sigma_v}")
-    params = load_cell_parameters(ISSUE3_2RC)
+    params = load_cell_parameters(PULSE_2RC)
     settings = make_settings(None, {})
     opt = ValidationOptions()
     starts: list[float] = []

@@ -1,4 +1,4 @@
-"""Error budget of the open-loop voltage residual of the Panasonic 18650PF drive cycles (issue 7).
+"""Error budget of the open-loop voltage residual of the Panasonic 18650PF drive cycles.
 
     .venv/bin/python tools/experiments/residual_budget.py \\
         --params config/cells/panasonic_18650pf_2rc.json \\

@@ -1,4 +1,4 @@
-"""Does a surface-concentration state explain the end-of-discharge knee? (issue 7, experiment)
+"""Does a surface-concentration state explain the end-of-discharge knee? (an experiment)
 
     .venv/bin/python tools/experiments/surface_concentration.py \\
         --params config/cells/panasonic_18650pf_diagnosed.json --temperature 25 \\
