@@ -9,12 +9,10 @@ from pathlib import Path
 
 from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
+from sim_harness.bench.suite import SECTIONS as _SECTIONS  # light: no section's dependencies
 from sim_harness.progress import add_quiet_option, note, set_quiet
 
 _REPO = Path(__file__).resolve().parents[2]
-# The section names (kept here so that --help does not import the suite's dependencies).
-_SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-             "closed_loop", "replay", "lateness", "resim")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,7 +64,9 @@ COMMAND = Command(
         "Time the control step (per stage) against the cantools decode floor, the EKF against"
         " filterpy, the ECM against PyBaMM's Thevenin model (from the .venv-bench venv), one limit"
         " computation, the thermal step, replay and closed-loop simulation throughput, and the"
-        " loop's lateness at its rate. Each figure is median, p99 and max over repeated runs,"
+        " loop's lateness at its rate, and the zenoh CAN interface against raw Zenoh and"
+        " python-can's udp_multicast (round trip, delivered throughput, loss). Each figure is"
+        " median, p99 and max over repeated runs,"
         " with the machine, its load average and the versions recorded. Figures are reported,"
         " never asserted (tests/test_perf_budgets.py holds the regression bounds)."
     ),
