@@ -139,13 +139,13 @@ ROWS: dict[tuple[str, ...], Row] = {
         base={"--data": "{motor_a}"},
         variants=({"--config": "{motor}", "--out": "{out}/motor.toml", "--json": "{out}/t.json",
                    "--validate": "{motor_b}", "--target-node": "winding_outer",
-                   "--prior-k": "0.2"},),
+                   "--prior-k": "0.2", "--quiet": True},),
         refused=(({"--prior-k": "-1"}, "--prior-k"),),
     ),
     ("fit", "vehicle"): Row(
         base={"--data": ["{trip}"], "--mass-kg": "1500", "--out": "{out}/v.json"},
         variants=({"--model": "baseline", "--name": "car", "--validate": ["{trip}"],
-                   "--quality": True},),
+                   "--quality": True, "--quiet": True},),
         refused=(({"--mass-kg": "-5"}, "--mass-kg"),),
     ),
     ("validate", "battery"): Row(

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.cli_contract import atomic_output, write_text_atomic
 from controller.errors import InputError
 from sim_harness.datasets.registry import resolve_data_dir
 
@@ -111,7 +112,7 @@ BLIND_AUX_W = 500.0
 def write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
                    temp: np.ndarray) -> None:
     """A generic cell CSV (time_s, current_a discharge positive, voltage_v, temperature_c)."""
-    with path.open("w", newline="") as fh:
+    with atomic_output(path) as fh:
         w = csv.writer(fh)
         w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
         for row in zip(t, i, v, temp, strict=True):
@@ -135,7 +136,7 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
     paths: dict[str, Path] = {}
     ocv = ocv_from_slow_cycle(load_panasonic_mat(root / PANASONIC_C20), n_points=101)
     p = out / "ocv.csv"
-    with p.open("w", newline="") as fh:
+    with atomic_output(p) as fh:
         w = csv.writer(fh)
         w.writerow(["soc", "ocv_v"])
         for s, v in zip(ocv.soc, ocv.ocv_v, strict=True):
@@ -270,7 +271,7 @@ def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
                               n_points=101)
     v = np.maximum.accumulate(ocv.discharge_v + 0.006 + 1e-9 * np.arange(ocv.soc.size))
     p = out / "ocv_discharge_branch.csv"
-    with p.open("w", newline="") as fh:
+    with atomic_output(p) as fh:
         w = csv.writer(fh)
         w.writerow(["soc", "ocv_v"])
         for soc, x in zip(ocv.soc, v, strict=True):
@@ -377,10 +378,10 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
                               "vehicle": [asdict(r) for r in vrows],
                               "sweep": [asdict(r) for r in sweep_rows]}
-    (out / "blind.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
-    (out / "blind.md").write_text(
-        "\n\n".join([markdown_rows(rows), markdown_rows(vrows), markdown_rows(sweep_rows),
-                      format_detection(sweep_rows + main_rows)]) + "\n", encoding="utf-8")
+    write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
+    write_text_atomic(out / "blind.md", "\n\n".join([
+        markdown_rows(rows), markdown_rows(vrows), markdown_rows(sweep_rows),
+        format_detection(sweep_rows + main_rows)]) + "\n")
     return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
         r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
 
@@ -409,8 +410,8 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    (out / f"summary_{args.dataset}.json").write_text(json.dumps(res, indent=1,
-                                                                 ensure_ascii=False))
+    write_text_atomic(out / f"summary_{args.dataset}.json",
+                      json.dumps(res, indent=1, ensure_ascii=False))
     print(json.dumps(res, indent=1, ensure_ascii=False))
     return 0
 

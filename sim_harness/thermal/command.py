@@ -19,6 +19,7 @@ from controller.cli_contract import (
 )
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, note, set_quiet
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -209,6 +210,7 @@ def _fit_args(parser: argparse.ArgumentParser) -> None:
         default=0.1,
         help="weak prior: K of RMS error per e-fold away from the start (0 = off)",
     )
+    add_quiet_option(parser)
 
 
 def _fit_run(args: argparse.Namespace) -> int:
@@ -226,6 +228,8 @@ def _fit_run(args: argparse.Namespace) -> int:
     log = read_thermal_csv(args.data)
     if not (args.prior_k >= 0.0 and math.isfinite(args.prior_k)):
         raise InputError(f"--prior-k {args.prior_k}: expected a number >= 0")
+    set_quiet(args.quiet)
+    note(f"fit thermal: least squares on {log.n} samples ...")
     fit = fit_thermal(params, log, args.target_node, prior_k=args.prior_k)
     print(
         f"data: {log.path} ({log.n} samples, sha256 {log.sha256[:16]}…), model node "

@@ -14,6 +14,7 @@ from controller.cli_contract import (
 )
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.progress import add_quiet_option, set_quiet
 
 #: A trip record argument (BMW i3 as published, or the generic trip CSV).
 TRIP_CSV = InputFile(".csv", what="trip CSV")
@@ -35,12 +36,14 @@ def _add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--validate", nargs="+", default=[], metavar="FILE", type=TRIP_CSV,
                    help="held-out trips: scored after the fit, recorded in the provenance")
     p.add_argument("--quality", action="store_true", help="print the data-quality report")
+    add_quiet_option(p)
 
 
 def _run_fit(args: argparse.Namespace) -> int:
     from controller.vehicle.params import save_vehicle_parameters
     from sim_harness.vehicle.pipeline import add_validation, fit_vehicle, format_table
 
+    set_quiet(args.quiet)
     params, reports = fit_vehicle(list(args.data), args.mass_kg, args.model, args.name)
     if args.validate:
         params = add_validation(params, list(args.validate))

@@ -106,7 +106,7 @@ def fit_pack_ecm(trips: list[tuple[Trip, TripSignals]], n_series: int,
                         max_nfev=200)
     rms_mv = float(np.sqrt(np.mean(sol.fun**2)) * 1000.0)
     info = {"cell_voltage_rms_mv": rms_mv, "nfev": int(sol.nfev)}
-    from sim_harness.vehicle.pipeline import sha256_of
+    from sim_harness.datasets.registry import sha256_of
 
     provenance = {
         "source": "sim_harness.vehicle.pack_ecm.fit_pack_ecm",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,8 @@ import numpy as np
 
 from controller.errors import InputError
 from controller.vehicle.params import VehicleParameters
+from sim_harness.datasets.registry import sha256_of
+from sim_harness.progress import note, track
 from sim_harness.vehicle.evaluate import evaluate_trip
 from sim_harness.vehicle.identify import identify, refine_energy
 from sim_harness.vehicle.metrics import TripMetrics
@@ -27,20 +28,12 @@ FULL_REFINED = ["road_load_a_n", "road_load_c_n_per_mps2", "rolling_temp_coeff_p
                 "rotating_mass_kg", "drive_efficiency", "regen_efficiency", "aux_base_power_w"]
 
 
-def sha256_of(path: str | Path) -> str:
-    """Hex sha256 of a file."""
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def load_checked(paths: list[str], use_accelerometer: bool = True
                  ) -> list[tuple[Trip, TripSignals, QualityReport]]:
     """Each file through the one trip loader (``records.load_checked_trip``: unit checks,
     data-quality checks and repair, signals)."""
-    return [load_checked_trip(path, use_accelerometer) for path in paths]
+    return [load_checked_trip(path, use_accelerometer)
+            for path in track(paths, desc="loading trips", unit=" trip")]
 
 
 def start_parameters(model: str, mass_kg: float, name: str) -> VehicleParameters:
@@ -65,8 +58,10 @@ def fit_loaded(loaded: list[tuple[Trip, TripSignals, QualityReport]], start: Veh
                ) -> tuple[VehicleParameters, dict[str, Any]]:
     """Seed procedure from ``start``, then (``refine`` not None) the windowed refinement."""
     sigs = [s for _, s, _ in loaded]
+    note(f"fit vehicle: coast-down and energy fit on {len(sigs)} trip(s) ...")
     params, info = identify(sigs, start, fit_temperature=fit_temperature, fit_base=fit_base)
     if refine:
+        note(f"fit vehicle: windowed refinement of {len(refine)} parameters ...")
         params, info_ref = refine_energy(params, sigs, refine)
         info["refinement"] = info_ref
     return params, info
@@ -91,7 +86,8 @@ def fit_vehicle(paths: list[str], mass_kg: float, model: str = "full",
     if full:
         method += ("; then eq. 21 integrated over 10 s windows with all of "
                    + ", ".join(FULL_REFINED) + " free (least_squares trf)")
-    rows = [evaluate_trip(params, t, s)[0] for t, s, _ in loaded]
+    rows = [evaluate_trip(params, t, s)[0]
+            for t, s, _ in track(loaded, desc="scoring fit trips", unit=" trip")]
     provenance: dict[str, Any] = {
         "source": "powerctl fit vehicle",
         "model": model,
@@ -128,7 +124,8 @@ def add_validation(params: VehicleParameters, paths: list[str]) -> VehicleParame
 
 def validate_vehicle(params: VehicleParameters, paths: list[str]) -> list[TripMetrics]:
     """One Table 12–14 row per file."""
-    return [evaluate_trip(params, t, s)[0] for t, s, _ in load_checked(paths)]
+    return [evaluate_trip(params, t, s)[0]
+            for t, s, _ in track(load_checked(paths), desc="scoring trips", unit=" trip")]
 
 
 def format_table(rows: list[TripMetrics]) -> str:
