@@ -1,4 +1,4 @@
-"""The residual loop shared by the battery, thermal and vehicle diagnoses (issue 7 §"The loop").
+"""The residual loop shared by the battery, thermal and vehicle diagnoses.
 
 A :class:`Problem` knows its model: it fits a structure (a tuple of effect names) on the
 calibration data, returns the residual (measured − model) on the validation data, the named
@@ -416,7 +416,7 @@ def describe_unexplained(problem: Problem, char: Characterisation) -> str | None
 
 
 def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
-    """OUT.json (issue 7 contract): model, baseline, steps, final, unexplained (+ details)."""
+    """OUT.json (its documented layout): model, baseline, steps, final, unexplained (+ details)."""
     unit = problem.unit
     final_stats = error_stats(result.final_residual, problem.scale)
     base_rmse = result.baseline_stats.rmse

@@ -9,7 +9,7 @@
 and charge branches each normalised by its own Ah, averaged), then runs
 ``powerctl diagnose battery``: (1) 25 °C alone, 1RC baseline fitted on US06, validated on LA92,
 the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 °C and on −10 °C
-(CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with seed 001's
+(CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with Falai et al. (2022)'s
 baseline fitted on the calibration trips of docs/vehicle.md, validated on its validation trips.
 ``blind``: the real-data blind cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two
 record sets each (CAL two cycles of different mean current, VAL a third), a current offset, a
@@ -18,7 +18,7 @@ run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US
 start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
 trip pairs. Prints the table, writes ``OUT/blind.json`` and ``OUT/blind.md`` (the tables as
 Markdown, as docs/diagnose.md shows them).
-``panasonic-multi``: one diagnosis for every temperature — the issue-3 HPPC model
+``panasonic-multi``: one diagnosis for every temperature — the pulse-test (HPPC) model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
 (every drive cycle starts after a full charge), up to 5 steps, records block-averaged to
@@ -124,7 +124,7 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
                      period_s: float | None = None) -> dict[str, Path]:
     """Generic CSVs of the cycles used (default ``PANASONIC_CYCLES``) as block means over
     ``period_s`` (default the loop's ``FIT_PERIOD_S``, 1 s) and ocv.csv; returns name → path.
-    ``current_delay_s`` [s]: the tester's current-to-voltage skew (the issue-3 file's
+    ``current_delay_s`` [s]: the tester's current-to-voltage skew (the pulse-test file's
     measurement chain), applied to each record's current before the block means, as
     ``powerctl validate battery`` applies it to the same records."""
     from sim_harness.datasets.loaders import load_panasonic_mat
@@ -192,8 +192,8 @@ def run_panasonic(data_dir: Path, out: Path, params25: str | None = None) -> dic
 
 
 def run_panasonic_multi(data_dir: Path, out: Path) -> dict[str, object]:
-    """One diagnosis over five temperatures from the issue-3 model (module docstring); the
-    records get the issue-3 file's measurement chain (its current delay), and so does the saved
+    """One diagnosis over five temperatures from the pulse-test model (module docstring); the
+    records get the pulse-test file's measurement chain (its current delay), and so does the saved
     file (``_name_shipped_file``), so the loop fits what ``validate battery`` later scores."""
     from controller.battery.params import load_cell_parameters
     from sim_harness.datasets.measurement import PROVENANCE_KEY, chain_of
@@ -246,7 +246,7 @@ def _name_shipped_file(data_dir: Path, path: Path,
 
 
 def run_bmw(data_dir: Path, out: Path) -> dict[str, object]:
-    """Seed 001's baseline on the calibration trips, scored on the validation trips."""
+    """Falai et al. (2022)'s baseline on the calibration trips, scored on the validation trips."""
     root = data_dir / "bmw-i3-real-driving"
     j = out / "diag_bmw.json"
     _powerctl(["diagnose", "vehicle", "--data", *[str(root / f"{t}.csv") for t in BMW_CAL],

@@ -1,4 +1,4 @@
-"""Synthetic records with undeclared effects, for testing the residual loop (issue 7 §Tests).
+"""Synthetic records with undeclared effects, for testing the residual loop.
 
 ``battery_records`` draws a drive-like current profile (rest at the start, then random pulses of
 discharge and regeneration), runs the project's ECM (``controller.battery.simulate``) with a

@@ -1,7 +1,7 @@
-"""Vehicle longitudinal-model diagnosis: seed 001's model and the candidate effects.
+"""Vehicle longitudinal-model diagnosis: Falai et al. (2022)'s model and the candidate effects.
 
-Baseline: seed 001's flat-road, no-auxiliaries, one-efficiency model,
-(m + m_r) v dv/dt = η V I − v (A + C v²), identified on CAL as seed 001 §2.4.2
+Baseline: Falai et al. (2022)'s flat-road, no-auxiliaries, one-efficiency model,
+(m + m_r) v dv/dt = η V I − v (A + C v²), identified on CAL as Falai et al. (2022) §2.4.2
 (``sim_harness.vehicle.identify.identify``), then A, C, m_r, η refined together on the energy
 balance over 10 s windows; its braking treatment (``sim_harness.vehicle.simulate``). Every
 structure is a :class:`controller.vehicle.params.VehicleParameters` (the controller's model):
@@ -172,7 +172,7 @@ class VehicleProblem:
 
     # ------------------------------------------------------------------ fitting
     def fit(self, effects: tuple[str, ...], start: VehicleFit | None) -> VehicleFit:
-        """Energy-window least squares (trf) on CAL; the baseline starts from seed 001 §2.4.2."""
+        """Energy-window least squares (trf) on CAL; the baseline starts from Falai et al. (2022) §2.4.2."""
         from scipy.optimize import least_squares
 
         if start is None:
