@@ -172,7 +172,8 @@ class VehicleProblem:
 
     # ------------------------------------------------------------------ fitting
     def fit(self, effects: tuple[str, ...], start: VehicleFit | None) -> VehicleFit:
-        """Energy-window least squares (trf) on CAL; the baseline starts from Falai et al. (2022) §2.4.2."""
+        """Energy-window least squares (trf) on CAL; the baseline starts from Falai et al. (2022),
+        §2.4.2."""
         from scipy.optimize import least_squares
 
         if start is None:
