@@ -10,7 +10,8 @@ and charge branches each normalised by its own Ah, averaged), then runs
 ``powerctl diagnose battery``: (1) 25 °C alone, 1RC baseline fitted on US06, validated on LA92,
 the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 °C and on −10 °C
 (CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with the
-baseline of Falai et al. (2022) fitted on the calibration trips of docs/vehicle.md, validated on its validation trips.
+baseline of Falai et al. (2022) fitted on the calibration trips of docs/vehicle.md, validated
+on its validation trips.
 ``blind``: the real-data blind cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two
 record sets each (CAL two cycles of different mean current, VAL a third), a current offset, a
 current gain, an OCV offset and a capacity fade injected one at a time, each against a control
