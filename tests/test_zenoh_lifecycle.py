@@ -126,7 +126,8 @@ def test_python_can_viewer_runs_on_zenoh(buses: list[can.BusABC], port: int) -> 
     try:
         tx = None
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and b"123" not in screen:
+        # until the whole row is on the screen (the terminal may get it in more than one read)
+        while time.monotonic() < deadline and not (b"123" in screen and b"CA FE" in screen.upper()):
             if tx is None and proc.poll() is None:
                 try:
                     tx = open_bus(buses, channel=channel, port=port)
