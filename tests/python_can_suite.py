@@ -110,7 +110,7 @@ def pytest_command(
         )
     args = [sys.executable, "-m", "pytest", "-q", "-p", "tests.python_can_zenoh_plugin",
             "-p", "no:cacheprovider", "-c", str(tree / "tox.ini"), "--rootdir", str(tree),
-            "-o", "addopts=", "--timeout=120", "--keep-duplicates"]
+            "-o", "addopts=", "--timeout=120", "--keep-duplicates", "-rs"]
     for name in names:
         path = MODULES[name]
         target = str(REPO / path) if path.startswith("tests/") else path

@@ -23,9 +23,17 @@ def test_python_can_generic_bus_tests_pass_on_zenoh() -> None:
     assert proc.returncode == 0, out[-4000:]
     opened = re.search(r"zenoh buses opened as 'virtual': (\d+)", out)
     assert opened is not None and int(opened.group(1)) >= 20, out[-2000:]
-    summary = re.search(r"(\d+) passed", out)
-    # back-to-back: 30 tests pass per run (python-can skips 4 itself), 5 runs; the others: 32
-    assert summary is not None and int(summary.group(1)) >= 5 * 30 + 30, out[-2000:]
+    summary = re.search(r"(\d+) passed, (\d+) skipped", out)
+    assert summary is not None, out[-2000:]
+    passed, skipped = int(summary.group(1)), int(summary.group(2))
+    # Every skip is python-can's own: its two "TODO" back-to-back tests, and the timing tests it
+    # skips itself when the CI variable is set.
+    reasons = re.findall(r"^SKIPPED \[\d+\] \S+: (.*)$", out, flags=re.MULTILINE)
+    foreign = [r for r in reasons if not (r.startswith("TODO:") or "CI server" in r)]
+    assert not foreign, foreign
+    # back-to-back: 34 tests per run, 5 runs; the other modules: 32
+    assert passed + skipped >= 5 * 34 + 32, out[-2000:]
+    assert passed >= 5 * 28 + 30, out[-2000:]
     assert "failed" not in out.splitlines()[-1]
 
 
