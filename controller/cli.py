@@ -43,6 +43,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("resim",): "sim_harness.resim.command:COMMAND",
     ("bench",): "sim_harness.bench.command:COMMAND",
     ("monitor",): "sim_harness.monitor.command:COMMAND",
+    ("report",): "sim_harness.report.command:REPORT",
     ("fit", "battery"): "sim_harness.identify.command:FIT_BATTERY",
     ("fit", "thermal"): "sim_harness.thermal.command:FIT_THERMAL",
     ("fit", "vehicle"): "sim_harness.vehicle.command:FIT_VEHICLE",

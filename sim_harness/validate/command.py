@@ -127,28 +127,6 @@ def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
     return files, registry
 
 
-def _one(job: tuple[str, str, dict[str, float], dict[str, Any], str | None]) -> dict[str, Any]:
-    from controller.battery.ekf import EkfSettings
-    from controller.battery.params import load_cell_parameters
-    from sim_harness.datasets.loaders import load_record
-    from sim_harness.datasets.registry import load_registry
-    from sim_harness.validate.runner import ValidationOptions, validate_record
-
-    params_path, data_path, ekf, opts, data_dir = job
-    params = load_cell_parameters(params_path)
-    registry = None
-    if data_dir is not None:
-        registry = load_registry(data_dir)
-    # the unit checks against the largest tabulated capacity (the most lenient)
-    record = load_record(data_path, registry, capacity_ah=float(params.capacity_ah.values.max()))
-    t0 = time.perf_counter()
-    result = validate_record(params, record, EkfSettings(**ekf), ValidationOptions(**opts))
-    row = result.to_json()
-    row["extra"]["seconds"] = round(time.perf_counter() - t0, 2)
-    row["_path"] = data_path
-    return row
-
-
 def _fmt(value: Any, width: int, digits: int = 1) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-".rjust(width)
@@ -160,8 +138,8 @@ def _run(args: argparse.Namespace) -> int:
 
     from controller.battery.params import load_cell_parameters
     from sim_harness.datasets.measurement import chain_of
-    from sim_harness.validate.jobs import map_jobs
-    from sim_harness.validate.runner import FileResult, ValidationOptions
+    from sim_harness.validate.battery_files import summarize, validate_files
+    from sim_harness.validate.runner import ValidationOptions
     from sim_harness.validate.settings import make_settings
 
     params = load_cell_parameters(args.params)
@@ -179,15 +157,13 @@ def _run(args: argparse.Namespace) -> int:
         run_ekf=not args.no_ekf,
         measurement_chain=not args.no_measurement_chain,
     )
-    data_dir = None if registry is None else str(registry.root)
-    jobs = [(str(args.params), str(f), asdict(settings), asdict(options), data_dir) for f in files]
+    data_dir = None if registry is None else registry.root
     t0 = time.perf_counter()
-    rows = map_jobs(_one, jobs, args.jobs, "validate battery")
+    rows = validate_files(args.params, files, settings, options, data_dir, args.jobs)
     elapsed = time.perf_counter() - t0
-    rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
     _print_table(rows, nominal)
-    summary = _summary(rows)
+    summary = summarize(rows)
     for s in summary:
         v = s["voltage_rmse_mv"]
         soc = s["soc_rmse_pct"]
@@ -223,7 +199,6 @@ def _run(args: argparse.Namespace) -> int:
             "seconds": round(elapsed, 1),
         }
         write_text_atomic(args.json, json.dumps(out, indent=1) + "\n")
-    _ = FileResult  # re-exported type for readers of this module
     return 0
 
 
@@ -247,46 +222,6 @@ def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
             f"{_fmt(r['convergence_s'], 6, 0)} {_fmt(mid_minus.get('convergence_s'), 6, 0)}"
         )
     _ = nominal_v
-
-
-def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    import numpy as np
-
-    out = []
-    for temp in sorted({r["temperature_c"] for r in rows}, reverse=True):
-        group = [r for r in rows if r["temperature_c"] == temp]
-
-        def stats(values: list[Any]) -> dict[str, float | None]:
-            vals = [float(v) for v in values if v is not None]
-            if not vals:
-                return {"mean": None, "median": None, "max": None}
-            return {
-                "mean": round(float(np.mean(vals)), 3),
-                "median": round(float(np.median(vals)), 3),
-                "max": round(float(np.max(vals)), 3),
-            }
-
-        out.append(
-            {
-                "temperature_c": temp,
-                "n_files": len(group),
-                "voltage_rmse_mv": stats([r["voltage_rmse_mv"] for r in group]),
-                "voltage_mae_mv": stats([r["voltage_mae_mv"] for r in group]),
-                "voltage_mae_pct_nominal": stats(
-                    [r["extra"]["voltage_mae_pct_nominal"] for r in group]
-                ),
-                "soc_rmse_pct": stats([r["soc_rmse_pct"] for r in group]),
-                "soc_max_pct": stats([r["soc_max_pct"] for r in group]),
-                "convergence_s": stats([r["convergence_s"] for r in group]),
-                # None when no EKF ran (open loop only: nothing to converge)
-                "n_not_converged": (
-                    sum(1 for r in group if r["convergence_s"] is None)
-                    if any(r["soc_rmse_pct"] is not None for r in group)
-                    else None
-                ),
-            }
-        )
-    return out
 
 
 VALIDATE_BATTERY = Command(

@@ -72,22 +72,6 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     add_quiet_option(parser)
 
 
-def _one(job: tuple[str, str, str, dict[str, Any], str | None]) -> Any:
-    from controller.battery.params import load_cell_parameters
-    from controller.config.loader import load_settings
-    from sim_harness.datasets.loaders import load_record
-    from sim_harness.datasets.registry import load_registry
-    from sim_harness.validate.limits import LimitsOptions, record_windows
-
-    params_path, config_path, data_path, opts, data_dir = job
-    registry = load_registry(data_dir) if data_dir is not None else None
-    record = load_record(data_path, registry)
-    return record_windows(
-        load_cell_parameters(params_path), load_settings(config_path), record,
-        LimitsOptions(**opts),
-    )
-
-
 def _record_name(path: Path, registry: Any) -> str:
     """A data set's relative name of a record (never a machine path)."""
     entry = registry.lookup(path) if registry is not None else None
@@ -100,8 +84,8 @@ def _run(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from controller.config.loader import load_settings
     from sim_harness.datasets.registry import default_data_dir, load_registry
-    from sim_harness.validate.jobs import map_jobs
-    from sim_harness.validate.limits import LimitsOptions, pooled, scores
+    from sim_harness.validate.limits import LimitsOptions
+    from sim_harness.validate.limits_files import record_windows_of, score_tables
 
     set_quiet(args.quiet)
     params = load_cell_parameters(args.params)
@@ -124,11 +108,9 @@ def _run(args: argparse.Namespace) -> int:
         measurement_chain=not args.no_measurement_chain,
         initial_soc=args.initial_soc,
     )
-    data_dir = None if registry is None else str(registry.root)
-    jobs = [(str(args.params), str(args.config), str(f), asdict(options), data_dir)
-            for f in files]
+    data_dir = None if registry is None else registry.root
     t0 = time.perf_counter()
-    records = map_jobs(_one, jobs, args.jobs, "validate limits")
+    records = record_windows_of(args.params, args.config, files, options, data_dir, args.jobs)
     names = {id(r): _record_name(f, registry) for r, f in zip(records, files, strict=True)}
     horizons = [float(h) for h in settings.limits.horizons_s]
     if args.calibrate_out is not None:
@@ -151,26 +133,7 @@ def _run(args: argparse.Namespace) -> int:
         records = [_rescored(params, settings, r) for r in records]
         print(f"wrote {args.calibrate_out}: {term.describe()}")
     elapsed = time.perf_counter() - t0
-    records.sort(key=lambda r: (-r.temperature_c, r.file))
-    rows = [
-        {
-            "file": r.file,
-            "temperature_c": r.temperature_c,
-            "horizons": {f"{h:g}": scores(r.horizons[h], k, options.low_soc) for h in horizons},
-        }
-        for r in records
-    ]
-    summary = []
-    for temp in sorted({r.temperature_c for r in records}, reverse=True):
-        group = [r for r in records if r.temperature_c == temp]
-        summary.append({
-            "temperature_c": temp,
-            "n_files": len(group),
-            "horizons": {
-                f"{h:g}": scores(pooled([r.horizons[h] for r in group]), k, options.low_soc)
-                for h in horizons
-            },
-        })
+    rows, summary = score_tables(records, horizons, k, options.low_soc)
     _print(rows, summary)
     out: dict[str, Any] = {
         "files": rows,

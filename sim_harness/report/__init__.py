@@ -1,0 +1,1 @@
+"""``powerctl report``: the validation reports (Markdown + PNG), rerun from the data each time."""

@@ -1,0 +1,84 @@
+"""``validate battery`` as a library: run :func:`validate_record` over files (in worker processes)
+and summarise the figures per ambient temperature. Used by the command and by ``powerctl report``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from controller.battery.ekf import EkfSettings
+from sim_harness.validate.jobs import map_jobs
+from sim_harness.validate.runner import ValidationOptions
+
+#: One job: (parameter file, data file, EKF settings, validation options, data folder or None).
+Job = tuple[str, str, dict[str, float], dict[str, Any], str | None]
+
+
+def validate_one(job: Job) -> dict[str, Any]:
+    """The JSON row of one data file (``FileResult.to_json`` plus ``extra.seconds``)."""
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.loaders import load_record
+    from sim_harness.datasets.registry import load_registry
+    from sim_harness.validate.runner import validate_record
+
+    params_path, data_path, ekf, opts, data_dir = job
+    params = load_cell_parameters(params_path)
+    registry = None
+    if data_dir is not None:
+        registry = load_registry(data_dir)
+    # the unit checks against the largest tabulated capacity (the most lenient)
+    record = load_record(data_path, registry, capacity_ah=float(params.capacity_ah.values.max()))
+    t0 = time.perf_counter()
+    result = validate_record(params, record, EkfSettings(**ekf), ValidationOptions(**opts))
+    row = result.to_json()
+    row["extra"]["seconds"] = round(time.perf_counter() - t0, 2)
+    row["_path"] = data_path
+    return row
+
+
+def validate_files(params_path: str | Path, files: Sequence[str | Path], settings: EkfSettings,
+                   options: ValidationOptions, data_dir: str | Path | None,
+                   n_workers: int) -> list[dict[str, Any]]:
+    """One row per file (sorted warm to cold, then by name), in up to ``n_workers`` processes."""
+    jobs: list[Job] = [(str(params_path), str(f), asdict(settings), asdict(options),
+                        None if data_dir is None else str(data_dir)) for f in files]
+    rows = map_jobs(validate_one, jobs, n_workers, "validate battery")
+    rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
+    return rows
+
+
+def _stats(values: Sequence[Any]) -> dict[str, float | None]:
+    import numpy as np
+
+    vals = [float(v) for v in values if v is not None]
+    if not vals:
+        return {"mean": None, "median": None, "max": None}
+    return {"mean": round(float(np.mean(vals)), 3), "median": round(float(np.median(vals)), 3),
+            "max": round(float(np.max(vals)), 3)}
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean, median and max of each figure per ambient temperature (warm to cold)."""
+    out = []
+    for temp in sorted({r["temperature_c"] for r in rows}, reverse=True):
+        group = [r for r in rows if r["temperature_c"] == temp]
+        out.append({
+            "temperature_c": temp,
+            "n_files": len(group),
+            "voltage_rmse_mv": _stats([r["voltage_rmse_mv"] for r in group]),
+            "voltage_mae_mv": _stats([r["voltage_mae_mv"] for r in group]),
+            "voltage_mae_pct_nominal": _stats(
+                [r["extra"]["voltage_mae_pct_nominal"] for r in group]),
+            "soc_rmse_pct": _stats([r["soc_rmse_pct"] for r in group]),
+            "soc_max_pct": _stats([r["soc_max_pct"] for r in group]),
+            "convergence_s": _stats([r["convergence_s"] for r in group]),
+            # None when no EKF ran (open loop only: nothing to converge)
+            "n_not_converged": (
+                sum(1 for r in group if r["convergence_s"] is None)
+                if any(r["soc_rmse_pct"] is not None for r in group) else None),
+        })
+    return out
