@@ -16,7 +16,7 @@ _SOC_BINS = np.linspace(0.0, 1.0, 21)
 
 
 def limits_plots(
-    records: list[RecordWindows], summary: list[dict[str, Any]], folder: Path
+    records: list[RecordWindows], summary: list[dict[str, Any]], folder: Path, dpi: int = 110
 ) -> list[str]:
     """Write ``error_vs_soc.png`` and ``coverage.png`` into ``folder``; return their paths."""
     import matplotlib
@@ -58,7 +58,7 @@ def limits_plots(
     fig.tight_layout()
     p1 = folder / "error_vs_soc.png"
     with atomic_path(p1) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -79,6 +79,6 @@ def limits_plots(
     fig.tight_layout()
     p2 = folder / "coverage.png"
     with atomic_path(p2) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     return [str(p1), str(p2)]
