@@ -199,7 +199,7 @@ def format_check(result: CheckResult, rows: int = 10) -> str:
     return "\n".join(lines)
 
 
-def plot_check(result: CheckResult, path: str) -> None:
+def plot_check(result: CheckResult, path: str, dpi: int = 110) -> None:
     """Node temperatures over time (the style of Quilici et al. 2026, Fig. 6b) to a PNG."""
     import matplotlib
 
@@ -216,5 +216,5 @@ def plot_check(result: CheckResult, path: str) -> None:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
