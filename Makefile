@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench compile clean-compiled clean python-can-stress
+.PHONY: demo test lint typecheck bench report compile clean-compiled clean python-can-stress
 
 # pip prints what it collects and installs (and download bars on a terminal).
 $(STAMP): pyproject.toml
@@ -46,6 +46,14 @@ lint: $(STAMP)
 
 bench: compile .venv-bench/.installed
 	$(VENV)/bin/powerctl bench --json bench.json
+
+# The validation reports, rerun from the data (docs/reports/SECTION.md + figures); the hot path
+# compiled as for the bench (skipped without a C compiler), PyBaMM from .venv-bench for the ECM
+# comparison. REPORT_ARGS="--only battery limits" runs some sections.
+report: $(STAMP) .venv-bench/.installed
+	$(PY) tools/compile_hot_path.py --if-possible
+	@start=$$(date +%s); $(VENV)/bin/powerctl report --out docs/reports $(REPORT_ARGS); \
+	rc=$$?; echo "==> make report: $$(( $$(date +%s) - start )) s"; exit $$rc
 
 # PyBaMM only in the benchmark environment (the ECM cross-check), never in .venv.
 .venv-bench/.installed: pyproject.toml

@@ -111,6 +111,12 @@ ROWS: dict[tuple[str, ...], Row] = {
         skip={"--connect": "needs a Zenoh peer to connect to: tests/test_telemetry_monitor.py"},
         exit_code=1,
     ),
+    ("report",): Row(
+        # the thermal section needs no data set (tests/test_report.py runs every section)
+        base={"--out": "{out}/reports", "--only": ["thermal"], "--quick": True, "--quiet": True},
+        variants=({"--jobs": "1", "--data-dir": "{fixtures}"},),
+        refused=(({"--only": ["nosuch"]}, "--only"), ({"--jobs": "0"}, "--jobs")),
+    ),
     ("resim",): Row(
         base={"--logs": ["{golden}"], "--config": "{et17}", "--against": "{et17}",
               "--out": "{out}/resim"},

@@ -265,8 +265,9 @@ def _resim_notes(rs: dict[str, Any]) -> list[str]:
     return notes
 
 
-def table_lines(result: dict[str, Any]) -> list[str]:
-    """The benchmark table (text) with machine, load and budget verdicts."""
+def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
+    """The benchmark table (text) with machine, load and budget verdicts (``provenance``: with
+    the start time and the commit, the lines a generated report leaves out)."""
     m = result["machine"]
     v = result.get("versions", {})
     sec = result["sections"]
@@ -344,6 +345,8 @@ def table_lines(result: dict[str, Any]) -> list[str]:
         f"powerctl bench — {result['started_utc']}{' (quick)' if result.get('quick') else ''}",
         f"code: {(result.get('git') or {}).get('commit')}"
         f"{' + uncommitted changes' if (result.get('git') or {}).get('dirty') else ''}",
+    ] if provenance else []
+    out += [
         f"machine: {m.get('cpu_model')}, {m.get('cores')} cores ({m.get('usable_cores')} usable);"
         f" load average start {m.get('load_average_start')}, end {m.get('load_average_end')}",
         _hot_path_line(m.get("hot_path") or {}),

@@ -116,7 +116,7 @@ class ReportContext:
             head += ["**Quick run** (`--quick`): short records and few cases; the figures are"
                      " not those of the full report.", ""]
         if self.missing is not None:
-            return "\n".join(head + [f"**Not run:** {self.missing}", ""])
+            return "\n".join([*head, f"**Not run:** {self.missing}", ""])
         tail: list[str] = []
         if self.datasets:
             tail += ["## Data sets read", "", "| file | sha256 |", "|---|---|"]

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -178,8 +177,10 @@ def _blind_plot(ctx: ReportContext, res: dict[str, Any]) -> None:
     import numpy as np
 
     rows = res["battery"] + res["vehicle"]
-    rel: Callable[[dict[str, Any]], float] = (
-        lambda r: r["fitted"] / r["injected"] if r["injected"] else float("nan"))
+
+    def rel(r: dict[str, Any]) -> float:
+        return float(r["fitted"] / r["injected"]) if r["injected"] else float("nan")
+
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     x = np.arange(len(rows))
     axes[0].bar(x, [rel(r) for r in rows],

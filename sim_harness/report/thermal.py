@@ -72,8 +72,8 @@ def _calibration(ctx: ReportContext, params: Any) -> None:
         " 35 °C). Command: `python -m sim_harness.thermal.reference OUT.csv [--seed S --duration D"
         " --current-scale K --coolant-start T]`, then `powerctl fit thermal --data fit.csv"
         " --validate val.csv`.")
-    rows = []
-    traces = {}
+    rows: list[list[Any]] = []
+    traces: dict[str, Any] = {}
     for name, log in logs.items():
         measured = log.columns["winding_c"]
         for label, p in (("a priori", params), ("calibrated", calibrated)):
@@ -87,7 +87,7 @@ def _calibration(ctx: ReportContext, params: Any) -> None:
             traces["measured"] = measured
             traces["time_s"] = log.columns["time_s"]
     ctx.table(["log", "max abs error K", "mean abs error K", "RMSE K", "bias K"],
-              [[r[0], *(round(float(x), 2) for x in r[1:])] for r in rows])
+              [[r[0], *(round(x, 2) for x in r[1:])] for r in rows])
     c, ref = fit.calibration, ReferenceMotor()
     ctx.text(f"Fitted: convection ×{c.convection_scale:.4g}, extra contact"
              f" +{c.contact_scale:.4g} × the typical contact resistance, capacitance"
