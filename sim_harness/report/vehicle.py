@@ -73,6 +73,13 @@ def vehicle_section(ctx: ReportContext) -> None:
             ctx.text(markdown_table(rows[key]))
         ctx.text(f"Pack ECM voltage RMSE on the {group} trips (V): "
                  + ", ".join(f"{n} {v:.2f}" for n, v in volt) + ".")
+    if not ctx.quick:
+        from sim_harness.vehicle.report import ablation
+
+        ctx.text("What explains what: the full model refitted on the fit trips with one effect"
+                 " removed at a time, scored on the validation trips (summer: TripA, winter:"
+                 " TripB).")
+        ctx.text(ablation(folder).replace("### Ablation", "## Ablation"))
     ctx.heading("Figures")
     _plots(ctx, tables["validation"], traces)
 
