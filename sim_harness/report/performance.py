@@ -24,6 +24,12 @@ def performance_section(ctx: ReportContext) -> None:
     skip = tuple(s for s in SECTIONS if s not in QUICK_SECTIONS) if ctx.quick else ()
     result = run_suite(str(CONFIG), quick=ctx.quick, work_dir=ctx.scratch / "bench", skip=skip,
                        progress=note)
+    trace = result["sections"].get("control_step_real_trace", {}).get("trace")
+    if trace:  # the recorded bus of the real-trace scenario (a shared reference, not data)
+        from sim_harness.bench.loop_body import AR23_TRACE
+        from sim_harness.datasets.registry import sha256_of
+
+        ctx.datasets[str(Path(*AR23_TRACE.parts[2:]))] = sha256_of(trace)
     ctx.text(
         "Every figure is the median, p99 and max over repeated runs, timed on this machine while"
         " it was shared (the load average at each section's start is listed); they are reported,"
