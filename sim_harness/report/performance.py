@@ -11,19 +11,24 @@ from typing import Any
 from sim_harness.report.context import ReportContext
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "et17.toml"
-#: --quick: the bench's quick plan on the two model sections only (seconds)
+#: The report runs every section on the bench's quick plan (fewer repeats, one simulator run,
+#: the first 5 min of the replay log: minutes, not the long plan's half hour on two shared
+#: cores); ``powerctl bench`` without --quick runs the long plan.
+BENCH_QUICK_PLAN = True
+#: --quick: the two model sections only (seconds)
 QUICK_SECTIONS = ("ekf", "thermal")
 
 
 def performance_section(ctx: ReportContext) -> None:
-    """Run the suite (its full plan; --quick: two sections of the quick plan); table + plots."""
+    """Run the suite (every section on the bench's quick plan; --quick: two sections); table
+    and plots."""
     from sim_harness.bench.stats import median_of
     from sim_harness.bench.suite import SECTIONS, run_suite, table_lines
     from sim_harness.progress import note
 
     skip = tuple(s for s in SECTIONS if s not in QUICK_SECTIONS) if ctx.quick else ()
-    result = run_suite(str(CONFIG), quick=ctx.quick, work_dir=ctx.scratch / "bench", skip=skip,
-                       progress=note)
+    result = run_suite(str(CONFIG), quick=BENCH_QUICK_PLAN or ctx.quick,
+                       work_dir=ctx.scratch / "bench", skip=skip, progress=note)
     trace = result["sections"].get("control_step_real_trace", {}).get("trace")
     if trace:  # the recorded bus of the real-trace scenario (a shared reference, not data)
         from sim_harness.bench.loop_body import AR23_TRACE
@@ -34,9 +39,11 @@ def performance_section(ctx: ReportContext) -> None:
         "Every figure is the median, p99 and max over repeated runs, timed on this machine while"
         " it was shared (the load average at each section's start is listed); they are reported,"
         " never asserted (`tests/test_perf_budgets.py` holds the loose regression bounds)."
-        " Command: `powerctl bench" + (" --quick" if ctx.quick else "")
-        + " --json OUT` (`make bench` compiles the hot path first; this report times the build"
-        " named under *Machine*).")
+        " Command: `powerctl bench" + (" --quick" if BENCH_QUICK_PLAN or ctx.quick else "")
+        + " --json OUT` (the bench's short plan: fewer repeats, one simulator run, the first"
+        " 5 min of the replay log; without `--quick` it runs the long plan). `make bench`"
+        " compiles the hot path first, as `make report` does; the build timed here is named"
+        " under *Machine*.")
     if skip:
         ctx.text("Sections run: " + ", ".join(QUICK_SECTIONS) + ".")
     ctx.code("\n".join(table_lines(result, provenance=False)))
