@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.errors import DataError
-from sim_harness.datasets.registry import Registry, sha256_of
+from sim_harness.datasets.registry import Registry, repo_root, sha256_of
 
 #: Resolution of every report figure (small files: a handful per section in the repository).
 FIGURE_DPI = 90
@@ -122,7 +122,9 @@ class ReportContext:
             tail += ["## Data sets read", "", "| file | sha256 |", "|---|---|"]
             tail += [f"| {n} | `{d}` |" for n, d in sorted(self.datasets.items())]
             tail.append("")
-        return "\n".join(head + self.lines + tail).rstrip("\n") + "\n"
+        text = "\n".join(head + self.lines + tail).rstrip("\n") + "\n"
+        # a tool's own line may name a file of the checkout (an interpreter): relative here
+        return text.replace(str(repo_root()) + os.sep, "")
 
 
 def machine_line() -> str:
