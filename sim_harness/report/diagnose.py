@@ -176,17 +176,23 @@ def _blind_plot(ctx: ReportContext, res: dict[str, Any]) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from sim_harness.diagnose.blind import NEUTRAL
+
     rows = res["battery"] + res["vehicle"]
 
     def rel(r: dict[str, Any]) -> float:
-        return float(r["fitted"] / r["injected"]) if r["injected"] else float("nan")
+        """Fitted over injected size, both from the injection's neutral value (1 for a factor
+        such as a gain or a fade), as the harness judges them."""
+        neutral = NEUTRAL.get(r["effect"], 0.0)
+        size = r["injected"] - neutral
+        return float((r["fitted"] - neutral) / size) if size else float("nan")
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     x = np.arange(len(rows))
     axes[0].bar(x, [rel(r) for r in rows],
                 color=["tab:green" if r["ok_size"] else "tab:red" for r in rows])
     axes[0].axhspan(0.8, 1.2, color="0.85", zorder=0, label="accepted (±20 %)")
-    axes[0].set_ylabel("fitted / injected size")
+    axes[0].set_ylabel("fitted / injected size\n(gain, fade: of the change from 1)")
     axes[0].set_xticks(x, [f"{r['case']}: {r['effect']}" for r in rows], rotation=90, fontsize=5)
     axes[0].legend(fontsize=7)
     width = 0.27
