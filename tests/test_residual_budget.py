@@ -1,5 +1,6 @@
-"""tools/experiments/residual_budget.py: class assignment and removal arithmetic on synthetic
-arrays, the bad-input contract, and (with ../shared/data) validate's RMSE for 25 °C Cycle_1."""
+"""The open-loop error budget (``sim_harness.diagnose.budget``, ``powerctl diagnose battery
+--budget``): class assignment and removal arithmetic on synthetic arrays, the command's output and
+bad-input contract, and (with the Panasonic data) validate's RMSE for 25 °C Cycle_1."""
 
 from __future__ import annotations
 
@@ -12,12 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.conftest import REPO, load_experiment
-
-TOOL = REPO / "tools" / "experiments" / "residual_budget.py"
-
-
-rb = load_experiment("residual_budget")
+from sim_harness.diagnose import budget as rb
+from tests.conftest import REPO
 
 C_AH = 3.0  # synthetic capacity [Ah]
 
@@ -180,31 +177,92 @@ def test_empty_mask_is_a_data_error() -> None:
         _classify(d)
 
 
+def _powerctl(*args: str, pure: str = "1", **env: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "controller.cli", "diagnose", "battery", *args],
+        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
+        env={**os.environ, "POWERCTL_PURE_PYTHON": pure, **env},
+    )
+
+
+def _synthetic_csv(path: Path, n: int = 1200) -> Path:
+    """A generic cell CSV: 1 s rows, current steps 0 / 1 / 3 / −1 A, a linear voltage."""
+    t = np.arange(n, dtype=float)
+    current = np.array([0.0, 1.0, 3.0, -1.0])[(np.arange(n) // 60) % 4]
+    voltage = 4.1 - 0.8 * t / n - 0.03 * current
+    rows = ["time_s,current_a,voltage_v,temperature_c"]
+    rows += [f"{a:g},{b:g},{c:.6f},25" for a, b, c in zip(t, current, voltage, strict=True)]
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("pure", ["0", "1"])
+def test_budget_of_a_csv_record_prints_tables_and_json(pure: str, tmp_path: Path) -> None:
+    import json
+
+    record = _synthetic_csv(tmp_path / "steps.csv")
+    out_json = tmp_path / "budget.json"
+    out = _powerctl("--budget", "--params",
+                    str(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json"),
+                    "--validate", str(record), "--current-bins", "--json", str(out_json),
+                    pure=pure)
+    assert out.returncode == 0, out.stderr
+    assert "| steps |" in out.stdout and "RMSE (mV) that remains" in out.stdout
+    assert "per bin of the model current" in out.stdout
+    doc = json.loads(out_json.read_text(encoding="utf-8"))
+    row = doc["cycles"][0]
+    assert row["file"] == "steps.csv" and doc["knee_s"] == 60.0
+    assert sum(row["share"].values()) == pytest.approx(1.0, abs=1e-9)
+    assert set(doc["current_bins"]["steps.csv"]) == {name for name, _, _ in rb.CURRENT_BINS}
+
+
 @pytest.mark.parametrize("pure", ["0", "1"])
 def test_missing_params_file_is_one_line_exit_2(pure: str, tmp_path: Path) -> None:
-    out = subprocess.run(
-        [sys.executable, str(TOOL), "--params", str(tmp_path / "absent.json")],
-        cwd=REPO, capture_output=True, text=True, timeout=60, check=False,
-        env={**os.environ, "POWERCTL_PURE_PYTHON": pure},
-    )
+    record = _synthetic_csv(tmp_path / "r.csv", n=200)
+    out = _powerctl("--budget", "--params", str(tmp_path / "absent.json"),
+                    "--validate", str(record), pure=pure)
     assert out.returncode == 2
     assert out.stdout == ""
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "absent.json" in lines[0], out.stderr
 
 
-def test_no_records_is_one_line_exit_2(tmp_path: Path) -> None:
-    data = tmp_path / "nodata"
-    data.mkdir()
-    out = subprocess.run(
-        [sys.executable, str(TOOL), "--params",
-         str(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json"), "--temperature", "25"],
-        cwd=REPO, capture_output=True, text=True, timeout=60, check=False,
-        env={**os.environ, "POWERCTL_DATA": str(data)},
-    )
+@pytest.mark.parametrize(("args", "expect"), [
+    (["--budget"], "--budget needs --params"),
+    (["--budget", "--ocv", "OCV"], "--ocv not expected"),
+    (["--knee-s", "30"], "required: --data, --ocv, --capacity-ah, --json"),
+    (["--budget", "--params", "P", "--knee-s", "nan"], "--knee-s must be"),
+    (["--budget", "--params", "P", "--edge-step-a", "0"], "--edge-step-a must be"),
+])
+def test_budget_option_errors_are_one_line_exit_2(args: list[str], expect: str,
+                                                   tmp_path: Path) -> None:
+    record = _synthetic_csv(tmp_path / "r.csv", n=200)
+    ocv = tmp_path / "ocv.csv"
+    ocv.write_text("soc,ocv_v\n0,3.0\n1,4.2\n", encoding="utf-8")
+    params = str(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json")
+    args = [params if a == "P" else str(ocv) if a == "OCV" else a for a in args]
+    out = _powerctl(*args, "--validate", str(record))
+    assert out.returncode == 2, out.stdout
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], out.stderr
+
+
+def test_budget_option_without_budget_is_refused(tmp_path: Path) -> None:
+    from tests.conftest import write_ocv_csv
+
+    record = _synthetic_csv(tmp_path / "r.csv", n=200)
+    ocv = write_ocv_csv(tmp_path / "ocv.csv")
+    out = _powerctl("--data", str(record), "--validate", str(record), "--ocv", str(ocv),
+                    "--capacity-ah", "3", "--json", str(tmp_path / "o.json"), "--current-bins")
     assert out.returncode == 2
-    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
-    assert "drive-cycle records" in out.stderr
+    assert "--current-bins: only with --budget" in out.stderr
+
+
+def test_no_record_is_a_data_error() -> None:
+    from controller.errors import DataError
+
+    with pytest.raises(DataError, match="no record"):
+        rb.budget_report("p.json", [], 60.0, 0.5, False)
 
 
 @pytest.mark.data
@@ -219,7 +277,10 @@ def test_cycle_1_rmse_equals_validate() -> None:
     if root is None or not (root / PANASONIC).is_dir():
         pytest.skip("../shared/data/panasonic-18650pf not present (set POWERCTL_DATA)")
     params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json")
-    files, registry = rb.drive_cycle_files(25.0)
+    from sim_harness.datasets.registry import load_registry, validation_drive_cycles
+
+    registry = load_registry()
+    files = [registry.path_of(e) for e in validation_drive_cycles(registry, [25.0])]
     path = next(f for f in files if "25degC_Cycle_1_" in f.name)
     record = load_record(path, registry)
     row = rb.budget(rb.residual_of(params, record), 60.0, 0.5)

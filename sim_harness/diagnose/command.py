@@ -5,6 +5,8 @@ Usage::
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
         [--plots DIR] [--save-params FINAL.json] [--score SCORE.csv ...]
+    powerctl diagnose battery --budget --params P --validate VAL.mat|VAL.csv [...]
+        [--knee-s 60] [--edge-step-a 0.5] [--current-bins] [--json OUT.json]
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
@@ -13,7 +15,10 @@ Usage::
 OUT.json: ``{"model", "baseline": {"rmse", "mae", "max", "unit"}, "steps": [{"effect",
 "evidence", "rmse_before", "rmse_after", "params"}], "final": {...}, "unexplained"}``, all scores on
 the validation data; with ``--score`` also ``"score": {"baseline", "final"}`` on records never
-fitted on nor used to choose. Bad input → one line, exit code 2.
+fitted on nor used to choose. ``--budget`` runs no loop: it splits the open-loop error of ``P``
+on each ``--validate`` record into its parts (:mod:`sim_harness.diagnose.budget`) and prints the
+tables (OUT.json: ``{"params", "knee_s", "edge_step_a", "cycles", ["current_bins"]}``). Bad
+input → one line, exit code 2.
 """
 
 from __future__ import annotations
@@ -40,10 +45,13 @@ DESCRIPTION = (
 
 
 def _common(parser: argparse.ArgumentParser, many: bool = False,
-            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV") -> None:
+            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV",
+            loop_required: bool = True) -> None:
+    """The options every residual loop takes; ``loop_required=False`` leaves --data and --json
+    to the command's own check (battery: not needed with --budget)."""
     record = InputFile(*suffixes, what="record")
     if many:
-        parser.add_argument("--data", required=True, nargs="+", type=record,
+        parser.add_argument("--data", required=loop_required, nargs="+", type=record,
                             help=f"calibration {files}(s) (the fit uses them)")
         parser.add_argument("--validate", required=True, nargs="+", type=record,
                             help=f"validation {files}(s) (every score)")
@@ -52,7 +60,8 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
                             help="calibration CSV (the fit uses it)")
         parser.add_argument("--validate", required=True, type=record,
                             help="validation CSV (every score)")
-    parser.add_argument("--json", required=True, type=OutputFile(".json"), help="OUT.json to write")
+    parser.add_argument("--json", required=loop_required, type=OutputFile(".json"),
+                        help="OUT.json to write")
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
                         help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
@@ -61,15 +70,24 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     add_quiet_option(parser, also="print only the table")
 
 
+#: ``diagnose battery`` options of the residual loop (required: the first four) and of --budget.
+_LOOP_REQUIRED = ("data", "ocv", "capacity_ah", "json")
+_LOOP_ONLY = ("data", "ocv", "capacity_ah", "save_params", "initial_soc", "score", "plots",
+              "min_gain", "max_steps")
+_BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
+
+
 def _battery_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True, suffixes=(".csv", ".mat"),
-            files="cell record (generic CSV or Panasonic .mat)")
-    parser.add_argument("--ocv", required=True, type=InputFile(".csv", what="OCV table"),
-                        help="OCV CSV: soc (0..1), ocv_v")
-    parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
+            files="cell record (generic CSV or Panasonic .mat)", loop_required=False)
+    parser.add_argument("--ocv", default=None, type=InputFile(".csv", what="OCV table"),
+                        help="OCV CSV: soc (0..1), ocv_v (required by the loop)")
+    parser.add_argument("--capacity-ah", type=float, default=None,
+                        help="cell capacity [Ah] (required by the loop)")
     parser.add_argument("--params", default=None,
                         type=InputFile(".json", what="cell parameter file"),
-                        help="baseline cell parameter file (default: 1RC fitted on CAL)")
+                        help="baseline cell parameter file (default: 1RC fitted on CAL); with "
+                        "--budget the file whose error is budgeted")
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")
@@ -83,6 +101,18 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
                         type=InputFile(".csv", ".mat", what="record"),
                         help="untouched score cell record(s): never fitted on nor used to "
                         "choose; baseline and final are reported on them")
+    budget = parser.add_argument_group(
+        "error budget (--budget: no loop; --params on each --validate record)")
+    budget.add_argument("--budget", action="store_true",
+                        help="split the open-loop error of --params on each --validate record "
+                        "into edges, knee, SoC-band bias and current classes, and print the RMSE "
+                        "left with each part removed")
+    budget.add_argument("--knee-s", type=float, default=None,
+                        help="knee span before the cut-off [s] (default 60)")
+    budget.add_argument("--edge-step-a", type=float, default=None,
+                        help="logged current step |ΔI| that marks an edge [A] (default 0.5)")
+    budget.add_argument("--current-bins", action="store_true",
+                        help="also the mean error per bin of the model current")
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -146,7 +176,58 @@ def _finish(args: argparse.Namespace, problem: Any, result: Any, extra: dict[str
     return 0
 
 
+def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
+    """The options among ``names`` that were given, as ``--option-name``."""
+    return ["--" + n.replace("_", "-") for n in names if getattr(args, n) not in (None, False)]
+
+
+def _run_budget(args: argparse.Namespace) -> int:
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.registry import default_data_dir, load_registry
+    from sim_harness.diagnose.budget import budget_report, residuals
+
+    stray = _given(args, _LOOP_ONLY)
+    if stray:
+        raise InputError(f"--budget runs no loop: {', '.join(stray)} not expected (give --params "
+                         "and --validate)")
+    if args.params is None:
+        raise InputError("--budget needs --params P.json, the cell parameter file to budget")
+    set_quiet(args.quiet)
+    params = load_cell_parameters(args.params)
+    registry = None
+    if default_data_dir() is not None:
+        try:
+            registry = load_registry()  # registered files: their ambient and sha256 check
+        except InputError:
+            registry = None
+    res = residuals(params, args.validate, registry)
+    text, doc = budget_report(Path(args.params).name,
+                              res, 60.0 if args.knee_s is None else args.knee_s,
+                              0.5 if args.edge_step_a is None else args.edge_step_a,
+                              args.current_bins)
+    print(text)
+    if args.json:
+        path = Path(args.json)
+        write_text_atomic(path, json.dumps(_finite(doc), indent=1, ensure_ascii=False,
+                                           allow_nan=False) + "\n")
+        print(f"wrote {path}")
+    return 0
+
+
 def _run_battery(args: argparse.Namespace) -> int:
+    if args.budget:
+        return _run_budget(args)
+    missing = [f"--{n.replace('_', '-')}" for n in _LOOP_REQUIRED if getattr(args, n) is None]
+    if missing:
+        raise InputError(f"the following arguments are required: {', '.join(missing)} (or "
+                         "--budget for the error budget of --params)")
+    stray = _given(args, _BUDGET_ONLY)
+    if stray:
+        raise InputError(f"{', '.join(stray)}: only with --budget")
+    return _run_loop_battery(args)
+
+
+def _run_loop_battery(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from sim_harness.datasets.registry import sha256_of
     from sim_harness.diagnose.battery import BatteryProblem

@@ -1,23 +1,19 @@
-"""Error budget of the open-loop voltage residual of the Panasonic 18650PF drive cycles.
+"""Error budget of a cell parameter file's open-loop voltage residual on measured records.
 
-    .venv/bin/python tools/experiments/residual_budget.py \\
-        --params config/cells/panasonic_18650pf_2rc.json \\
-        [--temperature 25] [--knee-s 60] [--edge-step-a 0.5] [--current-bins] [--json OUT]
+``powerctl diagnose battery --budget --params P --validate REC...`` (docs/diagnose.md): where in
+each record the open-loop error of ``P`` comes from, as shares of its mean-square error and as the
+RMSE that remains with a part removed.
 
-Residual: exactly validate's open loop (``powerctl validate battery --params P --drive-cycles
---temperatures T``): the same records (``sim_harness.validate.command`` selects them), the
+Residual: exactly validate's open loop (``powerctl validate battery --params P --data REC``): the
 parameter file's measurement chain applied as validate applies it, validate's reference SoC and
 evaluation (limit) mask, ``controller.battery.ecm.simulate`` from the reference initial SoC, and
-error e = model − measured [V]. Its RMSE over the mask is validate's ``voltage_rmse_mv`` (table 1
-prints it to 0.01 mV: validate's table shows that figure rounded twice, e.g. 10.95 → "10.9").
-Works with the compiled hot path and from source (``POWERCTL_PURE_PYTHON=1``): nothing is
-subclassed. Bad input (missing parameter file, no records) → one line on stderr, exit 2.
+error e = model − measured [V]. Its RMSE over the mask is validate's ``voltage_rmse_mv``.
 
 Sample classes (evaluated samples only, non-overlapping, assigned in this order):
 
 * E  edge: the first two samples after a logged current step, i.e. sample k with
-  |I_log[k] − I_log[k−1]| > ``--edge-step-a`` and sample k+1 (logged current, before the chain);
-* K  knee: the last ``--knee-s`` seconds before the end of the mask (the cut-off);
+  |I_log[k] − I_log[k−1]| > ``edge_step_a`` and sample k+1 (logged current, before the chain);
+* K  knee: the last ``knee_s`` seconds before the end of the mask (the cut-off);
 * the rest R: per reference-SoC band (validate's ``SOC_BAND_EDGES``, bands (lo, hi]) the band mean
   b of e over R (b = 0 outside every band);
   B1 band-mean bias in SoC 0.3–0.15 (Σ b² over R in (0.15, 0.3]), B2 in the other bands;
@@ -36,18 +32,16 @@ zeroed; −B1 / −B band means subtracted on R (0.3–0.15 only / every band); 
 (Fc and Fcl) replaced by their band mean; combinations apply these in the order written;
 "SoC<0.1 zeroed" zeroes the evaluated samples at SoC < 0.1 (nothing else removed).
 
-``--current-bins`` adds table 3: per cycle, the mean error e [mV] and the fraction of the
-evaluated samples in each bin of the current fed to the model (``CURRENT_BINS``: charge
-I ≤ −0.05 A, rest |I| < 0.05 A, then 0.05 A–1 C, 1–2 C, 2–4 C, > 4 C discharge) — a resistance
-that is wrong in proportion to the current shows as a bin mean growing with the current.
+:func:`current_bins`: per record, the mean error e [mV] and the fraction of the evaluated samples
+in each bin of the current fed to the model (``CURRENT_BINS``: charge I ≤ −0.05 A, rest
+|I| < 0.05 A, then 0.05 A–1 C, 1–2 C, 2–4 C, > 4 C discharge) — a resistance that is wrong in
+proportion to the current shows as a bin mean growing with the current.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
@@ -55,18 +49,10 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from controller.battery.params import CellParameters, load_cell_parameters  # noqa: E402
-from controller.errors import DataError, InputError  # noqa: E402
-from sim_harness.datasets.loaders import CellRecord  # noqa: E402
-from sim_harness.datasets.registry import (  # noqa: E402
-    PANASONIC_DRIVE_CYCLES,
-    Registry,
-    drive_cycle_name,
-)
+from controller.battery.params import CellParameters
+from controller.errors import DataError, InputError
+from sim_harness.datasets.loaders import CellRecord
+from sim_harness.datasets.registry import Registry, drive_cycle_name
 
 REST_A = 0.05  # |I| below this is rest; charge is I ≤ −REST_A [A]
 LOW_BAND = (0.15, 0.3)  # SoC band (lo, hi] of B1
@@ -217,7 +203,8 @@ def budget(res: Residual, knee_s: float, edge_step_a: float) -> dict[str, Any]:
 
 
 def residual_of(params: CellParameters, record: CellRecord) -> Residual:
-    """Validate's open-loop residual of ``record`` (``sim_harness.validate.runner.open_loop``)."""
+    """Validate's open-loop residual of ``record`` (``sim_harness.validate.runner.open_loop``);
+    ``cycle`` is the Panasonic drive-cycle name in the file name, else the record's name."""
     from sim_harness.validate.runner import open_loop
 
     run = open_loop(params, record)
@@ -228,29 +215,6 @@ def residual_of(params: CellParameters, record: CellRecord) -> Residual:
         mask=run.mask, err_v=run.error_v,
         capacity_ah=float(params.capacity_ah(rec.nominal_temperature_c)),
     )
-
-
-def drive_cycle_files(temperature_c: float) -> tuple[list[Path], Registry]:
-    """The files ``powerctl validate battery --drive-cycles --temperatures T`` runs, registry."""
-    from sim_harness.datasets.registry import load_registry, validation_drive_cycles
-
-    registry = load_registry()
-    files = [registry.path_of(e) for e in validation_drive_cycles(registry, [temperature_c])]
-    if not files:
-        raise DataError(f"no {temperature_c:g} °C drive-cycle records registered in "
-                        f"{registry.root}")
-    return files, registry
-
-
-def residuals(params: CellParameters, temperature_c: float) -> list[Residual]:
-    """Validate's open-loop residual of every drive cycle at ``temperature_c``, cycle order."""
-    from sim_harness.datasets.loaders import load_record
-
-    files, registry = drive_cycle_files(temperature_c)
-    out = [residual_of(params, load_record(f, registry)) for f in files]
-    order = {c: n for n, c in enumerate(PANASONIC_DRIVE_CYCLES)}
-    out.sort(key=lambda r: (order.get(r.cycle, len(order)), r.cycle))
-    return out
 
 
 def _row(cells: list[str]) -> str:
@@ -316,61 +280,42 @@ def removal_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def run(params_path: Path, temperature_c: float, knee_s: float, edge_step_a: float,
-        json_out: Path | None, with_current_bins: bool = False) -> None:
-    """Print both tables for every drive cycle at ``temperature_c``; optionally write JSON."""
+def check_budget_options(knee_s: float, edge_step_a: float) -> None:
+    """InputError (one line) unless the knee span [s] is finite ≥ 0 and the edge step [A] > 0."""
     if not (math.isfinite(knee_s) and knee_s >= 0.0):
         raise InputError(f"--knee-s must be a finite number of seconds >= 0, got {knee_s}")
     if not (math.isfinite(edge_step_a) and edge_step_a > 0.0):
         raise InputError(f"--edge-step-a must be a finite current step > 0 A, got {edge_step_a}")
-    if json_out is not None and not json_out.parent.is_dir():
-        raise InputError(f"--json {json_out}: folder {json_out.parent} does not exist")
-    params = load_cell_parameters(params_path)
-    res = residuals(params, temperature_c)
+
+
+def residuals(params: CellParameters, paths: Sequence[str | Path],
+              registry: Registry | None) -> list[Residual]:
+    """Validate's open-loop residual of every record in ``paths``, in the order given."""
+    from sim_harness.datasets.loaders import load_record
+
+    capacity_ah = float(params.capacity_ah.values.max())  # the most lenient unit check
+    return [residual_of(params, load_record(p, registry, capacity_ah=capacity_ah))
+            for p in paths]
+
+
+def budget_report(params_name: str, res: Sequence[Residual], knee_s: float,
+                  edge_step_a: float, with_current_bins: bool) -> tuple[str, dict[str, Any]]:
+    """The Markdown tables (shares, removals, optionally current bins) and the JSON document."""
+    check_budget_options(knee_s, edge_step_a)
+    if not res:
+        raise DataError("no record to budget")
     rows = [budget(r, knee_s, edge_step_a) for r in res]
-    print(f"## {params_path.name} at {temperature_c:g} °C: share (%) of each cycle's mean-square "
-          f"open-loop error (knee = last {knee_s:g} s, edge |ΔI| > {edge_step_a:g} A, "
-          f"C = {rows[0]['capacity_ah']:.3f} Ah)\n")
-    print(share_table(rows))
-    print("\n### RMSE (mV) that remains with parts removed\n")
-    print(removal_table(rows))
-    bins = [current_bins(r) for r in res] if with_current_bins else []
+    parts = [f"## {params_name}: share (%) of each record's mean-square open-loop error "
+             f"(knee = last {knee_s:g} s, edge |ΔI| > {edge_step_a:g} A, "
+             f"C = {rows[0]['capacity_ah']:.3f} Ah)\n", share_table(rows),
+             "\n### RMSE (mV) that remains with parts removed\n", removal_table(rows)]
+    doc: dict[str, Any] = {"params": params_name, "knee_s": knee_s, "edge_step_a": edge_step_a,
+                           "cycles": rows}
     if with_current_bins:
-        print("\n### Mean error (mV) and sample share per bin of the model current\n")
-        print(current_bin_table([r.cycle for r in res], bins))
-    if json_out is not None:
-        doc = {"params": str(params_path), "temperature_c": temperature_c, "knee_s": knee_s,
-               "edge_step_a": edge_step_a, "cycles": rows}
-        if with_current_bins:
-            doc["current_bins"] = {r.cycle: {k: {"mean_error_mv": v[0], "sample_fraction": v[1]}
-                                             for k, v in b.items()}
-                                   for r, b in zip(res, bins, strict=True)}
-        try:
-            json_out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"{json_out}: cannot write the JSON output ({exc.strerror})") from None
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Command line (module docstring); bad input → one line on stderr, exit 2."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    ap.add_argument("--params", type=Path, required=True, help="cell parameter file (JSON)")
-    ap.add_argument("--temperature", type=float, default=25.0, help="ambient °C (25)")
-    ap.add_argument("--knee-s", type=float, default=60.0, help="knee span before cut-off, s (60)")
-    ap.add_argument("--edge-step-a", type=float, default=0.5,
-                    help="logged |ΔI| marking an edge, A (0.5)")
-    ap.add_argument("--current-bins", action="store_true",
-                    help="also the mean error per bin of the model current (table 3)")
-    ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write figures as JSON")
-    args = ap.parse_args(argv)
-    try:
-        run(args.params, args.temperature, args.knee_s, args.edge_step_a, args.json,
-            args.current_bins)
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+        bins = [current_bins(r) for r in res]
+        parts += ["\n### Mean error (mV) and sample share per bin of the model current\n",
+                  current_bin_table([r.cycle for r in res], bins)]
+        doc["current_bins"] = {r.file: {k: {"mean_error_mv": v[0], "sample_fraction": v[1]}
+                                        for k, v in b.items()}
+                               for r, b in zip(res, bins, strict=True)}
+    return "\n".join(parts), doc
