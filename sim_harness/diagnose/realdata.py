@@ -1,4 +1,4 @@
-"""Rerun the real-data diagnoses of docs/diagnose.md (never touches ``holdout/``)::
+"""The measured-data diagnoses of docs/diagnose.md, end to end (never touches ``holdout/``)::
 
     .venv/bin/python -m sim_harness.diagnose.realdata panasonic --out OUT [--data-dir D]
     .venv/bin/python -m sim_harness.diagnose.realdata bmw --out OUT [--data-dir D]
@@ -18,7 +18,7 @@ current gain, an OCV offset and a capacity fade injected one at a time, each aga
 run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US06, VAL LA92,
 start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
 trip pairs. Prints the table, writes ``OUT/blind.json`` and ``OUT/blind.md`` (the tables as
-Markdown, as docs/diagnose.md shows them).
+Markdown).
 ``panasonic-multi``: one diagnosis for every temperature — the pulse-test (HPPC) model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
