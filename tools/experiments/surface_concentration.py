@@ -6,9 +6,9 @@
         [--json OUT]
 
 The lead it tests: near the end of discharge the measured voltage falls far below the model's
-(up to +300 mV model − measured on HWFET at reference SoC 0.05, ``residual_budget.py``), and in
-regen at low SoC the measured voltage rises less than the model's. Both fit a cell whose
-particle surface is more depleted than its bulk: the OCV is felt at the surface SoC
+(up to +300 mV model − measured on HWFET at reference SoC 0.05, ``powerctl diagnose battery
+--budget``), and in regen at low SoC the measured voltage rises less than the model's. Both fit
+a cell whose particle surface is more depleted than its bulk: the OCV is felt at the surface SoC
 z_s = z − Δz, where the OCV curve is steep. Model (cell level, discharge positive)::
 
     Δz_m[k] = e^(−Δt/τ_m) Δz_m[k−1] + (1 − e^(−Δt/τ_m)) κ_m · I[k] / Q     (Δz_m[0] = 0)
@@ -72,8 +72,6 @@ EXPERIMENTS = Path(__file__).resolve().parent
 if str(EXPERIMENTS) not in sys.path:
     sys.path.insert(0, str(EXPERIMENTS))
 
-from residual_budget import PANASONIC_DRIVE_CYCLES, drive_cycle_files  # noqa: E402
-
 from controller.battery.ecm import first_order_recursion  # noqa: E402
 from controller.battery.extensions import (  # noqa: E402
     ct_branch_current_vectorised,
@@ -83,7 +81,11 @@ from controller.battery.params import CellParameters, load_cell_parameters  # no
 from controller.battery.tables import Table2D  # noqa: E402
 from controller.errors import DataError, InputError  # noqa: E402
 from sim_harness.datasets.loaders import CellRecord, load_record  # noqa: E402
-from sim_harness.datasets.registry import drive_cycle_name  # noqa: E402
+from sim_harness.datasets.registry import (  # noqa: E402
+    PANASONIC_DRIVE_CYCLES,
+    drive_cycle_files,
+    drive_cycle_name,
+)
 
 #: bounds of the fitted values: log scale factor of each table, κ [h], τ [s]
 SCALE_BOUNDS = (math.log(0.05), math.log(3.0))
