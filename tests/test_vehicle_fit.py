@@ -25,7 +25,7 @@ BMW_HEADER = ("Time [s];Velocity [km/h];Elevation [m];Throttle [%];Motor Torque 
               "AirCon Power [kW];Ambient Temperature [°C]")
 
 
-def test_seed_procedure_recovers_known_parameters() -> None:
+def test_paper_procedure_recovers_known_parameters() -> None:
     """With the equivalent mass known, A, C and η come back; m_r itself is not identifiable from
     power and speed alone (the data fix A/M, C/M and η/M: docs/vehicle.md), so with m_r unknown
     the procedure settles at m_r = 0 with A, C, η scaled by m/(m + m_r) — and predicts the same."""

@@ -56,7 +56,8 @@ def start_parameters(model: str, mass_kg: float, name: str) -> VehicleParameters
 def fit_loaded(loaded: list[tuple[Trip, TripSignals, QualityReport]], start: VehicleParameters,
                refine: list[str] | None, fit_temperature: bool, fit_base: bool
                ) -> tuple[VehicleParameters, dict[str, Any]]:
-    """Seed procedure from ``start``, then (``refine`` not None) the windowed refinement."""
+    """The procedure of Falai et al. (2022), §2.4.2, from ``start``, then (``refine`` not None)
+    the windowed refinement."""
     sigs = [s for _, s, _ in loaded]
     note(f"fit vehicle: coast-down and energy fit on {len(sigs)} trip(s) ...")
     params, info = identify(sigs, start, fit_temperature=fit_temperature, fit_base=fit_base)
