@@ -34,6 +34,7 @@ HOT_PATH_MODULES: tuple[str, ...] = (
     "controller.can_codec",
     "controller.can_crc",
     "controller.battery.ekf",
+    "controller.battery.extension_state",
     "controller.battery.tables",
     "controller.limits.battery_limits",
     "controller.limits.calculator",

@@ -10,9 +10,10 @@ with Δt = t[k] − t[k−1]; the current sample ``i[k]`` is taken to hold over 
 at t[k] (so one tick is ``step(i, T, Δt)`` then ``terminal_voltage(i, T)``). R_j, τ_j and Q are
 evaluated at the state before the step (soc[k−1]) and T[k]. ``EcmCell`` (plain floats, runtime)
 and ``simulate`` (numpy, fitting) implement the same equations; a test checks they agree.
-With ``params.extensions`` set (hysteresis, charge-direction R0, Butler–Volmer charge transfer,
-current sensor gain/offset; see ``extensions.py``) both apply them the same way: the given current
-is the measured one, corrected first; ΔV is added to V.
+With ``params.extensions`` set (hysteresis, charge-direction R0 and its SoC ramp, Butler–Volmer
+charge transfer, current sensor gain/offset, current lag, surface concentration; see
+``extensions.py``) both apply them the same way: the given current is the measured one, corrected
+(and lagged) first; the OCV is felt at the surface SoC z − Δz; ΔV is added to V.
 """
 
 from __future__ import annotations
@@ -26,9 +27,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.battery.extensions import (
     ExtensionState,
+    cell_current_vectorised,
     ct_branch_current_vectorised,
     extra_voltage_vectorised,
     hysteresis_vectorised,
+    surface_drop_vectorised,
 )
 from controller.battery.params import CellParameters
 from controller.battery.tables import GridWeights, Table2D, TableStack
@@ -99,7 +102,7 @@ class EcmCell:
         q, flag = self._cap.lookup(temp_c)
         ext = self._ext
         if ext is not None:
-            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            current_a = ext.cell_current(current_a, dt_s)
             ext.step(current_a, dt_s, q)
         v = self.v_rc_v
         n = self._n
@@ -131,18 +134,21 @@ class EcmCell:
         soc = self.soc
         ext = self._ext
         if ext is not None:
-            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            current_a = ext.present_current(current_a)
         if self._out_stack is not None:
             (ocv, r0), f = self._out_stack.lookup(soc, temp_c)
         else:
             ocv, _, fo = self._ocv.value_slope(soc, temp_c)
             r0, _, fr = self._r0.value_slope(soc, temp_c)
             f = fo or fr
+        if ext is not None and ext.surface_on:
+            ocv, fs = self._ocv.lookup(soc - ext.surface_drop, temp_c)
+            f = f or fs
         if f:
             self.extrapolating = True
         v = ocv - r0 * current_a - sum(self.v_rc_v)
         if ext is not None:
-            v += ext.extra_voltage(current_a, r0, temp_c)
+            v += ext.extra_voltage(current_a, r0, temp_c, soc)
         return v
 
     @property
@@ -155,6 +161,11 @@ class EcmCell:
         if self._ext is not None:
             self._ext.h = float(h)
 
+    @property
+    def surface_soc_drop(self) -> float:
+        """Surface-SoC drop Δz [fraction] (0 without the surface-concentration state)."""
+        return 0.0 if self._ext is None else self._ext.surface_drop
+
     def ocv(self, temp_c: float) -> float:
         """Open-circuit voltage [V] at the present SoC."""
         return self._ocv(self.soc, temp_c)
@@ -163,13 +174,16 @@ class EcmCell:
 @dataclass(frozen=True)
 class SimulationResult:
     """Open-loop simulation output; ``v_rc_v`` has shape (n_rc, N); ``hysteresis`` is h per
-    sample (None without the extension)."""
+    sample, ``surface_soc_drop`` Δz per sample and ``cell_current_a`` the cell current (corrected
+    and lagged) per sample (None without the extensions)."""
 
     voltage_v: FloatArray
     soc: FloatArray
     v_rc_v: FloatArray
     extrapolating: BoolArray
     hysteresis: FloatArray | None = None
+    surface_soc_drop: FloatArray | None = None
+    cell_current_a: FloatArray | None = None
 
 
 def _evaluate_group(
@@ -225,12 +239,16 @@ def simulate(
     soc0: float,
     v_rc0: Sequence[float] | None = None,
     h0: float = 0.0,
+    surface_drop0: float = 0.0,
+    lag0_a: float | None = None,
 ) -> SimulationResult:
     """Open-loop response to a current record (discharge positive) — same equations as EcmCell.
 
     Sample 0 is the initial state (no step); each later sample k advances the state over
     t[k] − t[k−1] with current[k], then evaluates the terminal voltage with current[k].
-    ``h0`` is the initial hysteresis state (used only with ``params.extensions``).
+    ``h0``, ``surface_drop0`` and ``lag0_a`` are the initial hysteresis state, surface-SoC drop
+    and lagged cell current [A] (default: settled at the first sample's); used only with
+    ``params.extensions``.
     """
     t = np.asarray(time_s, dtype=np.float64)
     i = np.asarray(current_a, dtype=np.float64)
@@ -251,7 +269,7 @@ def simulate(
             raise ValueError("time_s must be non-decreasing")
     ext = params.extensions
     if ext is not None:
-        i = ext.current_gain * i + ext.current_offset_a
+        i = cell_current_vectorised(ext, dt, i, lag0_a)
     q, flag = params.capacity_ah.evaluate_with_flag(temp)
     increments = -i * dt / (_SECONDS_PER_HOUR * q)
     increments[0] = float(soc0)
@@ -272,13 +290,22 @@ def simulate(
                else ct_branch_current_vectorised(ext, i, dyn[k], temp))
         u = -dyn[k] * np.expm1(-g) * i_k
         v_rc[k] = first_order_recursion(g, u, v0[k])
-    voltage = out[0] - out[1] * i - v_rc.sum(axis=0)
-    h = None
+    ocv = out[0]
+    h = dz = None
+    if ext is not None and ext.has_surface:
+        dz = surface_drop_vectorised(ext, dt, i, q, surface_drop0)
+        w = params.ocv_v.weights(soc - dz, temp)
+        ocv = params.ocv_v.evaluate_at(w)
+        flag = flag | w.extrapolating
+    voltage = ocv - out[1] * i - v_rc.sum(axis=0)
     if ext is not None:
         h = hysteresis_vectorised(ext, dt, i, q, h0) if ext.has_hysteresis else np.zeros(n)
-        voltage = voltage + extra_voltage_vectorised(ext, i, out[1], h, temp)
+        voltage = voltage + extra_voltage_vectorised(ext, i, out[1], h, temp, soc)
+        if dz is None:
+            dz = np.zeros(n)
     return SimulationResult(
-        voltage_v=voltage, soc=soc, v_rc_v=v_rc, extrapolating=flag, hysteresis=h
+        voltage_v=voltage, soc=soc, v_rc_v=v_rc, extrapolating=flag, hysteresis=h,
+        surface_soc_drop=dz, cell_current_a=None if ext is None else i,
     )
 
 
@@ -289,11 +316,14 @@ def predict_terminal_voltage(
     current_a: float,
     temp_c: float,
     horizon_s: float,
+    surface_drop: float = 0.0,
 ) -> float:
     """Terminal voltage [V] after holding ``current_a`` for ``horizon_s`` from the present state.
 
     RC voltages in closed form with R_j, τ_j at the present point; OCV and R0 at the SoC reached
-    at the horizon's end (coulomb count with Q(T)).
+    at the horizon's end (coulomb count with Q(T)); with the surface-concentration state the OCV
+    at the surface SoC, Δz relaxed from ``surface_drop`` over the horizon (the limits' prediction,
+    ``controller.limits.battery_limits``).
     """
     q = params.capacity_ah(temp_c)
     soc_end = soc - current_a * horizon_s / (_SECONDS_PER_HOUR * q)
@@ -302,7 +332,12 @@ def predict_terminal_voltage(
         g = horizon_s / params.tau_rc_s[k](soc, temp_c)
         r = params.r_rc_ohm[k](soc, temp_c)
         v_sum += math.exp(-g) * v_rc_v[k] - r * math.expm1(-g) * current_a
-    return params.ocv_v(soc_end, temp_c) - params.r0_ohm(soc_end, temp_c) * current_a - v_sum
+    soc_ocv = soc_end
+    if params.extensions is not None and params.extensions.has_surface:
+        state = ExtensionState(params.extensions)
+        state.surface_drop = surface_drop
+        soc_ocv -= state.surface_drop_after(current_a, horizon_s, q)
+    return params.ocv_v(soc_ocv, temp_c) - params.r0_ohm(soc_end, temp_c) * current_a - v_sum
 
 
 def soc_from_ocv(params: CellParameters, ocv_v: float, temp_c: float) -> float:

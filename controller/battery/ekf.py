@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from controller.battery.extensions import ExtensionState
+from controller.battery.extension_state import ExtensionState
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D, TableStack
 from controller.errors import DataError
@@ -41,23 +41,25 @@ def open_loop_branches(
 
 
 def measurement_tables(
-    ocv_t: Table2D, r0_t: Table2D, soc: float, temp_c: float
+    ocv_t: Table2D, r0_t: Table2D, soc: float, temp_c: float, surface_drop: float = 0.0
 ) -> tuple[float, float, float, float, bool]:
     """(OCV, dOCV/dSoC, R0, dR0/dSoC, extrapolating) for the EKF measurement model.
 
     Inside the SoC grid: the bilinear tables and their segment slopes. Beyond the SoC edges the
     OCV is extended linearly with the edge slope (so h(x) and its Jacobian stay consistent and an
     estimate outside the grid is pulled back), while R0 stays clamped (slope 0). Temperature is
-    clamped.
+    clamped. The OCV (and its slope) is taken at the surface SoC ``soc − surface_drop`` (the
+    surface-concentration state, open loop: ∂(z − Δz)/∂z = 1), R0 at ``soc``.
     """
-    ocv, docv, flag = ocv_t.value_slope(soc, temp_c)
+    s_ocv = soc - surface_drop
+    ocv, docv, flag = ocv_t.value_slope(s_ocv, temp_c)
     r0, dr0, fr = r0_t.value_slope(soc, temp_c)
     if flag or fr:
         lo, hi = ocv_t.soc_min, ocv_t.soc_max
-        if soc < lo:
-            ocv += docv * (soc - lo)
-        elif soc > hi:
-            ocv += docv * (soc - hi)
+        if s_ocv < lo:
+            ocv += docv * (s_ocv - lo)
+        elif s_ocv > hi:
+            ocv += docv * (s_ocv - hi)
         if soc < r0_t.soc_min or soc > r0_t.soc_max:
             dr0 = 0.0
         flag = True
@@ -175,6 +177,8 @@ class SocEkf:
         self.innovation_sigma_v = math.nan
         self.extrapolating = False
         self._temp_c = math.nan
+        if self._ext is not None:
+            self._ext.reset_dynamics()
         self.n_updates = 0
         self.n_skipped = 0
         self.n_rejected = 0
@@ -221,6 +225,11 @@ class SocEkf:
         """RC-branch voltage estimates [V]."""
         return self.x[1:]
 
+    @property
+    def surface_soc_drop(self) -> float:
+        """Surface-SoC drop Δz [fraction] (open loop; 0 without the surface state)."""
+        return 0.0 if self._ext is None else self._ext.surface_drop
+
     def step(
         self,
         current_a: float,
@@ -258,7 +267,7 @@ class SocEkf:
         q_ah, flag = self._cap.lookup(temp_c)
         ext = self._ext
         if ext is not None:
-            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            current_a = ext.cell_current(current_a, dt_s)
             ext.step(current_a, dt_s, q_ah)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
         r_t = self._r
@@ -353,12 +362,16 @@ class SocEkf:
         self, soc: float, current_a: float, temp_c: float
     ) -> tuple[float, float, float, bool]:
         """(OCV + extension ΔV [V], ∂h/∂SoC [V], R0 [Ω], extrapolating) at the prior SoC."""
-        ocv, docv, r0, dr0, flag = measurement_tables(self._ocv, self._r0, soc, temp_c)
-        h = docv - current_a * dr0
         ext = self._ext
-        if ext is not None:
-            ocv += ext.extra_voltage(current_a, r0, temp_c)
-            h += ext.d_extra_voltage_d_r0(current_a, r0, temp_c) * dr0
+        if ext is None:
+            ocv, docv, r0, dr0, flag = measurement_tables(self._ocv, self._r0, soc, temp_c)
+            return ocv, docv - current_a * dr0, r0, flag
+        ocv, docv, r0, dr0, flag = measurement_tables(self._ocv, self._r0, soc, temp_c,
+                                                      ext.surface_drop)
+        h = docv - current_a * dr0
+        ocv += ext.extra_voltage(current_a, r0, temp_c, soc)
+        h += (ext.d_extra_voltage_d_r0(current_a, r0, temp_c, soc) * dr0
+              + ext.d_extra_voltage_d_soc(current_a, r0, soc))
         return ocv, h, r0, flag
 
     def _step_generic(
@@ -372,7 +385,7 @@ class SocEkf:
         q_ah, flag = self._cap.lookup(temp_c)
         ext = self._ext
         if ext is not None:
-            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            current_a = ext.cell_current(current_a, dt_s)
             ext.step(current_a, dt_s, q_ah)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
         f = [1.0] * n

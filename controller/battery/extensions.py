@@ -21,8 +21,25 @@ tables, so it falls in the cold with the tables' own temperature law, and V_ct (
 at 25 °C) scales with the absolute temperature like the thermal voltage 2RT/(αF). One parameter
 serves every temperature. The RC transitions stay linear in the branch voltages (the input is
 nonlinear), so the EKF's state Jacobian is unchanged.
-``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (plain floats, runtime) implement the
-same equations; a test checks they agree.
+End-of-discharge effects (all off at their defaults)::
+
+    i_cell[k] = e^(−Δt/τ_lag) i_cell[k−1] + (1 − e^(−Δt/τ_lag)) i_corr[k]      (current lag)
+    Δz[k]     = e^(−Δt/τ_s) Δz[k−1] + (1 − e^(−Δt/τ_s)) κ_s i_cell[k] / (3600 Q)
+    OCV felt  = OCV(z − Δz, T)                                         (surface concentration)
+    ρ_chg(z)  = ρ_0 + (ρ_chg − ρ_0) min(max(z, 0) / z_ramp, 1)          (charge ramp, z_ramp > 0)
+
+``current_lag_s`` (τ_lag) is a first-order lag of the corrected measured current ``i_corr`` on top
+of any pure delay of the measurement chain; it starts settled at the first current the model sees,
+and the lagged current is the cell current of everything downstream (SoC, branches, R0, ΔV).
+``surface_drop_s`` (κ_s) and ``surface_tau_s`` (τ_s) form a solid-phase diffusion state: Δz is how
+far the particle surface SoC sits below the bulk SoC z under discharge (above it under charge;
+steady state Δz = κ_s · i / (3600 Q), the charge the current draws in κ_s seconds), relaxing with
+τ_s; the cell feels the OCV at the surface SoC, where the curve is steep near empty. It starts at
+0 (a rested cell). ``charge_r0_ramp_soc`` (z_ramp) turns the charge-direction ratio into a
+function of SoC, from ``charge_r0_ratio_empty`` (ρ_0) at SoC 0 to ``charge_r0_ratio`` at z_ramp
+and above.
+``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (``extension_state.py``, plain floats,
+runtime, compiled) implement the same equations; a test checks they agree.
 """
 
 from __future__ import annotations
@@ -34,14 +51,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.battery.extension_state import (
+    CT_MIN_K,
+    CT_REF_K,
+    KELVIN,
+    SECONDS_PER_HOUR,
+    ExtensionState,
+)
+
 FloatArray = NDArray[np.float64]
 
-_SECONDS_PER_HOUR = 3600.0
+_SECONDS_PER_HOUR = SECONDS_PER_HOUR
 #: Smallest non-zero ``ct_voltage_v`` [V] (a thermal-voltage scale; below it the law is a step).
 CT_VOLTAGE_MIN_V = 1e-4
-#: Absolute temperature floor of V_ct(T) [K]: only garbage input gets near 0 K, and V_ct must
-#: stay > 0 (it divides).
-_CT_MIN_K = 1.0
+_CT_MIN_K = CT_MIN_K
 
 
 @dataclass(frozen=True)
@@ -55,6 +78,11 @@ class CellExtensions:
     ct_rc_branches: int = 0  # n_ct, leading RC branches driven through the law [-]
     current_gain: float = 1.0  # [-]
     current_offset_a: float = 0.0  # [A]
+    charge_r0_ratio_empty: float = 1.0  # ρ_0, the charge ratio at SoC 0 (with the ramp) [-]
+    charge_r0_ramp_soc: float = 0.0  # z_ramp [fraction]; 0: ρ_chg constant
+    current_lag_s: float = 0.0  # τ_lag [s]; 0: no lag
+    surface_drop_s: float = 0.0  # κ_s [s]; 0: no surface-concentration state
+    surface_tau_s: float = 0.0  # τ_s [s] (> 0 with κ_s > 0)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -74,6 +102,22 @@ class CellExtensions:
         object.__setattr__(self, "ct_rc_branches", int(self.ct_rc_branches))
         if self.charge_r0_ratio <= 0.0 or self.current_gain <= 0.0:
             raise ValueError("extensions: charge_r0_ratio, current_gain must be > 0")
+        self._check_end_of_discharge()
+
+    def _check_end_of_discharge(self) -> None:
+        """Ranges of the end-of-discharge keys (module docstring)."""
+        if not self.charge_r0_ratio_empty > 0.0:
+            raise ValueError("extensions.charge_r0_ratio_empty must be > 0, got "
+                             f"{self.charge_r0_ratio_empty}")
+        if not 0.0 <= self.charge_r0_ramp_soc <= 1.0:
+            raise ValueError("extensions.charge_r0_ramp_soc must be 0 (no ramp) or a SoC "
+                             f"fraction in (0, 1], got {self.charge_r0_ramp_soc}")
+        for key in ("current_lag_s", "surface_drop_s", "surface_tau_s"):
+            if getattr(self, key) < 0.0:
+                raise ValueError(f"extensions.{key} must be ≥ 0 s, got {getattr(self, key)}")
+        if self.surface_drop_s > 0.0 and not self.surface_tau_s > 0.0:
+            raise ValueError("extensions.surface_tau_s must be > 0 s when surface_drop_s > 0 "
+                             f"(got surface_tau_s = {self.surface_tau_s})")
 
     @property
     def has_hysteresis(self) -> bool:
@@ -85,9 +129,27 @@ class CellExtensions:
         """RC branches driven through the charge-transfer law (0 when the law is off)."""
         return self.ct_rc_branches if self.ct_voltage_v > 0.0 else 0
 
+    @property
+    def has_lag(self) -> bool:
+        """True when the current lag is on."""
+        return self.current_lag_s > 0.0
+
+    @property
+    def has_surface(self) -> bool:
+        """True when the surface-concentration state is on."""
+        return self.surface_drop_s > 0.0
+
+    @property
+    def has_charge_ramp(self) -> bool:
+        """True when the charge-direction ratio changes with SoC."""
+        return self.charge_r0_ramp_soc > 0.0
+
     def to_dict(self) -> dict[str, float]:
-        """JSON-ready dict."""
-        return {k: (v if isinstance(v, int) else float(v)) for k, v in asdict(self).items()}
+        """JSON-ready dict (the end-of-discharge keys only when not neutral, so that a file
+        without them is written as before)."""
+        neutral = CellExtensions()
+        return {k: (v if isinstance(v, int) else float(v)) for k, v in asdict(self).items()
+                if k not in END_OF_DISCHARGE_KEYS or v != getattr(neutral, k)}
 
     @classmethod
     def from_dict(cls, data: Any) -> CellExtensions:
@@ -101,9 +163,50 @@ class CellExtensions:
         return cls(**data)
 
 
+#: Keys of the end-of-discharge effects (written only when set).
+END_OF_DISCHARGE_KEYS = ("charge_r0_ratio_empty", "charge_r0_ramp_soc", "current_lag_s",
+                         "surface_drop_s", "surface_tau_s")
+
+
 def cell_current_a(ext: CellExtensions, measured_current_a: Any) -> Any:
     """Measured current [A] corrected by the sensor gain and offset (float or array)."""
     return ext.current_gain * measured_current_a + ext.current_offset_a
+
+
+def cell_current_vectorised(ext: CellExtensions, dt_s: FloatArray, measured_current_a: FloatArray,
+                            lag0_a: float | None = None) -> FloatArray:
+    """Cell current [A] per sample: the corrected measured current, lagged by τ_lag (sample 0
+    holds ``lag0_a``, default its own corrected current: settled)."""
+    from controller.battery.ecm import first_order_recursion
+
+    i = cell_current_a(ext, measured_current_a)
+    if not ext.has_lag:
+        return np.asarray(i, dtype=np.float64)
+    g = dt_s / ext.current_lag_s
+    g[0] = 0.0
+    start = float(i[0]) if lag0_a is None else float(lag0_a)
+    return first_order_recursion(g, -np.expm1(-g) * i, start)
+
+
+def surface_drop_vectorised(ext: CellExtensions, dt_s: FloatArray, current_a: FloatArray,
+                            capacity_ah: FloatArray, dz0: float = 0.0) -> FloatArray:
+    """Surface-SoC drop Δz per sample (sample 0 keeps ``dz0``; sample k: the cell current[k]
+    over dt[k], Q[k]) [fraction]."""
+    from controller.battery.ecm import first_order_recursion
+
+    g = dt_s / ext.surface_tau_s
+    g[0] = 0.0
+    target = ext.surface_drop_s * current_a / (_SECONDS_PER_HOUR * capacity_ah)
+    return first_order_recursion(g, -np.expm1(-g) * target, dz0)
+
+
+def charge_ratio_vectorised(ext: CellExtensions, soc: FloatArray) -> FloatArray:
+    """ρ_chg(z) per sample (constant ``charge_r0_ratio`` without the ramp)."""
+    if not ext.has_charge_ramp:
+        return np.full(np.shape(soc), ext.charge_r0_ratio)
+    w = np.minimum(np.maximum(soc, 0.0) / ext.charge_r0_ramp_soc, 1.0)
+    rho0 = ext.charge_r0_ratio_empty
+    return np.asarray(rho0 + (ext.charge_r0_ratio - rho0) * w, dtype=np.float64)
 
 
 def hysteresis_vectorised(
@@ -122,18 +225,23 @@ def hysteresis_vectorised(
     return first_order_recursion(g, u, h0)
 
 
-_KELVIN = 273.15
-_CT_REF_K = 298.15
+_KELVIN = KELVIN
+_CT_REF_K = CT_REF_K
 
 
 def extra_voltage_vectorised(
     ext: CellExtensions, current_a: FloatArray, r0_ohm: FloatArray, h: FloatArray,
-    temp_c: FloatArray,
+    temp_c: FloatArray, soc: FloatArray | None = None,
 ) -> FloatArray:
-    """ΔV [V] (module docstring) for the cell current, R0 per sample, the hysteresis state and
-    the cell temperature [°C]."""
+    """ΔV [V] (module docstring) for the cell current, R0 per sample, the hysteresis state,
+    the cell temperature [°C] and the SoC (needed with the charge ramp)."""
     dv = ext.hysteresis_v * h
-    if ext.charge_r0_ratio != 1.0:
+    if ext.has_charge_ramp:
+        if soc is None:
+            raise ValueError("extra_voltage_vectorised: the charge ramp needs the SoC")
+        rho = charge_ratio_vectorised(ext, soc)
+        dv = dv - (rho - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
+    elif ext.charge_r0_ratio != 1.0:
         dv = dv - (ext.charge_r0_ratio - 1.0) * r0_ohm * np.minimum(current_a, 0.0)
     if ext.ct_voltage_v > 0.0:
         v_ct = ext.ct_voltage_v * np.maximum(np.asarray(temp_c) + _KELVIN, _CT_MIN_K) / _CT_REF_K
@@ -150,50 +258,15 @@ def ct_branch_current_vectorised(ext: CellExtensions, current_a: FloatArray, r_o
     return np.asarray(v_ct / r_ohm * np.arcsinh(r_ohm * current_a / v_ct), dtype=np.float64)
 
 
-class ExtensionState:
-    """Runtime (plain float) form: hysteresis state ``h`` and the voltage term ΔV."""
-
-    __slots__ = ("_chg", "_ct_on", "_ct_v_per_k", "_gamma", "_m", "ct_branches", "ext", "h")
-
-    def __init__(self, ext: CellExtensions, h0: float = 0.0) -> None:
-        self.ext = ext
-        self.h = float(h0)
-        self._m = ext.hysteresis_v
-        self._gamma = ext.hysteresis_rate / _SECONDS_PER_HOUR
-        self._chg = ext.charge_r0_ratio - 1.0
-        self._ct_on = ext.ct_voltage_v > 0.0
-        self._ct_v_per_k = ext.ct_voltage_v / _CT_REF_K  # V_ct per kelvin [V/K]
-        #: leading RC branches driven through the charge-transfer law
-        self.ct_branches = ext.ct_branches
-
-    def step(self, current_a: float, dt_s: float, capacity_ah: float) -> None:
-        """Advance the hysteresis state with the cell current held over ``dt_s``."""
-        if self._m <= 0.0 or current_a == 0.0:
-            return
-        g = self._gamma * abs(current_a) * dt_s / capacity_ah
-        s = 1.0 if current_a > 0.0 else -1.0
-        self.h = math.exp(-g) * self.h + s * math.expm1(-g)
-
-    def extra_voltage(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
-        """ΔV [V] at the present state for the cell current [A] and temperature [°C]."""
-        dv = self._m * self.h
-        if current_a < 0.0:
-            dv -= self._chg * r0_ohm * current_a
-        if self._ct_on:
-            v_ct = self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K)
-            eta_lin = r0_ohm * current_a
-            dv += eta_lin - v_ct * math.asinh(eta_lin / v_ct)
-        return dv
-
-    def branch_current(self, current_a: float, r_ohm: float, temp_c: float) -> float:
-        """Input current [A] of a branch driven through the charge-transfer law."""
-        v_ct = self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K)
-        return v_ct / r_ohm * math.asinh(r_ohm * current_a / v_ct)
-
-    def d_extra_voltage_d_r0(self, current_a: float, r0_ohm: float, temp_c: float) -> float:
-        """∂ΔV/∂R0 [V/Ω] (the EKF's Jacobian through the R0 table's SoC slope)."""
-        d = -self._chg * current_a if current_a < 0.0 else 0.0
-        if self._ct_on:
-            x = r0_ohm * current_a / (self._ct_v_per_k * max(temp_c + _KELVIN, _CT_MIN_K))
-            d += current_a * (1.0 - 1.0 / math.sqrt(1.0 + x * x))
-        return d
+__all__ = [
+    "END_OF_DISCHARGE_KEYS",
+    "CellExtensions",
+    "ExtensionState",
+    "cell_current_a",
+    "cell_current_vectorised",
+    "charge_ratio_vectorised",
+    "ct_branch_current_vectorised",
+    "extra_voltage_vectorised",
+    "hysteresis_vectorised",
+    "surface_drop_vectorised",
+]

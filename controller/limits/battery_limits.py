@@ -18,6 +18,14 @@ bound), the EKF's SoC uncertainty through the OCV curve; ``σ_model(soc, T, H)``
 measured horizon error. The SoC itself is the estimate (no SoC shift of the whole prediction: the
 SoC uncertainty enters once, through ΔOCV).
 
+Surface concentration (``extensions.surface_drop_s``; ``controller.battery.extension_state``): the
+OCV is felt at the surface SoC z − Δz. Right after the step Δz is the present state Δz₀ (from the
+estimator); at the horizon's end Δz relaxes towards κ_s i / (3600 Q) (closed form). Along the path
+z(t) − Δz(t) is monotone or concave, so its extreme is at one of the two points checked. The
+other extensions are left out of the prediction: the charge-transfer law and a charge ratio below
+1 only lower the predicted drop, so leaving them out errs on the safe side, and the current lag is
+taken as settled (the limit is the current the cell carries).
+
 Hot path: the tables are collapsed once per cell temperature (0.1 °C steps, cached) onto one
 merged SoC grid, so each evaluation is one bisect and a lerp per table.
 """
@@ -27,6 +35,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
+from controller.battery.extension_state import SECONDS_PER_HOUR, relax
 from controller.battery.params import CellParameters
 
 _S_PER_H = 3600.0
@@ -140,6 +149,11 @@ class BatteryHorizonSolver:
         self._tau_now = [0.0] * params.n_rc
         self._last_temp_c = math.nan
         self._last_slice = _Slice(params, 25.0)
+        ext = params.extensions
+        #: the surface-concentration state: on, κ_s / 3600 [h], τ_s [s]
+        self._surface_on = ext is not None and ext.surface_drop_s > 0.0
+        self._surface_drop_h = ext.surface_drop_s / SECONDS_PER_HOUR if ext is not None else 0.0
+        self._surface_tau_s = ext.surface_tau_s if self._surface_on and ext is not None else 1.0
 
     def slice_at(self, temp_c: float) -> _Slice:
         """The tables collapsed at ``temp_c`` rounded to 0.1 °C (cached: a new slice only when
@@ -180,31 +194,36 @@ class BatteryHorizonSolver:
         current_a: float,
         horizon_s: float,
         soc_shift: float,
+        surface_drop: float = 0.0,
     ) -> tuple[float, float, float, float]:
         """(V right after the step, V at the horizon's end, and the OCV shift over
         ``soc_shift`` (k·σ_soc, towards lower SoC; negative: higher) at each point's SoC) [V]
-        for a constant cell current: what :meth:`solve` checks (offline scoring; the margin at
-        a point is ``margin_v(|shift|, k, model_sigma_v(soc, T, H))``)."""
+        for a constant cell current from the surface-SoC drop ``surface_drop``: what
+        :meth:`solve` checks (offline scoring; the margin at a point is
+        ``margin_v(|shift|, k, model_sigma_v(soc, T, H))``)."""
         sl = self.slice_at(temp_c)
         now = sl.row(soc)
         d = soc - now[0]
         v_sum = 0.0
         for k in range(self._n_rc):
             v_sum += v_rc_v[k]
-        ocv0 = now[1] + now[2] * d
+        soc_ocv0 = soc - surface_drop if self._surface_on else soc
+        ocv0 = _ocv(sl, soc_ocv0) if self._surface_on else now[1] + now[2] * d
         v_start = ocv0 - (now[3] + now[4] * d) * current_a - v_sum
-        v_end = self.voltage_at(sl, soc, v_rc_v, current_a, horizon_s)
+        v_end = self.voltage_at(sl, soc, v_rc_v, current_a, horizon_s, surface_drop)
         return (
             v_start,
             v_end,
-            ocv0 - _ocv(sl, soc - soc_shift),
+            ocv0 - _ocv(sl, soc_ocv0 - soc_shift),
             self._end_ocv - _ocv(sl, self._end_soc - soc_shift),
         )
 
     def voltage_at(
-        self, sl: _Slice, soc: float, v_rc_v: list[float], current_a: float, horizon_s: float
+        self, sl: _Slice, soc: float, v_rc_v: list[float], current_a: float, horizon_s: float,
+        surface_drop: float = 0.0,
     ) -> float:
-        """Predicted terminal voltage [V] at the horizon's end for a constant cell current."""
+        """Predicted terminal voltage [V] at the horizon's end for a constant cell current
+        (from the surface-SoC drop ``surface_drop``)."""
         now = sl.row(soc)
         d = soc - now[0]
         r_now = self._r_now
@@ -214,7 +233,8 @@ class BatteryHorizonSolver:
             r_now[k] = now[j] + now[j + 1] * d
             tau_now[k] = now[j + 2] + now[j + 3] * d
         return self._voltage_end(
-            sl, soc, v_rc_v, current_a, horizon_s, now[3] + now[4] * d, r_now, tau_now
+            sl, soc, v_rc_v, current_a, horizon_s, now[3] + now[4] * d, r_now, tau_now,
+            surface_drop,
         )
 
     def _voltage_end(
@@ -227,7 +247,10 @@ class BatteryHorizonSolver:
         r0_now: float,
         r_now: list[float],
         tau_now: list[float],
+        surface_drop: float,
     ) -> float:
+        """V [V] at the horizon's end (module docstring); sets ``_end_soc``/``_end_ocv`` to the
+        SoC the OCV is felt at (the surface SoC with the surface state) and that OCV."""
         soc_end = soc - current_a * horizon_s / (_S_PER_H * sl.capacity_ah)
         if soc_end <= sl.lo:
             row = sl.first
@@ -237,7 +260,12 @@ class BatteryHorizonSolver:
             row = sl.rows[bisect_right(sl.grid, soc_end) - 1]
         d = soc_end - row[0]
         r0 = row[3] + row[4] * d
-        ocv = row[1] + row[2] * d
+        if self._surface_on:
+            target = self._surface_drop_h * current_a / sl.capacity_ah
+            soc_end -= relax(surface_drop, target, horizon_s, self._surface_tau_s)
+            ocv = _ocv(sl, soc_end)
+        else:
+            ocv = row[1] + row[2] * d
         self._end_soc = soc_end
         self._end_ocv = ocv
         v = ocv - (r0 if r0 > r0_now else r0_now) * current_a
@@ -265,13 +293,15 @@ class BatteryHorizonSolver:
         cap_a: float,
         k_sigma: float = 0.0,
         soc_sigma: float = 0.0,
+        surface_drop: float = 0.0,
     ) -> tuple[float, float]:
         """(current [A, ≥ 0 magnitude], voltage at the horizon's end at that current [V], on the
         bound's side of the margin: minus k·σ_V for discharge, plus for charge).
 
         ``discharge``: keep ``V − k·σ_V ≥ bound_v``; else charge (negative model current), keep
         ``V + k·σ_V ≤ bound_v`` (``k_sigma`` = k, ``soc_sigma`` the EKF's SoC σ; module
-        docstring). The result is at most ``cap_a``; 0 where the bound is already violated
+        docstring; ``surface_drop`` the estimator's surface-SoC drop Δz₀). The result is at most
+        ``cap_a``; 0 where the bound is already violated
         at zero current. Warm-started from the previous root of the same horizon and direction
         (the state moves little in one tick): one evaluation in the steady states (the cap when
         the voltage did not bind last tick, the previous root when it did), a few while it moves.
@@ -284,7 +314,8 @@ class BatteryHorizonSolver:
             v_rc_sum += v_rc_v[k]
         now = sl.row(soc)
         d = soc - now[0]
-        ocv0 = now[1] + now[2] * d
+        soc_ocv0 = soc - surface_drop if self._surface_on else soc
+        ocv0 = _ocv(sl, soc_ocv0) if self._surface_on else now[1] + now[2] * d
         r0_0 = now[3] + now[4] * d
         r_now = self._r_now
         tau_now = self._tau_now
@@ -298,14 +329,14 @@ class BatteryHorizonSolver:
         shift = sign * k_sigma * soc_sigma
         if k_sigma > 0.0:
             sm = self.model_sigma_v(soc, temp_c, horizon_s)
-            m_start = margin_v(ocv0 - _ocv(sl, soc - shift), k_sigma, sm)
+            m_start = margin_v(ocv0 - _ocv(sl, soc_ocv0 - shift), k_sigma, sm)
         else:
             sm = m_start = 0.0
 
         def excess(mag: float) -> float:
             nonlocal v_end
             i = sign * mag
-            v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now)
+            v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now, surface_drop)
             v_start = ocv0 - r0_0 * i - v_rc_sum
             m_end = (
                 margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, sm)

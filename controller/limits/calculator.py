@@ -45,6 +45,7 @@ class PackInputs:
     soc: float = math.nan
     soc_sigma: float = math.nan
     v_rc_v: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    surface_soc_drop: float = 0.0  # Δz of the surface-concentration state [fraction]
     model_temp_c: float = 25.0
     cell_temp_max_c: float = math.nan
     cell_temp_min_c: float = math.nan
@@ -206,7 +207,7 @@ class PredictiveLimitCalculator:
         soc_for_v = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
         i_cell, v_cell = self.solver.solve(
             soc_for_v, temp, pack.v_rc_v, horizon_s, bound_v, discharge, cap / npar,
-            self._k_sigma, sigma,
+            self._k_sigma, sigma, pack.surface_soc_drop,
         )
         limit = i_cell * npar
         v_a = limit if limit < cap else math.inf  # inf: the voltage does not bind

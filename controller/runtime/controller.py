@@ -341,6 +341,7 @@ class Controller:
             vr = pack.v_rc_v
             for k in range(len(vr)):
                 vr[k] = x[k + 1]
+            pack.surface_soc_drop = ekf.surface_soc_drop
         else:
             pack.soc = math.nan
         pack.model_temp_c = self.battery.temp_c

@@ -1,10 +1,12 @@
 """The SoC EKF expressed with filterpy's ExtendedKalmanFilter (reference for tests and benchmark).
 
 Same model and noises as ``controller.battery.ekf.SocEkf``, extensions included (the sensor
-correction, the open-loop hysteresis state, ΔV in the measurement and its R0 Jacobian term, and
-the charge-transfer branch currents, carried as filterpy's control input B·u with u = 1: the
-input is nonlinear in the current, the transition F stays linear). filterpy imports scipy, so it
-is imported inside the constructor only; the runtime uses ``SocEkf`` (see bench.py for the timing).
+correction and current lag, the open-loop hysteresis and surface-concentration states (the OCV
+at the surface SoC), the charge ramp's SoC term in the Jacobian, ΔV in the measurement and its
+R0 Jacobian term, and the charge-transfer branch currents, carried as filterpy's control input
+B·u with u = 1: the input is nonlinear in the current, the transition F stays linear). filterpy
+imports scipy, so it is imported inside the constructor only; the runtime uses ``SocEkf`` (see
+bench.py for the timing).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.ekf import EkfSettings, measurement_tables, open_loop_branches
-from controller.battery.extensions import ExtensionState
+from controller.battery.extension_state import ExtensionState
 from controller.battery.params import CellParameters
 
 
@@ -58,23 +60,28 @@ class FilterpySocEkf:
         return np.asarray(self.kf.P)
 
     def _jacobian(self, x: np.ndarray, temp_c: float, current_a: float) -> np.ndarray:
-        _, docv, r0, dr0, _ = self._tables(float(x[0, 0]), temp_c)
+        soc = float(x[0, 0])
+        _, docv, r0, dr0, _ = self._tables(soc, temp_c)
         h = np.full((1, self.n), -1.0)
         h[0, 0] = docv - current_a * dr0
         if self._ext is not None:
-            h[0, 0] += self._ext.d_extra_voltage_d_r0(current_a, r0, temp_c) * dr0
+            h[0, 0] += self._ext.d_extra_voltage_d_r0(current_a, r0, temp_c, soc) * dr0
+            h[0, 0] += self._ext.d_extra_voltage_d_soc(current_a, r0, soc)
         return h
 
     def _hx(self, x: np.ndarray, temp_c: float, current_a: float) -> np.ndarray:
-        ocv, _, r0, _, _ = self._tables(float(x[0, 0]), temp_c)
+        soc = float(x[0, 0])
+        ocv, _, r0, _, _ = self._tables(soc, temp_c)
         v = ocv - r0 * current_a - float(np.sum(x[1:, 0]))
         if self._ext is not None:
-            v += self._ext.extra_voltage(current_a, r0, temp_c)
+            v += self._ext.extra_voltage(current_a, r0, temp_c, soc)
         return np.array([[v]])
 
     def _tables(self, soc: float, temp_c: float) -> tuple[float, float, float, float, bool]:
+        """The measurement tables, the OCV at the surface SoC (the state is open loop)."""
         p = self.params
-        return measurement_tables(p.ocv_v, p.r0_ohm, soc, temp_c)
+        dz = 0.0 if self._ext is None else self._ext.surface_drop
+        return measurement_tables(p.ocv_v, p.r0_ohm, soc, temp_c, dz)
 
     def step(
         self,
@@ -92,7 +99,7 @@ class FilterpySocEkf:
         ext = self._ext
         n_ct = 0
         if ext is not None:
-            current_a = ext.ext.current_gain * current_a + ext.ext.current_offset_a
+            current_a = ext.cell_current(current_a, dt_s)
             ext.step(current_a, dt_s, q_ah)
             n_ct = ext.ct_branches
         f = np.eye(self.n)
