@@ -38,7 +38,7 @@ def _diagnose(cal: CellData, val: CellData, max_steps: int = 3) -> tuple[list[st
 
 
 def test_library_vocabulary_is_the_issues() -> None:
-    assert set(CANDIDATES) == set(HIDDEN) and len(CANDIDATES) == 11
+    assert set(CANDIDATES) == set(HIDDEN) and len(CANDIDATES) == 14
 
 
 @pytest.mark.parametrize("effect", sorted(HIDDEN))

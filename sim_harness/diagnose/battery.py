@@ -19,6 +19,10 @@ current_sensor_offset          i + b (extensions)                               
 current_sensor_gain            g · i (extensions)                                      g
 capacity_error                 Q × f (capacity table)                                  f
 ocv_offset                     OCV + c                                                 c [V]
+surface_concentration          OCV at the surface SoC z − Δz, Δz → κ_s i/(3600 Q), τ_s  κ_s, τ_s [s]
+current_lag                    first-order lag τ_lag of the measured current           τ_lag [s]
+charge_direction_ramp          R0 × ρ(z) when charging, ρ falling to ρ_0 at SoC 0      ρ_0
+                               from SoC 0.2 (the SoC form of charge_direction_…)
 =============================  =====================================================  ===========
 
 CAL and VAL may each be several records (e.g. one drive cycle per ambient temperature): every
@@ -63,6 +67,9 @@ CANDIDATES = (
     "current_sensor_gain",
     "capacity_error",
     "ocv_offset",
+    "surface_concentration",
+    "current_lag",
+    "charge_direction_ramp",
 )
 
 #: Temperature grid of the tables the temperature effects produce [°C].
@@ -76,6 +83,14 @@ MULTI_TEMP_SPAN_K = 10.0
 PROFILE_CHI2 = 3.841
 PROFILE_STEP = 0.001
 PROFILE_TRIES = 7
+#: Effects that, on a given parameter file, also refit its resistance tables (R0 and each RC
+#: branch) as one scale factor each (``table_scale_specs``): the surface state acts like one
+#: more RC branch in mid SoC, an overpotential the file's tables already hold.
+TABLE_SCALED = ("surface_concentration",)
+#: Bounds of those scale factors [-].
+TABLE_SCALE_BOUNDS = (0.05, 3.0)
+#: Parameters whose fit also starts from the middle of their (log) search range.
+SECOND_START = ("tau2_s", "hysteresis_rate", "ct_voltage_v", "surface_tau_s")
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
 #: fraction) and the |cos| of their CAL sensitivities above which the report warns that they are
 #: nearly collinear (one Panasonic drive cycle: 0.989–0.994; docs/diagnose.md).
@@ -115,7 +130,17 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "current_sensor_gain": (ParamSpec("current_gain", 1.0, 0.5, 1.5),),
     "capacity_error": (ParamSpec("capacity_factor", 1.0, 0.5, 1.5),),
     "ocv_offset": (ParamSpec("ocv_offset_v", 0.0, -0.2, 0.2),),
+    # a fast solid-phase state (the slow one is ``slow_diffusion``): κ_s the charge-time of the
+    # steady surface-SoC drop, τ_s its time constant (extensions.py)
+    "surface_concentration": (ParamSpec("surface_drop_s", 100.0, 1.0, 2000.0, log=True),
+                              ParamSpec("surface_tau_s", 30.0, 5.0, 900.0, log=True)),
+    "current_lag": (ParamSpec("current_lag_s", 0.2, 0.01, 2.0, log=True),),
+    # ρ_0 at SoC 0, the ratio rising linearly to charge_direction_resistance's ρ (1 without it)
+    # at CHARGE_RAMP_SOC: regen near empty does not see the discharge-side rise of the tables
+    "charge_direction_ramp": (ParamSpec("charge_r0_ratio_empty", 1.0, 0.2, 5.0, log=True),),
 }
+#: SoC up to which ``charge_direction_ramp`` ramps the charge ratio [fraction] (fixed).
+CHARGE_RAMP_SOC = 0.2
 
 #: Extra parameters of an effect when CAL spans several temperatures (module docstring).
 TEMP_LAWS: dict[str, tuple[ParamSpec, ...]] = {
@@ -135,7 +160,28 @@ EFFECT_REGRESSOR = {
     "current_sensor_gain": "∫I dt × dOCV/dSoC",
     "capacity_error": "∫I dt × dOCV/dSoC",
     "ocv_offset": "dOCV/dSoC",
+    "surface_concentration": "current low-pass 30 s × dOCV/dSoC",
+    "current_lag": "current step ΔI",
+    "charge_direction_ramp": "charge current below SoC 0.2",
 }
+
+
+def table_scale_specs(params: CellParameters) -> tuple[ParamSpec, ...]:
+    """One scale factor for R0 (``r0_scale``) and for each RC branch's resistance table
+    (``r_rc1_scale`` …) of a given parameter file (``TABLE_SCALED``)."""
+    lo, hi = TABLE_SCALE_BOUNDS
+    return (ParamSpec("r0_scale", 1.0, lo, hi, log=True),
+            *(ParamSpec(f"r_rc{k + 1}_scale", 1.0, lo, hi, log=True)
+              for k in range(params.n_rc)))
+
+
+def scaled_resistances(r0: Table2D, r_rc: list[Table2D],
+                       v: dict[str, float]) -> tuple[Table2D, list[Table2D]]:
+    """R0 and the RC resistance tables times their scale factors in ``v`` (a missing one: 1)."""
+    def scaled(t: Table2D, name: str) -> Table2D:
+        return Table2D(t.soc_grid, t.temp_grid_c, np.asarray(t.values) * v.get(name, 1.0))
+
+    return scaled(r0, "r0_scale"), [scaled(t, f"r_rc{k + 1}_scale") for k, t in enumerate(r_rc)]
 
 
 def fast_branches(params: CellParameters) -> int:
@@ -238,6 +284,8 @@ class BatteryProblem:
             out.extend(PARAMS[e])
             if self.multi_temp:
                 out.extend(TEMP_LAWS.get(e, ()))
+            if e in TABLE_SCALED and self.base_params is not None:
+                out.extend(table_scale_specs(self.base_params))
         return out
 
     def _branch(self, r_ohm: float, tau_s: float,
@@ -276,6 +324,8 @@ class BatteryProblem:
             vmin, vmax = bp.voltage_min_v, bp.voltage_max_v
             imax_d, imax_c = bp.max_discharge_current_a, bp.max_charge_current_a
             vnom = bp.nominal_voltage_v
+            if "r0_scale" in v:
+                r0, r_rc = scaled_resistances(r0, r_rc, v)
         if "second_rc" in effects:
             r_t, tau_t = self._branch(v["r2_ohm"], v["tau2_s"], v.get("r2_activation_k"))
             r_rc.append(r_t)
@@ -321,6 +371,14 @@ class BatteryProblem:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:
             ext_kw["current_gain"] = v["current_gain"]
+        if "surface_concentration" in effects:
+            ext_kw["surface_drop_s"] = v["surface_drop_s"]
+            ext_kw["surface_tau_s"] = v["surface_tau_s"]
+        if "current_lag" in effects:
+            ext_kw["current_lag_s"] = v["current_lag_s"]
+        if "charge_direction_ramp" in effects:
+            ext_kw["charge_r0_ratio_empty"] = v["charge_r0_ratio_empty"]
+            ext_kw["charge_r0_ramp_soc"] = CHARGE_RAMP_SOC
         ext = (bp.extensions if bp is not None else None)
         if ext_kw:
             ext = replace(ext, **ext_kw) if ext is not None else CellExtensions(**ext_kw)
@@ -444,7 +502,7 @@ class BatteryProblem:
         # time constants and rates: try a second start (log space) — local minima are common
         free_specs = [s for s in specs if s.name not in fixed]
         for k, s in enumerate(free_specs):
-            if s.name in ("tau2_s", "hysteresis_rate", "ct_voltage_v") and s.name not in prev:
+            if s.name in SECOND_START and s.name not in prev:
                 alt = x0f.copy()
                 alt[k] = 0.5 * (lof[k] + hif[k])
                 starts.append(alt)
@@ -613,6 +671,10 @@ class BatteryProblem:
             "elapsed time × dOCV/dSoC": (t - t[0]) * slope,
             "ΔT": d_t,
             "ΔT·I": d_t * i,
+            "current low-pass 30 s × dOCV/dSoC": lowpass(30.0) * slope,
+            "current step ΔI": np.diff(i, prepend=i[0]),
+            "charge current below SoC 0.2": np.minimum(i, 0.0) * np.maximum(
+                1.0 - sim.soc / CHARGE_RAMP_SOC, 0.0),
         }
         return {k: np.asarray(v[val.mask], dtype=float) for k, v in regs.items()}
 

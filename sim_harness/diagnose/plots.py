@@ -31,6 +31,9 @@ REGRESSOR_UNITS: dict[str, str] = {
     "elapsed time × dOCV/dSoC": "s·V",
     "ΔT": "K",
     "ΔT·I": "K·A",
+    "current low-pass 30 s × dOCV/dSoC": "A·V",
+    "current step ΔI": "A",
+    "charge current below SoC 0.2": "A",
     # vehicle (10 s window means)
     "grade power m g sin α · v": "W",
     "auxiliary power P_aux": "W",

@@ -38,7 +38,12 @@ HIDDEN: dict[str, dict[str, float]] = {
     "current_sensor_gain": {"current_gain": 1.08},
     "capacity_error": {"capacity_factor": 0.88},
     "ocv_offset": {"ocv_offset_v": 0.025},
+    "surface_concentration": {"surface_drop_s": 250.0, "surface_tau_s": 40.0},
+    "current_lag": {"current_lag_s": 0.8},
+    "charge_direction_ramp": {"charge_r0_ratio_empty": 0.3},
 }
+#: Start SoC of CAL and VAL when one of these effects is hidden (it acts near empty only).
+LOW_START_SOC: dict[str, tuple[float, float]] = {"charge_direction_ramp": (0.3, 0.28)}
 
 
 def ocv_curve(soc: FloatArray) -> FloatArray:
@@ -124,8 +129,10 @@ def battery_pair(seed: int, hidden: tuple[str, ...], duration_s: float = 1600.0)
     """CAL and VAL from the same true cell with different profiles and start SoC."""
     rng = np.random.default_rng(seed)
     params, _ = true_cell({e: HIDDEN[e] for e in hidden})
-    cal = battery_record(rng, params, duration_s, 0.85, "cal")
-    val = battery_record(rng, params, duration_s, 0.8, "val")
+    soc_cal, soc_val = next((LOW_START_SOC[e] for e in hidden if e in LOW_START_SOC),
+                            (0.85, 0.8))
+    cal = battery_record(rng, params, duration_s, soc_cal, "cal")
+    val = battery_record(rng, params, duration_s, soc_val, "val")
     return SyntheticPair(cal, val, params)
 
 
