@@ -30,6 +30,7 @@ from typing import Any
 import can
 from cantools.database.can import Database, Message
 
+from controller.battery.params import CellParameters
 from controller.config.loader import load_settings
 from controller.config.settings import Settings
 from controller.errors import DataError
@@ -115,14 +116,15 @@ def cantools_messages(settings: Settings, db: Database, controller: Controller
 
 def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
                        ticks: list[list[can.Message]] | None = None,
-                       floor: str = "mapped") -> dict[str, Any]:
+                       floor: str = "mapped", cell: CellParameters | None = None) -> dict[str, Any]:
     """Time whole control ticks, per stage, and the cantools decode floor of the same frames.
 
     ``repeats`` runs, each with a fresh controller over the same ``duration_s`` of ticks; the
     per-tick figures pool every run, the ratios are one value per run. ``floor``: ``"mapped"``
     decodes the frames the controller maps (the synthetic drive carries nothing else);
     ``"dbc"`` every frame the configured DBCs define (a recorded bus also carries messages the
-    controller ignores, which a decode-everything loop pays for).
+    controller ignores, which a decode-everything loop pays for). ``cell``: run this cell model
+    instead of the configured file's.
     """
     settings = load_settings(config)
     db = load_settings_dbc(settings)
@@ -144,7 +146,7 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
     bus = virtual_bus_io()
     try:
         for _ in range(repeats):
-            controller = Controller(settings, db)
+            controller = Controller(settings, db, cell)
             messages = (dbc_messages(db) if floor == "dbc"
                         else cantools_messages(settings, db, controller))
             lookup = [[messages.get((m.arbitration_id, m.is_extended_id)) for m in tick]

@@ -17,8 +17,8 @@ from typing import Any
 from sim_harness.bench.machine import git_state, load_average, machine, versions
 from sim_harness.bench.stats import median_of
 
-SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "thermal", "ecm",
-            "closed_loop", "replay", "lateness", "resim", "zenoh", "startup")
+SECTIONS = ("control_step", "control_step_real_trace", "limits", "ekf", "end_of_discharge",
+            "thermal", "ecm", "closed_loop", "replay", "lateness", "resim", "zenoh", "startup")
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,11 @@ def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
     if not skipped("ekf"):
         _section(result, "ekf", lambda: models.bench_ekf(
             config, plan.ekf_runs, plan.ekf_steps), progress)
+    if not skipped("end_of_discharge"):
+        from sim_harness.bench.end_of_discharge import bench_end_of_discharge
+
+        _section(result, "end_of_discharge", lambda: bench_end_of_discharge(
+            config, plan.ekf_runs, plan.ekf_steps, plan.control_step_s), progress)
     if not skipped("thermal"):
         _section(result, "thermal", lambda: models.bench_thermal(
             plan.thermal_runs, plan.thermal_samples), progress)
@@ -308,6 +313,10 @@ def table_lines(result: dict[str, Any]) -> list[str]:
     row("EKF step (filterpy, median per run)", ekf.get("filterpy_step_us"), "µs")
     row("EKF ours / filterpy (per run)", result.get("ekf_over_filterpy"), "×",
         verdict("ekf_over_filterpy"))
+    from sim_harness.bench.end_of_discharge import table_rows as eod_rows
+
+    for label, fig, unit in eod_rows(sec.get("end_of_discharge", {})):
+        row(label, fig, unit)
     th = sec.get("thermal", {})
     row("thermal step, both motors (pair, median per run)", th.get("pair_step_us"), "µs")
     row("thermal predictor max current (median per run)", th.get("max_current_us"), "µs")
