@@ -382,3 +382,80 @@ def test_no_new_keys_no_change(tmp_path: Path) -> None:
         ea.step(*args)
         eb.step(*args)
     assert ea.x == eb.x and ea.p == eb.p
+
+
+# ----------------------------------------------------------------------------- benchmark
+def test_bench_times_every_variant_on_the_same_record() -> None:
+    """The cost figures exist for every variant and cell (timings are printed, never asserted
+    beyond being measured)."""
+    from sim_harness.bench.end_of_discharge import (
+        VARIANTS,
+        bench_ekf_effects,
+        table_rows,
+        with_effects,
+    )
+
+    base = load_cell_parameters(CELLS / "molicel_p50b.json")
+    assert with_effects(base, "plain") is base
+    full = with_effects(base, "all").extensions
+    assert full is not None and full.has_surface and full.has_lag and full.has_charge_ramp
+    lag_only = with_effects(base, "current_lag").extensions
+    assert lag_only is not None and lag_only.has_lag and not lag_only.has_surface
+    out = bench_ekf_effects([CELLS / "molicel_p50b.json"], runs=1, steps=300)
+    fig = out["molicel_p50b.json"]
+    assert set(fig["step_us"]) == set(VARIANTS)
+    assert all(fig["step_us"][v]["median"] > 0.0 for v in VARIANTS)
+    labels = [r[0] for r in table_rows({"ekf": out})]
+    assert any("surface concentration" in label for label in labels)
+
+
+def test_validate_limits_windows_start_from_the_estimators_surface_state(tmp_path: Path) -> None:
+    """``validate limits``: each window's model run starts from the EKF's surface state, so it
+    equals ``EcmCell`` stepped from that state (and the state was not 0 there)."""
+    import csv
+
+    from controller.config.loader import load_settings
+    from sim_harness.datasets.loaders import load_record
+    from sim_harness.validate.limits import (
+        LimitsOptions,
+        cell_pack_settings,
+        record_windows,
+        run_estimator,
+    )
+    from sim_harness.validate.runner import ValidationOptions, mid_start_index, open_loop
+    from tests.conftest import CONFIG_ET17
+
+    params = _with(load_cell_parameters(CELLS / "panasonic_18650pf_2rc.json"),
+                   surface_drop_s=200.0, surface_tau_s=40.0)
+    t = np.arange(0.0, 600.0, 0.1)
+    i = np.where((t % 120.0) < 80.0, 4.0, 0.0)
+    sim = simulate(params, t, i, 25.0, 0.35)
+    path = tmp_path / "surface.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c", "soc"])
+        for row in zip(t, i, sim.voltage_v, [25.0] * t.size, sim.soc, strict=True):
+            w.writerow([f"{x:.6f}" for x in row])
+    settings = load_settings(CONFIG_ET17)
+    record = load_record(path)
+    windows = record_windows(params, settings, record, LimitsOptions(tick_stride=211))
+    run = open_loop(params, record, ValidationOptions())
+    mid = mid_start_index(run.record, run.mask, ValidationOptions().load_current_a)
+    trace = run_estimator(cell_pack_settings(settings, params), params, run.record, run.soc_ref,
+                          mid, 0.2)
+    assert trace.surface_soc_drop is not None
+    w10 = windows.horizons[10.0]
+    checked = 0
+    for row, tick in enumerate(w10["tick"].astype(int)):
+        dz0 = float(trace.surface_soc_drop[tick])
+        if dz0 <= 1e-4:
+            continue
+        cell = EcmCell(params, float(trace.soc[tick]), [float(x) for x in trace.v_rc_v[:, tick]])
+        cell._ext.surface_drop = dz0  # type: ignore[union-attr]
+        end = int(np.searchsorted(t, t[tick] + 10.0 - 1e-6))
+        for m in range(tick + 1, end + 1):
+            cell.step(float(i[m]), 25.0, float(t[m] - t[m - 1]))
+        stepped = cell.terminal_voltage(float(i[end]), 25.0)
+        assert w10["err_v"][row] == pytest.approx(stepped - record.voltage_v[end], abs=1e-9)
+        checked += 1
+    assert checked >= 5

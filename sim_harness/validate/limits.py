@@ -107,6 +107,7 @@ class EstimatorTrace:
     soc_sigma: np.ndarray
     v_rc_v: np.ndarray  # (n_rc, N)
     restart: int  # sample of the mid-record restart
+    surface_soc_drop: np.ndarray | None = None  # Δz of the surface state (None: all 0)
 
 
 def run_estimator(
@@ -120,6 +121,7 @@ def run_estimator(
     soc = np.full(n, np.nan)
     sig = np.full(n, np.nan)
     vrc = np.full((n_rc, n), np.nan)
+    dz = np.zeros(n)
     t = record.time_s.tolist()
     i = record.current_a.tolist()
     v = record.voltage_v.tolist()
@@ -135,6 +137,7 @@ def run_estimator(
         assert ekf is not None
         out_soc, out_sig = [0.0] * (stop - start), [0.0] * (stop - start)
         out_v = [[0.0] * (stop - start) for _ in range(n_rc)]
+        out_dz = [0.0] * (stop - start)
         for m in range(start, stop):
             if m > start:
                 est.update(i[m], v[m], True, temp[m], t[m] - t[m - 1])
@@ -143,10 +146,12 @@ def run_estimator(
             out_sig[m - start] = est.soc_sigma
             for k in range(n_rc):
                 out_v[k][m - start] = x[k + 1]
+            out_dz[m - start] = ekf.surface_soc_drop
         soc[start:stop] = out_soc
+        dz[start:stop] = out_dz
         sig[start:stop] = out_sig
         vrc[:, start:stop] = out_v
-    return EstimatorTrace(soc, sig, vrc, mid)
+    return EstimatorTrace(soc, sig, vrc, mid, dz)
 
 
 @dataclass
@@ -196,9 +201,11 @@ def record_windows(
             continue
         soc0 = float(trace.soc[start])
         vrc0 = [float(x) for x in trace.v_rc_v[:, start]]
+        dz0 = 0.0 if trace.surface_soc_drop is None else float(trace.surface_soc_drop[start])
         sigma = float(trace.soc_sigma[start])
         sim = simulate(
-            cell, t[start : stop + 1], cur[start : stop + 1], temp[start : stop + 1], soc0, vrc0
+            cell, t[start : stop + 1], cur[start : stop + 1], temp[start : stop + 1], soc0, vrc0,
+            surface_drop0=dz0,
         )
         pred = sim.voltage_v
         temp0 = float(temp[start])
@@ -210,7 +217,7 @@ def record_windows(
             seg = cur[start + 1 : end + 1]
             i_mean = float((csum[end + 1] - csum[start + 1]) / j)
             v_start, v_end, _, shift_end = solver.prediction(
-                soc0, temp0, vrc0, i_mean, h, k * sigma
+                soc0, temp0, vrc0, i_mean, h, k * sigma, dz0
             )
             shift_end = abs(shift_end)
             margin = margin_v(shift_end, k, solver.model_sigma_v(soc0, temp0, h))
