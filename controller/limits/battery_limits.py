@@ -22,9 +22,10 @@ Surface concentration (``extensions.surface_drop_s``; ``controller.battery.exten
 OCV is felt at the surface SoC z − Δz. Right after the step Δz is the present state Δz₀ (from the
 estimator); at the horizon's end Δz relaxes towards κ_s i / (3600 Q) (closed form). Along the path
 z(t) − Δz(t) is monotone or concave, so its extreme is at one of the two points checked. The
-other extensions are left out of the prediction: the charge-transfer law and a charge ratio below
-1 only lower the predicted drop, so leaving them out errs on the safe side, and the current lag is
-taken as settled (the limit is the current the cell carries).
+current lag is taken as settled (the limit is the current the cell carries). The other extensions
+stay out of the prediction, as before: the charge-transfer law only lowers the real overpotential
+below the linear one (leaving it out errs on the safe side); the hysteresis term, the charge
+ratio and its SoC ramp are not predicted either.
 
 Hot path: the tables are collapsed once per cell temperature (0.1 °C steps, cached) onto one
 merged SoC grid, so each evaluation is one bisect and a lerp per table.
