@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
@@ -37,19 +34,6 @@ def shared_dir(name: str) -> Path:
     if name == "data" and os.environ.get("POWERCTL_DATA"):
         return Path(os.environ["POWERCTL_DATA"])
     return REPO.parent / "shared" / name
-
-
-def load_experiment(name: str) -> ModuleType:
-    """The experiment script ``tools/experiments/<name>.py`` imported as module ``name`` (the
-    scripts are not a package; registered in ``sys.modules`` so that they can import each
-    other)."""
-    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / "experiments" /
-                                                  f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def write_ocv_csv(path: Path) -> Path:

@@ -258,14 +258,6 @@ def test_budget_option_without_budget_is_refused(tmp_path: Path) -> None:
     assert "--current-bins: only with --budget" in out.stderr
 
 
-def test_no_registered_drive_cycle_is_a_one_line_data_error(tmp_path: Path) -> None:
-    from controller.errors import DataError
-    from sim_harness.datasets.registry import drive_cycle_files
-
-    with pytest.raises(DataError, match="no 25 °C drive-cycle records registered"):
-        drive_cycle_files(25.0, tmp_path)
-
-
 def test_no_record_is_a_data_error() -> None:
     from controller.errors import DataError
 
@@ -285,9 +277,10 @@ def test_cycle_1_rmse_equals_validate() -> None:
     if root is None or not (root / PANASONIC).is_dir():
         pytest.skip("../shared/data/panasonic-18650pf not present (set POWERCTL_DATA)")
     params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json")
-    from sim_harness.datasets.registry import drive_cycle_files
+    from sim_harness.datasets.registry import load_registry, validation_drive_cycles
 
-    files, registry = drive_cycle_files(25.0)
+    registry = load_registry()
+    files = [registry.path_of(e) for e in validation_drive_cycles(registry, [25.0])]
     path = next(f for f in files if "25degC_Cycle_1_" in f.name)
     record = load_record(path, registry)
     row = rb.budget(rb.residual_of(params, record), 60.0, 0.5)

@@ -198,18 +198,6 @@ def validation_drive_cycles(
     ]
 
 
-def drive_cycle_files(temperature_c: float,
-                      data_dir: str | Path | None = None) -> tuple[list[Path], Registry]:
-    """The files ``validate battery --drive-cycles --temperatures T`` runs, and the registry;
-    DataError (one line) when none is registered at ``temperature_c`` [°C]."""
-    registry = load_registry(data_dir)
-    files = [registry.path_of(e) for e in validation_drive_cycles(registry, [temperature_c])]
-    if not files:
-        raise DataError(f"no {temperature_c:g} °C drive-cycle records registered in "
-                        f"{registry.root}")
-    return files, registry
-
-
 def load_registry(data_dir: str | Path | None = None) -> Registry:
     """Read every ``<data_dir>/<dataset>/MANIFEST.csv`` (holdout excluded)."""
     root = resolve_data_dir(data_dir)
