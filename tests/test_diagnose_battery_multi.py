@@ -285,8 +285,8 @@ def _data_dir() -> Path | None:
 
 #: cycles the file was not calibrated on (CAL: Cycle_1 at 25, 10, 0, −10, −20 °C; the loop scored
 #: LA92; Cycle_3, Cycle_4 and US06 were unseen) and bounds 20 % above the open-loop RMSE achieved
-#: with the file's measurement chain, as ``validate battery`` scores them (docs/diagnose.md,
-#: Real data (c))
+#: with the file's measurement chain, as ``validate battery`` scores them (docs/diagnose.md, the
+#: shipped Panasonic file)
 REAL_CASES = [
     ("0degC/drive_cycles/06-01-17_10.36 0degC_LA92_Pan18650PF.mat", 22.4 * 1.2),
     ("n10degC/drive_cycles/06-07-17_08.39 n10degC_LA92_Pan18650PF.mat", 27.3 * 1.2),

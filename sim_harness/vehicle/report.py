@@ -1,5 +1,5 @@
-"""Every figure of docs/vehicle.md from the parameter files in config/vehicles and the data:
-``python -m sim_harness.vehicle.report [--data-dir DIR]``.
+"""The vehicle fit's tables (docs/vehicle.md) from the parameter files in config/vehicles and
+the data: ``python -m sim_harness.vehicle.report [--data-dir DIR]``.
 
 Prints (markdown): the data-quality report of all trips, then per-trip tables in Falai et al.'s
 (2022) format for the baseline (Falai et al.'s (2022) model and procedure), the best model and the
