@@ -50,9 +50,10 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     """The options every residual loop takes; ``loop_required=False`` leaves --data and --json
     to the command's own check (battery: not needed with --budget)."""
     record = InputFile(*suffixes, what="record")
+    needed = "" if loop_required else "; required by the loop"
     if many:
         parser.add_argument("--data", required=loop_required, nargs="+", type=record,
-                            help=f"calibration {files}(s) (the fit uses them)")
+                            help=f"calibration {files}(s) (the fit uses them{needed})")
         parser.add_argument("--validate", required=True, nargs="+", type=record,
                             help=f"validation {files}(s) (every score)")
     else:
@@ -61,7 +62,7 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
         parser.add_argument("--validate", required=True, type=record,
                             help="validation CSV (every score)")
     parser.add_argument("--json", required=loop_required, type=OutputFile(".json"),
-                        help="OUT.json to write")
+                        help=f"OUT.json to write{' (required by the loop)' if needed else ''}")
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
                         help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
