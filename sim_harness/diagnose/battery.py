@@ -141,6 +141,8 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
 }
 #: SoC up to which ``charge_direction_ramp`` ramps the charge ratio [fraction] (fixed).
 CHARGE_RAMP_SOC = 0.2
+#: Effects whose fitted parameters are extension keys of the cell file under the same names.
+END_OF_DISCHARGE_EFFECTS = ("surface_concentration", "current_lag", "charge_direction_ramp")
 
 #: Extra parameters of an effect when CAL spans several temperatures (module docstring).
 TEMP_LAWS: dict[str, tuple[ParamSpec, ...]] = {
@@ -371,13 +373,10 @@ class BatteryProblem:
             ext_kw["current_offset_a"] = v["current_offset_a"]
         if "current_sensor_gain" in effects:
             ext_kw["current_gain"] = v["current_gain"]
-        if "surface_concentration" in effects:
-            ext_kw["surface_drop_s"] = v["surface_drop_s"]
-            ext_kw["surface_tau_s"] = v["surface_tau_s"]
-        if "current_lag" in effects:
-            ext_kw["current_lag_s"] = v["current_lag_s"]
+        for effect in END_OF_DISCHARGE_EFFECTS:  # their parameters are the file's keys
+            if effect in effects:
+                ext_kw.update({s.name: v[s.name] for s in PARAMS[effect]})
         if "charge_direction_ramp" in effects:
-            ext_kw["charge_r0_ratio_empty"] = v["charge_r0_ratio_empty"]
             ext_kw["charge_r0_ramp_soc"] = CHARGE_RAMP_SOC
         ext = (bp.extensions if bp is not None else None)
         if ext_kw:
