@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from controller.battery.ecm import simulate
+from controller.battery.extensions import CellExtensions
+from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
@@ -32,9 +34,9 @@ from tests.conftest import write_ocv_csv
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _make(cal: object, val: object) -> BatteryProblem:
+def _make(cal: object, val: object, model: CellParameters | None = None) -> BatteryProblem:
     soc, ocv = ocv_table()
-    return BatteryProblem(cal, val, soc, ocv, CAPACITY_AH)  # type: ignore[arg-type]
+    return BatteryProblem(cal, val, soc, ocv, CAPACITY_AH, model)  # type: ignore[arg-type]
 
 
 def _ocv() -> Table2D:
@@ -93,6 +95,37 @@ def test_gain_and_capacity_fade_are_told_apart_by_the_ir_drop() -> None:
     assert gain_or_capacity(gain.r0_ratio, 1.05) == "current_gain"
     assert gain_or_capacity(fade.r0_ratio, 1.05) == "capacity_fade"
     assert gain.ok_size and fade.ok_size, (gain, fade)
+
+
+def test_on_the_control_model_the_loop_names_each_injection_by_its_own_name() -> None:
+    """From the control's fitted model held fixed (its resistances not refitted) a gain also
+    scales the IR drop and a fade does not: the loop names each by its exact name, and the
+    forced fits against the clean records size it."""
+    cal, val = _records()
+    control = None
+    for effect, size, name in (("current_gain", 1.05, "current_sensor_gain"),
+                               ("capacity_fade", 0.95, "capacity_error"),
+                               ("current_offset", 0.03, "current_sensor_offset")):
+        row, control = battery_case("synthetic", effect, size, _make, cal, val, _ocv(),
+                                    CAPACITY_AH, control, max_steps=1)
+        assert row.added_on_control == (name,), row
+        assert row.ok_name_on_control and row.ok_size_on_control, row
+        assert row.fitted_on_control == pytest.approx(size, abs=0.1 * abs(size - (
+            1.0 if effect != "current_offset" else 0.0))), row
+
+
+def test_sensor_corrections_act_on_top_of_a_given_model() -> None:
+    """On a given model with its own offset and gain, the effects add to its offset and
+    multiply its gain (the increment is what the loop adds)."""
+    cal, val = _records()
+    plain = _make(cal, val).fit((), None).params
+    model = replace(plain, extensions=CellExtensions(current_offset_a=0.05, current_gain=1.02))
+    prob = _make(cal, val, model)
+    built = prob.build(("current_sensor_offset", "current_sensor_gain"),
+                       {"current_offset_a": 0.01, "current_gain": 0.99})
+    assert built.extensions is not None
+    assert built.extensions.current_offset_a == pytest.approx(0.06)
+    assert built.extensions.current_gain == pytest.approx(1.02 * 0.99)
 
 
 def test_base_effects_are_in_every_structure_and_not_candidates() -> None:
@@ -243,10 +276,10 @@ def test_two_calibration_cycles_name_and_size_the_offset(
 
     clean = _problem(panasonic_25c, ["25C_US06_5s", "25C_HWFET_5s"], "25C_LA92_5s", 5.0, 0.0)
 
-    def make(cal: object, val: object) -> BatteryProblem:
+    def make(cal: object, val: object, model: CellParameters | None) -> BatteryProblem:
         ocv = clean.ocv_table
         return BatteryProblem(cal, val, ocv.soc_grid, ocv.values[:, 0], 2.9,  # type: ignore[arg-type]
-                              initial_soc=1.0)
+                              model, initial_soc=1.0)
 
     row, _ = battery_case("25C", "current_offset", 0.08, make, clean.cals, clean.vals,
                           clean.ocv_table, 2.9, max_steps=2)

@@ -49,7 +49,7 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray, effective_samples
+from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -71,11 +71,6 @@ REST_WINDOW_S = 120.0
 KELVIN = 273.15
 #: CAL records whose mean temperatures span more than this get the branches' temperature laws [K].
 MULTI_TEMP_SPAN_K = 10.0
-#: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
-#: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
-PROFILE_CHI2 = 3.841
-PROFILE_STEP = 0.001
-PROFILE_TRIES = 7
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
 #: fraction) and the |cos| of their CAL sensitivities above which the report warns that they are
 #: nearly collinear (one Panasonic drive cycle: 0.989–0.994; docs/diagnose.md).
@@ -317,11 +312,14 @@ class BatteryProblem:
             # follow the tables: one V_ct for every temperature
             ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
             ext_kw["ct_rc_branches"] = fast_branches(bp) if bp is not None else 1
-        if "current_sensor_offset" in effects:
-            ext_kw["current_offset_a"] = v["current_offset_a"]
-        if "current_sensor_gain" in effects:
-            ext_kw["current_gain"] = v["current_gain"]
         ext = (bp.extensions if bp is not None else None)
+        # the sensor corrections act on top of the given model's own (an earlier diagnosis):
+        # the offset adds to its offset, the gain multiplies its gain
+        given = ext or CellExtensions()
+        if "current_sensor_offset" in effects:
+            ext_kw["current_offset_a"] = given.current_offset_a + v["current_offset_a"]
+        if "current_sensor_gain" in effects:
+            ext_kw["current_gain"] = given.current_gain * v["current_gain"]
         if ext_kw:
             ext = replace(ext, **ext_kw) if ext is not None else CellExtensions(**ext_kw)
         return CellParameters(
@@ -511,41 +509,17 @@ class BatteryProblem:
         return {s.name: self._profile(fitted, s) for s in PARAMS[effect]}
 
     def _profile(self, fitted: BatteryFit, spec: ParamSpec) -> tuple[float, float]:
-        """Where Δ(θ) = n_eff ln(SSE(θ)/SSE(θ̂)) reaches ``PROFILE_CHI2`` on each side of θ̂
-        (the other parameters refitted at every θ, n_eff the CAL residual's effective sample
-        count), √Δ interpolated linearly between the last two points; steps in the fitted
-        coordinate (ln θ for a log parameter) growing ×3 from ``PROFILE_STEP`` of the search
-        range; a side that stays below after ``PROFILE_TRIES`` refits ends at the search bound."""
-        n_eff = float(fitted.extra.get("cal_n_eff", 10.0))
-        sse0 = max(fitted.cal_rmse_v**2, 1e-30)
+        """``core.profile_interval`` of ``spec`` on CAL (the other parameters and the CAL start
+        SoC refitted at every trial value)."""
+        n_cal = sum(int(c.mask.sum()) for c in self.cals)
 
-        def coord(value: float) -> float:
-            return math.log(value) if spec.log else value
+        def refit_sse(value: float) -> float:
+            return n_cal * self.fit(fitted.effects, fitted,
+                                    fixed={spec.name: value}).cal_rmse_v ** 2
 
-        def value_of(x: float) -> float:
-            return math.exp(x) if spec.log else x
-
-        x_hat, x_lo, x_hi = coord(fitted.values[spec.name]), coord(spec.lo), coord(spec.hi)
-
-        def delta(x: float) -> float:
-            refit = self.fit(fitted.effects, fitted, fixed={spec.name: value_of(x)})
-            return max(0.0, n_eff * math.log(max(refit.cal_rmse_v**2, 1e-30) / sse0))
-
-        ends = []
-        for side, bound in ((-1.0, x_lo), (1.0, x_hi)):
-            step, t_prev, r_prev, end = PROFILE_STEP * (x_hi - x_lo), 0.0, 0.0, bound
-            for _ in range(PROFILE_TRIES):
-                t = min(step, abs(bound - x_hat) * (1.0 - 1e-9))
-                r = math.sqrt(delta(x_hat + side * t))
-                if r >= math.sqrt(PROFILE_CHI2):
-                    frac = (math.sqrt(PROFILE_CHI2) - r_prev) / max(r - r_prev, 1e-12)
-                    end = x_hat + side * (t_prev + frac * (t - t_prev))
-                    break
-                if t >= abs(bound - x_hat) * (1.0 - 1e-9):
-                    break
-                t_prev, r_prev, step = t, r, 3.0 * t
-            ends.append(value_of(min(max(end, x_lo), x_hi)))
-        return float(ends[0]), float(ends[1])
+        return profile_interval(refit_sse, fitted.values[spec.name], spec.lo, spec.hi, spec.log,
+                                n_cal * fitted.cal_rmse_v ** 2,
+                                float(fitted.extra.get("cal_n_eff", 10.0)))
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:

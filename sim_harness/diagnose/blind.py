@@ -18,13 +18,27 @@ auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctr
 The current and voltage injections are exactly what a sensor fault does to a record; the capacity
 fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
 run's OCV table), the one injection that uses a model. The loop runs on the injected records
-twice: from the plain baseline, and from the control's final structure (``base_effects``, the
-records' own effects already in the model). The injected and the control run are sized on one
-structure — the effects either named, plus the injected one (forced where the loop did not name
-it) — so every case has a size.
-Gain and capacity fade give the same voltage once the resistances are refitted
-(docs/diagnose.md); they are told apart by the IR drop: a gain scales the IR drop per
-measured ampere (R0 × fitted gain) by 1/k against the control, a capacity fade leaves it.
+twice:
+
+* from the plain baseline (everything refitted): the records' own effects — a capacity-like
+  drift of several per cent, the end-of-discharge knee, the temperature rise — compete with the
+  injection for the same signatures, and the name shows the injection only where it is larger
+  than they are. The injected and the control run are sized on one structure — the effects
+  either named, plus the injected one (forced where the loop did not name it);
+* from the **control's fitted model held fixed** (``--params`` with the control's saved file:
+  an earlier diagnosis of the same cell, the way a sensor fault is looked for on a car): the
+  records' own effects are already in that model, so what is left is the injection, and every
+  effect of the vocabulary is a candidate on top of it (a sensor offset adds to the model's
+  own offset, a gain multiplies its gain). Its size is the forced fit of the effect on the
+  injected records against the same fit on the clean records (the control model's own reading
+  of the effect). Because that model's resistances are not refitted, a gain also scales the IR
+  drop and a capacity fade does not: the loop itself tells them apart there, and only the
+  exact name is accepted.
+
+From the plain baseline gain and capacity fade give the same voltage once the resistances are
+refitted (docs/diagnose.md): either name is accepted, and they are told apart by the IR drop:
+a gain scales the IR drop per measured ampere (R0 × fitted gain) by 1/k against the control, a
+capacity fade leaves it.
 """
 
 from __future__ import annotations
@@ -37,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.ecm import simulate
+from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
@@ -98,11 +113,14 @@ class BlindRow:
     rmse_final: float  # final validation RMSE of the injected run
     r0_ratio: float = math.nan  # IR drop per measured A, injected / control (gain vs capacity)
     note: str = ""
-    #: the loop on the injected records started from the control's final structure: the
-    #: effects it added, whether the injected one is among them, its final validation RMSE
+    #: the loop on the injected records from the control's fitted model held fixed: the
+    #: effects it added, whether the injected one (its exact name) is among them, its final
+    #: validation RMSE, and the size from the forced fit against the clean records'
     added_on_control: tuple[str, ...] = ()
     ok_name_on_control: bool = False
     rmse_on_control: float = math.nan
+    fitted_on_control: float = math.nan
+    ok_size_on_control: bool = False
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -131,18 +149,29 @@ def _soc_paths(problem: BatteryProblem, result: LoopResult) -> tuple[list[FloatA
     return cal, val
 
 
-def battery_case(case: str, effect: str, size: float, make_problem: Callable[
-        [Sequence[CellData], Sequence[CellData]], BatteryProblem],
+#: Builds a battery problem from CAL, VAL and a given model (None: the plain baseline).
+MakeProblem = Callable[[Sequence[CellData], Sequence[CellData], CellParameters | None],
+                       BatteryProblem]
+
+
+def _on_model(make_problem: MakeProblem, cal: Sequence[CellData], val: Sequence[CellData],
+              model: CellParameters, effect: str) -> BatteryFit:
+    """``effect`` fitted alone on top of ``model`` held fixed (forced, whatever the loop named)."""
+    problem = make_problem(cal, val, model)
+    return problem.fit((effect,), problem.fit((), None))
+
+
+def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
                  capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
-    the injected records from the control's structure; the row and the control run (pass it
-    back for the next effect on the same records). The capacity fade follows the control
-    model's SoC over each record."""
+    the injected records from the control's fitted model held fixed; the row and the control
+    run (pass it back for the next effect on the same records). The capacity fade follows the
+    control model's SoC over each record."""
     loop_kw = {"intervals": False, **loop_kw}
     if control is None:
-        p_ctrl = make_problem(cal, val)
+        p_ctrl = make_problem(cal, val, None)
         control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
     p_ctrl, r_ctrl = control
     paths = (_soc_paths(p_ctrl, r_ctrl) if effect == "capacity_fade"
@@ -151,12 +180,14 @@ def battery_case(case: str, effect: str, size: float, make_problem: Callable[
              for r, z in zip(cal, paths[0], strict=True)]
     val_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
              for r, z in zip(val, paths[1], strict=True)]
-    p_inj = make_problem(cal_i, val_i)
+    p_inj = make_problem(cal_i, val_i, None)
     r_inj = run_loop(p_inj, **loop_kw)
-    p_top = make_problem(cal_i, val_i)
-    p_top.base_effects = tuple(r_ctrl.final.effects)
+    model = r_ctrl.final.params
+    p_top = make_problem(cal_i, val_i, model)
     r_top = run_loop(p_top, **loop_kw)
     name, param, size_of = BATTERY_EFFECTS[effect]
+    on_top = size_of(_on_model(make_problem, cal_i, val_i, model, name).values[param],
+                     _on_model(make_problem, cal, val, model, name).values[param])
     # both sized on one structure: what either run named, plus the effect (forced)
     both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
     if name in SOC_SCALE_EFFECTS:  # the other one is the same voltage: sized as this one alone
@@ -168,19 +199,23 @@ def battery_case(case: str, effect: str, size: float, make_problem: Callable[
     # named because of the injection: in the injected run, not already in the control
     in_control = any(e in r_ctrl.final.effects for e in accepted)
     ok_name = any(e in named for e in accepted) and not in_control
-    added = tuple(e for e in r_top.final.effects if e not in r_ctrl.final.effects)
+    added = tuple(r_top.final.effects)
     neutral = NEUTRAL[effect]
-    ok_size = abs(fitted - size) <= SIZE_TOLERANCE * abs(size - neutral)
+
+    def within(value: float) -> bool:
+        return abs(value - size) <= SIZE_TOLERANCE * abs(size - neutral)
+
     row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
-                   ok_name=ok_name, ok_size=ok_size,
+                   ok_name=ok_name, ok_size=within(fitted),
                    rmse_control=_final_rmse(p_ctrl, r_ctrl),
                    rmse_baseline=float(r_inj.baseline_stats.rmse),
                    rmse_final=_final_rmse(p_inj, r_inj),
                    r0_ratio=_r0(f_inj) / _r0(f_ctrl), note="; ".join(r_inj.identifiability),
                    added_on_control=added,
-                   ok_name_on_control=any(e in added for e in accepted),
-                   rmse_on_control=_final_rmse(p_top, r_top))
+                   ok_name_on_control=name in added,
+                   rmse_on_control=_final_rmse(p_top, r_top),
+                   fitted_on_control=on_top, ok_size_on_control=within(on_top))
     return row, control
 
 
@@ -214,17 +249,19 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                    f"{r.rmse_control:10.4g} / {r.rmse_baseline:7.4g} → {r.rmse_final:7.4g}")
         out.append(f"  control run named: {', '.join(r.named_control) or '—'}")
         if math.isfinite(r.rmse_on_control):
-            out.append(f"  from the control's structure: added "
+            out.append(f"  from the control's model: added "
                        f"{', '.join(r.added_on_control) or '—'} "
-                       f"({'ok' if r.ok_name_on_control else 'NO'}), VAL RMSE "
-                       f"{r.rmse_on_control:.4g} {unit}")
+                       f"({'ok' if r.ok_name_on_control else 'NO'}), sized "
+                       f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'}), "
+                       f"VAL RMSE {r.rmse_on_control:.4g} {unit}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
     on_top = [r for r in rows if math.isfinite(r.rmse_on_control)]
     if on_top:
-        out.append(f"named from the control's structure {sum(r.ok_name_on_control for r in on_top)}"
-                   f"/{len(on_top)}")
+        out.append(f"from the control's model: named {sum(r.ok_name_on_control for r in on_top)}"
+                   f"/{len(on_top)}, sized within {100 * SIZE_TOLERANCE:.0f} % "
+                   f"{sum(r.ok_size_on_control for r in on_top)}/{len(on_top)}")
     out.append(f"named {sum(r.ok_name for r in rows)}/{n} (ctrl: also named in the control run; "
                f"NO: not named), sized within "
                f"{100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
@@ -279,7 +316,7 @@ def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> s
 
 def format_detection(rows: Sequence[BlindRow]) -> str:
     """Per injection: the sizes tried on one record set, whether the loop named each (y/n: from
-    the plain baseline / from the control's structure), and the smallest size above which every
+    the plain baseline / from the control's model), and the smallest size above which every
     size tried was named."""
     out = []
     for effect in dict.fromkeys(r.effect for r in rows):
@@ -288,7 +325,7 @@ def format_detection(rows: Sequence[BlindRow]) -> str:
         marks = ", ".join(f"{r.injected:g} ({'y' if r.ok_name else 'n'}/"
                           f"{'y' if r.ok_name_on_control else 'n'})" for r in tried)
         out.append(f"{effect}: {marks} → smallest named from the baseline: "
-                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's structure: "
+                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's model: "
                    f"{_smallest(tried, lambda r: r.ok_name_on_control)}")
     return "\n".join(out)
 
@@ -296,16 +333,18 @@ def format_detection(rows: Sequence[BlindRow]) -> str:
 def markdown_rows(rows: Sequence[BlindRow]) -> str:
     """The rows as a Markdown table (the manual's copy of the printed table)."""
     out = ["| case | injection | injected | fitted | size | named from the baseline "
-           "| added from the control's structure | R0 i/c | VAL RMSE: control / injected "
-           "baseline → final |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "| added on the control's model | sized there | R0 i/c | VAL RMSE: control / "
+           "injected baseline → final |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
-        on_top = ("" if not math.isfinite(r.rmse_on_control) else
-                  f"{', '.join(r.added_on_control) or '—'} "
-                  f"({'ok' if r.ok_name_on_control else 'NO'})")
+        finite = math.isfinite(r.rmse_on_control)
+        on_top = (f"{', '.join(r.added_on_control) or '—'} "
+                  f"({'ok' if r.ok_name_on_control else 'NO'})") if finite else ""
+        sized = (f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'})"
+                 if finite else "")
         out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
                    f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
-                   f"({_name_mark(r)}) | {on_top} | {ratio} | "
+                   f"({_name_mark(r)}) | {on_top} | {sized} | {ratio} | "
                    f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
     return "\n".join(out)

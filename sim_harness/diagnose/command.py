@@ -8,7 +8,8 @@ Usage::
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
-        [--plots DIR]
+        [--plots DIR] [--score SCORE.csv ...]
+    powerctl diagnose blind --out DIR [--data-dir D] [--fast]
 
 OUT.json: ``{"model", "baseline": {"rmse", "mae", "max", "unit"}, "steps": [{"effect",
 "evidence", "rmse_before", "rmse_after", "params"}], "final": {...}, "unexplained"}``, all scores on
@@ -23,7 +24,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
+from controller.cli_contract import InputDir, InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
 from sim_harness.progress import add_quiet_option, note, set_quiet
@@ -79,10 +80,24 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-period-s", type=float, default=1.0,
                         help="block-average faster records to this period before fitting [s] "
                         "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
+    _score_option(parser, (".csv", ".mat"), "cell record")
+
+
+def _score_option(parser: argparse.ArgumentParser, suffixes: tuple[str, ...], what: str) -> None:
     parser.add_argument("--score", default=None, nargs="+",
-                        type=InputFile(".csv", ".mat", what="record"),
-                        help="untouched score cell record(s): never fitted on nor used to "
-                        "choose; baseline and final are reported on them")
+                        type=InputFile(*suffixes, what="record"),
+                        help=f"untouched score {what}(s): never fitted on nor used to choose; "
+                        "baseline and final are reported on them")
+
+
+def _score_paths(args: argparse.Namespace) -> list[str]:
+    """The ``--score`` files; one refused when it is also a ``--data`` or ``--validate`` file."""
+    both = {Path(p).resolve() for p in [*args.data, *args.validate]}
+    for p in args.score or []:
+        if Path(p).resolve() in both:
+            raise InputError(f"--score {p}: also given as --data or --validate, expected a "
+                             "record the loop never fits on nor chooses with")
+    return list(args.score or [])
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -101,6 +116,7 @@ def _vehicle_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="vehicle parameter file"),
                         help="write the final vehicle parameter file (controller format) here")
+    _score_option(parser, (".csv",), "trip CSV")
 
 
 def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -165,12 +181,7 @@ def _run_battery(args: argparse.Namespace) -> int:
         raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
     cal = [load_cell_data(p, q, v_min, period) for p in args.data]
     val = [load_cell_data(p, q, v_min, period) for p in args.validate]
-    both = {Path(p).resolve() for p in [*args.data, *args.validate]}
-    for p in args.score or []:
-        if Path(p).resolve() in both:
-            raise InputError(f"--score {p}: also given as --data or --validate, expected a "
-                             "record the loop never fits on nor chooses with")
-    scores = [load_cell_data(p, q, v_min, period) for p in args.score or []]
+    scores = [load_cell_data(p, q, v_min, period) for p in _score_paths(args)]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
@@ -237,12 +248,54 @@ def _run_vehicle(args: argparse.Namespace) -> int:
         raise InputError(f"--mass-kg {args.mass_kg}: expected a vehicle mass in kg")
     cal = load_vehicle_records(args.data)
     val = load_vehicle_records(args.validate)
-    problem = VehicleProblem(cal, val, args.mass_kg)
+    scores = load_vehicle_records(_score_paths(args))
+    problem = VehicleProblem(cal, val, args.mass_kg, scores=scores)
     result = run_loop(problem, **_loop_kwargs(args))
     if args.save_params:
         save_vehicle_parameters(problem.final_parameters(result.final), args.save_params)
     return _finish(args, problem, result, {"data": args.data, "validate": args.validate,
-                                           "mass_kg": args.mass_kg})
+                                           "mass_kg": args.mass_kg, "score": args.score})
+
+
+#: What ``diagnose blind`` does (its ``--help``).
+BLIND_DESCRIPTION = (
+    "Measured records with one effect of known size injected (Panasonic 18650PF drive cycles:"
+    " a current offset, a current gain, an OCV offset, a capacity fade; BMW i3 trips: a constant"
+    " auxiliary load), each run through the residual loop beside the same records without it"
+    " (the control): from the plain baseline and from the control's fitted model. Prints the"
+    " table of injected and fitted sizes and what the loop named; writes DIR/blind.json (every"
+    " row) and DIR/blind.md (the tables). About 15 minutes on two cores; --fast: one record set,"
+    " two injections, one trip pair (under a minute). Never reads the holdout records."
+)
+
+
+def _blind_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=OutputDir(what="output folder"),
+                        help="folder for the records' CSVs, blind.json and blind.md (created)")
+    parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
+                        help="the data folder holding panasonic-18650pf/ and bmw-i3-real-driving/"
+                        " (default: POWERCTL_DATA or ../shared/data)")
+    parser.add_argument("--fast", action="store_true",
+                        help="the fast subset: one record set, two injections, one trip pair")
+    add_quiet_option(parser, also="no case-by-case lines, only the final tables")
+
+
+def _run_blind(args: argparse.Namespace) -> int:
+    from sim_harness.datasets.registry import resolve_data_dir
+    from sim_harness.diagnose.realdata import run_blind
+
+    set_quiet(args.quiet)
+    data_dir = resolve_data_dir(args.data_dir)
+    for sub in ("panasonic-18650pf", "bmw-i3-real-driving"):
+        if not (data_dir / sub).is_dir():
+            raise InputError(f"--data-dir {data_dir}: no {sub}/ folder, expected the data folder"
+                             " of the Panasonic 18650PF and BMW i3 data sets")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet)
+    write_text_atomic(out / "summary_blind.json", json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {out / 'blind.json'} and {out / 'blind.md'}")
+    return 0
 
 
 DIAGNOSE_BATTERY = Command(
@@ -262,4 +315,10 @@ DIAGNOSE_VEHICLE = Command(
     add_arguments=_vehicle_args,
     run=_run_vehicle,
     description=DESCRIPTION,
+)
+DIAGNOSE_BLIND = Command(
+    help="the residual loop on measured records with an injected effect of known size (table)",
+    add_arguments=_blind_args,
+    run=_run_blind,
+    description=BLIND_DESCRIPTION,
 )

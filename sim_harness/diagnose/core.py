@@ -154,6 +154,52 @@ def bic(residual: FloatArray, n_params: int, n_eff: float) -> float:
     return n_eff * math.log(mse) + n_params * math.log(n_eff)
 
 
+#: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
+#: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
+PROFILE_CHI2 = 3.841
+PROFILE_STEP = 0.001
+PROFILE_TRIES = 7
+
+
+def profile_interval(refit_sse: Callable[[float], float], value: float, lo: float, hi: float,
+                     log: bool, sse0: float, n_eff: float) -> tuple[float, float]:
+    """95 % profile-likelihood interval of one parameter fitted at ``value`` within [lo, hi]:
+    where Δ(θ) = n_eff ln(SSE(θ)/SSE(θ̂)) reaches ``PROFILE_CHI2`` on each side (``refit_sse``:
+    the CAL SSE with the parameter held at θ and every other one refitted; ``sse0`` = SSE(θ̂);
+    n_eff the CAL residual's effective sample count). √Δ is interpolated linearly between the
+    last two points; steps in the fitted coordinate (ln θ when ``log``) grow ×3 from
+    ``PROFILE_STEP`` of the search range; a side that stays below after ``PROFILE_TRIES``
+    refits ends at the search bound ("not bounded by the data")."""
+    sse0 = max(sse0, 1e-30)
+
+    def coord(v: float) -> float:
+        return math.log(v) if log else v
+
+    def value_of(x: float) -> float:
+        return math.exp(x) if log else x
+
+    x_hat, x_lo, x_hi = coord(value), coord(lo), coord(hi)
+
+    def delta(x: float) -> float:
+        return max(0.0, n_eff * math.log(max(refit_sse(value_of(x)), 1e-30) / sse0))
+
+    ends = []
+    for side, bound in ((-1.0, x_lo), (1.0, x_hi)):
+        step, t_prev, r_prev, end = PROFILE_STEP * (x_hi - x_lo), 0.0, 0.0, bound
+        for _ in range(PROFILE_TRIES):
+            t = min(step, abs(bound - x_hat) * (1.0 - 1e-9))
+            r = math.sqrt(delta(x_hat + side * t))
+            if r >= math.sqrt(PROFILE_CHI2):
+                frac = (math.sqrt(PROFILE_CHI2) - r_prev) / max(r - r_prev, 1e-12)
+                end = x_hat + side * (t_prev + frac * (t - t_prev))
+                break
+            if t >= abs(bound - x_hat) * (1.0 - 1e-9):
+                break
+            t_prev, r_prev, step = t, r, 3.0 * t
+        ends.append(value_of(min(max(end, x_lo), x_hi)))
+    return float(ends[0]), float(ends[1])
+
+
 @dataclass
 class Characterisation:
     """Residual summary: stats, autocorrelation and regressor correlations."""
@@ -486,8 +532,9 @@ def format_table(problem: Problem, result: LoopResult) -> str:
     if result.final_intervals and len(result.steps) > 1:
         out.append("final model (every effect refitted together):")
         for k, v in result.final_params.items():
-            lo, hi = result.final_intervals[k]
-            out.append(f"    {k} = {v:.4g}  (95 % interval {lo:.4g} … {hi:.4g})")
+            if k in result.final_intervals:
+                lo, hi = result.final_intervals[k]
+                out.append(f"    {k} = {v:.4g}  (95 % interval {lo:.4g} … {hi:.4g})")
     for note in result.identifiability:
         out.append(f"identifiability: {note}")
     if result.score_baseline is not None and result.score_final is not None:

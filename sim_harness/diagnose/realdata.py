@@ -38,12 +38,18 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller.cli_contract import atomic_output, write_text_atomic
 from controller.errors import InputError
 from sim_harness.datasets.registry import resolve_data_dir
+
+if TYPE_CHECKING:
+    from controller.battery.params import CellParameters
+    from sim_harness.diagnose.battery import BatteryProblem, CellData
+    from sim_harness.diagnose.blind import MakeProblem
 
 CAPACITY_AH = 2.9
 PANASONIC_C20 = "25degC/c20_ocv_and_capacity/05-08-17_13.26 C20 OCV Test_C20_25dC.mat"
@@ -107,6 +113,9 @@ BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
 BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
+#: the fast subset (``--fast``; the test suite): one record set, two injections, one trip pair
+BLIND_FAST: dict[str, tuple[str, ...]] = {"sets": ("25C_A",),
+                                          "effects": ("current_offset", "capacity_fade")}
 BLIND_AUX_W = 500.0
 
 
@@ -280,11 +289,14 @@ def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
     return p
 
 
-def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
-    """The blind matrix (module docstring); prints the tables."""
+def run_blind(data_dir: Path, out: Path, fast: bool = False,
+              say: Callable[[str], None] = print, quiet: bool = False) -> dict[str, object]:
+    """The blind matrix (module docstring); prints each case as it is done and the tables
+    (``say``; ``quiet``: the tables only) and writes ``OUT/blind.json`` and ``OUT/blind.md``.
+    ``fast``: the subset of ``BLIND_FAST`` (one record set, two injections, one trip pair)."""
     from dataclasses import asdict, replace
 
-    from sim_harness.diagnose.battery import BatteryProblem, CellData
+    from sim_harness.diagnose.battery import BatteryProblem
     from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
         BlindRow,
@@ -298,93 +310,113 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
-    rows = []
-    f1 = panasonic_inputs(data_dir, out, {k: BLIND_RECORDS[k] for k in ("25C_US06", "25C_LA92")})
-    (out / "blocks").mkdir(exist_ok=True)
-    f5 = panasonic_inputs(data_dir, out / "blocks", BLIND_RECORDS, period_s=BLIND_FIT_PERIOD_S)
-    routes = {"averaged branches": f1["ocv"], "discharge branch": _discharge_branch_ocv(data_dir,
-                                                                                        out)}
+    def say_case(text: str) -> None:
+        if not quiet:
+            say(text)
 
-    def problem_of(ocv_path: Path) -> Callable[[Sequence[CellData], Sequence[CellData]],
-                                               BatteryProblem]:
+    rows: list[BlindRow] = []
+    sets = {k: BLIND_SETS[k] for k in BLIND_FAST["sets"]} if fast else BLIND_SETS
+    sizes = ({k: BLIND_SIZES[k] for k in BLIND_FAST["effects"]} if fast else BLIND_SIZES)
+    needed = {k for cal, val in sets.values() for k in (*cal, val)}
+    if not fast:
+        needed |= {f"{v[:3]}_Cycle_2" for _, v in list(BLIND_SETS.values())[:1]}
+        f1 = panasonic_inputs(data_dir, out, {k: BLIND_RECORDS[k] for k in ("25C_US06",
+                                                                            "25C_LA92")})
+    (out / "blocks").mkdir(exist_ok=True)
+    f5 = panasonic_inputs(data_dir, out / "blocks", {k: BLIND_RECORDS[k] for k in needed},
+                          period_s=BLIND_FIT_PERIOD_S)
+
+    def problem_of(ocv_path: Path) -> MakeProblem:
         ocv = load_ocv_csv(ocv_path)
 
-        def make(cal: Sequence[CellData], val: Sequence[CellData]) -> BatteryProblem:
-            return BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, CAPACITY_AH, initial_soc=1.0)
+        def make(cal: Sequence[CellData], val: Sequence[CellData],
+                 model: CellParameters | None) -> BatteryProblem:
+            return BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, CAPACITY_AH, model,
+                                  initial_soc=1.0)
         return make
 
     def load(path: Path, period: float) -> CellData:
         return load_cell_data(path, CAPACITY_AH, 2.5, period)
 
-    # the single-cycle cases of the original report: 1 s, both OCV routes, the default loop
-    for route, ocv_path in routes.items():
-        make = problem_of(ocv_path)
-        cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
-        control = None
-        for size in BLIND_ISSUE_OFFSETS_A:
-            row, control = battery_case(f"25C CAL US06 ({route})", "current_offset", size,
-                                        make, cal, val, make(cal, val).ocv_table, CAPACITY_AH,
-                                        control)
-            rows.append(row)
-            print(format_rows([row], "mV"), flush=True)
-    make = problem_of(f1["ocv"])
-    sweep: list[object] = []
-    for case, (cal_names, val_name) in BLIND_SETS.items():
+    def case(label: str, effect: str, size: float, make: MakeProblem, cal: list[CellData],
+             val: list[CellData], control: Any) -> tuple[BlindRow, Any]:
+        row, control = battery_case(label, effect, size, make, cal, val,
+                                    make(cal, val, None).ocv_table, CAPACITY_AH, control,
+                                    max_steps=BLIND_MAX_STEPS)
+        say_case(format_rows([row], "mV"))
+        return row, control
+
+    if not fast:
+        # the single-cycle cases of the original report: 1 s, both OCV routes
+        routes = {"averaged branches": f1["ocv"],
+                  "discharge branch": _discharge_branch_ocv(data_dir, out)}
+        for route, ocv_path in routes.items():
+            make = problem_of(ocv_path)
+            cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
+            control = None
+            for size in BLIND_ISSUE_OFFSETS_A:
+                row, control = case(f"25C CAL US06 ({route})", "current_offset", size, make,
+                                    cal, val, control)
+                rows.append(row)
+    make = problem_of(f5["ocv"])
+    sweep: list[BlindRow] = []
+    for name, (cal_names, val_name) in sets.items():
         cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
         val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
-        label = f"{case[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
+        label = f"{name[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
         control = None
-        for effect, size in BLIND_SIZES.items():
-            row, control = battery_case(label, effect, size, make, cal, val,
-                                        make(cal, val).ocv_table, CAPACITY_AH, control,
-                                        max_steps=BLIND_MAX_STEPS)
+        for effect, size in sizes.items():
+            row, control = case(label, effect, size, make, cal, val, control)
             rows.append(row)
-            print(format_rows([row], "mV"), flush=True)
-        if sweep:
+        if sweep or fast:
             continue
-        for effect, sizes in BLIND_SWEEP.items():  # the detection sweep, first record set
-            for size in sizes:
-                row, control = battery_case(label, effect, size, make, cal, val,
-                                            make(cal, val).ocv_table, CAPACITY_AH, control,
-                                            max_steps=BLIND_MAX_STEPS)
+        for effect, tried in BLIND_SWEEP.items():  # the detection sweep, first record set
+            for size in tried:
+                row, control = case(label, effect, size, make, cal, val, control)
                 sweep.append(row)
-                print(format_rows([row], "mV"), flush=True)
-    # one full report with sizes, intervals and an untouched score record: the first record set
-    # with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score record
-    first_cal, first_val = next(iter(BLIND_SETS.values()))
-    clean = [load(f5[k], BLIND_FIT_PERIOD_S)
-             for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
-    shifted = [replace(r, current_a=r.current_a + BLIND_SIZES["current_offset"]) for r in clean]
-    shown = make(shifted[:-2], shifted[-2:-1])
-    shown.scores = tuple(shifted[-1:])
-    print(f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, score "
-          f"Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:")
-    print(format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)), flush=True)
+    if not fast:
+        # one full report with sizes, intervals and an untouched score record: the first
+        # record set with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score
+        first_cal, first_val = next(iter(BLIND_SETS.values()))
+        clean = [load(f5[k], BLIND_FIT_PERIOD_S)
+                 for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
+        shifted = [replace(r, current_a=r.current_a + BLIND_SIZES["current_offset"])
+                   for r in clean]
+        shown = make(shifted[:-2], shifted[-2:-1], None)
+        shown.scores = tuple(shifted[-1:])
+        full = (f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, "
+                f"score Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:\n"
+                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)))
+        say(full)
+        write_text_atomic(out / "blind_full_report.txt", full + "\n")
     root = data_dir / "bmw-i3-real-driving"
     vrows = []
-    for cal_trip, val_trip in BLIND_TRIPS:
+    for cal_trip, val_trip in BLIND_TRIPS[:1] if fast else BLIND_TRIPS:
         vrows.append(vehicle_case(f"BMW i3 CAL {cal_trip} VAL {val_trip}", BLIND_AUX_W,
                                   load_vehicle_records([str(root / f"{cal_trip}.csv")]),
                                   load_vehicle_records([str(root / f"{val_trip}.csv")]),
                                   BMW_MASS_KG))
-        print(format_rows(vrows[-1:], "m/s"), flush=True)
-    sweep_rows = [r for r in sweep if isinstance(r, BlindRow)]
-    main_rows = [r for r in rows if sweep_rows and r.case == sweep_rows[0].case]
-    print()
-    print(format_rows(rows, "mV"))
-    print(format_rows(vrows, "m/s"))
-    print("detection sweep (default --min-gain):")
-    print(format_rows(sweep_rows, "mV"))
-    print(format_detection(sweep_rows + main_rows))
+        say_case(format_rows(vrows[-1:], "m/s"))
+    main_rows = [r for r in rows if sweep and r.case == sweep[0].case]
+    say("")
+    say(format_rows(rows, "mV"))
+    say(format_rows(vrows, "m/s"))
+    tables = [markdown_rows(rows), markdown_rows(vrows)]
+    if sweep:
+        say("detection sweep (default --min-gain):")
+        say(format_rows(sweep, "mV"))
+        say(format_detection(sweep + main_rows))
+        tables += [markdown_rows(sweep), format_detection(sweep + main_rows)]
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
                               "vehicle": [asdict(r) for r in vrows],
-                              "sweep": [asdict(r) for r in sweep_rows]}
+                              "sweep": [asdict(r) for r in sweep]}
     write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
-    write_text_atomic(out / "blind.md", "\n\n".join([
-        markdown_rows(rows), markdown_rows(vrows), markdown_rows(sweep_rows),
-        format_detection(sweep_rows + main_rows)]) + "\n")
-    return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
-        r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
+    write_text_atomic(out / "blind.md", "\n\n".join(tables) + "\n")
+    return {"named": sum(r.ok_name for r in rows + vrows),
+            "named_on_control_model": sum(r.ok_name_on_control for r in rows),
+            "sized": sum(r.ok_size for r in rows + vrows),
+            "sized_on_control_model": sum(r.ok_size_on_control for r in rows),
+            "cases": len(rows) + len(vrows), "battery_cases": len(rows)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -395,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--params25", default=None,
                     help="panasonic: a 25 °C-only parameter file as the starting model")
+    ap.add_argument("--fast", action="store_true",
+                    help="blind: the fast subset (one record set, two injections, one trip pair)")
     args = ap.parse_args(argv)
     try:
         data_dir = resolve_data_dir(args.data_dir)
@@ -405,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.dataset == "panasonic-multi":
             res = run_panasonic_multi(data_dir, out)
         elif args.dataset == "blind":
-            res = run_blind(data_dir, out)
+            res = run_blind(data_dir, out, fast=args.fast)
         else:
             res = run_bmw(data_dir, out)
     except InputError as exc:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -33,7 +34,7 @@ import numpy as np
 
 from controller.errors import DataError
 from controller.vehicle.params import GRAVITY_MPS2, VehicleParameters
-from sim_harness.diagnose.core import FloatArray
+from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
 from sim_harness.vehicle.dynamics import grade_force_n, road_load_force_n, wheel_power_w
 from sim_harness.vehicle.identify import WINDOW_S, energy_windows, identify
 from sim_harness.vehicle.metrics import distance_km, pct_error
@@ -94,6 +95,8 @@ class VehicleFit:
     params: VehicleParameters
     n_params: int
     free: tuple[str, ...]
+    cal_sse: float = math.nan  # CAL energy-window SSE [W²]
+    cal_n_eff: float = 10.0  # effective sample count of the CAL window residual
 
 
 def _switches(params: VehicleParameters, effects: tuple[str, ...]) -> VehicleParameters:
@@ -155,11 +158,14 @@ class VehicleProblem:
     diagnostic_quantity = "power balance per 10 s window (model − needed)"
 
     def __init__(self, cal: list[VehicleRecord], val: list[VehicleRecord], mass_kg: float,
-                 candidates: tuple[str, ...] = CANDIDATES) -> None:
+                 candidates: tuple[str, ...] = CANDIDATES,
+                 scores: Sequence[VehicleRecord] = ()) -> None:
         if not cal or not val:
             raise DataError("diagnose vehicle: needs at least one calibration and one "
                             "validation trip")
         self.cal, self.val, self.mass_kg = cal, val, float(mass_kg)
+        # the untouched score trips: never fitted on, never used to choose
+        self.scores = tuple(scores)
         self._candidates = candidates
         self.model_name = ("vehicle longitudinal model (Falai et al. 2022, eq. 18): flat road, no "
                            "auxiliaries, one efficiency; A, C, m_r, η fitted on CAL")
@@ -171,11 +177,14 @@ class VehicleProblem:
         self._sim_cache: dict[int, list[FloatArray]] = {}
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, effects: tuple[str, ...], start: VehicleFit | None) -> VehicleFit:
+    def fit(self, effects: tuple[str, ...], start: VehicleFit | None,
+            fixed: dict[str, float] | None = None) -> VehicleFit:
         """Energy-window least squares (trf) on CAL; the baseline starts from Falai et al. (2022),
-        §2.4.2."""
+        §2.4.2; the parameters in ``fixed`` (name → value) are held at their value (the
+        profile)."""
         from scipy.optimize import least_squares
 
+        fixed = fixed or {}
         if start is None:
             p0 = start_parameters("baseline", self.mass_kg, "diagnosed vehicle")
             # too few coastdown phases: the window fit starts from the default guess
@@ -185,9 +194,12 @@ class VehicleProblem:
         else:
             p0 = start.params
         p0 = _switches(p0, effects)
-        free = list(BASE_FREE)
+        fitted = list(BASE_FREE)
         for e in effects:
-            free.extend(EFFECT_FREE[e])
+            fitted.extend(EFFECT_FREE[e])
+        held: dict[str, Any] = dict(fixed)
+        p0 = replace(p0, **held)
+        free = [k for k in fitted if k not in fixed]
         x0 = []
         for k in free:
             val = getattr(p0, k)
@@ -205,8 +217,36 @@ class VehicleProblem:
         sol = least_squares(residual, x0, bounds=([BOUNDS[k][0] for k in free],
                                                   [BOUNDS[k][1] for k in free]),
                             method="trf", x_scale="jac", tr_solver="lsmr")
-        return VehicleFit(effects=effects, params=unpack(sol.x), n_params=len(free),
-                          free=tuple(free))
+        res = residual(sol.x)
+        return VehicleFit(effects=effects, params=unpack(sol.x), n_params=len(fitted),
+                          free=tuple(fitted), cal_sse=float(np.dot(res, res)),
+                          cal_n_eff=effective_samples(res))
+
+    # ------------------------------------------------------------------ sizes with uncertainty
+    def effect_intervals(self, fitted: VehicleFit, effect: str) -> dict[str, tuple[float, float]]:
+        """95 % profile-likelihood interval (``core.profile_interval``, on the CAL energy
+        windows) of each fitted parameter of ``effect``: name → (low, high) in its unit
+        (``road_grade`` has none: a switch)."""
+        out = {}
+        for name in EFFECT_FREE[effect]:
+            lo, hi = BOUNDS[name]
+            value = min(max(float(getattr(fitted.params, name)), lo), hi)
+
+            def refit_sse(v: float, name: str = name) -> float:
+                return self.fit(fitted.effects, fitted, fixed={name: v}).cal_sse
+
+            out[name] = profile_interval(refit_sse, value, lo, hi, False, fitted.cal_sse,
+                                         fitted.cal_n_eff)
+        return out
+
+    def score_residual(self, fitted: VehicleFit) -> FloatArray | None:
+        """measured − model speed on the score trips' valid samples [m/s] (None without)."""
+        if not self.scores:
+            return None
+        return np.concatenate([
+            (r.trip.speed_mps - simulate(fitted.params, r.sig, r.trip.speed_mps,
+                                         r.trip.restarts).speed_mps)[r.sig.valid > 0.5]
+            for r in self.scores])
 
     # ------------------------------------------------------------------ scoring
     def simulate_val(self, fitted: VehicleFit) -> list[FloatArray]:
