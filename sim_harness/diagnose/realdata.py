@@ -107,8 +107,8 @@ BLIND_SETS = {f"{t}_{k}": ([f"{t}_{a}" for a in cal], f"{t}_{v}")
 BLIND_SIZES = {"current_offset": 0.08, "current_gain": 1.05, "ocv_offset": 0.02,
                "capacity_fade": 0.95}
 # the detection sweep: sizes of each injection on the first record set (25 °C, set A)
-BLIND_SWEEP = {"current_offset": (0.01, 0.02, 0.04), "current_gain": (1.02, 1.1),
-               "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.9)}
+BLIND_SWEEP = {"current_offset": (0.005, 0.01, 0.02, 0.04), "current_gain": (1.01, 1.02, 1.1),
+               "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.97, 0.9)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
