@@ -224,8 +224,14 @@ ROWS: dict[tuple[str, ...], Row] = {
         base={"--data": ["{drive_cal}"], "--validate": ["{drive_val}"], "--mass-kg": "1500",
               "--json": "{out}/d.json", "--max-steps": "0", "--quiet": True},
         variants=({"--plots": "{out}/plots", "--min-gain": "0.2", "--max-steps": "1",
-                   "--save-params": "{out}/v.json"},),
-        refused=(({"--mass-kg": "0"}, "--mass-kg"),),
+                   "--save-params": "{out}/v.json", "--score": ["{trip}"]},),
+        refused=(({"--mass-kg": "0"}, "--mass-kg"),
+                 ({"--score": ["{drive_val}"]}, "--score")),
+    ),
+    ("diagnose", "blind"): Row(
+        base={"--out": "{out}/blind", "--fast": True, "--quiet": True},
+        refused=(({"--data-dir": "{fixtures}"}, "panasonic-18650pf"),),
+        not_run=NEEDS_DATA + " (tests/test_diagnose_blind.py runs --fast)",
     ),
 }
 

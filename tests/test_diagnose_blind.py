@@ -286,3 +286,31 @@ def test_two_calibration_cycles_name_and_size_the_offset(
     assert row.ok_name, row
     assert row.ok_size and math.isfinite(row.fitted), row
     assert clean.drift_cosine(clean.fit((), None)) < DRIFT_COSINE_MAX
+
+
+@pytest.mark.data
+def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``powerctl diagnose blind --fast`` (25 °C, CAL US06 + HWFET, VAL LA92; +0.08 A and a 0.95
+    fade; +500 W on one BMW i3 trip pair): prints the table and writes blind.json; against the
+    control's fitted model the offset and the fade are named by their own names and sized
+    within the tolerance, and the auxiliary load is sized."""
+    data = _data_dir()
+    if data is None or not (data / "bmw-i3-real-driving").is_dir():
+        pytest.skip("Panasonic 18650PF and BMW i3 data not found (POWERCTL_DATA or ../shared/data)")
+    out = tmp_path / "blind"
+    assert main(["diagnose", "blind", "--fast", "--out", str(out), "--data-dir", str(data),
+                 "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "from the control's model" in text and "auxiliary_load" in text
+    res = json.loads((out / "blind.json").read_text())
+    rows = {r["effect"]: r for r in res["battery"]}
+    assert set(rows) == {"current_offset", "capacity_fade"}
+    for effect, name in (("current_offset", "current_sensor_offset"),
+                         ("capacity_fade", "capacity_error")):
+        row = rows[effect]
+        assert row["ok_size_on_control"], row
+        assert row["ok_name_on_control"] and name in row["added_on_control"], row
+    (veh,) = res["vehicle"]
+    assert veh["ok_size"], veh
+    assert (out / "blind.md").read_text().count("| case |") == 2

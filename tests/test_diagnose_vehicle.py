@@ -106,3 +106,35 @@ def test_cli_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
                  str(v), "--mass-kg", "1500", "--json", str(tmp_path / "x.json"), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and "elevation_m" in err, err
+
+
+def test_intervals_bracket_the_hidden_aux_load_and_score_trips(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The named auxiliary load carries its 95 % profile-likelihood interval (it holds the
+    true 300 W and not 0), and an untouched score trip reports the baseline and the final model
+    (JSON ``score``, the text report); a score trip that is also fitted on is refused."""
+    cal, val = _records(21, ("auxiliary_load",))
+    _, third = _records(22, ("auxiliary_load",))
+    files = {name: _write(rec.trip, tmp_path / f"{name}.csv")
+             for name, rec in (("cal", cal), ("val", val), ("score", third))}
+    out = tmp_path / "out.json"
+    common = ["diagnose", "vehicle", "--data", str(files["cal"]), "--validate",
+              str(files["val"]), "--mass-kg", str(VEHICLE_TRUE["mass_kg"]), "--max-steps", "1",
+              "--quiet", "--json", str(out)]
+    assert main([*common, "--score", str(files["score"])]) == 0, capsys.readouterr().err
+    text = capsys.readouterr().out
+    rep = json.loads(out.read_text())
+    step = rep["steps"][0]
+    assert step["effect"] == "auxiliary_load"
+    lo, hi = step["params_interval"]["aux_base_power_w"]
+    truth = VEHICLE_HIDDEN["auxiliary_load"]["aux_base_power_w"]
+    assert lo < step["params"]["aux_base_power_w"] < hi
+    assert lo <= truth <= hi and lo > 0.0, (lo, hi)
+    assert rep["final"]["params_interval"]["aux_base_power_w"] == [lo, hi]
+    score = rep["score"]
+    assert score["final"]["rmse"] < score["baseline"]["rmse"]
+    assert score["baseline"]["rmse"] != rep["baseline"]["rmse"]
+    assert "score records" in text and "95 % interval" in text
+    assert main([*common, "--score", str(files["val"])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--score" in err and "--data or --validate" in err
