@@ -65,8 +65,12 @@ def test_injections_are_the_sensor_faults() -> None:
     assert shift[0] == pytest.approx(0.0, abs=1e-9)  # nothing discharged yet
     net_ah = float(np.sum(rec.current_a * np.diff(rec.time_s, prepend=0.0))) / 3600.0
     assert net_ah > 0 and shift[-1] < -1e-4  # less capacity: deeper in the OCV, lower
+    lagged = inject_battery(rec, "current_lag", 2.0, ocv, CAPACITY_AH)
+    dt = float(rec.time_s[1] - rec.time_s[0])
+    k = round(2.0 / dt)  # a whole number of samples: the current shifted by k samples
+    assert np.allclose(lagged.current_a[:-k], rec.current_a[k:])
     with pytest.raises(ValueError, match="unknown injection"):
-        inject_battery(rec, "current_lag", 1.0, ocv, CAPACITY_AH)
+        inject_battery(rec, "current_delay", 1.0, ocv, CAPACITY_AH)
 
 
 def test_offset_is_sized_against_the_control_and_named() -> None:

@@ -12,6 +12,8 @@ current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj
 OCV offset          v + c                                        c_inj − c_ctrl = c
 capacity fade       v + OCV(z_f) − OCV(z), z the control         f_inj / f_ctrl = f
                     model's SoC, z_f = z0 − (z0 − z)/f
+current lag         i(t + d): the current channel leads the      τ_inj − τ_ctrl = d
+                    voltage by d (the cell sees it d later)
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
@@ -65,16 +67,19 @@ BATTERY_EFFECTS: dict[str, tuple[str, str, Callable[[float, float], float]]] = {
     "current_gain": ("current_sensor_gain", "current_gain", lambda i, c: c / i),
     "ocv_offset": ("ocv_offset", "ocv_offset_v", lambda i, c: i - c),
     "capacity_fade": ("capacity_error", "capacity_factor", lambda i, c: i / c),
+    "current_lag": ("current_lag", "current_lag_s", lambda i, c: i - c),
 }
 #: Gain and capacity fade: either name is accepted from the loop (identical voltage).
 SOC_SCALE_EFFECTS = ("current_sensor_gain", "capacity_error")
 #: The value of each injection when nothing is injected (offsets 0, factors 1).
-NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0}
+NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0,
+           "current_lag": 0.0}
 
 
 def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
                    capacity_ah: float, soc_path: FloatArray | None = None) -> CellData:
-    """``rec`` with ``effect`` of ``size`` injected (module docstring); the capacity fade
+    """``rec`` with ``effect`` of ``size`` injected (module docstring; a current lag of ``size``
+    seconds by linear interpolation between the samples); the capacity fade
     shifts the voltage by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC over
     the record (``soc_path``, e.g. the control model's; default coulomb counting of ``rec``
     from full) and z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
@@ -84,6 +89,8 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
         return replace(rec, current_a=rec.current_a * size)
     if effect == "ocv_offset":
         return replace(rec, voltage_v=rec.voltage_v + size)
+    if effect == "current_lag":  # the current as it was ``size`` seconds later (held at the end)
+        return replace(rec, current_a=np.interp(rec.time_s + size, rec.time_s, rec.current_a))
     if effect == "capacity_fade":
         if soc_path is None:
             dt = np.diff(rec.time_s, prepend=rec.time_s[0])

@@ -112,6 +112,12 @@ BLIND_SWEEP = {"current_offset": (0.005, 0.01, 0.02, 0.04), "current_gain": (1.0
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
+# the current lag (a fast effect: 1 s records, one CAL cycle): per temperature (CAL, VAL), the
+# lag injected [s], and the smaller lags of the detection sweep (25 °C)
+BLIND_LAG_SETS = {"25C": ("25C_US06", "25C_LA92"), "0C": ("0C_US06", "0C_LA92")}
+BLIND_LAG_S = 1.0
+BLIND_LAG_SWEEP_S = (0.3, 0.5)
+BLIND_LAG_PERIOD_S = 1.0
 BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
 #: the fast subset (``--fast``; the test suite): one record set, two injections, one trip pair
 BLIND_FAST: dict[str, tuple[str, ...]] = {"sets": ("25C_A",),
@@ -360,6 +366,19 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                 rows.append(row)
     make = problem_of(f5["ocv"])
     sweep: list[BlindRow] = []
+    if not fast:
+        (out / "lag").mkdir(exist_ok=True)
+        fl = panasonic_inputs(data_dir, out / "lag",
+                              {k: BLIND_RECORDS[k] for pair in BLIND_LAG_SETS.values()
+                               for k in pair}, period_s=BLIND_LAG_PERIOD_S)
+        for temp, (cal_name, val_name) in BLIND_LAG_SETS.items():
+            cal = [load(fl[cal_name], BLIND_LAG_PERIOD_S)]
+            val = [load(fl[val_name], BLIND_LAG_PERIOD_S)]
+            label = f"{temp} CAL US06 ({BLIND_LAG_PERIOD_S:g} s)"
+            control = None
+            for size in (BLIND_LAG_S, *(BLIND_LAG_SWEEP_S if temp == "25C" else ())):
+                row, control = case(label, "current_lag", size, make, cal, val, control)
+                (rows if size == BLIND_LAG_S else sweep).append(row)
     for name, (cal_names, val_name) in sets.items():
         cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
         val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
@@ -368,7 +387,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         for effect, size in sizes.items():
             row, control = case(label, effect, size, make, cal, val, control)
             rows.append(row)
-        if sweep or fast:
+        if any(r.effect != "current_lag" for r in sweep) or fast:
             continue
         for effect, tried in BLIND_SWEEP.items():  # the detection sweep, first record set
             for size in tried:
@@ -397,7 +416,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                                   load_vehicle_records([str(root / f"{val_trip}.csv")]),
                                   BMW_MASS_KG))
         say_case(format_rows(vrows[-1:], "m/s"))
-    main_rows = [r for r in rows if sweep and r.case == sweep[0].case]
+    main_rows = [r for r in rows if r.case in {s.case for s in sweep}]
     say("")
     say(format_rows(rows, "mV"))
     say(format_rows(vrows, "m/s"))
