@@ -12,13 +12,17 @@ the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 
 (CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with the
 baseline of Falai et al. (2022) fitted on the calibration trips of docs/vehicle.md, validated
 on its validation trips.
-``blind``: the real-data blind cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two
-record sets each (CAL two cycles of different mean current, VAL a third), a current offset, a
-current gain, an OCV offset and a capacity fade injected one at a time, each against a control
-run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US06, VAL LA92,
-start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
-trip pairs. Prints the table, writes ``OUT/blind.json`` and ``OUT/blind.md`` (the tables as
-Markdown, as docs/diagnose.md shows them).
+``blind`` (also ``powerctl diagnose blind``; ``--fast``: ``BLIND_FAST``): the real-data blind
+cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two record sets each (CAL two cycles
+of different mean current, VAL a third), a current offset, a current gain, an OCV offset and a
+capacity fade injected one at a time, each against a control run on the same records, from the
+plain baseline and from the control's fitted model held fixed; the failing cases of a single
+CAL cycle (25 °C, CAL US06, VAL LA92, start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes);
+a current lag (the current channel leading the voltage by 1 s; 1 s records, CAL US06, VAL LA92
+at 25 and 0 °C); a detection sweep of smaller and larger sizes on the first record set; a
+constant auxiliary load on two BMW i3 trip pairs. Prints the table, writes ``OUT/blind.json``,
+``OUT/blind.md`` (the tables as Markdown) and ``OUT/blind_full_report.txt`` (one loop report
+with intervals and an untouched score record).
 ``panasonic-multi``: one diagnosis for every temperature — the pulse-test (HPPC) model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
