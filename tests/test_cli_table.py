@@ -231,6 +231,7 @@ ROWS: dict[tuple[str, ...], Row] = {
     ("diagnose", "blind"): Row(
         base={"--out": "{out}/blind", "--fast": True, "--quiet": True},
         refused=(({"--data-dir": "{fixtures}"}, "panasonic-18650pf"),),
+        skip={"--plots": NEEDS_DATA + " (tests/test_diagnose_blind.py runs it with --fast)"},
         not_run=NEEDS_DATA + " (tests/test_diagnose_blind.py runs --fast)",
     ),
 }

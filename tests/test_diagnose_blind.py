@@ -132,6 +132,23 @@ def test_sensor_corrections_act_on_top_of_a_given_model() -> None:
     assert built.extensions.current_gain == pytest.approx(1.02 * 0.99)
 
 
+def test_effects_a_given_model_holds_are_not_refitted_as_candidates() -> None:
+    """On a model that already holds a surface state or a hysteresis (an earlier diagnosis)
+    those are not candidates — a refit would replace their values — while the sensor
+    corrections, the capacity and the OCV offset, which act on top of it, stay candidates."""
+    cal, val = _records()
+    plain = _make(cal, val).fit((), None).params
+    assert _make(cal, val, plain).candidates() == _make(cal, val).candidates()
+    model = replace(plain, extensions=CellExtensions(
+        surface_drop_s=100.0, surface_tau_s=30.0, hysteresis_v=0.01, hysteresis_rate=30.0,
+        current_offset_a=0.02))
+    cands = _make(cal, val, model).candidates()
+    assert "surface_concentration" not in cands and "ocv_hysteresis" not in cands
+    for kept in ("current_sensor_offset", "current_sensor_gain", "capacity_error",
+                 "ocv_offset", "slow_diffusion", "current_lag"):
+        assert kept in cands
+
+
 def test_base_effects_are_in_every_structure_and_not_candidates() -> None:
     cal, val = _records()
     prob = _make(cal, val)
@@ -302,9 +319,9 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     data = _data_dir()
     if data is None or not (data / "bmw-i3-real-driving").is_dir():
         pytest.skip("Panasonic 18650PF and BMW i3 data not found (POWERCTL_DATA or ../shared/data)")
-    out = tmp_path / "blind"
+    out, plots = tmp_path / "blind", tmp_path / "plots"
     assert main(["diagnose", "blind", "--fast", "--out", str(out), "--data-dir", str(data),
-                 "--quiet"]) == 0
+                 "--plots", str(plots), "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "from the control's model" in text and "auxiliary_load" in text
     res = json.loads((out / "blind.json").read_text())
@@ -318,3 +335,6 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     (veh,) = res["vehicle"]
     assert veh["ok_size"], veh
     assert (out / "blind.md").read_text().count("| case |") == 2
+    for case in ("25C_CAL_US06_HWFET_current_offset_0_08", "25C_CAL_US06_HWFET_capacity_fade_0_95"):
+        for start in ("from_baseline", "on_control_model"):
+            assert list((plots / case / start).glob("*.png")), (case, start)

@@ -84,6 +84,14 @@ MULTI_TEMP_SPAN_K = 10.0
 TABLE_SCALED = ("surface_concentration",)
 #: Bounds of those scale factors [-].
 TABLE_SCALE_BOUNDS = (0.05, 3.0)
+#: Effects held as one extension value that a refit replaces (not adds to), by the key that
+#: shows a given model holds them (a value other than the neutral one): not candidates on such
+#: a model. The sensor corrections, the capacity, the OCV offset and the added branches act on
+#: top of the given model instead, and stay candidates.
+HELD_BY = {"ocv_hysteresis": "hysteresis_v", "current_dependent_resistance": "ct_voltage_v",
+           "charge_direction_resistance": "charge_r0_ratio",
+           "surface_concentration": "surface_drop_s", "current_lag": "current_lag_s",
+           "charge_direction_ramp": "charge_r0_ramp_soc"}
 #: Parameters whose fit also starts from the middle of their (log) search range.
 SECOND_START = ("tau2_s", "hysteresis_rate", "ct_voltage_v", "surface_tau_s")
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
@@ -581,8 +589,14 @@ class BatteryProblem:
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
-        """The effect library (fixed vocabulary), less the effects every structure carries."""
-        return tuple(e for e in self._candidates if e not in self.base_effects)
+        """The effect library (fixed vocabulary), less the effects every structure carries and
+        those the given model already holds whose fit would replace its values rather than
+        add to them (``HELD_BY``: e.g. a model diagnosed earlier with a surface state)."""
+        ext = self.base_params.extensions if self.base_params is not None else None
+        neutral = CellExtensions()
+        held = {e for e, key in HELD_BY.items()
+                if ext is not None and getattr(ext, key) != getattr(neutral, key)}
+        return tuple(e for e in self._candidates if e not in self.base_effects and e not in held)
 
     def simulate_val(self, fitted: BatteryFit) -> list[Any]:
         """Model run on every VAL record."""

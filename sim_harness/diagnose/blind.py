@@ -46,8 +46,10 @@ capacity fade leaves it.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -171,11 +173,13 @@ def _on_model(make_problem: MakeProblem, cal: Sequence[CellData], val: Sequence[
 def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
                  capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
+                 plots: Path | None = None,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
     the injected records from the control's fitted model held fixed; the row and the control
     run (pass it back for the next effect on the same records). The capacity fade follows the
-    control model's SoC over each record."""
+    control model's SoC over each record. ``plots``: the residual plots (before/after each step,
+    ``sim_harness.diagnose.plots``) of both injected runs go under this folder."""
     loop_kw = {"intervals": False, **loop_kw}
     if control is None:
         p_ctrl = make_problem(cal, val, None)
@@ -192,6 +196,12 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
     model = r_ctrl.final.params
     p_top = make_problem(cal_i, val_i, model)
     r_top = run_loop(p_top, **loop_kw)
+    if plots is not None:
+        from sim_harness.diagnose.plots import residual_plots
+
+        slug = re.sub(r"[^A-Za-z0-9]+", "_", f"{case} {effect} {size:g}").strip("_")
+        residual_plots(p_inj, r_inj, plots / slug / "from_baseline")
+        residual_plots(p_top, r_top, plots / slug / "on_control_model")
     name, param, size_of = BATTERY_EFFECTS[effect]
     on_top = size_of(_on_model(make_problem, cal_i, val_i, model, name).values[param],
                      _on_model(make_problem, cal, val, model, name).values[param])

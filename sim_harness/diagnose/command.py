@@ -9,7 +9,7 @@ Usage::
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
         [--plots DIR] [--score SCORE.csv ...]
-    powerctl diagnose blind --out DIR [--data-dir D] [--fast]
+    powerctl diagnose blind --out DIR [--data-dir D] [--fast] [--plots DIR]
 
 OUT.json: ``{"model", "baseline": {"rmse", "mae", "max", "unit"}, "steps": [{"effect",
 "evidence", "rmse_before", "rmse_after", "params"}], "final": {...}, "unexplained"}``, all scores on
@@ -277,6 +277,9 @@ def _blind_args(parser: argparse.ArgumentParser) -> None:
                         " (default: POWERCTL_DATA or ../shared/data)")
     parser.add_argument("--fast", action="store_true",
                         help="the fast subset: one record set, two injections, one trip pair")
+    parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
+                        help="folder for the before/after residual plots of every battery case "
+                        "(one subfolder per case and loop start; created)")
     add_quiet_option(parser, also="no case-by-case lines, only the final tables")
 
 
@@ -292,7 +295,8 @@ def _run_blind(args: argparse.Namespace) -> int:
                              " of the Panasonic 18650PF and BMW i3 data sets")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet)
+    summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet,
+                        plots=None if args.plots is None else Path(args.plots))
     write_text_atomic(out / "summary_blind.json", json.dumps(summary, indent=1) + "\n")
     print(f"wrote {out / 'blind.json'} and {out / 'blind.md'}")
     return 0

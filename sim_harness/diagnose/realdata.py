@@ -300,10 +300,12 @@ def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
 
 
 def run_blind(data_dir: Path, out: Path, fast: bool = False,
-              say: Callable[[str], None] = print, quiet: bool = False) -> dict[str, object]:
+              say: Callable[[str], None] = print, quiet: bool = False,
+              plots: Path | None = None) -> dict[str, object]:
     """The blind matrix (module docstring); prints each case as it is done and the tables
     (``say``; ``quiet``: the tables only) and writes ``OUT/blind.json`` and ``OUT/blind.md``.
-    ``fast``: the subset of ``BLIND_FAST`` (one record set, two injections, one trip pair)."""
+    ``fast``: the subset of ``BLIND_FAST`` (one record set, two injections, one trip pair);
+    ``plots``: a folder for the residual plots of every battery case (``blind.battery_case``)."""
     from dataclasses import asdict, replace
 
     from sim_harness.diagnose.battery import BatteryProblem
@@ -352,7 +354,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
              val: list[CellData], control: Any) -> tuple[BlindRow, Any]:
         row, control = battery_case(label, effect, size, make, cal, val,
                                     make(cal, val, None).ocv_table, CAPACITY_AH, control,
-                                    max_steps=BLIND_MAX_STEPS)
+                                    plots=plots, max_steps=BLIND_MAX_STEPS)
         say_case(format_rows([row], "mV"))
         return row, control
 
