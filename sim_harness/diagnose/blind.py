@@ -10,16 +10,17 @@ effect              injection into the measured record           size expected f
 current offset      i + e  (the sensor reads e too much)         −(b_inj − b_ctrl) = e
 current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj = k
 OCV offset          v + c                                        c_inj − c_ctrl = c
-capacity fade       v + OCV(z_f) − OCV(z), z the control         f_inj / f_ctrl = f
-                    model's SoC, z_f = z0 − (z0 − z)/f
+capacity fade       v + V_f − V: V the control model's voltage,  f_inj / f_ctrl = f
+                    V_f the same with f × its capacity
 current lag         i(t + d): the current channel leads the      τ_inj − τ_ctrl = d
                     voltage by d (the cell sees it d later)
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
 The current and voltage injections are exactly what a sensor fault does to a record; the capacity
-fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
-run's OCV table), the one injection that uses a model. The loop runs on the injected records
+fade changes the measured voltage by what a fraction f of the capacity changes in the control
+model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the one
+injection that uses a model. The loop runs on the injected records
 twice:
 
 * from the plain baseline (everything refitted): the records' own effects — a capacity-like
@@ -56,7 +57,7 @@ import numpy as np
 
 from controller.battery.ecm import simulate
 from controller.battery.params import CellParameters
-from controller.battery.tables import Table2D
+from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
 
@@ -79,12 +80,14 @@ NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capac
 
 
 def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
-                   capacity_ah: float, soc_path: FloatArray | None = None) -> CellData:
+                   capacity_ah: float, soc_path: FloatArray | None = None,
+                   shift_v: FloatArray | None = None) -> CellData:
     """``rec`` with ``effect`` of ``size`` injected (module docstring; a current lag of ``size``
-    seconds by linear interpolation between the samples); the capacity fade
-    shifts the voltage by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC over
-    the record (``soc_path``, e.g. the control model's; default coulomb counting of ``rec``
-    from full) and z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
+    seconds by linear interpolation between the samples); the capacity fade shifts the voltage
+    by ``shift_v`` when given (``fade_shifts``: what the control model does with a fraction f
+    of its capacity), else by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC
+    over the record (``soc_path``; default coulomb counting of ``rec`` from full) and
+    z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
     if effect == "current_offset":
         return replace(rec, current_a=rec.current_a + size)
     if effect == "current_gain":
@@ -94,6 +97,8 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
     if effect == "current_lag":  # the current as it was ``size`` seconds later (held at the end)
         return replace(rec, current_a=np.interp(rec.time_s + size, rec.time_s, rec.current_a))
     if effect == "capacity_fade":
+        if shift_v is not None:
+            return replace(rec, voltage_v=rec.voltage_v + shift_v)
         if soc_path is None:
             dt = np.diff(rec.time_s, prepend=rec.time_s[0])
             soc_path = 1.0 - np.cumsum(rec.current_a * dt) / 3600.0 / capacity_ah
@@ -148,14 +153,23 @@ def _r0(fit: BatteryFit) -> float:
     return float(np.mean(fit.params.r0_ohm.values)) * fit.values.get("current_gain", 1.0)
 
 
-def _soc_paths(problem: BatteryProblem, result: LoopResult) -> tuple[list[FloatArray],
-                                                                     list[FloatArray]]:
-    """The control model's SoC over every CAL and VAL record (its own start SoCs)."""
-    fit: BatteryFit = result.final
-    cal = [simulate(fit.params, r.time_s, r.current_a, r.temperature_c, s0).soc
-           for r, s0 in zip(problem.cals, problem.cal_start_socs(fit), strict=True)]
-    val = [sim.soc for sim in problem.simulate_val(fit)]
-    return cal, val
+def fade_shifts(problem: BatteryProblem, fit: BatteryFit, factor: float
+                ) -> tuple[list[FloatArray], list[FloatArray]]:
+    """Per CAL and VAL record: the voltage of ``fit``'s model with ``factor`` × its capacity
+    less its voltage, from the same start SoC — the capacity fade as the control model sees it
+    (OCV, the surface state and the SoC-dependent tables alike) [V]."""
+    cap = fit.params.capacity_ah
+    faded = replace(fit.params, capacity_ah=Table1D(cap.temp_grid_c, cap.values * factor))
+
+    def shift(rec: CellData, soc0: float) -> FloatArray:
+        runs = [simulate(p, rec.time_s, rec.current_a, rec.temperature_c, soc0).voltage_v
+                for p in (faded, fit.params)]
+        return np.asarray(runs[0] - runs[1], dtype=float)
+
+    return ([shift(r, s0) for r, s0 in zip(problem.cals, problem.cal_start_socs(fit),
+                                           strict=True)],
+            [shift(r, s0) for r, s0 in zip(problem.vals, fit.soc0_vals or (fit.soc0_val,),
+                                           strict=True)])
 
 
 #: Builds a battery problem from CAL, VAL and a given model (None: the plain baseline).
@@ -177,20 +191,21 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
     the injected records from the control's fitted model held fixed; the row and the control
-    run (pass it back for the next effect on the same records). The capacity fade follows the
-    control model's SoC over each record. ``plots``: the residual plots (before/after each step,
+    run (pass it back for the next effect on the same records). The capacity fade is the
+    control model's own (``fade_shifts``). ``plots``: the residual plots (before/after each step,
     ``sim_harness.diagnose.plots``) of both injected runs go under this folder."""
     loop_kw = {"intervals": False, **loop_kw}
     if control is None:
         p_ctrl = make_problem(cal, val, None)
         control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
     p_ctrl, r_ctrl = control
-    paths = (_soc_paths(p_ctrl, r_ctrl) if effect == "capacity_fade"
-             else ([None] * len(cal), [None] * len(val)))
-    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
-             for r, z in zip(cal, paths[0], strict=True)]
-    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
-             for r, z in zip(val, paths[1], strict=True)]
+    shifts: tuple[Sequence[FloatArray | None], Sequence[FloatArray | None]] = (
+        fade_shifts(p_ctrl, r_ctrl.final, size) if effect == "capacity_fade"
+        else ([None] * len(cal), [None] * len(val)))
+    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, shift_v=d)
+             for r, d in zip(cal, shifts[0], strict=True)]
+    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, shift_v=d)
+             for r, d in zip(val, shifts[1], strict=True)]
     p_inj = make_problem(cal_i, val_i, None)
     r_inj = run_loop(p_inj, **loop_kw)
     model = r_ctrl.final.params
