@@ -53,7 +53,7 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray, effective_samples
+from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -78,17 +78,20 @@ REST_WINDOW_S = 120.0
 KELVIN = 273.15
 #: CAL records whose mean temperatures span more than this get the branches' temperature laws [K].
 MULTI_TEMP_SPAN_K = 10.0
-#: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
-#: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
-PROFILE_CHI2 = 3.841
-PROFILE_STEP = 0.001
-PROFILE_TRIES = 7
 #: Effects that, on a given parameter file, also refit its resistance tables (R0 and each RC
 #: branch) as one scale factor each (``table_scale_specs``): the surface state acts like one
 #: more RC branch in mid SoC, an overpotential the file's tables already hold.
 TABLE_SCALED = ("surface_concentration",)
 #: Bounds of those scale factors [-].
 TABLE_SCALE_BOUNDS = (0.05, 3.0)
+#: Effects held as one extension value that a refit replaces (not adds to), by the key that
+#: shows a given model holds them (a value other than the neutral one): not candidates on such
+#: a model. The sensor corrections, the capacity, the OCV offset and the added branches act on
+#: top of the given model instead, and stay candidates.
+HELD_BY = {"ocv_hysteresis": "hysteresis_v", "current_dependent_resistance": "ct_voltage_v",
+           "charge_direction_resistance": "charge_r0_ratio",
+           "surface_concentration": "surface_drop_s", "current_lag": "current_lag_s",
+           "charge_direction_ramp": "charge_r0_ramp_soc"}
 #: Parameters whose fit also starts from the middle of their (log) search range.
 SECOND_START = ("tau2_s", "hysteresis_rate", "ct_voltage_v", "surface_tau_s")
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
@@ -369,16 +372,19 @@ class BatteryProblem:
             # follow the tables: one V_ct for every temperature
             ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
             ext_kw["ct_rc_branches"] = fast_branches(bp) if bp is not None else 1
-        if "current_sensor_offset" in effects:
-            ext_kw["current_offset_a"] = v["current_offset_a"]
-        if "current_sensor_gain" in effects:
-            ext_kw["current_gain"] = v["current_gain"]
         for effect in END_OF_DISCHARGE_EFFECTS:  # their parameters are the file's keys
             if effect in effects:
                 ext_kw.update({s.name: v[s.name] for s in PARAMS[effect]})
         if "charge_direction_ramp" in effects:
             ext_kw["charge_r0_ramp_soc"] = CHARGE_RAMP_SOC
         ext = (bp.extensions if bp is not None else None)
+        # the sensor corrections act on top of the given model's own (an earlier diagnosis):
+        # the offset adds to its offset, the gain multiplies its gain
+        given = ext or CellExtensions()
+        if "current_sensor_offset" in effects:
+            ext_kw["current_offset_a"] = given.current_offset_a + v["current_offset_a"]
+        if "current_sensor_gain" in effects:
+            ext_kw["current_gain"] = given.current_gain * v["current_gain"]
         if ext_kw:
             ext = replace(ext, **ext_kw) if ext is not None else CellExtensions(**ext_kw)
         return CellParameters(
@@ -568,46 +574,28 @@ class BatteryProblem:
         return {s.name: self._profile(fitted, s) for s in PARAMS[effect]}
 
     def _profile(self, fitted: BatteryFit, spec: ParamSpec) -> tuple[float, float]:
-        """Where Δ(θ) = n_eff ln(SSE(θ)/SSE(θ̂)) reaches ``PROFILE_CHI2`` on each side of θ̂
-        (the other parameters refitted at every θ, n_eff the CAL residual's effective sample
-        count), √Δ interpolated linearly between the last two points; steps in the fitted
-        coordinate (ln θ for a log parameter) growing ×3 from ``PROFILE_STEP`` of the search
-        range; a side that stays below after ``PROFILE_TRIES`` refits ends at the search bound."""
-        n_eff = float(fitted.extra.get("cal_n_eff", 10.0))
-        sse0 = max(fitted.cal_rmse_v**2, 1e-30)
+        """``core.profile_interval`` of ``spec`` on CAL (the other parameters and the CAL start
+        SoC refitted at every trial value)."""
+        n_cal = sum(int(c.mask.sum()) for c in self.cals)
 
-        def coord(value: float) -> float:
-            return math.log(value) if spec.log else value
+        def refit_sse(value: float) -> float:
+            return n_cal * self.fit(fitted.effects, fitted,
+                                    fixed={spec.name: value}).cal_rmse_v ** 2
 
-        def value_of(x: float) -> float:
-            return math.exp(x) if spec.log else x
-
-        x_hat, x_lo, x_hi = coord(fitted.values[spec.name]), coord(spec.lo), coord(spec.hi)
-
-        def delta(x: float) -> float:
-            refit = self.fit(fitted.effects, fitted, fixed={spec.name: value_of(x)})
-            return max(0.0, n_eff * math.log(max(refit.cal_rmse_v**2, 1e-30) / sse0))
-
-        ends = []
-        for side, bound in ((-1.0, x_lo), (1.0, x_hi)):
-            step, t_prev, r_prev, end = PROFILE_STEP * (x_hi - x_lo), 0.0, 0.0, bound
-            for _ in range(PROFILE_TRIES):
-                t = min(step, abs(bound - x_hat) * (1.0 - 1e-9))
-                r = math.sqrt(delta(x_hat + side * t))
-                if r >= math.sqrt(PROFILE_CHI2):
-                    frac = (math.sqrt(PROFILE_CHI2) - r_prev) / max(r - r_prev, 1e-12)
-                    end = x_hat + side * (t_prev + frac * (t - t_prev))
-                    break
-                if t >= abs(bound - x_hat) * (1.0 - 1e-9):
-                    break
-                t_prev, r_prev, step = t, r, 3.0 * t
-            ends.append(value_of(min(max(end, x_lo), x_hi)))
-        return float(ends[0]), float(ends[1])
+        return profile_interval(refit_sse, fitted.values[spec.name], spec.lo, spec.hi, spec.log,
+                                n_cal * fitted.cal_rmse_v ** 2,
+                                float(fitted.extra.get("cal_n_eff", 10.0)))
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
-        """The effect library (fixed vocabulary), less the effects every structure carries."""
-        return tuple(e for e in self._candidates if e not in self.base_effects)
+        """The effect library (fixed vocabulary), less the effects every structure carries and
+        those the given model already holds whose fit would replace its values rather than
+        add to them (``HELD_BY``: e.g. a model diagnosed earlier with a surface state)."""
+        ext = self.base_params.extensions if self.base_params is not None else None
+        neutral = CellExtensions()
+        held = {e for e, key in HELD_BY.items()
+                if ext is not None and getattr(ext, key) != getattr(neutral, key)}
+        return tuple(e for e in self._candidates if e not in self.base_effects and e not in held)
 
     def simulate_val(self, fitted: BatteryFit) -> list[Any]:
         """Model run on every VAL record."""

@@ -12,13 +12,17 @@ the result saved as a parameter file; (2) that 25 °C model (``--params``) on 0 
 (CAL US06, VAL LA92 at each temperature). ``bmw``: ``powerctl diagnose vehicle`` with the
 baseline of Falai et al. (2022) fitted on the calibration trips of docs/vehicle.md, validated
 on its validation trips.
-``blind``: the real-data blind cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two
-record sets each (CAL two cycles of different mean current, VAL a third), a current offset, a
-current gain, an OCV offset and a capacity fade injected one at a time, each against a control
-run on the same records; the failing cases of a single CAL cycle (25 °C, CAL US06, VAL LA92,
-start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes); a constant auxiliary load on two BMW i3
-trip pairs. Prints the table, writes ``OUT/blind.json`` and ``OUT/blind.md`` (the tables as
-Markdown).
+``blind`` (also ``powerctl diagnose blind``; ``--fast``: ``BLIND_FAST``): the real-data blind
+cases (``sim_harness.diagnose.blind``): at 25, 10 and 0 °C two record sets each (CAL two cycles
+of different mean current, VAL a third), a current offset, a current gain, an OCV offset and a
+capacity fade injected one at a time, each against a control run on the same records, from the
+plain baseline and from the control's fitted model held fixed; the failing cases of a single
+CAL cycle (25 °C, CAL US06, VAL LA92, start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes);
+a current lag (the current channel leading the voltage by 1 s; 1 s records, CAL US06, VAL LA92
+at 25 and 0 °C); a detection sweep of smaller and larger sizes on the first record set; a
+constant auxiliary load on two BMW i3 trip pairs. Prints the table, writes ``OUT/blind.json``,
+``OUT/blind.md`` (the tables as Markdown) and ``OUT/blind_full_report.txt`` (one loop report
+with intervals and an untouched score record).
 ``panasonic-multi``: one diagnosis for every temperature — the pulse-test (HPPC) model
 (``config/cells/panasonic_18650pf_2rc.json``, SoC × temperature tables) as the given baseline,
 CAL = Cycle_1 at 25, 10, 0, −10 and −20 °C, VAL = LA92 at the same temperatures, start SoC 1.0
@@ -38,12 +42,18 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller.cli_contract import atomic_output, write_text_atomic
 from controller.errors import InputError
 from sim_harness.datasets.registry import resolve_data_dir
+
+if TYPE_CHECKING:
+    from controller.battery.params import CellParameters
+    from sim_harness.diagnose.battery import BatteryProblem, CellData
+    from sim_harness.diagnose.blind import MakeProblem
 
 CAPACITY_AH = 2.9
 PANASONIC_C20 = "25degC/c20_ocv_and_capacity/05-08-17_13.26 C20 OCV Test_C20_25dC.mat"
@@ -101,12 +111,21 @@ BLIND_SETS = {f"{t}_{k}": ([f"{t}_{a}" for a in cal], f"{t}_{v}")
 BLIND_SIZES = {"current_offset": 0.08, "current_gain": 1.05, "ocv_offset": 0.02,
                "capacity_fade": 0.95}
 # the detection sweep: sizes of each injection on the first record set (25 °C, set A)
-BLIND_SWEEP = {"current_offset": (0.01, 0.02, 0.04), "current_gain": (1.02, 1.1),
-               "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.9)}
+BLIND_SWEEP = {"current_offset": (0.005, 0.01, 0.02, 0.04), "current_gain": (1.01, 1.02, 1.1),
+               "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.97, 0.9)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
+# the current lag (a fast effect: 1 s records, one CAL cycle): per temperature (CAL, VAL), the
+# lag injected [s], and the smaller lags of the detection sweep (25 °C)
+BLIND_LAG_SETS = {"25C": ("25C_US06", "25C_LA92"), "0C": ("0C_US06", "0C_LA92")}
+BLIND_LAG_S = 1.0
+BLIND_LAG_SWEEP_S = (0.3, 0.5)
+BLIND_LAG_PERIOD_S = 1.0
 BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
+#: the fast subset (``--fast``; the test suite): one record set, two injections, one trip pair
+BLIND_FAST: dict[str, tuple[str, ...]] = {"sets": ("25C_A",),
+                                          "effects": ("current_offset", "capacity_fade")}
 BLIND_AUX_W = 500.0
 
 
@@ -280,11 +299,16 @@ def _discharge_branch_ocv(data_dir: Path, out: Path) -> Path:
     return p
 
 
-def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
-    """The blind matrix (module docstring); prints the tables."""
+def run_blind(data_dir: Path, out: Path, fast: bool = False,
+              say: Callable[[str], None] = print, quiet: bool = False,
+              plots: Path | None = None) -> dict[str, object]:
+    """The blind matrix (module docstring); prints each case as it is done and the tables
+    (``say``; ``quiet``: the tables only) and writes ``OUT/blind.json`` and ``OUT/blind.md``.
+    ``fast``: the subset of ``BLIND_FAST`` (one record set, two injections, one trip pair);
+    ``plots``: a folder for the residual plots of every battery case (``blind.battery_case``)."""
     from dataclasses import asdict, replace
 
-    from sim_harness.diagnose.battery import BatteryProblem, CellData
+    from sim_harness.diagnose.battery import BatteryProblem
     from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
         BlindRow,
@@ -298,93 +322,126 @@ def run_blind(data_dir: Path, out: Path) -> dict[str, object]:
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
-    rows = []
-    f1 = panasonic_inputs(data_dir, out, {k: BLIND_RECORDS[k] for k in ("25C_US06", "25C_LA92")})
-    (out / "blocks").mkdir(exist_ok=True)
-    f5 = panasonic_inputs(data_dir, out / "blocks", BLIND_RECORDS, period_s=BLIND_FIT_PERIOD_S)
-    routes = {"averaged branches": f1["ocv"], "discharge branch": _discharge_branch_ocv(data_dir,
-                                                                                        out)}
+    def say_case(text: str) -> None:
+        if not quiet:
+            say(text)
 
-    def problem_of(ocv_path: Path) -> Callable[[Sequence[CellData], Sequence[CellData]],
-                                               BatteryProblem]:
+    rows: list[BlindRow] = []
+    sets = {k: BLIND_SETS[k] for k in BLIND_FAST["sets"]} if fast else BLIND_SETS
+    sizes = ({k: BLIND_SIZES[k] for k in BLIND_FAST["effects"]} if fast else BLIND_SIZES)
+    needed = {k for cal, val in sets.values() for k in (*cal, val)}
+    if not fast:
+        needed |= {f"{v[:3]}_Cycle_2" for _, v in list(BLIND_SETS.values())[:1]}
+        f1 = panasonic_inputs(data_dir, out, {k: BLIND_RECORDS[k] for k in ("25C_US06",
+                                                                            "25C_LA92")})
+    (out / "blocks").mkdir(exist_ok=True)
+    f5 = panasonic_inputs(data_dir, out / "blocks", {k: BLIND_RECORDS[k] for k in needed},
+                          period_s=BLIND_FIT_PERIOD_S)
+
+    def problem_of(ocv_path: Path) -> MakeProblem:
         ocv = load_ocv_csv(ocv_path)
 
-        def make(cal: Sequence[CellData], val: Sequence[CellData]) -> BatteryProblem:
-            return BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, CAPACITY_AH, initial_soc=1.0)
+        def make(cal: Sequence[CellData], val: Sequence[CellData],
+                 model: CellParameters | None) -> BatteryProblem:
+            return BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, CAPACITY_AH, model,
+                                  initial_soc=1.0)
         return make
 
     def load(path: Path, period: float) -> CellData:
         return load_cell_data(path, CAPACITY_AH, 2.5, period)
 
-    # the single-cycle cases of the original report: 1 s, both OCV routes, the default loop
-    for route, ocv_path in routes.items():
-        make = problem_of(ocv_path)
-        cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
-        control = None
-        for size in BLIND_ISSUE_OFFSETS_A:
-            row, control = battery_case(f"25C CAL US06 ({route})", "current_offset", size,
-                                        make, cal, val, make(cal, val).ocv_table, CAPACITY_AH,
-                                        control)
-            rows.append(row)
-            print(format_rows([row], "mV"), flush=True)
-    make = problem_of(f1["ocv"])
-    sweep: list[object] = []
-    for case, (cal_names, val_name) in BLIND_SETS.items():
+    def case(label: str, effect: str, size: float, make: MakeProblem, cal: list[CellData],
+             val: list[CellData], control: Any) -> tuple[BlindRow, Any]:
+        row, control = battery_case(label, effect, size, make, cal, val,
+                                    make(cal, val, None).ocv_table, CAPACITY_AH, control,
+                                    plots=plots, max_steps=BLIND_MAX_STEPS)
+        say_case(format_rows([row], "mV"))
+        return row, control
+
+    if not fast:
+        # the single-cycle cases of the original report: 1 s, both OCV routes
+        routes = {"averaged branches": f1["ocv"],
+                  "discharge branch": _discharge_branch_ocv(data_dir, out)}
+        for route, ocv_path in routes.items():
+            make = problem_of(ocv_path)
+            cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
+            control = None
+            for size in BLIND_ISSUE_OFFSETS_A:
+                row, control = case(f"25C CAL US06 ({route})", "current_offset", size, make,
+                                    cal, val, control)
+                rows.append(row)
+    make = problem_of(f5["ocv"])
+    sweep: list[BlindRow] = []
+    if not fast:
+        (out / "lag").mkdir(exist_ok=True)
+        fl = panasonic_inputs(data_dir, out / "lag",
+                              {k: BLIND_RECORDS[k] for pair in BLIND_LAG_SETS.values()
+                               for k in pair}, period_s=BLIND_LAG_PERIOD_S)
+        for temp, (cal_name, val_name) in BLIND_LAG_SETS.items():
+            cal = [load(fl[cal_name], BLIND_LAG_PERIOD_S)]
+            val = [load(fl[val_name], BLIND_LAG_PERIOD_S)]
+            label = f"{temp} CAL US06 ({BLIND_LAG_PERIOD_S:g} s)"
+            control = None
+            for size in (BLIND_LAG_S, *(BLIND_LAG_SWEEP_S if temp == "25C" else ())):
+                row, control = case(label, "current_lag", size, make, cal, val, control)
+                (rows if size == BLIND_LAG_S else sweep).append(row)
+    for name, (cal_names, val_name) in sets.items():
         cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
         val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
-        label = f"{case[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
+        label = f"{name[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
         control = None
-        for effect, size in BLIND_SIZES.items():
-            row, control = battery_case(label, effect, size, make, cal, val,
-                                        make(cal, val).ocv_table, CAPACITY_AH, control,
-                                        max_steps=BLIND_MAX_STEPS)
+        for effect, size in sizes.items():
+            row, control = case(label, effect, size, make, cal, val, control)
             rows.append(row)
-            print(format_rows([row], "mV"), flush=True)
-        if sweep:
+        if any(r.effect != "current_lag" for r in sweep) or fast:
             continue
-        for effect, sizes in BLIND_SWEEP.items():  # the detection sweep, first record set
-            for size in sizes:
-                row, control = battery_case(label, effect, size, make, cal, val,
-                                            make(cal, val).ocv_table, CAPACITY_AH, control,
-                                            max_steps=BLIND_MAX_STEPS)
+        for effect, tried in BLIND_SWEEP.items():  # the detection sweep, first record set
+            for size in tried:
+                row, control = case(label, effect, size, make, cal, val, control)
                 sweep.append(row)
-                print(format_rows([row], "mV"), flush=True)
-    # one full report with sizes, intervals and an untouched score record: the first record set
-    # with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score record
-    first_cal, first_val = next(iter(BLIND_SETS.values()))
-    clean = [load(f5[k], BLIND_FIT_PERIOD_S)
-             for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
-    shifted = [replace(r, current_a=r.current_a + BLIND_SIZES["current_offset"]) for r in clean]
-    shown = make(shifted[:-2], shifted[-2:-1])
-    shown.scores = tuple(shifted[-1:])
-    print(f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, score "
-          f"Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:")
-    print(format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)), flush=True)
+    if not fast:
+        # one full report with sizes, intervals and an untouched score record: the first
+        # record set with the +0.08 A offset, Cycle_2 (in neither CAL nor VAL) as the score
+        first_cal, first_val = next(iter(BLIND_SETS.values()))
+        clean = [load(f5[k], BLIND_FIT_PERIOD_S)
+                 for k in (*first_cal, first_val, f"{first_val[:3]}_Cycle_2")]
+        shifted = [replace(r, current_a=r.current_a + BLIND_SIZES["current_offset"])
+                   for r in clean]
+        shown = make(shifted[:-2], shifted[-2:-1], None)
+        shown.scores = tuple(shifted[-1:])
+        full = (f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, "
+                f"score Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:\n"
+                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)))
+        say(full)
+        write_text_atomic(out / "blind_full_report.txt", full + "\n")
     root = data_dir / "bmw-i3-real-driving"
     vrows = []
-    for cal_trip, val_trip in BLIND_TRIPS:
+    for cal_trip, val_trip in BLIND_TRIPS[:1] if fast else BLIND_TRIPS:
         vrows.append(vehicle_case(f"BMW i3 CAL {cal_trip} VAL {val_trip}", BLIND_AUX_W,
                                   load_vehicle_records([str(root / f"{cal_trip}.csv")]),
                                   load_vehicle_records([str(root / f"{val_trip}.csv")]),
                                   BMW_MASS_KG))
-        print(format_rows(vrows[-1:], "m/s"), flush=True)
-    sweep_rows = [r for r in sweep if isinstance(r, BlindRow)]
-    main_rows = [r for r in rows if sweep_rows and r.case == sweep_rows[0].case]
-    print()
-    print(format_rows(rows, "mV"))
-    print(format_rows(vrows, "m/s"))
-    print("detection sweep (default --min-gain):")
-    print(format_rows(sweep_rows, "mV"))
-    print(format_detection(sweep_rows + main_rows))
+        say_case(format_rows(vrows[-1:], "m/s"))
+    main_rows = [r for r in rows if r.case in {s.case for s in sweep}]
+    say("")
+    say(format_rows(rows, "mV"))
+    say(format_rows(vrows, "m/s"))
+    tables = [markdown_rows(rows), markdown_rows(vrows)]
+    if sweep:
+        say("detection sweep (default --min-gain):")
+        say(format_rows(sweep, "mV"))
+        say(format_detection(sweep + main_rows))
+        tables += [markdown_rows(sweep), format_detection(sweep + main_rows)]
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
                               "vehicle": [asdict(r) for r in vrows],
-                              "sweep": [asdict(r) for r in sweep_rows]}
+                              "sweep": [asdict(r) for r in sweep]}
     write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
-    write_text_atomic(out / "blind.md", "\n\n".join([
-        markdown_rows(rows), markdown_rows(vrows), markdown_rows(sweep_rows),
-        format_detection(sweep_rows + main_rows)]) + "\n")
-    return {"named": sum(r.ok_name for r in rows + vrows), "sized": sum(
-        r.ok_size for r in rows + vrows), "cases": len(rows) + len(vrows)}
+    write_text_atomic(out / "blind.md", "\n\n".join(tables) + "\n")
+    return {"named": sum(r.ok_name for r in rows + vrows),
+            "named_on_control_model": sum(r.ok_name_on_control for r in rows),
+            "sized": sum(r.ok_size for r in rows + vrows),
+            "sized_on_control_model": sum(r.ok_size_on_control for r in rows),
+            "cases": len(rows) + len(vrows), "battery_cases": len(rows)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -395,6 +452,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--params25", default=None,
                     help="panasonic: a 25 °C-only parameter file as the starting model")
+    ap.add_argument("--fast", action="store_true",
+                    help="blind: the fast subset (one record set, two injections, one trip pair)")
     args = ap.parse_args(argv)
     try:
         data_dir = resolve_data_dir(args.data_dir)
@@ -405,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.dataset == "panasonic-multi":
             res = run_panasonic_multi(data_dir, out)
         elif args.dataset == "blind":
-            res = run_blind(data_dir, out)
+            res = run_blind(data_dir, out, fast=args.fast)
         else:
             res = run_bmw(data_dir, out)
     except InputError as exc:
