@@ -55,6 +55,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("diagnose", "battery"): "sim_harness.diagnose.command:DIAGNOSE_BATTERY",
     ("diagnose", "thermal"): "sim_harness.diagnose.command:DIAGNOSE_THERMAL",
     ("diagnose", "vehicle"): "sim_harness.diagnose.command:DIAGNOSE_VEHICLE",
+    ("diagnose", "refit"): "sim_harness.diagnose.refit_command:REFIT",
     ("data", "convert"): "sim_harness.data.command:CONVERT",
 }
 

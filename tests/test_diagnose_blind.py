@@ -19,7 +19,7 @@ from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import battery_case, gain_or_capacity, inject_battery
 from sim_harness.diagnose.core import run_loop
-from sim_harness.diagnose.realdata import write_cell_csv
+from sim_harness.diagnose.refit import write_cell_csv
 from sim_harness.diagnose.synthetic import (
     CAPACITY_AH,
     HIDDEN,

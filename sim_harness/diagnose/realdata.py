@@ -110,16 +110,6 @@ BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
 BLIND_AUX_W = 500.0
 
 
-def write_cell_csv(path: Path, t: np.ndarray, i: np.ndarray, v: np.ndarray,
-                   temp: np.ndarray) -> None:
-    """A generic cell CSV (time_s, current_a discharge positive, voltage_v, temperature_c)."""
-    with atomic_output(path) as fh:
-        w = csv.writer(fh)
-        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
-        for row in zip(t, i, v, temp, strict=True):
-            w.writerow([f"{row[0]:.3f}", f"{row[1]:.5f}", f"{row[2]:.5f}", f"{row[3]:.3f}"])
-
-
 def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = None,
                      current_delay_s: float = 0.0,
                      period_s: float | None = None) -> dict[str, Path]:
@@ -129,8 +119,8 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
     measurement chain), applied to each record's current before the block means, as
     ``powerctl validate battery`` applies it to the same records."""
     from sim_harness.datasets.loaders import load_panasonic_mat
-    from sim_harness.datasets.measurement import delayed_current
-    from sim_harness.diagnose.battery_data import FIT_PERIOD_S, decimate
+    from sim_harness.diagnose.battery_data import FIT_PERIOD_S
+    from sim_harness.diagnose.refit import block_csvs
     from sim_harness.identify.ocv import ocv_from_slow_cycle
 
     root = data_dir / "panasonic-18650pf"
@@ -143,15 +133,10 @@ def panasonic_inputs(data_dir: Path, out: Path, cycles: dict[str, str] | None = 
         for s, v in zip(ocv.soc, ocv.ocv_v, strict=True):
             w.writerow([f"{s:.4f}", f"{v:.5f}"])
     paths["ocv"] = p
-    for name, rel in (cycles or PANASONIC_CYCLES).items():
-        rec = load_panasonic_mat(root / rel)
-        current_a = delayed_current(rec.time_s, rec.current_a, current_delay_s)
-        t, (i, v, temp) = decimate(rec.time_s, [current_a, rec.voltage_v, rec.temperature_c],
-                                   FIT_PERIOD_S if period_s is None else period_s)
-        p = out / f"panasonic_{name}.csv"
-        write_cell_csv(p, t - t[0], i, v, temp)
-        paths[name] = p
-    return paths
+    made = block_csvs({f"panasonic_{name}": root / rel
+                       for name, rel in (cycles or PANASONIC_CYCLES).items()},
+                      out, current_delay_s, FIT_PERIOD_S if period_s is None else period_s)
+    return {**paths, **{name: made[f"panasonic_{name}"] for name in cycles or PANASONIC_CYCLES}}
 
 
 def _powerctl(argv: list[str]) -> int:
