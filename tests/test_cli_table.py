@@ -209,6 +209,17 @@ ROWS: dict[tuple[str, ...], Row] = {
                  ({"--min-gain": "1.5"}, "--min-gain"),
                  ({"--score": ["{cell_cal}"]}, "--score")),
     ),
+    ("diagnose", "refit"): Row(
+        base={"--split": "{repo}/config/splits/panasonic_18650pf.toml", "--out": "{out}/refit",
+              "--jobs": "1", "--quiet": True},
+        variants=({"--before": "{cell}", "--name": "cell", "--data-dir": "{out}",
+                   "--fit-period-s": "2", "--max-steps": "1", "--tick-stride": "20",
+                   "--config": "{et17}"},),
+        refused=(({"--name": "a/b"}, "--name"), ({"--fit-period-s": "100"}, "--fit-period-s"),
+                 ({"--max-steps": "0"}, "--max-steps")),
+        not_run="the route needs a registered data set: tests/test_diagnose_refit.py runs it on "
+                "a tiny one",
+    ),
     ("diagnose", "thermal"): Row(
         base={"--data": "{heat_cal}", "--validate": "{heat_val}", "--config": "{et17}",
               "--json": "{out}/d.json", "--max-steps": "0", "--quiet": True},

@@ -51,12 +51,17 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     import re
 
+    from controller.battery.params import load_cell_parameters
+    from controller.config.loader import load_settings
     from sim_harness.datasets.registry import load_registry
     from sim_harness.datasets.split import load_split, resolve
     from sim_harness.diagnose.refit import RouteOptions, run_route
 
     set_quiet(args.quiet)
     split = load_split(args.split)
+    load_cell_parameters(args.before)  # every input checked before the long work
+    if args.config is not None:
+        load_settings(args.config)
     name = args.name or split.dataset.replace("-", "_") + "_diagnosed"
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise InputError(f"--name {name!r}: expected letters, digits, '_', '.' or '-'")
