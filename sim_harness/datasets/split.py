@@ -9,11 +9,10 @@ registered file of that ambient (``holdout/`` is never in the registry).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from controller.cli_contract import read_text
+from controller.config.loader import read_toml
 from controller.config.typed import bounds, build_file
 from controller.errors import ConfigError, DataError
 from sim_harness.datasets.registry import DatasetFile, Registry, drive_cycle_name
@@ -89,11 +88,7 @@ class Split:
 def load_split(path: str | Path) -> Split:
     """Read and check a split file (one-line :class:`ConfigError` on any problem)."""
     p = Path(path)
-    text = read_text(p, "split file", ConfigError)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    data, _raw = read_toml(p, "split file")
     split = Split(build_file(SplitFile, data, str(p), FORMAT_VERSION), p)
     if not split.base_params_path().is_file():
         raise ConfigError(f"{p}: key 'base_params': {split.file.base_params} not found "

@@ -163,6 +163,7 @@ def run_route(resolved: ResolvedSplit, registry: Registry, out: Path, before: Pa
                         "validation records as block means over fit_period_s; names and sha256 "
                         "are of the source records; the score records were used by no fit",
         "fit_period_s": options.fit_period_s,
+        "max_steps": options.max_steps,
         "initial_soc": INITIAL_SOC,
     }
     if chain is not None:

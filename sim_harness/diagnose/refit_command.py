@@ -86,8 +86,9 @@ def _f(x: Any, width: int = 6, digits: int = 1) -> str:
 
 def print_comparison(result: dict[str, Any]) -> None:
     """One row per ambient and file (before / after) on the score records."""
-    print(f"score records only (split {result['split']['file']}): before "
-          f"{result['before']['params']}, after {result['after']['params']}")
+    b, a = result["before"], result["after"]
+    print(f"score records only (split {result['split']['file']}): before {b['params']} "
+          f"(sha256 {b['sha256'][:12]}…), after {a['params']} (sha256 {a['sha256'][:12]}…)")
     head = (f"{'T °C':>5s} {'file':6s} {'n':>3s} {'OL mV':>6s} {'SoC %':>6s} {'rec':>5s} "
             f"{'low10':>6s}")
     horizons: list[str] = []
