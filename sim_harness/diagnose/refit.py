@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.params import CellParameters, load_cell_parameters, save_cell_parameters
-from controller.cli_contract import atomic_output
+from controller.cli_contract import atomic_output, write_text_atomic
 from controller.errors import DataError
 from sim_harness.datasets.registry import DatasetFile, Registry, sha256_of
 from sim_harness.datasets.split import ResolvedSplit
@@ -220,8 +220,6 @@ def _temperature_figures(battery: dict[str, Any], limits: dict[str, Any]) -> dic
 def compare(out: Path, before: Path, after: Path, resolved: ResolvedSplit) -> dict[str, Any]:
     """``out/refit.json``: the split, the cell files and, per ambient, the score records'
     figures before and after (from the JSON the scoring commands wrote)."""
-    from controller.cli_contract import write_text_atomic
-
     def load(name: str) -> Any:
         return json.loads((out / name).read_text(encoding="utf-8"))
 
