@@ -214,9 +214,9 @@ ROWS: dict[tuple[str, ...], Row] = {
               "--jobs": "1", "--quiet": True},
         variants=({"--before": "{cell}", "--name": "cell", "--data-dir": "{out}",
                    "--fit-period-s": "2", "--max-steps": "1", "--tick-stride": "20",
-                   "--config": "{et17}"},),
-        refused=(({"--name": "a/b"}, "--name"), ({"--fit-period-s": "100"}, "--fit-period-s"),
-                 ({"--max-steps": "0"}, "--max-steps")),
+                   "--config": "{et17}", "--min-gain": "0.05"},),
+        refused=(({"--name": "a/b"}, "--name"), ({"--min-gain": "1.5"}, "--min-gain"),
+                 ({"--fit-period-s": "100"}, "--fit-period-s"), ({"--max-steps": "0"}, "--max-steps")),
         not_run="the route needs a registered data set: tests/test_diagnose_refit.py runs it on "
                 "a tiny one",
     ),

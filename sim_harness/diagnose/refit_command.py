@@ -2,6 +2,7 @@
 
     powerctl diagnose refit --split config/splits/panasonic_18650pf.toml --out DIR
         [--before CELL] [--name NAME] [--data-dir D] [--fit-period-s P] [--max-steps N]
+        [--min-gain G]
         [--tick-stride N] [--jobs N] [--config CONFIG] [--quiet]
 """
 
@@ -39,6 +40,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="block means for the loop's fit [s] (0.2)")
     parser.add_argument("--max-steps", type=positive_int, default=5,
                         help="most effects the loop adds (5)")
+    parser.add_argument("--min-gain", type=float, default=0.10,
+                        help="fraction of the CHOOSE records' RMSE an effect must cut (0.10)")
     parser.add_argument("--tick-stride", type=positive_int, default=10,
                         help="validate limits: a window every N-th estimator tick (10: 1 s)")
     parser.add_argument("--jobs", type=positive_int, default=2,
@@ -65,6 +68,8 @@ def _run(args: argparse.Namespace) -> int:
     name = args.name or split.dataset.replace("-", "_") + "_diagnosed"
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise InputError(f"--name {name!r}: expected letters, digits, '_', '.' or '-'")
+    if not 0.0 <= args.min_gain < 1.0:
+        raise InputError(f"--min-gain {args.min_gain}: expected a fraction 0 <= g < 1")
     if not args.fit_period_s <= 60.0:
         raise InputError(f"--fit-period-s {args.fit_period_s}: expected a period in seconds "
                          "(0 < P <= 60)")
@@ -73,7 +78,7 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = run_route(resolved, registry, out, Path(args.before), name, RouteOptions(
-        fit_period_s=args.fit_period_s, max_steps=args.max_steps,
+        fit_period_s=args.fit_period_s, max_steps=args.max_steps, min_gain=args.min_gain,
         tick_stride=args.tick_stride, jobs=args.jobs, config=args.config))
     print_comparison(result)
     print(f"wrote {out / (name + '.json')} and {out / 'refit.json'}")
