@@ -216,7 +216,8 @@ ROWS: dict[tuple[str, ...], Row] = {
                    "--fit-period-s": "2", "--max-steps": "1", "--tick-stride": "20",
                    "--config": "{et17}", "--min-gain": "0.05"},),
         refused=(({"--name": "a/b"}, "--name"), ({"--min-gain": "1.5"}, "--min-gain"),
-                 ({"--fit-period-s": "100"}, "--fit-period-s"), ({"--max-steps": "0"}, "--max-steps")),
+                 ({"--fit-period-s": "100"}, "--fit-period-s"),
+                 ({"--max-steps": "0"}, "--max-steps")),
         not_run="the route needs a registered data set: tests/test_diagnose_refit.py runs it on "
                 "a tiny one",
     ),
