@@ -56,6 +56,7 @@ BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
     ("diagnose", "thermal"): "sim_harness.diagnose.command:DIAGNOSE_THERMAL",
     ("diagnose", "vehicle"): "sim_harness.diagnose.command:DIAGNOSE_VEHICLE",
     ("diagnose", "blind"): "sim_harness.diagnose.command:DIAGNOSE_BLIND",
+    ("diagnose", "refit"): "sim_harness.diagnose.refit_command:REFIT",
     ("data", "convert"): "sim_harness.data.command:CONVERT",
 }
 
