@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 
 from controller.battery.ecm import simulate
+from controller.battery.extensions import CellExtensions
+from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import battery_case, gain_or_capacity, inject_battery
 from sim_harness.diagnose.core import run_loop
-from sim_harness.diagnose.realdata import write_cell_csv
+from sim_harness.diagnose.refit import write_cell_csv
 from sim_harness.diagnose.synthetic import (
     CAPACITY_AH,
     HIDDEN,
@@ -32,9 +34,9 @@ from tests.conftest import write_ocv_csv
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _make(cal: object, val: object) -> BatteryProblem:
+def _make(cal: object, val: object, model: CellParameters | None = None) -> BatteryProblem:
     soc, ocv = ocv_table()
-    return BatteryProblem(cal, val, soc, ocv, CAPACITY_AH)  # type: ignore[arg-type]
+    return BatteryProblem(cal, val, soc, ocv, CAPACITY_AH, model)  # type: ignore[arg-type]
 
 
 def _ocv() -> Table2D:
@@ -63,8 +65,12 @@ def test_injections_are_the_sensor_faults() -> None:
     assert shift[0] == pytest.approx(0.0, abs=1e-9)  # nothing discharged yet
     net_ah = float(np.sum(rec.current_a * np.diff(rec.time_s, prepend=0.0))) / 3600.0
     assert net_ah > 0 and shift[-1] < -1e-4  # less capacity: deeper in the OCV, lower
+    lagged = inject_battery(rec, "current_lag", 2.0, ocv, CAPACITY_AH)
+    dt = float(rec.time_s[1] - rec.time_s[0])
+    k = round(2.0 / dt)  # a whole number of samples: the current shifted by k samples
+    assert np.allclose(lagged.current_a[:-k], rec.current_a[k:])
     with pytest.raises(ValueError, match="unknown injection"):
-        inject_battery(rec, "current_lag", 1.0, ocv, CAPACITY_AH)
+        inject_battery(rec, "current_delay", 1.0, ocv, CAPACITY_AH)
 
 
 def test_offset_is_sized_against_the_control_and_named() -> None:
@@ -93,6 +99,54 @@ def test_gain_and_capacity_fade_are_told_apart_by_the_ir_drop() -> None:
     assert gain_or_capacity(gain.r0_ratio, 1.05) == "current_gain"
     assert gain_or_capacity(fade.r0_ratio, 1.05) == "capacity_fade"
     assert gain.ok_size and fade.ok_size, (gain, fade)
+
+
+def test_on_the_control_model_the_loop_names_each_injection_by_its_own_name() -> None:
+    """From the control's fitted model held fixed (its resistances not refitted) a gain also
+    scales the IR drop and a fade does not: the loop names each by its exact name, and the
+    forced fits against the clean records size it."""
+    cal, val = _records()
+    control = None
+    for effect, size, name in (("current_gain", 1.05, "current_sensor_gain"),
+                               ("capacity_fade", 0.95, "capacity_error"),
+                               ("current_offset", 0.03, "current_sensor_offset")):
+        row, control = battery_case("synthetic", effect, size, _make, cal, val, _ocv(),
+                                    CAPACITY_AH, control, max_steps=1)
+        assert row.added_on_control == (name,), row
+        assert row.ok_name_on_control and row.ok_size_on_control, row
+        assert row.fitted_on_control == pytest.approx(size, abs=0.1 * abs(size - (
+            1.0 if effect != "current_offset" else 0.0))), row
+
+
+def test_sensor_corrections_act_on_top_of_a_given_model() -> None:
+    """On a given model with its own offset and gain, the effects add to its offset and
+    multiply its gain (the increment is what the loop adds)."""
+    cal, val = _records()
+    plain = _make(cal, val).fit((), None).params
+    model = replace(plain, extensions=CellExtensions(current_offset_a=0.05, current_gain=1.02))
+    prob = _make(cal, val, model)
+    built = prob.build(("current_sensor_offset", "current_sensor_gain"),
+                       {"current_offset_a": 0.01, "current_gain": 0.99})
+    assert built.extensions is not None
+    assert built.extensions.current_offset_a == pytest.approx(0.06)
+    assert built.extensions.current_gain == pytest.approx(1.02 * 0.99)
+
+
+def test_effects_a_given_model_holds_are_not_refitted_as_candidates() -> None:
+    """On a model that already holds a surface state or a hysteresis (an earlier diagnosis)
+    those are not candidates — a refit would replace their values — while the sensor
+    corrections, the capacity and the OCV offset, which act on top of it, stay candidates."""
+    cal, val = _records()
+    plain = _make(cal, val).fit((), None).params
+    assert _make(cal, val, plain).candidates() == _make(cal, val).candidates()
+    model = replace(plain, extensions=CellExtensions(
+        surface_drop_s=100.0, surface_tau_s=30.0, hysteresis_v=0.01, hysteresis_rate=30.0,
+        current_offset_a=0.02))
+    cands = _make(cal, val, model).candidates()
+    assert "surface_concentration" not in cands and "ocv_hysteresis" not in cands
+    for kept in ("current_sensor_offset", "current_sensor_gain", "capacity_error",
+                 "ocv_offset", "slow_diffusion", "current_lag"):
+        assert kept in cands
 
 
 def test_base_effects_are_in_every_structure_and_not_candidates() -> None:
@@ -243,13 +297,48 @@ def test_two_calibration_cycles_name_and_size_the_offset(
 
     clean = _problem(panasonic_25c, ["25C_US06_5s", "25C_HWFET_5s"], "25C_LA92_5s", 5.0, 0.0)
 
-    def make(cal: object, val: object) -> BatteryProblem:
+    def make(cal: object, val: object, model: CellParameters | None) -> BatteryProblem:
         ocv = clean.ocv_table
         return BatteryProblem(cal, val, ocv.soc_grid, ocv.values[:, 0], 2.9,  # type: ignore[arg-type]
-                              initial_soc=1.0)
+                              model, initial_soc=1.0)
 
     row, _ = battery_case("25C", "current_offset", 0.08, make, clean.cals, clean.vals,
                           clean.ocv_table, 2.9, max_steps=2)
     assert row.ok_name, row
     assert row.ok_size and math.isfinite(row.fitted), row
     assert clean.drift_cosine(clean.fit((), None)) < DRIFT_COSINE_MAX
+
+
+@pytest.mark.data
+def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``powerctl diagnose blind --fast`` (25 °C, CAL US06 + HWFET, VAL LA92; +0.08 A and a 0.95
+    fade; +500 W on one BMW i3 trip pair): prints the table and writes blind.json; against the
+    control's fitted model the offset is named and both are sized within the tolerance; the
+    fade is named as itself or as its twin, the current gain (on these records the gain's
+    extra IR drop, 5 % of R0·I, is within the control model's own error on the validation
+    cycle, so the loop's choice between the two is not the data's); the auxiliary load is
+    sized."""
+    data = _data_dir()
+    if data is None or not (data / "bmw-i3-real-driving").is_dir():
+        pytest.skip("Panasonic 18650PF and BMW i3 data not found (POWERCTL_DATA or ../shared/data)")
+    out, plots = tmp_path / "blind", tmp_path / "plots"
+    assert main(["diagnose", "blind", "--fast", "--out", str(out), "--data-dir", str(data),
+                 "--plots", str(plots), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "from the control's model" in text and "auxiliary_load" in text
+    res = json.loads((out / "blind.json").read_text())
+    rows = {r["effect"]: r for r in res["battery"]}
+    assert set(rows) == {"current_offset", "capacity_fade"}
+    for effect, names in (("current_offset", {"current_sensor_offset"}),
+                          ("capacity_fade", {"capacity_error", "current_sensor_gain"})):
+        row = rows[effect]
+        assert row["ok_size_on_control"], row
+        assert names & set(row["added_on_control"]), row
+    assert rows["current_offset"]["ok_name_on_control"]
+    (veh,) = res["vehicle"]
+    assert veh["ok_size"], veh
+    assert (out / "blind.md").read_text().count("| case |") == 2
+    for case in ("25C_CAL_US06_HWFET_current_offset_0_08", "25C_CAL_US06_HWFET_capacity_fade_0_95"):
+        for start in ("from_baseline", "on_control_model"):
+            assert list((plots / case / start).glob("*.png")), (case, start)

@@ -17,8 +17,9 @@ from tests.conftest import REPO, shared_dir
 
 DATA = shared_dir("data")
 #: sections that read the measured data sets (the others generate their own records)
-NEEDS = {"battery": "panasonic-18650pf", "limits": "panasonic-18650pf",
-         "vehicle": "bmw-i3-real-driving"}
+NEEDS = {"battery": ("panasonic-18650pf",), "limits": ("panasonic-18650pf",),
+         "vehicle": ("bmw-i3-real-driving",),
+         "diagnose": ("panasonic-18650pf", "bmw-i3-real-driving")}
 IMAGE = re.compile(r"!\[[^\]]*\]\(([^)]+)\)")
 
 
@@ -46,8 +47,9 @@ def test_registry_names_every_section_once_and_each_loads() -> None:
 @pytest.mark.parametrize("name", list(SECTIONS))
 def test_section_quick_run_writes_its_report(name: str, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    if name in NEEDS and not (DATA / NEEDS[name]).is_dir():
-        pytest.skip(f"needs the {NEEDS[name]} data set in {DATA.name}/ (../shared/data)")
+    missing = [d for d in NEEDS.get(name, ()) if not (DATA / d).is_dir()]
+    if missing:
+        pytest.skip(f"needs the {', '.join(missing)} data set(s) in ../shared/data")
     assert _report(tmp_path, "--only", name) == 0, capsys.readouterr().err
     text = (tmp_path / f"{name}.md").read_text(encoding="utf-8")
     assert text.startswith(f"# {SECTIONS[name].title}\n")
@@ -65,7 +67,7 @@ def test_section_quick_run_writes_its_report(name: str, tmp_path: Path,
     assert on_disk == set(figures), "every figure written is shown, and only those"
     if name in NEEDS:
         rows = re.findall(r"^\| (\S[^|]*) \| `([0-9a-f]{64})` \|$", text, flags=re.M)
-        assert rows and all(r[0].startswith(NEEDS[name] + "/") for r in rows), rows
+        assert rows and all(r[0].split("/")[0] in NEEDS[name] for r in rows), rows
     assert list(tmp_path.glob(".*")) == [], "staging folders left behind"
 
 

@@ -19,6 +19,10 @@ current_sensor_offset          i + b (extensions)                               
 current_sensor_gain            g · i (extensions)                                      g
 capacity_error                 Q × f (capacity table)                                  f
 ocv_offset                     OCV + c                                                 c [V]
+surface_concentration          OCV at the surface SoC z − Δz, Δz → κ_s i/(3600 Q), τ_s  κ_s, τ_s [s]
+current_lag                    first-order lag τ_lag of the measured current           τ_lag [s]
+charge_direction_ramp          R0 × ρ(z) when charging, ρ falling to ρ_0 at SoC 0      ρ_0
+                               from SoC 0.2 (the SoC form of charge_direction_…)
 =============================  =====================================================  ===========
 
 CAL and VAL may each be several records (e.g. one drive cycle per ambient temperature): every
@@ -49,7 +53,7 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray, effective_samples
+from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -63,6 +67,9 @@ CANDIDATES = (
     "current_sensor_gain",
     "capacity_error",
     "ocv_offset",
+    "surface_concentration",
+    "current_lag",
+    "charge_direction_ramp",
 )
 
 #: Temperature grid of the tables the temperature effects produce [°C].
@@ -71,11 +78,22 @@ REST_WINDOW_S = 120.0
 KELVIN = 273.15
 #: CAL records whose mean temperatures span more than this get the branches' temperature laws [K].
 MULTI_TEMP_SPAN_K = 10.0
-#: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
-#: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
-PROFILE_CHI2 = 3.841
-PROFILE_STEP = 0.001
-PROFILE_TRIES = 7
+#: Effects that, on a given parameter file, also refit its resistance tables (R0 and each RC
+#: branch) as one scale factor each (``table_scale_specs``): the surface state acts like one
+#: more RC branch in mid SoC, an overpotential the file's tables already hold.
+TABLE_SCALED = ("surface_concentration",)
+#: Bounds of those scale factors [-].
+TABLE_SCALE_BOUNDS = (0.05, 3.0)
+#: Effects held as one extension value that a refit replaces (not adds to), by the key that
+#: shows a given model holds them (a value other than the neutral one): not candidates on such
+#: a model. The sensor corrections, the capacity, the OCV offset and the added branches act on
+#: top of the given model instead, and stay candidates.
+HELD_BY = {"ocv_hysteresis": "hysteresis_v", "current_dependent_resistance": "ct_voltage_v",
+           "charge_direction_resistance": "charge_r0_ratio",
+           "surface_concentration": "surface_drop_s", "current_lag": "current_lag_s",
+           "charge_direction_ramp": "charge_r0_ramp_soc"}
+#: Parameters whose fit also starts from the middle of their (log) search range.
+SECOND_START = ("tau2_s", "hysteresis_rate", "ct_voltage_v", "surface_tau_s")
 #: Drift separability: the probe (a current offset of this C-rate, a capacity change of this
 #: fraction) and the |cos| of their CAL sensitivities above which the report warns that they are
 #: nearly collinear (one Panasonic drive cycle: 0.989–0.994; docs/diagnose.md).
@@ -115,7 +133,19 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "current_sensor_gain": (ParamSpec("current_gain", 1.0, 0.5, 1.5),),
     "capacity_error": (ParamSpec("capacity_factor", 1.0, 0.5, 1.5),),
     "ocv_offset": (ParamSpec("ocv_offset_v", 0.0, -0.2, 0.2),),
+    # a fast solid-phase state (the slow one is ``slow_diffusion``): κ_s the charge-time of the
+    # steady surface-SoC drop, τ_s its time constant (extensions.py)
+    "surface_concentration": (ParamSpec("surface_drop_s", 100.0, 1.0, 2000.0, log=True),
+                              ParamSpec("surface_tau_s", 30.0, 5.0, 900.0, log=True)),
+    "current_lag": (ParamSpec("current_lag_s", 0.2, 0.01, 2.0, log=True),),
+    # ρ_0 at SoC 0, the ratio rising linearly to charge_direction_resistance's ρ (1 without it)
+    # at CHARGE_RAMP_SOC: regen near empty does not see the discharge-side rise of the tables
+    "charge_direction_ramp": (ParamSpec("charge_r0_ratio_empty", 1.0, 0.2, 5.0, log=True),),
 }
+#: SoC up to which ``charge_direction_ramp`` ramps the charge ratio [fraction] (fixed).
+CHARGE_RAMP_SOC = 0.2
+#: Effects whose fitted parameters are extension keys of the cell file under the same names.
+END_OF_DISCHARGE_EFFECTS = ("surface_concentration", "current_lag", "charge_direction_ramp")
 
 #: Extra parameters of an effect when CAL spans several temperatures (module docstring).
 TEMP_LAWS: dict[str, tuple[ParamSpec, ...]] = {
@@ -135,7 +165,28 @@ EFFECT_REGRESSOR = {
     "current_sensor_gain": "∫I dt × dOCV/dSoC",
     "capacity_error": "∫I dt × dOCV/dSoC",
     "ocv_offset": "dOCV/dSoC",
+    "surface_concentration": "current low-pass 30 s × dOCV/dSoC",
+    "current_lag": "current step ΔI",
+    "charge_direction_ramp": "charge current below SoC 0.2",
 }
+
+
+def table_scale_specs(params: CellParameters) -> tuple[ParamSpec, ...]:
+    """One scale factor for R0 (``r0_scale``) and for each RC branch's resistance table
+    (``r_rc1_scale`` …) of a given parameter file (``TABLE_SCALED``)."""
+    lo, hi = TABLE_SCALE_BOUNDS
+    return (ParamSpec("r0_scale", 1.0, lo, hi, log=True),
+            *(ParamSpec(f"r_rc{k + 1}_scale", 1.0, lo, hi, log=True)
+              for k in range(params.n_rc)))
+
+
+def scaled_resistances(r0: Table2D, r_rc: list[Table2D],
+                       v: dict[str, float]) -> tuple[Table2D, list[Table2D]]:
+    """R0 and the RC resistance tables times their scale factors in ``v`` (a missing one: 1)."""
+    def scaled(t: Table2D, name: str) -> Table2D:
+        return Table2D(t.soc_grid, t.temp_grid_c, np.asarray(t.values) * v.get(name, 1.0))
+
+    return scaled(r0, "r0_scale"), [scaled(t, f"r_rc{k + 1}_scale") for k, t in enumerate(r_rc)]
 
 
 def fast_branches(params: CellParameters) -> int:
@@ -238,6 +289,8 @@ class BatteryProblem:
             out.extend(PARAMS[e])
             if self.multi_temp:
                 out.extend(TEMP_LAWS.get(e, ()))
+            if e in TABLE_SCALED and self.base_params is not None:
+                out.extend(table_scale_specs(self.base_params))
         return out
 
     def _branch(self, r_ohm: float, tau_s: float,
@@ -276,6 +329,8 @@ class BatteryProblem:
             vmin, vmax = bp.voltage_min_v, bp.voltage_max_v
             imax_d, imax_c = bp.max_discharge_current_a, bp.max_charge_current_a
             vnom = bp.nominal_voltage_v
+            if "r0_scale" in v:
+                r0, r_rc = scaled_resistances(r0, r_rc, v)
         if "second_rc" in effects:
             r_t, tau_t = self._branch(v["r2_ohm"], v["tau2_s"], v.get("r2_activation_k"))
             r_rc.append(r_t)
@@ -317,11 +372,19 @@ class BatteryProblem:
             # follow the tables: one V_ct for every temperature
             ext_kw["ct_voltage_v"] = v["ct_voltage_v"]
             ext_kw["ct_rc_branches"] = fast_branches(bp) if bp is not None else 1
-        if "current_sensor_offset" in effects:
-            ext_kw["current_offset_a"] = v["current_offset_a"]
-        if "current_sensor_gain" in effects:
-            ext_kw["current_gain"] = v["current_gain"]
+        for effect in END_OF_DISCHARGE_EFFECTS:  # their parameters are the file's keys
+            if effect in effects:
+                ext_kw.update({s.name: v[s.name] for s in PARAMS[effect]})
+        if "charge_direction_ramp" in effects:
+            ext_kw["charge_r0_ramp_soc"] = CHARGE_RAMP_SOC
         ext = (bp.extensions if bp is not None else None)
+        # the sensor corrections act on top of the given model's own (an earlier diagnosis):
+        # the offset adds to its offset, the gain multiplies its gain
+        given = ext or CellExtensions()
+        if "current_sensor_offset" in effects:
+            ext_kw["current_offset_a"] = given.current_offset_a + v["current_offset_a"]
+        if "current_sensor_gain" in effects:
+            ext_kw["current_gain"] = given.current_gain * v["current_gain"]
         if ext_kw:
             ext = replace(ext, **ext_kw) if ext is not None else CellExtensions(**ext_kw)
         return CellParameters(
@@ -444,7 +507,7 @@ class BatteryProblem:
         # time constants and rates: try a second start (log space) — local minima are common
         free_specs = [s for s in specs if s.name not in fixed]
         for k, s in enumerate(free_specs):
-            if s.name in ("tau2_s", "hysteresis_rate", "ct_voltage_v") and s.name not in prev:
+            if s.name in SECOND_START and s.name not in prev:
                 alt = x0f.copy()
                 alt[k] = 0.5 * (lof[k] + hif[k])
                 starts.append(alt)
@@ -511,46 +574,28 @@ class BatteryProblem:
         return {s.name: self._profile(fitted, s) for s in PARAMS[effect]}
 
     def _profile(self, fitted: BatteryFit, spec: ParamSpec) -> tuple[float, float]:
-        """Where Δ(θ) = n_eff ln(SSE(θ)/SSE(θ̂)) reaches ``PROFILE_CHI2`` on each side of θ̂
-        (the other parameters refitted at every θ, n_eff the CAL residual's effective sample
-        count), √Δ interpolated linearly between the last two points; steps in the fitted
-        coordinate (ln θ for a log parameter) growing ×3 from ``PROFILE_STEP`` of the search
-        range; a side that stays below after ``PROFILE_TRIES`` refits ends at the search bound."""
-        n_eff = float(fitted.extra.get("cal_n_eff", 10.0))
-        sse0 = max(fitted.cal_rmse_v**2, 1e-30)
+        """``core.profile_interval`` of ``spec`` on CAL (the other parameters and the CAL start
+        SoC refitted at every trial value)."""
+        n_cal = sum(int(c.mask.sum()) for c in self.cals)
 
-        def coord(value: float) -> float:
-            return math.log(value) if spec.log else value
+        def refit_sse(value: float) -> float:
+            return n_cal * self.fit(fitted.effects, fitted,
+                                    fixed={spec.name: value}).cal_rmse_v ** 2
 
-        def value_of(x: float) -> float:
-            return math.exp(x) if spec.log else x
-
-        x_hat, x_lo, x_hi = coord(fitted.values[spec.name]), coord(spec.lo), coord(spec.hi)
-
-        def delta(x: float) -> float:
-            refit = self.fit(fitted.effects, fitted, fixed={spec.name: value_of(x)})
-            return max(0.0, n_eff * math.log(max(refit.cal_rmse_v**2, 1e-30) / sse0))
-
-        ends = []
-        for side, bound in ((-1.0, x_lo), (1.0, x_hi)):
-            step, t_prev, r_prev, end = PROFILE_STEP * (x_hi - x_lo), 0.0, 0.0, bound
-            for _ in range(PROFILE_TRIES):
-                t = min(step, abs(bound - x_hat) * (1.0 - 1e-9))
-                r = math.sqrt(delta(x_hat + side * t))
-                if r >= math.sqrt(PROFILE_CHI2):
-                    frac = (math.sqrt(PROFILE_CHI2) - r_prev) / max(r - r_prev, 1e-12)
-                    end = x_hat + side * (t_prev + frac * (t - t_prev))
-                    break
-                if t >= abs(bound - x_hat) * (1.0 - 1e-9):
-                    break
-                t_prev, r_prev, step = t, r, 3.0 * t
-            ends.append(value_of(min(max(end, x_lo), x_hi)))
-        return float(ends[0]), float(ends[1])
+        return profile_interval(refit_sse, fitted.values[spec.name], spec.lo, spec.hi, spec.log,
+                                n_cal * fitted.cal_rmse_v ** 2,
+                                float(fitted.extra.get("cal_n_eff", 10.0)))
 
     # ------------------------------------------------------------------ loop interface
     def candidates(self) -> tuple[str, ...]:
-        """The effect library (fixed vocabulary), less the effects every structure carries."""
-        return tuple(e for e in self._candidates if e not in self.base_effects)
+        """The effect library (fixed vocabulary), less the effects every structure carries and
+        those the given model already holds whose fit would replace its values rather than
+        add to them (``HELD_BY``: e.g. a model diagnosed earlier with a surface state)."""
+        ext = self.base_params.extensions if self.base_params is not None else None
+        neutral = CellExtensions()
+        held = {e for e, key in HELD_BY.items()
+                if ext is not None and getattr(ext, key) != getattr(neutral, key)}
+        return tuple(e for e in self._candidates if e not in self.base_effects and e not in held)
 
     def simulate_val(self, fitted: BatteryFit) -> list[Any]:
         """Model run on every VAL record."""
@@ -613,6 +658,10 @@ class BatteryProblem:
             "elapsed time × dOCV/dSoC": (t - t[0]) * slope,
             "ΔT": d_t,
             "ΔT·I": d_t * i,
+            "current low-pass 30 s × dOCV/dSoC": lowpass(30.0) * slope,
+            "current step ΔI": np.diff(i, prepend=i[0]),
+            "charge current below SoC 0.2": np.minimum(i, 0.0) * np.maximum(
+                1.0 - sim.soc / CHARGE_RAMP_SOC, 0.0),
         }
         return {k: np.asarray(v[val.mask], dtype=float) for k, v in regs.items()}
 

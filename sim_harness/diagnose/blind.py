@@ -10,34 +10,54 @@ effect              injection into the measured record           size expected f
 current offset      i + e  (the sensor reads e too much)         −(b_inj − b_ctrl) = e
 current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj = k
 OCV offset          v + c                                        c_inj − c_ctrl = c
-capacity fade       v + OCV(z_f) − OCV(z), z the control         f_inj / f_ctrl = f
-                    model's SoC, z_f = z0 − (z0 − z)/f
+capacity fade       v + V_f − V: V the control model's voltage,  f_inj / f_ctrl = f
+                    V_f the same with f × its capacity
+current lag         i(t + d): the current channel leads the      τ_inj − τ_ctrl = d
+                    voltage by d (the cell sees it d later)
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
 The current and voltage injections are exactly what a sensor fault does to a record; the capacity
-fade changes the measured voltage by the OCV shift it causes along the control model's SoC (the
-run's OCV table), the one injection that uses a model. The loop runs on the injected records
-twice: from the plain baseline, and from the control's final structure (``base_effects``, the
-records' own effects already in the model). The injected and the control run are sized on one
-structure — the effects either named, plus the injected one (forced where the loop did not name
-it) — so every case has a size.
-Gain and capacity fade give the same voltage once the resistances are refitted
-(docs/diagnose.md); they are told apart by the IR drop: a gain scales the IR drop per
-measured ampere (R0 × fitted gain) by 1/k against the control, a capacity fade leaves it.
+fade changes the measured voltage by what a fraction f of the capacity changes in the control
+model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the one
+injection that uses a model. The loop runs on the injected records
+twice:
+
+* from the plain baseline (everything refitted): the records' own effects — a capacity-like
+  drift of several per cent, the end-of-discharge knee, the temperature rise — compete with the
+  injection for the same signatures, and the name shows the injection only where it is larger
+  than they are. The injected and the control run are sized on one structure — the effects
+  either named, plus the injected one (forced where the loop did not name it);
+* from the **control's fitted model held fixed** (``--params`` with the control's saved file:
+  an earlier diagnosis of the same cell, the way a sensor fault is looked for on a car): the
+  records' own effects are already in that model, so what is left is the injection, and every
+  effect of the vocabulary is a candidate on top of it (a sensor offset adds to the model's
+  own offset, a gain multiplies its gain). Its size is the forced fit of the effect on the
+  injected records against the same fit on the clean records (the control model's own reading
+  of the effect). Because that model's resistances are not refitted, a gain also scales the IR
+  drop and a capacity fade does not: the loop itself tells them apart there, and only the
+  exact name is accepted.
+
+From the plain baseline gain and capacity fade give the same voltage once the resistances are
+refitted (docs/diagnose.md): either name is accepted, and they are told apart by the IR drop:
+a gain scales the IR drop per measured ampere (R0 × fitted gain) by 1/k against the control, a
+capacity fade leaves it.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controller.battery.ecm import simulate
-from controller.battery.tables import Table2D
+from controller.battery.params import CellParameters
+from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
 
@@ -50,26 +70,35 @@ BATTERY_EFFECTS: dict[str, tuple[str, str, Callable[[float, float], float]]] = {
     "current_gain": ("current_sensor_gain", "current_gain", lambda i, c: c / i),
     "ocv_offset": ("ocv_offset", "ocv_offset_v", lambda i, c: i - c),
     "capacity_fade": ("capacity_error", "capacity_factor", lambda i, c: i / c),
+    "current_lag": ("current_lag", "current_lag_s", lambda i, c: i - c),
 }
 #: Gain and capacity fade: either name is accepted from the loop (identical voltage).
 SOC_SCALE_EFFECTS = ("current_sensor_gain", "capacity_error")
 #: The value of each injection when nothing is injected (offsets 0, factors 1).
-NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0}
+NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0,
+           "current_lag": 0.0}
 
 
 def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
-                   capacity_ah: float, soc_path: FloatArray | None = None) -> CellData:
-    """``rec`` with ``effect`` of ``size`` injected (module docstring); the capacity fade
-    shifts the voltage by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC over
-    the record (``soc_path``, e.g. the control model's; default coulomb counting of ``rec``
-    from full) and z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
+                   capacity_ah: float, soc_path: FloatArray | None = None,
+                   shift_v: FloatArray | None = None) -> CellData:
+    """``rec`` with ``effect`` of ``size`` injected (module docstring; a current lag of ``size``
+    seconds by linear interpolation between the samples); the capacity fade shifts the voltage
+    by ``shift_v`` when given (``fade_shifts``: what the control model does with a fraction f
+    of its capacity), else by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC
+    over the record (``soc_path``; default coulomb counting of ``rec`` from full) and
+    z_f = z0 − (z0 − z)/f the SoC with a fraction f of the capacity."""
     if effect == "current_offset":
         return replace(rec, current_a=rec.current_a + size)
     if effect == "current_gain":
         return replace(rec, current_a=rec.current_a * size)
     if effect == "ocv_offset":
         return replace(rec, voltage_v=rec.voltage_v + size)
+    if effect == "current_lag":  # the current as it was ``size`` seconds later (held at the end)
+        return replace(rec, current_a=np.interp(rec.time_s + size, rec.time_s, rec.current_a))
     if effect == "capacity_fade":
+        if shift_v is not None:
+            return replace(rec, voltage_v=rec.voltage_v + shift_v)
         if soc_path is None:
             dt = np.diff(rec.time_s, prepend=rec.time_s[0])
             soc_path = 1.0 - np.cumsum(rec.current_a * dt) / 3600.0 / capacity_ah
@@ -98,11 +127,14 @@ class BlindRow:
     rmse_final: float  # final validation RMSE of the injected run
     r0_ratio: float = math.nan  # IR drop per measured A, injected / control (gain vs capacity)
     note: str = ""
-    #: the loop on the injected records started from the control's final structure: the
-    #: effects it added, whether the injected one is among them, its final validation RMSE
+    #: the loop on the injected records from the control's fitted model held fixed: the
+    #: effects it added, whether the injected one (its exact name) is among them, its final
+    #: validation RMSE, and the size from the forced fit against the clean records'
     added_on_control: tuple[str, ...] = ()
     ok_name_on_control: bool = False
     rmse_on_control: float = math.nan
+    fitted_on_control: float = math.nan
+    ok_size_on_control: bool = False
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -121,42 +153,73 @@ def _r0(fit: BatteryFit) -> float:
     return float(np.mean(fit.params.r0_ohm.values)) * fit.values.get("current_gain", 1.0)
 
 
-def _soc_paths(problem: BatteryProblem, result: LoopResult) -> tuple[list[FloatArray],
-                                                                     list[FloatArray]]:
-    """The control model's SoC over every CAL and VAL record (its own start SoCs)."""
-    fit: BatteryFit = result.final
-    cal = [simulate(fit.params, r.time_s, r.current_a, r.temperature_c, s0).soc
-           for r, s0 in zip(problem.cals, problem.cal_start_socs(fit), strict=True)]
-    val = [sim.soc for sim in problem.simulate_val(fit)]
-    return cal, val
+def fade_shifts(problem: BatteryProblem, fit: BatteryFit, factor: float
+                ) -> tuple[list[FloatArray], list[FloatArray]]:
+    """Per CAL and VAL record: the voltage of ``fit``'s model with ``factor`` × its capacity
+    less its voltage, from the same start SoC — the capacity fade as the control model sees it
+    (OCV, the surface state and the SoC-dependent tables alike) [V]."""
+    cap = fit.params.capacity_ah
+    faded = replace(fit.params, capacity_ah=Table1D(cap.temp_grid_c, cap.values * factor))
+
+    def shift(rec: CellData, soc0: float) -> FloatArray:
+        runs = [simulate(p, rec.time_s, rec.current_a, rec.temperature_c, soc0).voltage_v
+                for p in (faded, fit.params)]
+        return np.asarray(runs[0] - runs[1], dtype=float)
+
+    return ([shift(r, s0) for r, s0 in zip(problem.cals, problem.cal_start_socs(fit),
+                                           strict=True)],
+            [shift(r, s0) for r, s0 in zip(problem.vals, fit.soc0_vals or (fit.soc0_val,),
+                                           strict=True)])
 
 
-def battery_case(case: str, effect: str, size: float, make_problem: Callable[
-        [Sequence[CellData], Sequence[CellData]], BatteryProblem],
+#: Builds a battery problem from CAL, VAL and a given model (None: the plain baseline).
+MakeProblem = Callable[[Sequence[CellData], Sequence[CellData], CellParameters | None],
+                       BatteryProblem]
+
+
+def _on_model(make_problem: MakeProblem, cal: Sequence[CellData], val: Sequence[CellData],
+              model: CellParameters, effect: str) -> BatteryFit:
+    """``effect`` fitted alone on top of ``model`` held fixed (forced, whatever the loop named)."""
+    problem = make_problem(cal, val, model)
+    return problem.fit((effect,), problem.fit((), None))
+
+
+def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
                  capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
+                 plots: Path | None = None,
                  **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
-    the injected records from the control's structure; the row and the control run (pass it
-    back for the next effect on the same records). The capacity fade follows the control
-    model's SoC over each record."""
+    the injected records from the control's fitted model held fixed; the row and the control
+    run (pass it back for the next effect on the same records). The capacity fade is the
+    control model's own (``fade_shifts``). ``plots``: the residual plots (before/after each step,
+    ``sim_harness.diagnose.plots``) of both injected runs go under this folder."""
     loop_kw = {"intervals": False, **loop_kw}
     if control is None:
-        p_ctrl = make_problem(cal, val)
+        p_ctrl = make_problem(cal, val, None)
         control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
     p_ctrl, r_ctrl = control
-    paths = (_soc_paths(p_ctrl, r_ctrl) if effect == "capacity_fade"
-             else ([None] * len(cal), [None] * len(val)))
-    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
-             for r, z in zip(cal, paths[0], strict=True)]
-    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, z)
-             for r, z in zip(val, paths[1], strict=True)]
-    p_inj = make_problem(cal_i, val_i)
+    shifts: tuple[Sequence[FloatArray | None], Sequence[FloatArray | None]] = (
+        fade_shifts(p_ctrl, r_ctrl.final, size) if effect == "capacity_fade"
+        else ([None] * len(cal), [None] * len(val)))
+    cal_i = [inject_battery(r, effect, size, ocv, capacity_ah, shift_v=d)
+             for r, d in zip(cal, shifts[0], strict=True)]
+    val_i = [inject_battery(r, effect, size, ocv, capacity_ah, shift_v=d)
+             for r, d in zip(val, shifts[1], strict=True)]
+    p_inj = make_problem(cal_i, val_i, None)
     r_inj = run_loop(p_inj, **loop_kw)
-    p_top = make_problem(cal_i, val_i)
-    p_top.base_effects = tuple(r_ctrl.final.effects)
+    model = r_ctrl.final.params
+    p_top = make_problem(cal_i, val_i, model)
     r_top = run_loop(p_top, **loop_kw)
+    if plots is not None:
+        from sim_harness.diagnose.plots import residual_plots
+
+        slug = re.sub(r"[^A-Za-z0-9]+", "_", f"{case} {effect} {size:g}").strip("_")
+        residual_plots(p_inj, r_inj, plots / slug / "from_baseline")
+        residual_plots(p_top, r_top, plots / slug / "on_control_model")
     name, param, size_of = BATTERY_EFFECTS[effect]
+    on_top = size_of(_on_model(make_problem, cal_i, val_i, model, name).values[param],
+                     _on_model(make_problem, cal, val, model, name).values[param])
     # both sized on one structure: what either run named, plus the effect (forced)
     both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
     if name in SOC_SCALE_EFFECTS:  # the other one is the same voltage: sized as this one alone
@@ -168,19 +231,23 @@ def battery_case(case: str, effect: str, size: float, make_problem: Callable[
     # named because of the injection: in the injected run, not already in the control
     in_control = any(e in r_ctrl.final.effects for e in accepted)
     ok_name = any(e in named for e in accepted) and not in_control
-    added = tuple(e for e in r_top.final.effects if e not in r_ctrl.final.effects)
+    added = tuple(r_top.final.effects)
     neutral = NEUTRAL[effect]
-    ok_size = abs(fitted - size) <= SIZE_TOLERANCE * abs(size - neutral)
+
+    def within(value: float) -> bool:
+        return abs(value - size) <= SIZE_TOLERANCE * abs(size - neutral)
+
     row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
-                   ok_name=ok_name, ok_size=ok_size,
+                   ok_name=ok_name, ok_size=within(fitted),
                    rmse_control=_final_rmse(p_ctrl, r_ctrl),
                    rmse_baseline=float(r_inj.baseline_stats.rmse),
                    rmse_final=_final_rmse(p_inj, r_inj),
                    r0_ratio=_r0(f_inj) / _r0(f_ctrl), note="; ".join(r_inj.identifiability),
                    added_on_control=added,
-                   ok_name_on_control=any(e in added for e in accepted),
-                   rmse_on_control=_final_rmse(p_top, r_top))
+                   ok_name_on_control=name in added,
+                   rmse_on_control=_final_rmse(p_top, r_top),
+                   fitted_on_control=on_top, ok_size_on_control=within(on_top))
     return row, control
 
 
@@ -214,17 +281,19 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                    f"{r.rmse_control:10.4g} / {r.rmse_baseline:7.4g} → {r.rmse_final:7.4g}")
         out.append(f"  control run named: {', '.join(r.named_control) or '—'}")
         if math.isfinite(r.rmse_on_control):
-            out.append(f"  from the control's structure: added "
+            out.append(f"  from the control's model: added "
                        f"{', '.join(r.added_on_control) or '—'} "
-                       f"({'ok' if r.ok_name_on_control else 'NO'}), VAL RMSE "
-                       f"{r.rmse_on_control:.4g} {unit}")
+                       f"({'ok' if r.ok_name_on_control else 'NO'}), sized "
+                       f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'}), "
+                       f"VAL RMSE {r.rmse_on_control:.4g} {unit}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
     on_top = [r for r in rows if math.isfinite(r.rmse_on_control)]
     if on_top:
-        out.append(f"named from the control's structure {sum(r.ok_name_on_control for r in on_top)}"
-                   f"/{len(on_top)}")
+        out.append(f"from the control's model: named {sum(r.ok_name_on_control for r in on_top)}"
+                   f"/{len(on_top)}, sized within {100 * SIZE_TOLERANCE:.0f} % "
+                   f"{sum(r.ok_size_on_control for r in on_top)}/{len(on_top)}")
     out.append(f"named {sum(r.ok_name for r in rows)}/{n} (ctrl: also named in the control run; "
                f"NO: not named), sized within "
                f"{100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
@@ -279,7 +348,7 @@ def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> s
 
 def format_detection(rows: Sequence[BlindRow]) -> str:
     """Per injection: the sizes tried on one record set, whether the loop named each (y/n: from
-    the plain baseline / from the control's structure), and the smallest size above which every
+    the plain baseline / from the control's model), and the smallest size above which every
     size tried was named."""
     out = []
     for effect in dict.fromkeys(r.effect for r in rows):
@@ -288,7 +357,7 @@ def format_detection(rows: Sequence[BlindRow]) -> str:
         marks = ", ".join(f"{r.injected:g} ({'y' if r.ok_name else 'n'}/"
                           f"{'y' if r.ok_name_on_control else 'n'})" for r in tried)
         out.append(f"{effect}: {marks} → smallest named from the baseline: "
-                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's structure: "
+                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's model: "
                    f"{_smallest(tried, lambda r: r.ok_name_on_control)}")
     return "\n".join(out)
 
@@ -296,16 +365,18 @@ def format_detection(rows: Sequence[BlindRow]) -> str:
 def markdown_rows(rows: Sequence[BlindRow]) -> str:
     """The rows as a Markdown table (the manual's copy of the printed table)."""
     out = ["| case | injection | injected | fitted | size | named from the baseline "
-           "| added from the control's structure | R0 i/c | VAL RMSE: control / injected "
-           "baseline → final |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "| added on the control's model | sized there | R0 i/c | VAL RMSE: control / "
+           "injected baseline → final |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
-        on_top = ("" if not math.isfinite(r.rmse_on_control) else
-                  f"{', '.join(r.added_on_control) or '—'} "
-                  f"({'ok' if r.ok_name_on_control else 'NO'})")
+        finite = math.isfinite(r.rmse_on_control)
+        on_top = (f"{', '.join(r.added_on_control) or '—'} "
+                  f"({'ok' if r.ok_name_on_control else 'NO'})") if finite else ""
+        sized = (f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'})"
+                 if finite else "")
         out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
                    f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
-                   f"({_name_mark(r)}) | {on_top} | {ratio} | "
+                   f"({_name_mark(r)}) | {on_top} | {sized} | {ratio} | "
                    f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
     return "\n".join(out)

@@ -5,15 +5,21 @@ Usage::
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
         [--plots DIR] [--save-params FINAL.json] [--score SCORE.csv ...]
+    powerctl diagnose battery --budget --params P --validate VAL.mat|VAL.csv [...]
+        [--knee-s 60] [--edge-step-a 0.5] [--current-bins] [--json OUT.json]
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
         --json OUT.json [--plots DIR]
     powerctl diagnose vehicle --data CAL.csv --validate VAL.csv --mass-kg M --json OUT.json
-        [--plots DIR]
+        [--plots DIR] [--score SCORE.csv ...]
+    powerctl diagnose blind --out DIR [--data-dir D] [--fast] [--plots DIR]
 
 OUT.json: ``{"model", "baseline": {"rmse", "mae", "max", "unit"}, "steps": [{"effect",
 "evidence", "rmse_before", "rmse_after", "params"}], "final": {...}, "unexplained"}``, all scores on
 the validation data; with ``--score`` also ``"score": {"baseline", "final"}`` on records never
-fitted on nor used to choose. Bad input → one line, exit code 2.
+fitted on nor used to choose. ``--budget`` runs no loop: it splits the open-loop error of ``P``
+on each ``--validate`` record into its parts (:mod:`sim_harness.diagnose.budget`) and prints the
+tables (OUT.json: ``{"params", "knee_s", "edge_step_a", "cycles", ["current_bins"]}``). Bad
+input → one line, exit code 2.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from controller.cli_contract import InputFile, OutputDir, OutputFile, write_text_atomic
+from controller.cli_contract import InputDir, InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
 from sim_harness.progress import add_quiet_option, note, set_quiet
@@ -40,11 +46,15 @@ DESCRIPTION = (
 
 
 def _common(parser: argparse.ArgumentParser, many: bool = False,
-            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV") -> None:
+            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV",
+            loop_required: bool = True) -> None:
+    """The options every residual loop takes; ``loop_required=False`` leaves --data and --json
+    to the command's own check (battery: not needed with --budget)."""
     record = InputFile(*suffixes, what="record")
+    needed = "" if loop_required else "; required by the loop"
     if many:
-        parser.add_argument("--data", required=True, nargs="+", type=record,
-                            help=f"calibration {files}(s) (the fit uses them)")
+        parser.add_argument("--data", required=loop_required, nargs="+", type=record,
+                            help=f"calibration {files}(s) (the fit uses them{needed})")
         parser.add_argument("--validate", required=True, nargs="+", type=record,
                             help=f"validation {files}(s) (every score)")
     else:
@@ -52,7 +62,8 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
                             help="calibration CSV (the fit uses it)")
         parser.add_argument("--validate", required=True, type=record,
                             help="validation CSV (every score)")
-    parser.add_argument("--json", required=True, type=OutputFile(".json"), help="OUT.json to write")
+    parser.add_argument("--json", required=loop_required, type=OutputFile(".json"),
+                        help=f"OUT.json to write{' (required by the loop)' if needed else ''}")
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
                         help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
@@ -61,15 +72,24 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     add_quiet_option(parser, also="print only the table")
 
 
+#: ``diagnose battery`` options of the residual loop (required: the first four) and of --budget.
+_LOOP_REQUIRED = ("data", "ocv", "capacity_ah", "json")
+_LOOP_ONLY = ("data", "ocv", "capacity_ah", "save_params", "initial_soc", "score", "plots",
+              "min_gain", "max_steps")
+_BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
+
+
 def _battery_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True, suffixes=(".csv", ".mat"),
-            files="cell record (generic CSV or Panasonic .mat)")
-    parser.add_argument("--ocv", required=True, type=InputFile(".csv", what="OCV table"),
-                        help="OCV CSV: soc (0..1), ocv_v")
-    parser.add_argument("--capacity-ah", type=float, required=True, help="cell capacity [Ah]")
+            files="cell record (generic CSV or Panasonic .mat)", loop_required=False)
+    parser.add_argument("--ocv", default=None, type=InputFile(".csv", what="OCV table"),
+                        help="OCV CSV: soc (0..1), ocv_v (required by the loop)")
+    parser.add_argument("--capacity-ah", type=float, default=None,
+                        help="cell capacity [Ah] (required by the loop)")
     parser.add_argument("--params", default=None,
                         type=InputFile(".json", what="cell parameter file"),
-                        help="baseline cell parameter file (default: 1RC fitted on CAL)")
+                        help="baseline cell parameter file (default: 1RC fitted on CAL); with "
+                        "--budget the file whose error is budgeted")
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")
@@ -79,10 +99,36 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-period-s", type=float, default=1.0,
                         help="block-average faster records to this period before fitting [s] "
                         "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
+    budget = parser.add_argument_group(
+        "error budget (--budget: no loop; --params on each --validate record)")
+    budget.add_argument("--budget", action="store_true",
+                        help="split the open-loop error of --params on each --validate record "
+                        "into edges, knee, SoC-band bias and current classes, and print the RMSE "
+                        "left with each part removed")
+    budget.add_argument("--knee-s", type=float, default=None,
+                        help="knee span before the cut-off [s] (default 60)")
+    budget.add_argument("--edge-step-a", type=float, default=None,
+                        help="logged current step |ΔI| that marks an edge [A] (default 0.5)")
+    budget.add_argument("--current-bins", action="store_true",
+                        help="also the mean error per bin of the model current")
+    _score_option(parser, (".csv", ".mat"), "cell record")
+
+
+def _score_option(parser: argparse.ArgumentParser, suffixes: tuple[str, ...], what: str) -> None:
     parser.add_argument("--score", default=None, nargs="+",
-                        type=InputFile(".csv", ".mat", what="record"),
-                        help="untouched score cell record(s): never fitted on nor used to "
-                        "choose; baseline and final are reported on them")
+                        type=InputFile(*suffixes, what="record"),
+                        help=f"untouched score {what}(s): never fitted on nor used to choose; "
+                        "baseline and final are reported on them")
+
+
+def _score_paths(args: argparse.Namespace) -> list[str]:
+    """The ``--score`` files; one refused when it is also a ``--data`` or ``--validate`` file."""
+    both = {Path(p).resolve() for p in [*(args.data or []), *(args.validate or [])]}
+    for p in args.score or []:
+        if Path(p).resolve() in both:
+            raise InputError(f"--score {p}: also given as --data or --validate, expected a "
+                             "record the loop never fits on nor chooses with")
+    return list(args.score or [])
 
 
 def _thermal_args(parser: argparse.ArgumentParser) -> None:
@@ -101,6 +147,7 @@ def _vehicle_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="vehicle parameter file"),
                         help="write the final vehicle parameter file (controller format) here")
+    _score_option(parser, (".csv",), "trip CSV")
 
 
 def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -146,7 +193,58 @@ def _finish(args: argparse.Namespace, problem: Any, result: Any, extra: dict[str
     return 0
 
 
+def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
+    """The options among ``names`` that were given, as ``--option-name``."""
+    return ["--" + n.replace("_", "-") for n in names if getattr(args, n) not in (None, False)]
+
+
+def _run_budget(args: argparse.Namespace) -> int:
+    from controller.battery.params import load_cell_parameters
+    from sim_harness.datasets.registry import default_data_dir, load_registry
+    from sim_harness.diagnose.budget import budget_report, residuals
+
+    stray = _given(args, _LOOP_ONLY)
+    if stray:
+        raise InputError(f"--budget runs no loop: {', '.join(stray)} not expected (give --params "
+                         "and --validate)")
+    if args.params is None:
+        raise InputError("--budget needs --params P.json, the cell parameter file to budget")
+    set_quiet(args.quiet)
+    params = load_cell_parameters(args.params)
+    registry = None
+    if default_data_dir() is not None:
+        try:
+            registry = load_registry()  # registered files: their ambient and sha256 check
+        except InputError:
+            registry = None
+    res = residuals(params, args.validate, registry)
+    text, doc = budget_report(Path(args.params).name,
+                              res, 60.0 if args.knee_s is None else args.knee_s,
+                              0.5 if args.edge_step_a is None else args.edge_step_a,
+                              args.current_bins)
+    print(text)
+    if args.json:
+        path = Path(args.json)
+        write_text_atomic(path, json.dumps(_finite(doc), indent=1, ensure_ascii=False,
+                                           allow_nan=False) + "\n")
+        print(f"wrote {path}")
+    return 0
+
+
 def _run_battery(args: argparse.Namespace) -> int:
+    if args.budget:
+        return _run_budget(args)
+    missing = [f"--{n.replace('_', '-')}" for n in _LOOP_REQUIRED if getattr(args, n) is None]
+    if missing:
+        raise InputError(f"the following arguments are required: {', '.join(missing)} (or "
+                         "--budget for the error budget of --params)")
+    stray = _given(args, _BUDGET_ONLY)
+    if stray:
+        raise InputError(f"{', '.join(stray)}: only with --budget")
+    return _run_loop_battery(args)
+
+
+def _run_loop_battery(args: argparse.Namespace) -> int:
     from controller.battery.params import load_cell_parameters, save_cell_parameters
     from sim_harness.datasets.registry import sha256_of
     from sim_harness.diagnose.battery import BatteryProblem
@@ -165,12 +263,7 @@ def _run_battery(args: argparse.Namespace) -> int:
         raise InputError(f"--fit-period-s {period}: expected a period in seconds (0 < P ≤ 60)")
     cal = [load_cell_data(p, q, v_min, period) for p in args.data]
     val = [load_cell_data(p, q, v_min, period) for p in args.validate]
-    both = {Path(p).resolve() for p in [*args.data, *args.validate]}
-    for p in args.score or []:
-        if Path(p).resolve() in both:
-            raise InputError(f"--score {p}: also given as --data or --validate, expected a "
-                             "record the loop never fits on nor chooses with")
-    scores = [load_cell_data(p, q, v_min, period) for p in args.score or []]
+    scores = [load_cell_data(p, q, v_min, period) for p in _score_paths(args)]
     if args.initial_soc is not None and not 0.0 <= args.initial_soc <= 1.0:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
@@ -237,12 +330,58 @@ def _run_vehicle(args: argparse.Namespace) -> int:
         raise InputError(f"--mass-kg {args.mass_kg}: expected a vehicle mass in kg")
     cal = load_vehicle_records(args.data)
     val = load_vehicle_records(args.validate)
-    problem = VehicleProblem(cal, val, args.mass_kg)
+    scores = load_vehicle_records(_score_paths(args))
+    problem = VehicleProblem(cal, val, args.mass_kg, scores=scores)
     result = run_loop(problem, **_loop_kwargs(args))
     if args.save_params:
         save_vehicle_parameters(problem.final_parameters(result.final), args.save_params)
     return _finish(args, problem, result, {"data": args.data, "validate": args.validate,
-                                           "mass_kg": args.mass_kg})
+                                           "mass_kg": args.mass_kg, "score": args.score})
+
+
+#: What ``diagnose blind`` does (its ``--help``).
+BLIND_DESCRIPTION = (
+    "Measured records with one effect of known size injected (Panasonic 18650PF drive cycles:"
+    " a current offset, a current gain, an OCV offset, a capacity fade; BMW i3 trips: a constant"
+    " auxiliary load), each run through the residual loop beside the same records without it"
+    " (the control): from the plain baseline and from the control's fitted model. Prints the"
+    " table of injected and fitted sizes and what the loop named; writes DIR/blind.json (every"
+    " row) and DIR/blind.md (the tables). About 15 minutes on two cores; --fast: one record set,"
+    " two injections, one trip pair (under a minute). Never reads the holdout records."
+)
+
+
+def _blind_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=OutputDir(what="output folder"),
+                        help="folder for the records' CSVs, blind.json and blind.md (created)")
+    parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
+                        help="the data folder holding panasonic-18650pf/ and bmw-i3-real-driving/"
+                        " (default: POWERCTL_DATA or ../shared/data)")
+    parser.add_argument("--fast", action="store_true",
+                        help="the fast subset: one record set, two injections, one trip pair")
+    parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
+                        help="folder for the before/after residual plots of every battery case "
+                        "(one subfolder per case and loop start; created)")
+    add_quiet_option(parser, also="no case-by-case lines, only the final tables")
+
+
+def _run_blind(args: argparse.Namespace) -> int:
+    from sim_harness.datasets.registry import resolve_data_dir
+    from sim_harness.diagnose.realdata import run_blind
+
+    set_quiet(args.quiet)
+    data_dir = resolve_data_dir(args.data_dir)
+    for sub in ("panasonic-18650pf", "bmw-i3-real-driving"):
+        if not (data_dir / sub).is_dir():
+            raise InputError(f"--data-dir {data_dir}: no {sub}/ folder, expected the data folder"
+                             " of the Panasonic 18650PF and BMW i3 data sets")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet,
+                        plots=None if args.plots is None else Path(args.plots))
+    write_text_atomic(out / "summary_blind.json", json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {out / 'blind.json'} and {out / 'blind.md'}")
+    return 0
 
 
 DIAGNOSE_BATTERY = Command(
@@ -262,4 +401,10 @@ DIAGNOSE_VEHICLE = Command(
     add_arguments=_vehicle_args,
     run=_run_vehicle,
     description=DESCRIPTION,
+)
+DIAGNOSE_BLIND = Command(
+    help="the residual loop on measured records with an injected effect of known size (table)",
+    add_arguments=_blind_args,
+    run=_run_blind,
+    description=BLIND_DESCRIPTION,
 )

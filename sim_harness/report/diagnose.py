@@ -4,7 +4,6 @@ thermal, vehicle), and on measured records with an injected effect (the real-dat
 
 from __future__ import annotations
 
-import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,10 +136,6 @@ def diagnose_section(ctx: ReportContext) -> None:
 
 def _real_data(ctx: ReportContext) -> None:
     ctx.heading("Measured records with an injected effect")
-    if ctx.quick:
-        ctx.text("Not run with `--quick` (the real-data blind harness takes about 15 minutes on"
-                 " two cores); `powerctl report --only diagnose` runs it.")
-        return
     from sim_harness.diagnose import realdata
     from sim_harness.report.data import bmw_folder, registry_of
 
@@ -154,16 +149,17 @@ def _real_data(ctx: ReportContext) -> None:
             ctx.dataset(folder / f"{trip}.csv")
     ctx.text(
         "Measured Panasonic 18650PF drive cycles and BMW i3 trips with one effect injected into"
-        " every record (a current offset, a current gain, an OCV offset, a capacity fade; an"
-        " auxiliary load on the trips), each run through the loop beside the same records"
-        " without it (the control); the size is read from the two fits. Command: `python -m"
-        " sim_harness.diagnose.realdata blind --out OUT` (writes the tables below as OUT/blind.md"
-        " and every row as OUT/blind.json).")
+        " every record (a current offset, a current gain, an OCV offset, a capacity fade, a"
+        " current lag; an auxiliary load on the trips), each run through the loop beside the same"
+        " records without it (the control); the size is read from the two fits. Command:"
+        " `powerctl diagnose blind --out OUT" + (" --fast" if ctx.quick else "") + "` (writes"
+        " the tables below as OUT/blind.md and every row as OUT/blind.json)."
+        + (" With `--quick`: the harness's fast subset (one record set, two injections, one"
+           " trip pair; the data sets listed are those of the whole matrix)." if ctx.quick
+           else ""))
     out = ctx.scratch / "blind"
     out.mkdir()
-    with (ctx.scratch / "blind.log").open("w", encoding="utf-8") as log, \
-            contextlib.redirect_stdout(log):
-        realdata.run_blind(registry.root, out)
+    realdata.run_blind(registry.root, out, fast=ctx.quick, say=lambda line: None, quiet=True)
     ctx.text((out / "blind.md").read_text(encoding="utf-8"))
     _blind_plot(ctx, json.loads((out / "blind.json").read_text(encoding="utf-8")))
 
