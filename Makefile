@@ -44,16 +44,24 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy
 	$(VENV)/bin/mypy tools
 
-bench: compile .venv-bench/.installed
-	$(VENV)/bin/powerctl bench --json bench.json
+bench: compile .venv-bench/.installed .venv-car/.installed
+	$(VENV)/bin/powerctl bench --json bench.json --car-python .venv-car/bin/python
 
 # The validation reports, rerun from the data (docs/reports/SECTION.md + figures); the hot path
 # compiled as for the bench (skipped without a C compiler), PyBaMM from .venv-bench for the ECM
 # comparison. REPORT_ARGS="--only battery limits" runs some sections.
-report: $(STAMP) .venv-bench/.installed
+report: $(STAMP) .venv-bench/.installed .venv-car/.installed
 	$(PY) tools/compile_hot_path.py --if-possible
-	@start=$$(date +%s); $(VENV)/bin/powerctl report --out docs/reports $(REPORT_ARGS); \
+	@start=$$(date +%s); $(VENV)/bin/powerctl report --out docs/reports \
+	  --car-python .venv-car/bin/python $(REPORT_ARGS); \
 	rc=$$?; echo "==> make report: $$(( $$(date +%s) - start )) s"; exit $$rc
+
+# The car's install (core dependencies only, as `pip install .` on the car): the start-up figures
+# of the bench and the report are measured in it.
+.venv-car/.installed: pyproject.toml
+	$(PYTHON) -m venv .venv-car
+	.venv-car/bin/pip install --quiet -e .
+	touch $@
 
 # PyBaMM only in the benchmark environment (the ECM cross-check), never in .venv.
 .venv-bench/.installed: pyproject.toml

@@ -305,7 +305,8 @@ def _bad_kinds(action: argparse.Action) -> list[str]:
 
 
 #: Junk content would not be read before long work (an interpreter is run, not read).
-NO_JUNK = {(("bench",), "--bench-python"), (("bench",), "--car-python")}
+NO_JUNK = {(("bench",), "--bench-python"), (("bench",), "--car-python"),
+           (("report",), "--car-python")}
 
 BAD_PATH_CASES = [
     pytest.param(path, key, kind, id=f"{' '.join(path)} {key} {kind}")

@@ -13,6 +13,7 @@ from controller.cli_contract import (
     EXIT_BAD_INPUT,
     EXIT_OK,
     InputDir,
+    InputFile,
     OutputDir,
     one_line,
     positive_int,
@@ -39,6 +40,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
                    help="folder of the measured data sets (default: POWERCTL_DATA, else"
                         " ../shared/data beside the repository)")
+    p.add_argument("--car-python", metavar="PY", default=None,
+                   type=InputFile(what="Python interpreter"),
+                   help="performance: measure the start-up in this interpreter, a car-like"
+                        " install (`pip install .`, no extras; `make report` makes .venv-car)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars and no per-section lines")
 
@@ -50,7 +55,8 @@ def regenerate_command(out: str, name: str, quick: bool) -> str:
 
 
 def run_sections(out: Path, names: list[str], quick: bool, jobs: int,
-                 data_dir: Path | None, out_text: str) -> dict[str, str | None]:
+                 data_dir: Path | None, out_text: str,
+                 car_python: str | None = None) -> dict[str, str | None]:
     """Run and publish each section; returns name -> None (written) or why it did not run."""
     from sim_harness.report.context import ReportContext
     from sim_harness.report.publish import publish, staged
@@ -66,7 +72,7 @@ def run_sections(out: Path, names: list[str], quick: bool, jobs: int,
                 ctx = ReportContext(name=name, title=section.title,
                                     command=regenerate_command(out_text, name, quick),
                                     figures=stage, scratch=Path(scratch), quick=quick, jobs=jobs,
-                                    data_dir=data_dir)
+                                    data_dir=data_dir, car_python=car_python)
                 try:
                     section.load()(ctx)
                 except InputError as exc:  # the data are absent or unreadable: say so
@@ -88,7 +94,8 @@ def _run(args: argparse.Namespace) -> int:
     names = list(dict.fromkeys(args.only or SECTIONS))
     data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
     t0 = time.perf_counter()
-    status = run_sections(Path(args.out), names, args.quick, args.jobs, data_dir, args.out)
+    status = run_sections(Path(args.out), names, args.quick, args.jobs, data_dir, args.out,
+                          args.car_python)
     for name, why in status.items():
         if why is not None:
             print(f"powerctl report: {name}: not run — {why}", file=sys.stderr)

@@ -40,6 +40,8 @@ class ReportContext:
     quick: bool = False
     jobs: int = 2
     data_dir: Path | None = None
+    #: interpreter of a car-like install for the start-up figures (None: this one)
+    car_python: str | None = None
     lines: list[str] = field(default_factory=list)
     datasets: dict[str, str] = field(default_factory=dict)
     figure_files: list[str] = field(default_factory=list)

@@ -28,7 +28,8 @@ def performance_section(ctx: ReportContext) -> None:
 
     skip = tuple(s for s in SECTIONS if s not in QUICK_SECTIONS) if ctx.quick else ()
     result = run_suite(str(CONFIG), quick=BENCH_QUICK_PLAN or ctx.quick,
-                       work_dir=ctx.scratch / "bench", skip=skip, progress=note)
+                       work_dir=ctx.scratch / "bench", skip=skip, progress=note,
+                       car_python=ctx.car_python)
     trace = result["sections"].get("control_step_real_trace", {}).get("trace")
     if trace:  # the recorded bus of the real-trace scenario (a shared reference, not data)
         from sim_harness.bench.loop_body import AR23_TRACE
