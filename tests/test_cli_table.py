@@ -113,7 +113,8 @@ ROWS: dict[tuple[str, ...], Row] = {
     ),
     ("report",): Row(
         # the thermal section needs no data set (tests/test_report.py runs every section)
-        base={"--out": "{out}/reports", "--only": ["thermal"], "--quick": True, "--quiet": True},
+        base={"--out": "{out}/reports", "--only": ["thermal"], "--quick": True, "--quiet": True,
+              "--car-python": "{python}"},
         variants=({"--jobs": "1", "--data-dir": "{fixtures}"},),
         refused=(({"--only": ["nosuch"]}, "--only"), ({"--jobs": "0"}, "--jobs")),
     ),
