@@ -41,10 +41,13 @@ def performance_section(ctx: ReportContext) -> None:
         " it was shared (the load average at each section's start is listed); they are reported,"
         " never asserted (`tests/test_perf_budgets.py` holds the loose regression bounds)."
         " Command: `powerctl bench" + (" --quick" if BENCH_QUICK_PLAN or ctx.quick else "")
+        + (" --car-python PY" if ctx.car_python else "")
         + " --json OUT` (the bench's short plan: fewer repeats, one simulator run, the first"
         " 5 min of the replay log; without `--quick` it runs the long plan). `make bench`"
         " compiles the hot path first, as `make report` does; the build timed here is named"
-        " under *Machine*.")
+        " under *Machine*."
+        + (" The start-up is measured in PY, a car-like install (`pip install .`, core"
+           " dependencies only: `make report` makes `.venv-car`)." if ctx.car_python else ""))
     if skip:
         ctx.text("Sections run: " + ", ".join(QUICK_SECTIONS) + ".")
     ctx.code("\n".join(table_lines(result, provenance=False)))
