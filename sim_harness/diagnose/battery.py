@@ -609,6 +609,10 @@ class BatteryProblem:
         return np.concatenate([np.asarray((val.voltage_v - sim.voltage_v)[val.mask], dtype=float)
                                for val, sim in zip(self.vals, sims, strict=True)])
 
+    def validation_record_sizes(self) -> list[int]:
+        """Samples of each VAL record in ``residual`` (its evaluation mask), in order."""
+        return [int(np.count_nonzero(val.mask)) for val in self.vals]
+
     def score_residual(self, fitted: BatteryFit) -> FloatArray | None:
         """measured − model on the score records [V] (their start SoC estimated like VAL's, the
         model fixed); None without score records."""

@@ -5,6 +5,7 @@ Usage::
     powerctl diagnose battery --data CAL.csv [CAL2.csv ...] --validate VAL.csv [VAL2.csv ...]
         --ocv OCV.csv --capacity-ah Q [--params P] [--initial-soc S0] --json OUT.json
         [--plots DIR] [--save-params FINAL.json] [--score SCORE.csv ...]
+        [--choose-by pooled|per-record]
     powerctl diagnose battery --budget --params P --validate VAL.mat|VAL.csv [...]
         [--knee-s 60] [--edge-step-a 0.5] [--current-bins] [--json OUT.json]
     powerctl diagnose thermal --data CAL.csv --validate VAL.csv --config config/et17.toml
@@ -32,6 +33,7 @@ from typing import Any
 from controller.cli_contract import InputDir, InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.diagnose.core import CHOOSE_BY
 from sim_harness.progress import add_quiet_option, note, set_quiet
 
 #: The description shown by ``--help``: what the loop does and what it writes.
@@ -75,7 +77,7 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
 #: ``diagnose battery`` options of the residual loop (required: the first four) and of --budget.
 _LOOP_REQUIRED = ("data", "ocv", "capacity_ah", "json")
 _LOOP_ONLY = ("data", "ocv", "capacity_ah", "save_params", "initial_soc", "score", "plots",
-              "min_gain", "max_steps")
+              "min_gain", "max_steps", "choose_by")
 _BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
 
 
@@ -99,6 +101,10 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-period-s", type=float, default=1.0,
                         help="block-average faster records to this period before fitting [s] "
                         "(default 1; smaller keeps current peaks for nonlinear effects, slower)")
+    parser.add_argument("--choose-by", default=None, choices=CHOOSE_BY,
+                        help="how a candidate's validation RMSE cut is measured: 'pooled' (all "
+                        "--validate records as one, the default) or 'per-record' (the mean of "
+                        "each record's relative cut, so every record counts equally)")
     budget = parser.add_argument_group(
         "error budget (--budget: no loop; --params on each --validate record)")
     budget.add_argument("--budget", action="store_true",
@@ -156,6 +162,8 @@ def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         if not 0.0 <= args.min_gain < 1.0:
             raise InputError(f"--min-gain {args.min_gain}: expected a fraction 0 ≤ g < 1")
         kw["min_gain"] = args.min_gain
+    if getattr(args, "choose_by", None) is not None:
+        kw["choose_by"] = args.choose_by
     if args.max_steps is not None:
         if args.max_steps < 0:
             raise InputError(f"--max-steps {args.max_steps}: expected ≥ 0")

@@ -11,7 +11,11 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    it on VAL and ranks by the validation BIC  n_eff ln(SSE/n) + k ln(n_eff), where n_eff is the
    number of effectively independent residual samples (lag-1 autocorrelation);
 4. adds, of the candidates that cut the validation RMSE by more than ``min_gain`` (a fraction)
-   and lower the BIC, the one with the lowest BIC; repeats;
+   and lower the BIC, the one with the lowest BIC; repeats. With ``choose_by="per-record"``
+   (problems with several validation records) the cut is the mean over the records of each
+   record's relative RMSE cut, so every record counts equally whatever its error, and the best
+   passing candidate is the one with the largest such cut; the pooled BIC must still fall, so an
+   effect that helps the small-error records by making the large-error ones worse is refused;
 4b. when no single candidate passes, tries the pairs of the ``PAIR_POOL`` candidates with the
    lowest validation RMSE (two effects that offset each other — a heat source and a heat path
    — can each make the fit worse alone); of the pairs that earn two steps' worth (an RMSE cut
@@ -44,6 +48,8 @@ UNEXPLAINED_LAG_S = 10.0
 NOISE_FACTOR = 1.3
 #: When no single candidate passes, the pairs of this many best single candidates are tried.
 PAIR_POOL = 4
+#: How the validation RMSE cut of a candidate is measured (module docstring, step 4).
+CHOOSE_BY = ("pooled", "per-record")
 
 
 class Fitted(Protocol):
@@ -270,6 +276,8 @@ class CandidateScore:
     n_params: int
     fitted: Any = field(repr=False)
     residual: FloatArray = field(repr=False)
+    #: validation RMSE of each validation record (problems that have several), SI
+    record_rmse: tuple[float, ...] = ()
 
 
 @dataclass
@@ -295,6 +303,8 @@ class LoopResult:
     final_intervals: dict[str, tuple[float, float]] = field(default_factory=dict)
     #: effects the CAL records cannot tell apart (problems that check it)
     identifiability: list[str] = field(default_factory=list)
+    #: how the validation RMSE cut was measured (one of ``CHOOSE_BY``)
+    choose_by: str = "pooled"
 
 
 def _evidence(problem: Problem, effect: str, char: Characterisation) -> str:
@@ -304,6 +314,26 @@ def _evidence(problem: Problem, effect: str, char: Characterisation) -> str:
     rank = 1 + [k for k, _ in ranked].index(reg) if reg in char.correlations else 0
     return (f"residual vs {reg}: r = {r:.2f}, partial r = {pr:.2f} "
             f"(rank {rank} of {len(ranked)} regressors)")
+
+
+def record_rmses(problem: Problem, residual: FloatArray) -> tuple[float, ...]:
+    """RMSE of each validation record's part of ``residual`` (SI; empty when the problem does
+    not say how its validation residual splits into records)."""
+    sizes_of = getattr(problem, "validation_record_sizes", None)
+    if sizes_of is None:
+        return ()
+    sizes = list(sizes_of())
+    if sum(sizes) != residual.size:
+        raise ValueError(f"validation record sizes {sizes} do not add up to the residual's "
+                         f"{residual.size} samples")
+    parts = np.split(residual, np.cumsum(sizes)[:-1])
+    return tuple(float(np.sqrt(np.mean(p**2))) if p.size else 0.0 for p in parts)
+
+
+def per_record_gain(before: Sequence[float], after: Sequence[float]) -> float:
+    """Mean over the records of (RMSE before − after) / before (records at zero error skipped)."""
+    cuts = [(b - a) / b for b, a in zip(before, after, strict=True) if b > 0]
+    return float(np.mean(cuts)) if cuts else 0.0
 
 
 def _score(problem: Problem, effects: tuple[str, ...], start: Any, n_eff: float,
@@ -319,8 +349,12 @@ def _score(problem: Problem, effects: tuple[str, ...], start: Any, n_eff: float,
     if not np.all(np.isfinite(res)):
         return None
     rmse = float(np.sqrt(np.mean(res**2)))
-    say(f"  {name}: validation RMSE {rmse * problem.scale:.4g} {problem.unit}")
-    return CandidateScore(name, rmse, bic(res, cand.n_params, n_eff), cand.n_params, cand, res)
+    per = record_rmses(problem, res)
+    each = (" (per record " + ", ".join(f"{r * problem.scale:.4g}" for r in per) + ")"
+            if len(per) > 1 else "")
+    say(f"  {name}: validation RMSE {rmse * problem.scale:.4g} {problem.unit}{each}")
+    return CandidateScore(name, rmse, bic(res, cand.n_params, n_eff), cand.n_params, cand, res,
+                          per)
 
 
 def _pairs(problem: Problem, scores: list[CandidateScore], current: Any, n_eff: float,
@@ -347,9 +381,11 @@ def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: flo
 
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
              progress: Callable[[str], None] | None = None,
-             intervals: bool = True) -> LoopResult:
+             intervals: bool = True, choose_by: str = "pooled") -> LoopResult:
     """The greedy add-refit-repeat loop (module docstring); ``intervals``: size the named
-    effects with their intervals (problems that can)."""
+    effects with their intervals (problems that can); ``choose_by``: one of ``CHOOSE_BY``."""
+    if choose_by not in CHOOSE_BY:
+        raise ValueError(f"choose_by {choose_by!r}: expected one of {', '.join(CHOOSE_BY)}")
     say = progress or (lambda _m: None)
     base = problem.fit((), None)
     res0 = problem.residual(base)
@@ -361,8 +397,13 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     steps: list[Step] = []
     rounds: list[list[CandidateScore]] = []
     sigma = noise_floor(res0)
+    per_record = choose_by == "per-record"
+    if per_record and len(record_rmses(problem, res0)) < 1:
+        raise ValueError("choose_by 'per-record' needs a problem that splits its validation "
+                         "residual into records")
     while len(steps) < max_steps:
         rmse_cur = float(np.sqrt(np.mean(res_cur**2)))
+        records_cur = record_rmses(problem, res_cur) if per_record else ()
         bic_cur = bic(res_cur, current.n_params, n_eff)
         if rmse_cur <= NOISE_FACTOR * sigma:
             say(f"stop: RMSE {rmse_cur * problem.scale:.4g} {problem.unit} is at the noise floor "
@@ -378,22 +419,29 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         rounds.append(scores)
         if not scores:
             break
-        def gain(sc: CandidateScore, rmse_now: float = rmse_cur) -> float:
+        def gain(sc: CandidateScore, rmse_now: float = rmse_cur,
+                 each_now: tuple[float, ...] = records_cur) -> float:
+            if per_record:
+                return per_record_gain(each_now, sc.record_rmse)
             return (rmse_now - sc.rmse) / rmse_now if rmse_now > 0 else 0.0
+
+        def rank(sc: CandidateScore) -> float:  # lower is better
+            return -gain(sc) if per_record else sc.bic
 
         passing = [sc for sc in scores if gain(sc) > min_gain and sc.bic < bic_cur]
         if passing:
-            best = min(passing, key=lambda sc: sc.bic)
+            best = min(passing, key=rank)
             steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, ""))
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
                 f"{steps[-1].rmse_after:.4g}")
             current, res_cur = best.fitted, best.residual
             char_cur = characterise(problem, current, res_cur)
             continue
-        best = min(scores, key=lambda sc: sc.bic)
+        best = min(scores, key=rank)
         why = (f"needs > {100 * min_gain:.0f} %" if gain(best) <= min_gain
                else "validation BIC does not improve")
-        say(f"best candidate {best.effect} gains {100 * gain(best):.1f} % ({why})")
+        say(f"best candidate {best.effect} gains {100 * gain(best):.1f} % "
+            f"({'mean per record; ' if per_record else ''}{why})")
         pairs = (_pairs(problem, scores, current, n_eff, say)
                  if len(steps) + 2 <= max_steps else [])
         if pairs:
@@ -404,7 +452,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         if not passing:
             say("stop: no candidate and no pair of candidates passes")
             break
-        pair = min(passing, key=lambda sc: sc.bic)
+        pair = min(passing, key=rank)
         first, second = pair.effect.split(" + ")
         alone = next(sc for sc in scores if sc.effect == first)
         note = (f"; added with {second} as a pair: alone it changes the validation RMSE by "
@@ -441,7 +489,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
             score_final = error_stats(r_final, problem.scale)
     return LoopResult(base, res0, stats0, char0, steps, current, res_cur, char_cur,
                       rounds, unexplained, sigma, score_base, score_final, final_params,
-                      final_intervals, notes)
+                      final_intervals, notes, choose_by)
 
 
 def describe_unexplained(problem: Problem, char: Characterisation) -> str | None:
@@ -485,6 +533,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
              if result.score_baseline is not None and result.score_final is not None else None)
     return {
         "model": problem.model_name,
+        "choose_by": result.choose_by,
         "baseline": result.baseline_stats.to_dict(unit),
         "steps": steps,
         "final": {
@@ -507,7 +556,10 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
         "baseline_residual": result.baseline_char.to_dict(unit),
         "candidates": [
             [{"effect": c.effect, "rmse": _r(c.rmse * problem.scale), "bic": _r(c.bic, 2),
-              "n_params": c.n_params} for c in sorted(rnd, key=lambda c: c.bic)]
+              "n_params": c.n_params,
+              **({"record_rmse": [_r(r * problem.scale) for r in c.record_rmse]}
+                 if len(c.record_rmse) > 1 else {})}
+             for c in sorted(rnd, key=lambda c: c.bic)]
             for rnd in result.rounds
         ],
     }

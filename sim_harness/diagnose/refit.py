@@ -41,6 +41,7 @@ class RouteOptions:
     fit_period_s: float = 0.2  # block means for the loop's fit [s]
     max_steps: int = 5  # most effects the loop adds
     min_gain: float = 0.10  # fraction of the CHOOSE RMSE an effect must cut
+    choose_by: str = "pooled"  # how that cut is measured (``core.CHOOSE_BY``)
     tick_stride: int = 10  # validate limits: a window every N-th estimator tick
     jobs: int = 2
     config: str | None = None  # vehicle config of validate limits (None: its default)
@@ -147,7 +148,7 @@ def run_route(resolved: ResolvedSplit, registry: Registry, out: Path, before: Pa
     _powerctl(["diagnose", "battery", "--data", *csvs("fit"), "--validate", *csvs("choose"),
                "--ocv", str(ocv), "--capacity-ah", f"{capacity:g}", "--params", str(base_path),
                "--initial-soc", f"{INITIAL_SOC:g}", "--max-steps", str(options.max_steps),
-               "--min-gain", f"{options.min_gain:g}",
+               "--min-gain", f"{options.min_gain:g}", "--choose-by", options.choose_by,
                "--fit-period-s", f"{options.fit_period_s:g}", "--quiet",
                "--json", str(out / "diagnose.json"), "--save-params", str(loop_file),
                "--plots", str(out / "plots_diagnose")])
@@ -167,6 +168,7 @@ def run_route(resolved: ResolvedSplit, registry: Registry, out: Path, before: Pa
         "fit_period_s": options.fit_period_s,
         "max_steps": options.max_steps,
         "min_gain": options.min_gain,
+        "choose_by": options.choose_by,
         "initial_soc": INITIAL_SOC,
     }
     if chain is not None:

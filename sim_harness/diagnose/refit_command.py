@@ -2,7 +2,7 @@
 
     powerctl diagnose refit --split config/splits/panasonic_18650pf.toml --out DIR
         [--before CELL] [--name NAME] [--data-dir D] [--fit-period-s P] [--max-steps N]
-        [--min-gain G]
+        [--min-gain G] [--choose-by pooled|per-record]
         [--tick-stride N] [--jobs N] [--config CONFIG] [--quiet]
 """
 
@@ -15,6 +15,7 @@ from typing import Any
 from controller.cli_contract import InputDir, InputFile, OutputDir, positive_float, positive_int
 from controller.commands import Command
 from controller.errors import InputError
+from sim_harness.diagnose.core import CHOOSE_BY
 from sim_harness.progress import add_quiet_option, set_quiet
 
 _CELLS = Path(__file__).resolve().parents[2] / "config" / "cells"
@@ -42,6 +43,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="most effects the loop adds (5)")
     parser.add_argument("--min-gain", type=float, default=0.10,
                         help="fraction of the CHOOSE records' RMSE an effect must cut (0.10)")
+    parser.add_argument("--choose-by", default="pooled", choices=CHOOSE_BY,
+                        help="how the CHOOSE records' RMSE cut is measured: 'pooled' (the "
+                        "default) or 'per-record' (the mean of each record's relative cut)")
     parser.add_argument("--tick-stride", type=positive_int, default=10,
                         help="validate limits: a window every N-th estimator tick (10: 1 s)")
     parser.add_argument("--jobs", type=positive_int, default=2,
@@ -79,7 +83,7 @@ def _run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     result = run_route(resolved, registry, out, Path(args.before), name, RouteOptions(
         fit_period_s=args.fit_period_s, max_steps=args.max_steps, min_gain=args.min_gain,
-        tick_stride=args.tick_stride, jobs=args.jobs, config=args.config))
+        choose_by=args.choose_by, tick_stride=args.tick_stride, jobs=args.jobs, config=args.config))
     print_comparison(result)
     print(f"wrote {out / (name + '.json')} and {out / 'refit.json'}")
     return 0
