@@ -230,6 +230,8 @@ def test_missing_params_file_is_one_line_exit_2(pure: str, tmp_path: Path) -> No
 @pytest.mark.parametrize(("args", "expect"), [
     (["--budget"], "--budget needs --params"),
     (["--budget", "--ocv", "OCV"], "--ocv not expected"),
+    (["--budget", "--params", "P", "--choose-by", "per-record"], "--choose-by not expected"),
+    (["--budget", "--params", "P", "--choose-by", "median"], "--choose-by"),
     (["--knee-s", "30"], "required: --data, --ocv, --capacity-ah, --json"),
     (["--budget", "--params", "P", "--knee-s", "nan"], "--knee-s must be"),
     (["--budget", "--params", "P", "--edge-step-a", "0"], "--edge-step-a must be"),

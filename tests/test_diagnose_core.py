@@ -9,8 +9,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pytest
 
-from sim_harness.diagnose.core import run_loop
+from sim_harness.diagnose.core import per_record_gain, report_dict, run_loop
 
 N = 2000
 SIGNAL = np.sin(2 * np.pi * np.arange(N) / 20.0) * np.sqrt(2.0)  # RMSE 1, not white
@@ -104,3 +105,75 @@ def test_no_pair_search_without_room_for_two_steps() -> None:
     prob = FakeProblem(rmse, {"a": 1, "b": 1}, default_rmse=1.2)
     res = run_loop(prob, max_steps=1)  # type: ignore[arg-type]
     assert res.steps == [] and ("a", "b") not in prob.fits
+
+
+def _unit_white(n: int, seed: int) -> np.ndarray:
+    x = np.random.default_rng(seed).standard_normal(n)
+    return np.asarray(x / np.sqrt(np.mean(x**2)))
+
+
+WHITE = (_unit_white(N // 2, 1), _unit_white(N - N // 2, 2))  # RMSE 1 each, white
+
+
+class TwoRecordProblem(FakeProblem):
+    """Two validation records of N/2 samples each (white: the BIC counts every sample):
+    structure → (RMSE of record 1, of record 2)."""
+
+    def __init__(self, rmse: dict[frozenset[str], tuple[float, float]],
+                 extra_params: dict[str, int]) -> None:
+        super().__init__({}, extra_params)
+        self.pair_rmse = rmse
+
+    def residual(self, fitted: FakeFit) -> np.ndarray:
+        big, small = self.pair_rmse.get(frozenset(fitted.effects), self.pair_rmse[frozenset()])
+        return np.concatenate([big * WHITE[0], small * WHITE[1]])
+
+    def validation_record_sizes(self) -> list[int]:
+        return [N // 2, N - N // 2]
+
+
+def test_per_record_choice_lets_the_small_error_record_count() -> None:
+    """k halves the small record's error (the knee at 25 °C), leaving the large one (the cold
+    records) alone: pooled it gains 2 % and is refused, per record 25 % and is added; b gains
+    8 % on the large record only and is refused either way."""
+    rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (4.0, 0.5), frozenset("b"): (3.68, 1.0),
+            frozenset("kb"): (3.68, 0.5)}
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1)  # type: ignore[arg-type]
+    assert pooled.steps == []
+    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
+                    choose_by="per-record")
+    assert [s.effect for s in each.steps] == ["k"] and each.choose_by == "per-record"
+    k = next(c for c in each.rounds[0] if c.effect == "k")
+    assert np.allclose(k.record_rmse, (4.0, 0.5), rtol=1e-3)
+    report = report_dict(TwoRecordProblem(rmse, {"k": 1, "b": 1}), each)  # type: ignore[arg-type]
+    assert report["choose_by"] == "per-record"
+    assert report["candidates"][0][0]["record_rmse"] is not None
+
+
+def test_per_record_choice_refuses_an_effect_that_makes_the_pooled_error_worse() -> None:
+    """w halves the small record's error but adds 10 % to the large one: a per-record mean of
+    +20 %, yet the pooled RMSE and BIC rise, so it is not added."""
+    rmse = {frozenset(): (4.0, 1.0), frozenset("w"): (4.4, 0.5)}
+    res = run_loop(TwoRecordProblem(rmse, {"w": 1}), max_steps=1,  # type: ignore[arg-type]
+                   choose_by="per-record")
+    assert res.steps == []
+    w = res.rounds[0][0]
+    assert abs(per_record_gain((4.0, 1.0), w.record_rmse) - 0.20) < 1e-3
+
+
+def test_per_record_choice_ranks_by_the_mean_record_cut() -> None:
+    """Both pass; b has the lower pooled BIC (it cuts the large record), k the larger mean cut
+    per record: pooled adds b, per record adds k."""
+    rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (3.4, 0.3), frozenset("b"): (2.8, 1.0)}
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1)  # type: ignore[arg-type]
+    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
+                    choose_by="per-record")
+    assert [s.effect for s in pooled.steps] == ["b"]
+    assert [s.effect for s in each.steps] == ["k"]
+
+
+def test_per_record_choice_needs_records() -> None:
+    with pytest.raises(ValueError, match="per-record"):
+        run_loop(FakeProblem({}, {"a": 1}), choose_by="per-record")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="choose_by"):
+        run_loop(FakeProblem({}, {"a": 1}), choose_by="median")  # type: ignore[arg-type]

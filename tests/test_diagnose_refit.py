@@ -144,7 +144,7 @@ def test_route_on_a_tiny_data_set(tmp_path: Path, capsys: pytest.CaptureFixture[
     out = tmp_path / "out"
     code = main(["diagnose", "refit", "--split", str(split_path), "--out", str(out),
                  "--data-dir", str(root), "--fit-period-s", "2", "--max-steps", "1",
-                 "--jobs", "1", "--quiet"])
+                 "--jobs", "1", "--choose-by", "per-record", "--quiet"])
     printed = capsys.readouterr().out
     assert code == 0, printed
     registry = load_registry(root)
@@ -161,6 +161,8 @@ def test_route_on_a_tiny_data_set(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert prov["validation_records"] == {by_cycle["LA92"]: sha[by_cycle["LA92"]]}
     assert prov["score_records"] == {by_cycle["US06"]: sha[by_cycle["US06"]]}
     assert prov["base_params"] == BASE.name
+    assert prov["choose_by"] == "per-record"
+    assert json.loads((out / "diagnose.json").read_text())["choose_by"] == "per-record"
     assert prov["base_params_sha256"] == hashlib.sha256(BASE.read_bytes()).hexdigest()
     assert prov["measurement_chain"]["inherited_from"] == BASE.name
     # no machine path anywhere in the file (the block CSVs the loop read are not named)
