@@ -513,6 +513,11 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
     """OUT.json (its documented layout): model, baseline, steps, final, unexplained (+ details)."""
     unit = problem.unit
     final_stats = error_stats(result.final_residual, problem.scale)
+
+    def per_record(residual: FloatArray) -> dict[str, Any]:
+        each = record_rmses(problem, residual)
+        return {"record_rmse": [_r(r * problem.scale) for r in each]} if len(each) > 1 else {}
+
     base_rmse = result.baseline_stats.rmse
     steps = []
     for s in result.steps:
@@ -522,6 +527,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
             "rmse_before": _r(s.rmse_before),
             "rmse_after": _r(s.rmse_after),
             "params": {k: _r(v, 9) for k, v in s.params.items()},
+            **per_record(s.residual_after),
             "mae_after": _r(s.stats_after.mae),
             "max_after": _r(s.stats_after.max),
             **({"params_interval": {k: [_r(lo, 9), _r(hi, 9)]
@@ -534,7 +540,8 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
     return {
         "model": problem.model_name,
         "choose_by": result.choose_by,
-        "baseline": result.baseline_stats.to_dict(unit),
+        "baseline": {**result.baseline_stats.to_dict(unit),
+                     **per_record(result.baseline_residual)},
         "steps": steps,
         "final": {
             **final_stats.to_dict(unit),
