@@ -148,7 +148,6 @@ def test_per_record_choice_lets_the_small_error_record_count() -> None:
     report = report_dict(TwoRecordProblem(rmse, {"k": 1, "b": 1}), each)  # type: ignore[arg-type]
     assert report["choose_by"] == "per-record"
     assert report["candidates"][0][0]["record_rmse"] is not None
-    assert np.allclose(report["baseline"]["record_rmse"], (4.0, 1.0), rtol=1e-3)
     assert np.allclose(report["steps"][0]["record_rmse"], (4.0, 0.5), rtol=1e-3)
 
 

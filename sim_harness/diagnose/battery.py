@@ -53,7 +53,12 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
+from sim_harness.diagnose.core import (
+    FloatArray,
+    effective_samples,
+    profile_interval,
+    record_rmses,
+)
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -708,11 +713,7 @@ class BatteryProblem:
 
     def _record_rmse_mv(self, fitted: BatteryFit) -> list[float]:
         """Validation RMSE of each VAL record [mV] (evaluation mask)."""
-        out = []
-        for val, sim in zip(self.vals, self.simulate_val(fitted), strict=True):
-            r = (val.voltage_v - sim.voltage_v)[val.mask]
-            out.append(round(1e3 * float(np.sqrt(np.mean(r**2))), 3))
-        return out
+        return [round(1e3 * r, 3) for r in record_rmses(self, self.residual(fitted))]
 
     def sample_period_s(self) -> float:
         """Median VAL sample period [s]."""

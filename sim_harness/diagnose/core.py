@@ -540,8 +540,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
     return {
         "model": problem.model_name,
         "choose_by": result.choose_by,
-        "baseline": {**result.baseline_stats.to_dict(unit),
-                     **per_record(result.baseline_residual)},
+        "baseline": result.baseline_stats.to_dict(unit),
         "steps": steps,
         "final": {
             **final_stats.to_dict(unit),
