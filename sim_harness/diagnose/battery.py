@@ -53,7 +53,12 @@ from controller.battery.extensions import CellExtensions
 from controller.battery.params import CellParameters, parameters_to_dict
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.diagnose.core import FloatArray, effective_samples, profile_interval
+from sim_harness.diagnose.core import (
+    FloatArray,
+    effective_samples,
+    profile_interval,
+    record_rmses,
+)
 
 CANDIDATES = (
     "ocv_hysteresis",
@@ -609,6 +614,10 @@ class BatteryProblem:
         return np.concatenate([np.asarray((val.voltage_v - sim.voltage_v)[val.mask], dtype=float)
                                for val, sim in zip(self.vals, sims, strict=True)])
 
+    def validation_record_sizes(self) -> list[int]:
+        """Samples of each VAL record in ``residual`` (its evaluation mask), in order."""
+        return [int(np.count_nonzero(val.mask)) for val in self.vals]
+
     def score_residual(self, fitted: BatteryFit) -> FloatArray | None:
         """measured − model on the score records [V] (their start SoC estimated like VAL's, the
         model fixed); None without score records."""
@@ -704,11 +713,7 @@ class BatteryProblem:
 
     def _record_rmse_mv(self, fitted: BatteryFit) -> list[float]:
         """Validation RMSE of each VAL record [mV] (evaluation mask)."""
-        out = []
-        for val, sim in zip(self.vals, self.simulate_val(fitted), strict=True):
-            r = (val.voltage_v - sim.voltage_v)[val.mask]
-            out.append(round(1e3 * float(np.sqrt(np.mean(r**2))), 3))
-        return out
+        return [round(1e3 * r, 3) for r in record_rmses(self, self.residual(fitted))]
 
     def sample_period_s(self) -> float:
         """Median VAL sample period [s]."""
