@@ -105,6 +105,19 @@ def _fill_until_refused(bus: ZenohBus, limit: int = 200_000) -> int:
     raise AssertionError(f"the link never filled after {accepted} frames")
 
 
+def _first_refusal(bus: ZenohBus, msg: can.Message, timeout: float,
+                   attempts: int = 200) -> tuple[Exception, float]:
+    """Send ``msg`` with ``timeout`` until a send raises; the exception and how long that send
+    waited [s]."""
+    for _ in range(attempts):
+        t0 = time.monotonic()
+        try:
+            bus.send(msg, timeout=timeout)
+        except Exception as exc:  # the caller checks its type
+            return exc, time.monotonic() - t0
+    raise AssertionError(f"{attempts} sends with timeout={timeout} all found room")
+
+
 def test_send_timeout_is_honoured_against_a_peer_that_stops_reading(
     stuck_peer: dict[str, object],
 ) -> None:
@@ -114,14 +127,16 @@ def test_send_timeout_is_honoured_against_a_peer_that_stops_reading(
         assert accepted >= STOP_AFTER
         msg = can.Message(arbitration_id=0x101, data=b"\x01", is_extended_id=False)
         before = bus.send_timeouts
-        t0 = time.monotonic()
-        with pytest.raises(can.CanOperationError, match=r"timed out after 0\.2 s"):
-            bus.send(msg, timeout=0.2)
-        waited_s = time.monotonic() - t0
+        # The stuck peer's link may still take a frame now and then (its buffers drain into
+        # the peer's own queue): a send that finds room succeeds, as it should; the first one
+        # that finds none must raise once its timeout has passed.
+        exc, waited_s = _first_refusal(bus, msg, timeout=0.2)
+        assert isinstance(exc, can.CanOperationError), exc
+        assert "timed out after 0.2 s" in str(exc)
         assert waited_s >= 0.2
         assert waited_s < 0.2 + 2.0  # loose: the VM stalls, but never the seconds a put blocks
-        with pytest.raises(TimeoutError):  # a stall is recognisable without knowing the bus
-            bus.send(msg, timeout=0)
+        exc, _ = _first_refusal(bus, msg, timeout=0)
+        assert isinstance(exc, TimeoutError)  # a stall is recognisable without knowing the bus
         assert bus.send_timeouts == before + 2
 
         # timeout=None blocks until there is room: still waiting while the peer is stuck...
