@@ -33,6 +33,11 @@ from controller.errors import InputError
 
 ENTRY_POINT_GROUP = "powerctl.commands"
 
+#: What a command whose offline library is missing tells the user to install.
+OFFLINE_EXTRA_HINT = "install the offline extra: pip install '.[offline]'"
+#: The offline packages (the ``offline`` extra and the tools built on it).
+OFFLINE_PACKAGES = ("sim_harness", "scipy", "matplotlib", "tqdm", "filterpy")
+
 #: The built-in commands: words -> "module:attribute" of their :class:`Command`.
 #: Adding a command is one line here (a nested one, e.g. ("fit", "battery"), joins its group).
 BUILTIN_COMMANDS: dict[tuple[str, ...], str] = {
@@ -128,7 +133,8 @@ def _add(
         cmd.add_arguments(p)
         p.set_defaults(_command=cmd)
     elif isinstance(cmd, str):
-        p = sub.add_parser(name, help=cmd)
+        p = sub.add_parser(name, help=cmd, add_help=False)
+        p.add_argument("_ignored", nargs="*", help=argparse.SUPPRESS)
         p.set_defaults(_unavailable=cmd)
     else:
         sub.add_parser(name)
@@ -140,11 +146,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser(args_list)
         try:
-            args = parser.parse_args(args_list)
+            args, extra = parser.parse_known_args(args_list)
+            if extra and not getattr(args, "_unavailable", None):
+                parser.parse_args(args_list)  # the usual one-line usage error
         except SystemExit as exc:  # a usage error (one line, printed) or --help / --version
             return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
         if getattr(args, "_unavailable", None):
-            print(f"powerctl: this command is {args._unavailable}", file=sys.stderr)
+            print(f"powerctl: error: this command is {args._unavailable}; {OFFLINE_EXTRA_HINT}",
+                  file=sys.stderr)
             return EXIT_BAD_INPUT
         cmd: Command | None = getattr(args, "_command", None)
         if cmd is None:
@@ -154,6 +163,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd.run(args)
     except InputError as exc:
         print(f"powerctl: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ModuleNotFoundError as exc:  # an offline library imported when the work needs it
+        if (exc.name or "").split(".")[0] not in OFFLINE_PACKAGES:
+            raise
+        print(f"powerctl: error: {one_line(exc)}; {OFFLINE_EXTRA_HINT}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as exc:
         return report_interrupted(str(exc))

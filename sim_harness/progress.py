@@ -2,7 +2,9 @@
 
 Bars are tqdm's, on stderr: shown on a terminal, off when stderr is piped or redirected (tqdm's
 ``disable=None``) and off with ``--quiet`` (:func:`set_quiet`; inherited by worker processes
-through the environment). Never used by ``controller/`` (the car prints no progress).
+through the environment). tqdm comes with the ``offline`` extra and is imported only when a bar is
+made; without it (the car's install) every bar is silent. Never used by ``controller/`` (the car
+prints no progress).
 """
 
 from __future__ import annotations
@@ -12,14 +14,53 @@ import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from tqdm import tqdm
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 T = TypeVar("T")
 
 #: Set by :func:`set_quiet`; read by every bar (also in worker processes).
 QUIET_ENV = "POWERCTL_QUIET"
+
+
+class _SilentBar:
+    """What :func:`bar` gives without tqdm (the car's install): iterates, counts, prints nothing
+    but :meth:`write`."""
+
+    disable = True
+
+    def __init__(self, iterable: Iterable[Any] | None = None, **_: Any) -> None:
+        self.iterable = iterable
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter(self.iterable or ())
+
+    def __enter__(self) -> _SilentBar:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        return None
+
+    def update(self, n: float = 1) -> None:
+        """Nothing to draw."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    @staticmethod
+    def write(line: str, file: Any = None) -> None:
+        print(line, file=file or sys.stderr)
+
+
+def _bar_class() -> Any:
+    """tqdm's bar class, or :class:`_SilentBar` when tqdm (the ``offline`` extra) is missing."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _SilentBar
+    return tqdm
 
 
 def add_quiet_option(parser: argparse.ArgumentParser, also: str = "") -> None:
@@ -45,7 +86,10 @@ def bar(iterable: Iterable[T] | None = None, *, desc: str, total: float | None =
         unit: str = "it", **kwargs: Any) -> tqdm[T]:
     """A progress bar on stderr (``with bar(...) as b: b.update(n)`` or ``for x in bar(it)``)."""
     disable: bool | None = True if is_quiet() else None  # None: off when not a terminal
-    return tqdm(iterable, desc=desc, total=total, unit=unit, disable=disable, file=sys.stderr,
+    bar_class = _bar_class()
+    if bar_class is _SilentBar:
+        disable = True
+    return bar_class(iterable, desc=desc, total=total, unit=unit, disable=disable, file=sys.stderr,
                 leave=False, dynamic_ncols=True, **kwargs)
 
 
@@ -59,7 +103,7 @@ def track(iterable: Iterable[T], *, desc: str, total: float | None = None,
 def note(line: str) -> None:
     """A progress line (a stage starting or done): on a terminal and not quiet, else nothing."""
     if not is_quiet() and sys.stderr.isatty():
-        tqdm.write(line, file=sys.stderr)
+        _bar_class().write(line, file=sys.stderr)
 
 
 @contextmanager

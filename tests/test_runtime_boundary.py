@@ -88,3 +88,56 @@ def test_core_dependencies_are_exactly_what_run_imports(run_modules: list[str]) 
         name for name in _third_party_imports(REPO / "controller") if name not in loaded
     ]
     assert not never_loaded, f"core dependencies `powerctl run` does not import: {never_loaded}"
+
+
+#: Runs the CLI with the offline packages (or ``sim_harness`` too) hidden, as on the car install.
+_CLI_WITHOUT = """
+import importlib.abc, json, sys
+hidden = tuple(json.loads(sys.argv[1]))
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in hidden:
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+sys.meta_path.insert(0, Hide())
+from controller.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+_OFFLINE_EXTRA = ["scipy", "matplotlib", "tqdm", "filterpy"]
+
+
+def _cli_without(hidden: list[str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", _CLI_WITHOUT, json.dumps(hidden), *args],
+                          cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
+
+
+@pytest.mark.parametrize("args", [
+    ("check-config", str(CONFIG_ET17)),
+    ("thermal", "describe", "--config", str(CONFIG_ET17)),
+    ("thermal", "check", "--config", str(CONFIG_ET17)),
+    ("sim", "endurance", "--duration", "5", "--no-plots", "--out", "{tmp}"),
+    ("replay", str(REPO / "tests" / "data" / "golden_input.log"), "--config", str(CONFIG_ET17),
+     "--out", "{tmp}/out.log"),
+])
+def test_commands_the_readme_lists_as_car_install_run_without_offline_extra(
+        args: tuple[str, ...], tmp_path: Path) -> None:
+    res = _cli_without(_OFFLINE_EXTRA, *(a.format(tmp=tmp_path) for a in args))
+    assert res.returncode == 0, res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_a_command_needing_the_offline_extra_names_it_in_one_line(tmp_path: Path) -> None:
+    res = _cli_without(_OFFLINE_EXTRA, "sim", "endurance", "--duration", "5",
+                       "--out", str(tmp_path))
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1, res.stderr
+    assert "matplotlib" in res.stderr and "pip install '.[offline]'" in res.stderr
+
+
+def test_an_unavailable_command_takes_any_arguments_and_names_the_extra() -> None:
+    res = _cli_without(["sim_harness"], "fit", "battery", "--data", "x.mat", "--out", "p.toml")
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1, res.stderr
+    assert "unrecognized" not in res.stderr
+    assert "pip install '.[offline]'" in res.stderr
