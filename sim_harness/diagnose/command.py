@@ -346,14 +346,17 @@ BLIND_DESCRIPTION = (
     " auxiliary load), each run through the residual loop beside the same records without it"
     " (the control): from the plain baseline and from the control's fitted model. Prints the"
     " table of injected and fitted sizes and what the loop named; writes DIR/blind.json (every"
-    " row) and DIR/blind.md (the tables). About 15 minutes on two cores; --fast: one record set,"
-    " two injections, one trip pair (under a minute). Never reads the holdout records."
+    " row), DIR/blind.md (the tables), DIR/summary_blind.json (the counts) and, without --fast,"
+    " DIR/blind_full_report.txt (one full loop report). About 15 minutes on two cores; --fast:"
+    " one record set, two injections, one trip pair (under a minute). Never reads the holdout"
+    " records."
 )
 
 
 def _blind_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=OutputDir(what="output folder"),
-                        help="folder for the records' CSVs, blind.json and blind.md (created)")
+                        help="folder for the records' CSVs, blind.json, blind.md,"
+                        " summary_blind.json and blind_full_report.txt (created)")
     parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
                         help="the data folder holding panasonic-18650pf/ and bmw-i3-real-driving/"
                         " (default: POWERCTL_DATA or ../shared/data)")
@@ -380,7 +383,7 @@ def _run_blind(args: argparse.Namespace) -> int:
     summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet,
                         plots=None if args.plots is None else Path(args.plots))
     write_text_atomic(out / "summary_blind.json", json.dumps(summary, indent=1) + "\n")
-    print(f"wrote {out / 'blind.json'} and {out / 'blind.md'}")
+    print(f"wrote {out / 'blind.json'}, {out / 'blind.md'} and {out / 'summary_blind.json'}")
     return 0
 
 
