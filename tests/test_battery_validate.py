@@ -326,3 +326,53 @@ def test_panasonic_accuracy_regression(name: str) -> None:
     for key, achieved in ACHIEVED[name].items():
         assert res[key] is not None and res[key] <= 1.2 * achieved, (key, res[key], achieved)
     assert res["voltage_max_mv"] is not None and res["voltage_max_mv"] > res["voltage_rmse_mv"]
+
+
+def test_drive_cycles_at_an_ambient_with_none_lists_the_available_ones(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.test_datasets import make_dataset
+
+    make_dataset(tmp_path)  # one drive cycle, at 25 °C
+    ppath = tmp_path / "cell.json"
+    save_cell_parameters(synthetic_cell(), ppath)
+    argv = ["validate", "battery", "--params", str(ppath), "--drive-cycles",
+            "--data-dir", str(tmp_path), "--temperatures", "30"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert "no registered drive cycle" in err and "30" in err and "available (°C): 25" in err
+    assert "nothing to validate" not in err
+
+
+def test_records_the_file_was_fitted_or_chosen_on_are_marked_and_left_out_of_the_summary(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sim_harness.datasets.registry import sha256_of
+
+    params = synthetic_cell()
+    data = [tmp_path / f"{name}.csv" for name in ("cal", "val", "unseen")]
+    for k, path in enumerate(data):
+        synthetic_csv(path, params, noise_v=0.002 + 0.001 * k)  # three different records
+    params = CellParameters(**{**params.__dict__, "provenance": {
+        "source": "test", "method": "synthetic",
+        "calibration_file": [f"some/folder/{data[0].name}"],  # the diagnose route: names
+        "validation_records": {f"x/{data[1].name}": sha256_of(data[1])},  # the refit route
+    }})
+    ppath = tmp_path / "cell.json"
+    save_cell_parameters(params, ppath)
+    out = tmp_path / "v.json"
+    assert main(["validate", "battery", "--params", str(ppath), "--data", *map(str, data),
+                 "--json", str(out), "--jobs", "1", "--no-ekf"]) == 0
+    table = capsys.readouterr().out
+    marks = {line.split()[0]: line.split()[-1] for line in table.splitlines()
+             if line.startswith(("cal.csv", "val.csv", "unseen.csv"))}
+    assert marks == {"cal.csv": "fit", "val.csv": "chose", "unseen.csv": "-"}
+    assert "n=1 unseen (2 seen by the fit left out)" in table
+    doc = json.loads(out.read_text())
+    flags = {f["file"]: (f["seen_by_fit"], f["seen_as"]) for f in doc["files"]}
+    assert flags == {"cal.csv": (True, "fit"), "val.csv": (True, "chose"),
+                     "unseen.csv": (False, None)}
+    (summary,) = doc["summary"]
+    assert summary["n_files"] == 1 and summary["n_seen_by_fit"] == 2
+    unseen = next(f for f in doc["files"] if f["file"] == "unseen.csv")
+    assert summary["voltage_rmse_mv"]["mean"] == pytest.approx(unseen["voltage_rmse_mv"],
+                                                               abs=1e-3)

@@ -117,8 +117,15 @@ def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
     if args.drive_cycles:
         if registry is None:
             raise InputError("--drive-cycles needs the data registry (--data-dir or POWERCTL_DATA)")
-        files += [registry.path_of(e)
-                  for e in validation_drive_cycles(registry, args.temperatures)]
+        cycles = validation_drive_cycles(registry, args.temperatures)
+        if not cycles and args.temperatures is not None:
+            held = sorted({e.ambient_c for e in validation_drive_cycles(registry)
+                           if e.ambient_c is not None})
+            raise InputError(
+                "--temperatures " + " ".join(f"{t:g}" for t in args.temperatures)
+                + ": no registered drive cycle at that ambient; available (°C): "
+                + (", ".join(f"{t:g}" for t in held) or "none"))
+        files += [registry.path_of(e) for e in cycles]
     if not files:
         raise InputError("nothing to validate: give --data FILE... or --drive-cycles")
     for f in files:
@@ -162,6 +169,7 @@ def _run(args: argparse.Namespace) -> int:
     from sim_harness.datasets.measurement import chain_of
     from sim_harness.validate.jobs import map_jobs
     from sim_harness.validate.runner import FileResult, ValidationOptions
+    from sim_harness.validate.seen import seen_roles
     from sim_harness.validate.settings import make_settings
 
     params = load_cell_parameters(args.params)
@@ -184,15 +192,24 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = map_jobs(_one, jobs, args.jobs, "validate battery")
     elapsed = time.perf_counter() - t0
+    for row, role in zip(rows, seen_roles(params.provenance, [Path(r["_path"]) for r in rows]),
+                         strict=True):
+        row["seen_by_fit"] = role is not None
+        row["seen_as"] = role
     rows.sort(key=lambda r: (-r["temperature_c"], r["file"]))
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
     _print_table(rows, nominal)
     summary = _summary(rows)
+    if any(r["seen_by_fit"] for r in rows):
+        print("seen: fit = the parameters were fitted on it, chose = the fit chose its effects on"
+              " it (the file's provenance); the summary below is over the unseen records only")
     for s in summary:
         v = s["voltage_rmse_mv"]
         soc = s["soc_rmse_pct"]
+        seen = f" ({s['n_seen_by_fit']} seen by the fit left out)" if s["n_seen_by_fit"] else ""
         print(
-            f"{s['temperature_c']:6.1f} °C  n={s['n_files']}  V RMSE mean {_fmt(v['mean'], 5)} "
+            f"{s['temperature_c']:6.1f} °C  n={s['n_files']} unseen{seen}  V RMSE mean "
+            f"{_fmt(v['mean'], 5)} "
             f"median {_fmt(v['median'], 5)} max {_fmt(v['max'], 5)} mV  MAE mean "
             f"{_fmt(s['voltage_mae_pct_nominal']['mean'], 5, 3)} % of nominal  SoC RMSE mean "
             f"{_fmt(soc['mean'], 4, 2)} median {_fmt(soc['median'], 4, 2)} pts  "
@@ -230,7 +247,7 @@ def _run(args: argparse.Namespace) -> int:
 def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
     head = (
         f"{'file':44s} {'T°C':>5s} {'RMSE':>6s} {'MAE':>6s} {'max':>6s} {'mean':>6s} "
-        f"{'MAE%':>6s} {'SoC':>5s} {'SoCmx':>5s} {'conv+':>6s} {'conv-':>6s}"
+        f"{'MAE%':>6s} {'SoC':>5s} {'SoCmx':>5s} {'conv+':>6s} {'conv-':>6s} {'seen':>5s}"
     )
     print(
         head + "\n" + f"{'':44s} {'':5s} {'mV':>6s} {'mV':>6s} {'mV':>6s} {'mV':>6s} "
@@ -244,7 +261,8 @@ def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
             f"{_fmt(r['voltage_mae_mv'], 6)} {_fmt(r['voltage_max_mv'], 6, 0)} "
             f"{_fmt(ex['voltage_mean_error_mv'], 6)} {_fmt(ex['voltage_mae_pct_nominal'], 6, 3)} "
             f"{_fmt(r['soc_rmse_pct'], 5, 2)} {_fmt(r['soc_max_pct'], 5, 2)} "
-            f"{_fmt(r['convergence_s'], 6, 0)} {_fmt(mid_minus.get('convergence_s'), 6, 0)}"
+            f"{_fmt(r['convergence_s'], 6, 0)} {_fmt(mid_minus.get('convergence_s'), 6, 0)} "
+            f"{r.get('seen_as') or '-':>5s}"
         )
     _ = nominal_v
 
@@ -254,7 +272,8 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     out = []
     for temp in sorted({r["temperature_c"] for r in rows}, reverse=True):
-        group = [r for r in rows if r["temperature_c"] == temp]
+        at_temp = [r for r in rows if r["temperature_c"] == temp]
+        group = [r for r in at_temp if not r.get("seen_by_fit")]
 
         def stats(values: list[Any]) -> dict[str, float | None]:
             vals = [float(v) for v in values if v is not None]
@@ -270,6 +289,7 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             {
                 "temperature_c": temp,
                 "n_files": len(group),
+                "n_seen_by_fit": len(at_temp) - len(group),
                 "voltage_rmse_mv": stats([r["voltage_rmse_mv"] for r in group]),
                 "voltage_mae_mv": stats([r["voltage_mae_mv"] for r in group]),
                 "voltage_mae_pct_nominal": stats(
