@@ -576,3 +576,32 @@ def test_docs_tables_match_dbc() -> None:
             assert float(row[7]) == pytest.approx(sig.offset), (msg.name, sig.name)
             assert row[8] == (sig.unit or "–"), (msg.name, sig.name)
             assert (doc_lo, doc_hi) == pytest.approx((lo, hi)), (msg.name, sig.name)
+
+
+_ONE_MESSAGE_DBC = """VERSION ""
+
+BU_: A
+
+BO_ 514 {name}: 8 A
+ SG_ {name}_Value : 0|16@1+ (1,0) [0|65535] "" A
+"""
+
+
+def test_cantools_overwrite_warning_becomes_one_note_naming_the_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import logging
+
+    from controller.runtime.dbc import CANTOOLS_LOGGER, load_dbc_files
+
+    first, second = tmp_path / "first.dbc", tmp_path / "second.dbc"
+    first.write_text(_ONE_MESSAGE_DBC.format(name="Old"))
+    second.write_text(_ONE_MESSAGE_DBC.format(name="New"))
+    propagate = logging.getLogger(CANTOOLS_LOGGER).propagate
+    db = load_dbc_files([first, second], strict=False)
+    assert db.get_message_by_frame_id(0x202).name == "New"
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"powerctl: note: {second}: Overwriting message 'Old' with 'New'")
+    assert logging.getLogger(CANTOOLS_LOGGER).propagate == propagate
+    load_dbc_files([first], strict=False)
+    assert capsys.readouterr().err == ""
