@@ -128,3 +128,21 @@ def test_candump_and_ms_trace_lines(tmp_path_factory, lines: list[str]) -> None:
                 assert 0 <= msg.arbitration_id < 2**29
         except DataError:
             pass
+
+
+@pytest.mark.parametrize(("name", "content", "where", "expected"), [
+    ("bad.csv", b"a,b\nc,d\n", ":2: not a frame row (got 'c,d')", "python-can's CSV log"),
+    ("bad.csv", b"timestamp,arbitration_id,extended,remote,error,dlc,data\n"
+                b"1.0,0x100,0,0,0,2,AQI=\n1.1,zz,0,0\n", ":3: not a frame row", "CSV log"),
+    ("bad.asc", b"date Thu Dec 24\n\xff\xfe garbage\n", ":2: not text", "Vector ASC text log"),
+])
+def test_junk_log_errors_name_file_line_and_the_format(tmp_path: Path, name: str, content: bytes,
+                                                       where: str, expected: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(DataError) as err:
+        list(read_log(path))
+    message = str(err.value)
+    assert message.startswith(f"{path}{where}"), message
+    assert f"expected {expected}" in message or expected in message
+    assert "unpack" not in message and "codec" not in message and "\n" not in message

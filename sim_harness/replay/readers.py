@@ -123,8 +123,51 @@ def _python_can_messages(p: Path) -> Iterator[can.Message]:
     except ImportError as exc:
         raise DataError(f"{p}: cannot read '{suffix}' logs here ({exc})") from None
     except Exception as exc:  # python-can raises many types on malformed input
-        detail = one_line(exc) if str(exc) else type(exc).__name__
-        raise DataError(f"{p}: unreadable after {n} frames ({detail})") from None
+        raise DataError(_unreadable(p, n, exc)) from None
+
+
+#: What a log of each suffix python-can reads must hold (named in its errors).
+EXPECTED_FORMAT = {
+    ".csv": "python-can's CSV log: the header 'timestamp,arbitration_id,extended,remote,error,"
+            "dlc,data', then one frame a row",
+    ".asc": "a Vector ASC text log",
+    ".trc": "a PCAN trace or a 't ID#HEXDATA' millisecond trace",
+    ".blf": "a Vector BLF binary log",
+    ".mf4": "an ASAM MDF4 bus log",
+}
+
+
+def _unreadable(p: Path, frames_read: int, exc: Exception) -> str:
+    """The one-line error of a log python-can could not read: file:line where it is known (a
+    byte that is not text; the CSV row after the last frame read), the format expected, and
+    what was wrong, without the reader's internals."""
+    expected = EXPECTED_FORMAT.get(p.suffix.lower(), "a CAN log")
+    if isinstance(exc, UnicodeDecodeError):
+        where = f"{p}:{_first_undecodable_line(p)}" if p.suffix.lower() != ".blf" else str(p)
+        return f"{where}: not text (a byte that is not UTF-8); expected {expected}"
+    if p.suffix.lower() == ".csv":
+        line = frames_read + 2  # the header, then one frame a row
+        return f"{p}:{line}: not a frame row (got '{_line_text(p, line)}'); expected {expected}"
+    detail = one_line(exc) if str(exc) else type(exc).__name__
+    return (f"{p}: unreadable after {frames_read} frames ({detail[:80]}); expected {expected}")
+
+
+def _line_text(p: Path, lineno: int) -> str:
+    """Line ``lineno`` of the text file ``p``, shortened to 60 characters."""
+    with p.open("r", encoding="utf-8", errors="replace") as f:
+        line = next(itertools.islice(f, lineno - 1, None), "")
+    return one_line(line.strip()[:60])
+
+
+def _first_undecodable_line(p: Path) -> int:
+    """The number of the first line of ``p`` that is not UTF-8 (0 when every line is)."""
+    with p.open("rb") as f:
+        for lineno, raw in enumerate(f, 1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError:
+                return lineno
+    return 0
 
 
 def read_frames(path: str | Path) -> Iterator[RawFrame]:
