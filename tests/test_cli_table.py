@@ -178,7 +178,7 @@ ROWS: dict[tuple[str, ...], Row] = {
     ("validate", "vehicle"): Row(
         base={"--params": "{vehicle}", "--data": ["{trip}"]},
         variants=({"--json": "{out}/v.json", "--battery": "{cell}", "--series": "96",
-                   "--quality": True},),
+                   "--quality": True, "--quiet": True},),
         refused=(({"--series": "96"}, "--battery"),),
     ),
     ("thermal", "describe"): Row(base={"--config": "{et17}"}),

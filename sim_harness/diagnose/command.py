@@ -46,7 +46,7 @@ DESCRIPTION = (
 
 
 def _common(parser: argparse.ArgumentParser, many: bool = False,
-            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV",
+            suffixes: tuple[str, ...] = (".csv",), files: str = "CSVs",
             loop_required: bool = True) -> None:
     """The options every residual loop takes; ``loop_required=False`` leaves --data and --json
     to the command's own check (battery: not needed with --budget)."""
@@ -54,14 +54,16 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     needed = "" if loop_required else "; required by the loop"
     if many:
         parser.add_argument("--data", required=loop_required, nargs="+", type=record,
-                            help=f"calibration {files}(s) (the fit uses them{needed})")
+                            help=f"calibration {files} (the fit uses them{needed})")
         parser.add_argument("--validate", required=True, nargs="+", type=record,
-                            help=f"validation {files}(s) (every score)")
+                            help=f"validation {files} (every candidate effect is scored on "
+                            "them: the loop chooses on them)")
     else:
         parser.add_argument("--data", required=True, type=record,
                             help="calibration CSV (the fit uses it)")
         parser.add_argument("--validate", required=True, type=record,
-                            help="validation CSV (every score)")
+                            help="validation CSV (every candidate effect is scored on it: the loop "
+                        "chooses on it)")
     parser.add_argument("--json", required=loop_required, type=OutputFile(".json"),
                         help=f"OUT.json to write{' (required by the loop)' if needed else ''}")
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
@@ -81,15 +83,16 @@ _BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True, suffixes=(".csv", ".mat"),
-            files="cell record (generic CSV or Panasonic .mat)", loop_required=False)
+            files="cell records (generic CSV or Panasonic .mat)", loop_required=False)
     parser.add_argument("--ocv", default=None, type=InputFile(".csv", what="OCV table"),
                         help="OCV CSV: soc (0..1), ocv_v (required by the loop)")
     parser.add_argument("--capacity-ah", type=float, default=None,
                         help="cell capacity [Ah] (required by the loop)")
     parser.add_argument("--params", default=None,
                         type=InputFile(".json", what="cell parameter file"),
-                        help="baseline cell parameter file (default: 1RC fitted on CAL); with "
-                        "--budget the file whose error is budgeted")
+                        help="baseline cell parameter file (default: a 1RC fitted on the "
+                        "calibration records, --data); with --budget the file whose error is "
+                        "budgeted")
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")

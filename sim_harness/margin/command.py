@@ -1,6 +1,5 @@
-"""``powerctl margin --config config/et17.toml --log RUN [--vehicle F] [--json OUT]``: the
-endurance margin study of Quilici et al. 2026 (their Table 4) on a simulator run or a replayed
-log."""
+"""The endurance margin study of Quilici et al. 2026 (their Table 4) on a simulator run or a
+replayed log: powerctl margin --config config/et17.toml --log RUN [--vehicle F] [--json OUT]."""
 
 from __future__ import annotations
 

@@ -120,10 +120,12 @@ def _check_args(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="constant RMS current [A] (default: the vehicle's [motor] max_current_a)",
     )
-    parser.add_argument("--coolant", type=float, default=25.0, help="coolant temperature [°C]")
+    parser.add_argument("--coolant", type=float, default=25.0,
+                        help="coolant temperature [°C] (default 25)")
     parser.add_argument("--duration", type=positive_float, default=1800.0,
                         help="simulated time [s] (default 1800)")
-    parser.add_argument("--dt", type=positive_float, default=0.1, help="model step [s]")
+    parser.add_argument("--dt", type=positive_float, default=0.1,
+                        help="model step [s] (default 0.1)")
     parser.add_argument(
         "--plot", default=None, type=OutputFile(".png"),
         help="write node temperatures over time to this PNG"
@@ -208,7 +210,7 @@ def _fit_args(parser: argparse.ArgumentParser) -> None:
         "--prior-k",
         type=float,
         default=0.1,
-        help="weak prior: K of RMS error per e-fold away from the start (0 = off)",
+        help="weak prior: K of RMS error per e-fold away from the start (0 = off; default 0.1)",
     )
     add_quiet_option(parser)
 

@@ -54,7 +54,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--tick-stride", type=positive_int, default=1,
-        help="start a window at every N-th estimator tick (1: every tick)",
+        help="start a window at every N-th estimator tick (default 1: every tick)",
     )
     parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
                         help="data folder for the registry")

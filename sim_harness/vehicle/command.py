@@ -84,6 +84,7 @@ def _add_validate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--series", type=positive_int, default=None,
                    help="cells in series for --battery (default 96, the BMW i3)")
     p.add_argument("--quality", action="store_true", help="print the data-quality report")
+    add_quiet_option(p)
 
 
 def _run_validate(args: argparse.Namespace) -> int:
@@ -92,6 +93,7 @@ def _run_validate(args: argparse.Namespace) -> int:
     from sim_harness.vehicle.evaluate import evaluate_trip
     from sim_harness.vehicle.pipeline import format_table, load_checked
 
+    set_quiet(args.quiet)
     params = load_vehicle_parameters(args.params)
     cell = None
     if args.battery:
