@@ -141,3 +141,13 @@ def test_an_unavailable_command_takes_any_arguments_and_names_the_extra() -> Non
     assert res.stderr.count("\n") == 1, res.stderr
     assert "unrecognized" not in res.stderr
     assert "pip install '.[offline]'" in res.stderr
+
+
+def test_margin_runs_without_offline_extra(tmp_path: Path) -> None:
+    from tests.test_margin import write_sim_dir
+
+    write_sim_dir(tmp_path)
+    res = _cli_without(_OFFLINE_EXTRA, "margin", "--config", str(CONFIG_ET17), "--log",
+                       str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    assert "Average battery power (kW)" in res.stdout
