@@ -120,13 +120,15 @@ def _replay(args: argparse.Namespace, controller: Controller, frames: Iterator[A
     from sim_harness.replay.engine import LimitSummary, replay_realtime, replay_stepped
     from sim_harness.replay.signals import SignalTable
 
+    # the bar first (it imports tqdm): nothing slow between opening the writer and the `try`
+    # that stops it, so a Ctrl-C there leaves no output behind
+    progress = bar(desc="replay", unit=" log s", total=args.duration)
     writer = _open_writer(out_path, controller.settings.bus.channel, Path(args.out))
     summary = LimitSummary()
     table = SignalTable(controller, signals_path) if (signals_path or args.json) else None
     error: DataError | None = None
     stats = None
     started = time.perf_counter()
-    progress = bar(desc="replay", unit=" log s", total=args.duration)
     on_tick = _with_progress(table.on_tick if table else None, progress)
     try:
         if args.realtime:
