@@ -48,7 +48,7 @@ DESCRIPTION = (
 
 
 def _common(parser: argparse.ArgumentParser, many: bool = False,
-            suffixes: tuple[str, ...] = (".csv",), files: str = "CSV",
+            suffixes: tuple[str, ...] = (".csv",), files: str = "CSVs",
             loop_required: bool = True) -> None:
     """The options every residual loop takes; ``loop_required=False`` leaves --data and --json
     to the command's own check (battery: not needed with --budget)."""
@@ -56,14 +56,16 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     needed = "" if loop_required else "; required by the loop"
     if many:
         parser.add_argument("--data", required=loop_required, nargs="+", type=record,
-                            help=f"calibration {files}(s) (the fit uses them{needed})")
+                            help=f"calibration {files} (the fit uses them{needed})")
         parser.add_argument("--validate", required=True, nargs="+", type=record,
-                            help=f"validation {files}(s) (every score)")
+                            help=f"validation {files} (every candidate effect is scored on "
+                            "them: the loop chooses on them)")
     else:
         parser.add_argument("--data", required=True, type=record,
                             help="calibration CSV (the fit uses it)")
         parser.add_argument("--validate", required=True, type=record,
-                            help="validation CSV (every score)")
+                            help="validation CSV (every candidate effect is scored on it: the loop "
+                        "chooses on it)")
     parser.add_argument("--json", required=loop_required, type=OutputFile(".json"),
                         help=f"OUT.json to write{' (required by the loop)' if needed else ''}")
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
@@ -83,15 +85,16 @@ _BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
 
 def _battery_args(parser: argparse.ArgumentParser) -> None:
     _common(parser, many=True, suffixes=(".csv", ".mat"),
-            files="cell record (generic CSV or Panasonic .mat)", loop_required=False)
+            files="cell records (generic CSV or Panasonic .mat)", loop_required=False)
     parser.add_argument("--ocv", default=None, type=InputFile(".csv", what="OCV table"),
                         help="OCV CSV: soc (0..1), ocv_v (required by the loop)")
     parser.add_argument("--capacity-ah", type=float, default=None,
                         help="cell capacity [Ah] (required by the loop)")
     parser.add_argument("--params", default=None,
                         type=InputFile(".json", what="cell parameter file"),
-                        help="baseline cell parameter file (default: 1RC fitted on CAL); with "
-                        "--budget the file whose error is budgeted")
+                        help="baseline cell parameter file (default: a 1RC fitted on the "
+                        "calibration records, --data); with --budget the file whose error is "
+                        "budgeted")
     parser.add_argument("--save-params", default=None,
                         type=OutputFile(".json", what="cell parameter file"),
                         help="write the final cell parameter file (controller format) here")
@@ -354,14 +357,17 @@ BLIND_DESCRIPTION = (
     " auxiliary load), each run through the residual loop beside the same records without it"
     " (the control): from the plain baseline and from the control's fitted model. Prints the"
     " table of injected and fitted sizes and what the loop named; writes DIR/blind.json (every"
-    " row) and DIR/blind.md (the tables). About 15 minutes on two cores; --fast: one record set,"
-    " two injections, one trip pair (under a minute). Never reads the holdout records."
+    " row), DIR/blind.md (the tables), DIR/summary_blind.json (the counts) and, without --fast,"
+    " DIR/blind_full_report.txt (one full loop report). About 15 minutes on two cores; --fast:"
+    " one record set, two injections, one trip pair (under a minute). Never reads the holdout"
+    " records."
 )
 
 
 def _blind_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=OutputDir(what="output folder"),
-                        help="folder for the records' CSVs, blind.json and blind.md (created)")
+                        help="folder for the records' CSVs, blind.json, blind.md,"
+                        " summary_blind.json and blind_full_report.txt (created)")
     parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
                         help="the data folder holding panasonic-18650pf/ and bmw-i3-real-driving/"
                         " (default: POWERCTL_DATA or ../shared/data)")
@@ -388,7 +394,7 @@ def _run_blind(args: argparse.Namespace) -> int:
     summary = run_blind(data_dir, out, fast=args.fast, say=print, quiet=args.quiet,
                         plots=None if args.plots is None else Path(args.plots))
     write_text_atomic(out / "summary_blind.json", json.dumps(summary, indent=1) + "\n")
-    print(f"wrote {out / 'blind.json'} and {out / 'blind.md'}")
+    print(f"wrote {out / 'blind.json'}, {out / 'blind.md'} and {out / 'summary_blind.json'}")
     return 0
 
 

@@ -24,7 +24,7 @@ def battery_section(ctx: ReportContext) -> None:
     """Validate each shipped file on every held-ambient drive cycle; tables and plots."""
     from controller.battery.params import load_cell_parameters
     from sim_harness.datasets.registry import validation_drive_cycles
-    from sim_harness.validate.battery_files import summarize, validate_files
+    from sim_harness.validate.battery_files import mark_seen, summarize, validate_files
     from sim_harness.validate.runner import ValidationOptions
     from sim_harness.validate.settings import make_settings
 
@@ -51,26 +51,29 @@ def battery_section(ctx: ReportContext) -> None:
     for name, what in shipped.items():
         params = load_cell_parameters(CELLS / name)
         rows = validate_files(CELLS / name, files, settings, options, registry.root, ctx.jobs)
+        mark_seen(rows, params.provenance)
         results[name] = rows
         ctx.heading(f"`config/cells/{name}`: {what}")
         summary = summarize(rows)
         ctx.table(
-            ["T °C", "files", "V RMSE mean mV", "median", "max", "MAE % of nominal",
+            ["T °C", "unseen files", "seen by the fit (left out)", "V RMSE mean mV", "median", "max", "MAE % of nominal",
              "SoC RMSE mean pts", "median", "convergence median s", "not converged"],
-            [[s["temperature_c"], s["n_files"], s["voltage_rmse_mv"]["mean"],
+            [[s["temperature_c"], s["n_files"], s["n_seen_by_fit"], s["voltage_rmse_mv"]["mean"],
               s["voltage_rmse_mv"]["median"], s["voltage_rmse_mv"]["max"],
               s["voltage_mae_pct_nominal"]["mean"], s["soc_rmse_pct"]["mean"],
               s["soc_rmse_pct"]["median"], s["convergence_s"]["median"], s["n_not_converged"]]
              for s in summary])
         ctx.text(f"Per file ({params.name}; mean err = model − measured; conv ±20: mid-record"
-                 " convergence from +20 / −20 points):")
+                 " convergence from +20 / −20 points; seen: the file's provenance names it as a"
+                 " record it was fitted on (fit) or chose its effects on (chose)):")
         ctx.table(
             ["file", "T °C", "V RMSE mV", "MAE mV", "max mV", "mean err mV", "SoC RMSE pts",
-             "SoC max pts", "conv +20 s", "conv −20 s"],
+             "SoC max pts", "conv +20 s", "conv −20 s", "seen"],
             [[_short(r["file"]), r["temperature_c"], r["voltage_rmse_mv"],
               r["voltage_mae_mv"], r["voltage_max_mv"], r["extra"]["voltage_mean_error_mv"],
               r["soc_rmse_pct"], r["soc_max_pct"], r["convergence_s"],
-              r["extra"]["ekf"].get("mid_minus", {}).get("convergence_s")] for r in rows])
+              r["extra"]["ekf"].get("mid_minus", {}).get("convergence_s"),
+              r["seen_as"] or "—"] for r in rows])
     ctx.heading("Figures")
     _plots(ctx, results)
 

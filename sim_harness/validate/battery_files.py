@@ -61,14 +61,28 @@ def _stats(values: Sequence[Any]) -> dict[str, float | None]:
             "max": round(float(np.max(vals)), 3)}
 
 
+def mark_seen(rows: Sequence[dict[str, Any]], provenance: dict[str, Any]) -> None:
+    """Add ``seen_by_fit`` and ``seen_as`` ("fit", "chose" or None) to each row: the records the
+    parameter file's provenance says it was fitted on or chose its effects on."""
+    from sim_harness.validate.seen import seen_roles
+
+    roles = seen_roles(provenance, [Path(r["_path"]) for r in rows])
+    for row, role in zip(rows, roles, strict=True):
+        row["seen_by_fit"] = role is not None
+        row["seen_as"] = role
+
+
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean, median and max of each figure per ambient temperature (warm to cold)."""
+    """Mean, median and max of each figure per ambient temperature (warm to cold), over the
+    records the parameter file has not seen (rows marked by :func:`mark_seen`)."""
     out = []
     for temp in sorted({r["temperature_c"] for r in rows}, reverse=True):
-        group = [r for r in rows if r["temperature_c"] == temp]
+        at_temp = [r for r in rows if r["temperature_c"] == temp]
+        group = [r for r in at_temp if not r.get("seen_by_fit")]
         out.append({
             "temperature_c": temp,
             "n_files": len(group),
+            "n_seen_by_fit": len(at_temp) - len(group),
             "voltage_rmse_mv": _stats([r["voltage_rmse_mv"] for r in group]),
             "voltage_mae_mv": _stats([r["voltage_mae_mv"] for r in group]),
             "voltage_mae_pct_nominal": _stats(
