@@ -56,8 +56,9 @@ def battery_section(ctx: ReportContext) -> None:
         ctx.heading(f"`config/cells/{name}`: {what}")
         summary = summarize(rows)
         ctx.table(
-            ["T °C", "unseen files", "seen by the fit (left out)", "V RMSE mean mV", "median", "max", "MAE % of nominal",
-             "SoC RMSE mean pts", "median", "convergence median s", "not converged"],
+            ["T °C", "unseen files", "seen by the fit (left out)", "V RMSE mean mV", "median",
+             "max", "MAE % of nominal", "SoC RMSE mean pts", "median", "convergence median s",
+             "not converged"],
             [[s["temperature_c"], s["n_files"], s["n_seen_by_fit"], s["voltage_rmse_mv"]["mean"],
               s["voltage_rmse_mv"]["median"], s["voltage_rmse_mv"]["max"],
               s["voltage_mae_pct_nominal"]["mean"], s["soc_rmse_pct"]["mean"],
