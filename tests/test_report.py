@@ -56,7 +56,8 @@ def test_section_quick_run_writes_its_report(name: str, tmp_path: Path,
     assert f"`powerctl report --out DIR --only {name} --quick`" in text
     assert "cores" in text and "Python 3." in text and "**Not run:**" not in text
     # no machine paths, dates or commit hashes in a generated report
-    for forbidden in (str(REPO), str(tmp_path), "/" + "tmp/", "/" + "work/", "started_utc", "code: "):
+    for forbidden in (str(REPO), str(tmp_path), "/" + "tmp/", "/" + "work/", "started_utc",
+                      "code: "):
         assert forbidden not in text, forbidden
     assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), "a date in the report"
     figures = IMAGE.findall(text)
