@@ -270,92 +270,125 @@ def _resim_notes(rs: dict[str, Any]) -> list[str]:
     return notes
 
 
-def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
-    """The benchmark table (text) with machine, load and budget verdicts (``provenance``: with
-    the start time and the commit, the lines a generated report leaves out)."""
-    m = result["machine"]
-    v = result.get("versions", {})
-    sec = result["sections"]
-    rows: list[tuple[str, Any, str, str]] = []
+Row = tuple[str, Any, str, str]
+"""(label, figure, unit, budget verdict) of one line of the benchmark table."""
 
-    def row(label: str, fig: Any, unit: str, budget: str = "") -> None:
-        rows.append((label, fig, unit, budget))
 
-    def verdict(name: str) -> str:
-        b = result.get("budgets", {}).get(name)
-        if not b:
-            return ""
-        cmp = "≤" if b["sense"] == "max" else "≥"
-        state = {True: "met", False: "MISSED", None: "n/a"}[b["met"]]
-        return f"{cmp} {b['budget']:g}: {state}"
+def _verdict(result: dict[str, Any], name: str) -> str:
+    """The budget cell of figure ``name``: bound and met / MISSED / n/a (empty without a budget)."""
+    b = result.get("budgets", {}).get(name)
+    if not b:
+        return ""
+    cmp = "≤" if b["sense"] == "max" else "≥"
+    state = {True: "met", False: "MISSED", None: "n/a"}[b["met"]]
+    return f"{cmp} {b['budget']:g}: {state}"
 
+
+def _control_step_rows(result: dict[str, Any], sec: dict[str, Any]) -> list[Row]:
+    """The control step (synthetic and real bus), its stages and the decode floor."""
     cs = sec.get("control_step", {})
-    row("control step (decode+EKF+thermal+limits+encode+send)", result.get("control_step_us"),
-        "µs", verdict("control_step_us"))
-    row("  same, thread CPU time", cs.get("control_step_cpu_us"), "µs")
-    for stage, fig in (cs.get("stages_us") or {}).items():
-        row(f"  stage: {stage}", fig, "µs")
-    row("decode floor (cantools Message.decode, same frames)", result.get("decode_floor_us"), "µs")
-    row("step / floor (per run)", result.get("step_over_floor"), "×", verdict("step_over_floor"))
+    rows: list[Row] = [
+        ("control step (decode+EKF+thermal+limits+encode+send)", result.get("control_step_us"),
+         "µs", _verdict(result, "control_step_us")),
+        ("  same, thread CPU time", cs.get("control_step_cpu_us"), "µs", ""),
+    ]
+    rows += [(f"  stage: {stage}", fig, "µs", "")
+             for stage, fig in (cs.get("stages_us") or {}).items()]
+    rows += [
+        ("decode floor (cantools Message.decode, same frames)", result.get("decode_floor_us"),
+         "µs", ""),
+        ("step / floor (per run)", result.get("step_over_floor"), "×",
+         _verdict(result, "step_over_floor")),
+    ]
     rt = sec.get("control_step_real_trace", {})
     if rt.get("control_step_us"):
-        row(f"control step, real bus (AR23 trace, {rt.get('frames_per_tick', 0):.1f} frames/tick)",
-            rt.get("control_step_us"), "µs")
-        row(f"  decode floor (cantools, {rt.get('floor_frames_per_tick', 0):.1f} DBC frames/tick)",
-            rt.get("decode_floor_us"), "µs")
-        row("  step / floor, real bus (per run)", rt.get("step_over_floor"), "×")
-    row("limit computation (published horizon)", result.get("limits_compute_us"), "µs",
-        verdict("limits_compute_us"))
-    lim = sec.get("limits", {})
-    row("limit computation (all horizons + thermal predictor)", lim.get("compute_all_horizons_us"),
-        "µs")
-    ekf = sec.get("ekf", {})
-    row("EKF step (ours, median per run)", ekf.get("ekf_step_us"), "µs")
-    row("EKF step (filterpy, median per run)", ekf.get("filterpy_step_us"), "µs")
-    row("EKF ours / filterpy (per run)", result.get("ekf_over_filterpy"), "×",
-        verdict("ekf_over_filterpy"))
+        rows += [
+            (f"control step, real bus (AR23 trace, {rt.get('frames_per_tick', 0):.1f}"
+             " frames/tick)", rt.get("control_step_us"), "µs", ""),
+            (f"  decode floor (cantools, {rt.get('floor_frames_per_tick', 0):.1f} DBC"
+             " frames/tick)", rt.get("decode_floor_us"), "µs", ""),
+            ("  step / floor, real bus (per run)", rt.get("step_over_floor"), "×", ""),
+        ]
+    return rows
+
+
+def _model_rows(result: dict[str, Any], sec: dict[str, Any]) -> list[Row]:
+    """Limits, EKF, end of discharge, thermal and ECM figures."""
     from sim_harness.bench.end_of_discharge import table_rows as eod_rows
 
-    for label, fig, unit in eod_rows(sec.get("end_of_discharge", {})):
-        row(label, fig, unit)
-    th = sec.get("thermal", {})
-    row("thermal step, both motors (pair, median per run)", th.get("pair_step_us"), "µs")
-    row("thermal predictor max current (median per run)", th.get("max_current_us"), "µs")
-    ecm = sec.get("ecm", {})
-    row("ECM 1 h @ 10 Hz, ours (per run)", ecm.get("ours_s"), "s")
-    row("ECM 1 h @ 10 Hz, PyBaMM Thevenin solve (per run)", ecm.get("pybamm_solve_s"), "s")
-    row("ECM ours / PyBaMM (per run)", result.get("ecm_over_pybamm"), "×")
-    row("closed-loop simulation (per run)", result.get("sim_x_realtime"), "× real time",
-        verdict("sim_x_realtime"))
-    rp = sec.get("replay", {})
-    row("replay end to end (read, step, write; per run)", result.get("replay_x_realtime"),
-        "× real time", verdict("replay_x_realtime"))
-    row("replay end to end (per run)", rp.get("replay_frames_per_s"), "frames/s")
-    row("replay in memory (controller + engine; per run)", rp.get("in_memory_x_realtime"),
-        "× real time")
-    row("replay in memory (per run)", rp.get("in_memory_frames_per_s"), "frames/s")
-    la = sec.get("lateness", {})
-    row("loop lateness at 100 Hz (every tick)", la.get("lateness_us"), "µs")
-    rs = sec.get("resim", {})
-    for name, label in (("local", "sequential"), ("dask1", "Dask, 1 worker"),
-                        ("dask2", "Dask, 2 workers")):
-        if rs.get(name):
-            row(f"resim {label} (per run)", rs[name]["log_hours_per_wall_hour"],
-                "log-h/wall-h")
+    lim, ekf = sec.get("limits", {}), sec.get("ekf", {})
+    th, ecm = sec.get("thermal", {}), sec.get("ecm", {})
+    rows: list[Row] = [
+        ("limit computation (published horizon)", result.get("limits_compute_us"), "µs",
+         _verdict(result, "limits_compute_us")),
+        ("limit computation (all horizons + thermal predictor)",
+         lim.get("compute_all_horizons_us"), "µs", ""),
+        ("EKF step (ours, median per run)", ekf.get("ekf_step_us"), "µs", ""),
+        ("EKF step (filterpy, median per run)", ekf.get("filterpy_step_us"), "µs", ""),
+        ("EKF ours / filterpy (per run)", result.get("ekf_over_filterpy"), "×",
+         _verdict(result, "ekf_over_filterpy")),
+    ]
+    rows += [(label, fig, unit, "")
+             for label, fig, unit in eod_rows(sec.get("end_of_discharge", {}))]
+    rows += [
+        ("thermal step, both motors (pair, median per run)", th.get("pair_step_us"), "µs", ""),
+        ("thermal predictor max current (median per run)", th.get("max_current_us"), "µs", ""),
+        ("ECM 1 h @ 10 Hz, ours (per run)", ecm.get("ours_s"), "s", ""),
+        ("ECM 1 h @ 10 Hz, PyBaMM Thevenin solve (per run)", ecm.get("pybamm_solve_s"), "s", ""),
+        ("ECM ours / PyBaMM (per run)", result.get("ecm_over_pybamm"), "×", ""),
+    ]
+    return rows
+
+
+def _throughput_rows(result: dict[str, Any], sec: dict[str, Any]) -> list[Row]:
+    """Closed-loop simulation, replay, loop lateness and resim figures."""
+    rp, la, rs = sec.get("replay", {}), sec.get("lateness", {}), sec.get("resim", {})
+    rows: list[Row] = [
+        ("closed-loop simulation (per run)", result.get("sim_x_realtime"), "× real time",
+         _verdict(result, "sim_x_realtime")),
+        ("replay end to end (read, step, write; per run)", result.get("replay_x_realtime"),
+         "× real time", _verdict(result, "replay_x_realtime")),
+        ("replay end to end (per run)", rp.get("replay_frames_per_s"), "frames/s", ""),
+        ("replay in memory (controller + engine; per run)", rp.get("in_memory_x_realtime"),
+         "× real time", ""),
+        ("replay in memory (per run)", rp.get("in_memory_frames_per_s"), "frames/s", ""),
+        ("loop lateness at 100 Hz (every tick)", la.get("lateness_us"), "µs", ""),
+    ]
+    rows += [(f"resim {label} (per run)", rs[name]["log_hours_per_wall_hour"], "log-h/wall-h", "")
+             for name, label in (("local", "sequential"), ("dask1", "Dask, 1 worker"),
+                                 ("dask2", "Dask, 2 workers")) if rs.get(name)]
     if rs.get("scaling_efficiency_2"):
-        row("resim scaling efficiency, 2 workers (per run)", rs["scaling_efficiency_2"], "×")
-        row("resim engine overhead per log (Dask, per run)", rs.get("overhead_per_log_s"), "s")
+        rows += [
+            ("resim scaling efficiency, 2 workers (per run)", rs["scaling_efficiency_2"], "×",
+             ""),
+            ("resim engine overhead per log (Dask, per run)", rs.get("overhead_per_log_s"), "s",
+             ""),
+        ]
+    return rows
+
+
+def _startup_rows(result: dict[str, Any], sec: dict[str, Any]) -> list[Row]:
+    """Start-up time to the first frame, import time and memory."""
     su = sec.get("startup", {})
-    row("start-up: process start to first PowerLimits frame", result.get("first_frame_s"), "s",
-        verdict("first_frame_s"))
-    row("start-up: import controller.service", su.get("import_service_s"), "s")
-    row("start-up: peak RSS after that import", su.get("max_rss_mb"), "MB")
-    out = [
+    return [
+        ("start-up: process start to first PowerLimits frame", result.get("first_frame_s"), "s",
+         _verdict(result, "first_frame_s")),
+        ("start-up: import controller.service", su.get("import_service_s"), "s", ""),
+        ("start-up: peak RSS after that import", su.get("max_rss_mb"), "MB", ""),
+    ]
+
+
+def _header_lines(result: dict[str, Any], provenance: bool) -> list[str]:
+    """Start time and commit (with ``provenance``), machine, hot path, versions, column heads."""
+    m = result["machine"]
+    v = result.get("versions", {})
+    git = result.get("git") or {}
+    provenance_lines = [
         f"powerctl bench — {result['started_utc']}{' (quick)' if result.get('quick') else ''}",
-        f"code: {(result.get('git') or {}).get('commit')}"
-        f"{' + uncommitted changes' if (result.get('git') or {}).get('dirty') else ''}",
+        f"code: {git.get('commit')}{' + uncommitted changes' if git.get('dirty') else ''}",
     ] if provenance else []
-    out += [
+    return [
+        *provenance_lines,
         f"machine: {m.get('cpu_model')}, {m.get('cores')} cores ({m.get('usable_cores')} usable);"
         f" load average start {m.get('load_average_start')}, end {m.get('load_average_end')}",
         _hot_path_line(m.get("hot_path") or {}),
@@ -363,17 +396,24 @@ def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
         "",
         f"{'figure':<56} {'median':>10} {'p99':>10} {'max':>10}  {'unit':<12} budget",
     ]
-    for label, fig, unit, budget in rows:
-        if isinstance(fig, dict):
-            out.append(f"{label:<56} {_fmt(fig.get('median')):>10} {_fmt(fig.get('p99')):>10}"
-                       f" {_fmt(fig.get('max')):>10}  {unit:<12} {budget}")
-        else:
-            out.append(f"{label:<56} {'—':>10} {'—':>10} {'—':>10}  {unit:<12} {budget}")
-    notes = []
-    for key in ("ecm_over_pybamm", "sim_x_realtime", "replay_x_realtime", "ekf_over_filterpy",
-                "first_frame_s"):
-        if result.get(key) is None and result.get(f"{key}_reason"):
-            notes.append(f"{key}: not measured — {result[f'{key}_reason']}")
+
+
+def _row_line(label: str, fig: Any, unit: str, budget: str) -> str:
+    """One table line: median, p99 and max of a figure (dashes when it was not measured)."""
+    if isinstance(fig, dict):
+        return (f"{label:<56} {_fmt(fig.get('median')):>10} {_fmt(fig.get('p99')):>10}"
+                f" {_fmt(fig.get('max')):>10}  {unit:<12} {budget}")
+    return f"{label:<56} {'—':>10} {'—':>10} {'—':>10}  {unit:<12} {budget}"
+
+
+def _measurement_notes(result: dict[str, Any], sec: dict[str, Any]) -> list[str]:
+    """Why headline figures are missing, and the ECM, replay, control step and lateness details."""
+    notes = [f"{key}: not measured — {result[f'{key}_reason']}"
+             for key in ("ecm_over_pybamm", "sim_x_realtime", "replay_x_realtime",
+                         "ekf_over_filterpy", "first_frame_s")
+             if result.get(key) is None and result.get(f"{key}_reason")]
+    ecm, rp = sec.get("ecm", {}), sec.get("replay", {})
+    cs, la = sec.get("control_step", {}), sec.get("lateness", {})
     if ecm.get("voltage_rms_diff_mv") is not None:
         notes.append(f"ECM cross-check vs PyBaMM: voltage difference RMS"
                      f" {ecm['voltage_rms_diff_mv']:.3f} mV,"
@@ -389,16 +429,27 @@ def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
                      f" {_fmt(cs.get('frames_decoded_per_s'), 0)} frames/s (from the median);"
                      f" send = {cs.get('send')}")
     if la:
-        hist = ", ".join(
-            f"[{b['lo_ms']:g},{'∞' if b['hi_ms'] is None else format(b['hi_ms'], 'g')}) ms:"
-            f" {b['count']}" for b in la["histogram_ms"] if b["count"])
-        notes.append(f"loop lateness over {la['wall_s']:.0f} s: {la['ticks']} ticks"
-                     f" (expected {la['expected_ticks']}), {la['overruns']} overruns,"
-                     f" {la['skipped_ticks']} skipped, worst {la['worst_lateness_ms']:.1f} ms;"
-                     f" histogram {hist} (reported, not asserted)")
+        notes.append(_lateness_note(la))
+    return notes
+
+
+def _lateness_note(la: dict[str, Any]) -> str:
+    """Ticks, overruns, worst lateness and the histogram of the lateness section."""
+    hist = ", ".join(
+        f"[{b['lo_ms']:g},{'∞' if b['hi_ms'] is None else format(b['hi_ms'], 'g')}) ms:"
+        f" {b['count']}" for b in la["histogram_ms"] if b["count"])
+    return (f"loop lateness over {la['wall_s']:.0f} s: {la['ticks']} ticks"
+            f" (expected {la['expected_ticks']}), {la['overruns']} overruns,"
+            f" {la['skipped_ticks']} skipped, worst {la['worst_lateness_ms']:.1f} ms;"
+            f" histogram {hist} (reported, not asserted)")
+
+
+def _section_notes(sec: dict[str, Any]) -> list[str]:
+    """Resim, Zenoh and start-up notes, the load at each section's start, the p99 caveat."""
+    notes: list[str] = []
+    rs, zen, su = sec.get("resim", {}), sec.get("zenoh"), sec.get("startup", {})
     if rs:
         notes += _resim_notes(rs)
-    zen = sec.get("zenoh")
     if zen:
         from sim_harness.bench_zenoh import summary_lines
 
@@ -413,8 +464,18 @@ def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
         for name, s in sec.items())
     notes.append(f"1-min load average at the start of each section: {per_section}")
     notes.append("p99 and max of per-run figures are over the runs (few runs: p99 = max)")
+    return notes
+
+
+def table_lines(result: dict[str, Any], provenance: bool = True) -> list[str]:
+    """The benchmark table (text) with machine, load and budget verdicts (``provenance``: with
+    the start time and the commit, the lines a generated report leaves out)."""
+    sec = result["sections"]
+    rows = (_control_step_rows(result, sec) + _model_rows(result, sec)
+            + _throughput_rows(result, sec) + _startup_rows(result, sec))
+    out = _header_lines(result, provenance) + [_row_line(*r) for r in rows]
     out.append("")
-    out.extend(f"- {n}" for n in notes)
+    out.extend(f"- {n}" for n in _measurement_notes(result, sec) + _section_notes(sec))
     prof = sec.get("profile")
     if prof:
         from sim_harness.bench.profiling import lines as profile_lines
