@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -83,119 +83,202 @@ def _section(result: dict[str, Any], name: str, fn: Callable[[], dict[str, Any]]
     return out
 
 
-def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
-              skip: tuple[str, ...] = (), bench_python: str | None = None,
-              with_profile: bool = False, car_python: str | None = None,
-              progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run every section not in ``skip``; return the full record (JSON-serialisable)."""
-    from sim_harness.bench import ecm_pybamm, lateness, loop_body, models, throughput
+Measure = Callable[[], dict[str, Any]]
 
-    plan = QUICK if quick else FULL
-    work = work_dir or Path("out") / "bench"
-    result: dict[str, Any] = {
+
+@dataclass
+class _SuiteRun:
+    """What the sections of one suite run share: the inputs, and what earlier sections leave for
+    later ones (extra versions; the closed-loop log the replay reads)."""
+
+    config: str
+    plan: Plan
+    quick: bool
+    work: Path
+    bench_python: str | None
+    car_python: str | None
+    progress: Callable[[str], None]
+    extra_versions: dict[str, str | None] = field(default_factory=dict)
+    log_path: Path | None = None
+    log_source: str = "synthetic"
+
+
+def _repo_root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+def _control_step(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import loop_body
+
+    return lambda: loop_body.bench_control_step(run.config, run.plan.control_step_s,
+                                                run.plan.control_step_runs)
+
+
+def _control_step_real_trace(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import loop_body
+
+    return lambda: loop_body.bench_control_step_real_trace(
+        _repo_root(), run.plan.control_step_runs, 30.0 if run.quick else None)
+
+
+def _limits(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import models
+
+    return lambda: models.bench_limits(run.config, run.plan.limits_runs, run.plan.limits_s)
+
+
+def _ekf(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import models
+
+    return lambda: models.bench_ekf(run.config, run.plan.ekf_runs, run.plan.ekf_steps)
+
+
+def _end_of_discharge(run: _SuiteRun) -> Measure:
+    from sim_harness.bench.end_of_discharge import bench_end_of_discharge
+
+    return lambda: bench_end_of_discharge(run.config, run.plan.ekf_runs, run.plan.ekf_steps,
+                                          run.plan.control_step_s)
+
+
+def _thermal(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import models
+
+    return lambda: models.bench_thermal(run.plan.thermal_runs, run.plan.thermal_samples)
+
+
+def _ecm(run: _SuiteRun) -> Measure:
+    """Our ECM against PyBaMM's; PyBaMM's versions go into the record's versions."""
+    from sim_harness.bench import ecm_pybamm
+
+    def ecm() -> dict[str, Any]:
+        from controller.config.loader import load_settings
+
+        settings = load_settings(run.config)
+        cell = settings.resolve(settings.battery.cell_params)
+        fig, reason = ecm_pybamm.run_ecm_vs_pybamm(cell, run.plan.ecm_runs,
+                                                   bench_python=run.bench_python)
+        if fig is None:
+            return {"ecm_over_pybamm": None, "ecm_over_pybamm_reason": reason}
+        _note_pybamm_versions(run, fig)
+        return fig
+
+    return ecm
+
+
+def _note_pybamm_versions(run: _SuiteRun, out: dict[str, Any]) -> None:
+    if isinstance(out.get("pybamm"), str):
+        run.extra_versions["pybamm"] = f"{out['pybamm']} (in {out.get('python')})"
+        for pkg in ("casadi", "pybammsolvers"):
+            ver = (out.get("bench_venv_versions") or {}).get(pkg)
+            if ver:
+                run.extra_versions[pkg] = f"{ver} (benchmark venv)"
+
+
+def _closed_loop(run: _SuiteRun) -> Measure:
+    """The closed-loop simulator; its log becomes the replay section's input."""
+    from sim_harness.bench import throughput
+
+    def closed_loop() -> dict[str, Any]:
+        out = throughput.bench_closed_loop(run.config, run.work, run.plan.sim_runs)
+        if out.get("log"):
+            run.log_path = Path(out["log"])
+            run.log_source = "closed-loop simulator (powerctl sim endurance)"
+        return out
+
+    return closed_loop
+
+
+def _replay(run: _SuiteRun) -> Measure:
+    """Replay the closed-loop log, or a synthetic one when the simulator's log is missing."""
+    from sim_harness.bench import throughput
+
+    plan = run.plan
+
+    def replay() -> dict[str, Any]:
+        path, source = run.log_path, run.log_source
+        if path is None:
+            run.progress(f"bench: writing a {plan.replay_log_s:.0f} s synthetic log (cached)")
+            path = throughput.synthetic_log(run.config, run.work, plan.replay_log_s)
+            source = (f"synthetic ({plan.replay_log_s:.0f} s, sim_harness.synthetic.write_log;"
+                      " the closed-loop simulator's log was not available)")
+            return throughput.bench_replay(run.config, path, plan.replay_runs, source)
+        # the simulator's log: all of it, or its first part in a quick run
+        return throughput.bench_replay(run.config, path, plan.replay_runs, source,
+                                       plan.replay_log_s if run.quick else None)
+
+    return replay
+
+
+def _lateness(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import lateness
+
+    return lambda: lateness.bench_lateness(run.config, run.plan.lateness_s)
+
+
+def _resim(run: _SuiteRun) -> Measure:
+    from sim_harness.bench.resim import bench_resim
+
+    return lambda: bench_resim(run.config, run.work, run.plan.resim_logs, run.plan.resim_log_s,
+                               run.plan.resim_runs, progress=run.progress)
+
+
+def _zenoh(run: _SuiteRun) -> Measure:
+    from sim_harness import bench_zenoh
+
+    return lambda: bench_zenoh.compare(run.plan.zenoh_pings, run.plan.zenoh_flood_s)
+
+
+def _startup(run: _SuiteRun) -> Measure:
+    from sim_harness.bench.startup import bench_startup
+
+    return lambda: bench_startup(run.config, run.plan.startup_runs, run.car_python)
+
+
+def _profile(run: _SuiteRun) -> Measure:
+    from sim_harness.bench import profiling
+
+    return lambda: profiling.profile_control_step(run.config, 2000 if run.quick else 6000)
+
+
+#: Each section's set-up (imports, outside the timing), returning what the section times.
+_MEASURES: dict[str, Callable[[_SuiteRun], Measure]] = {
+    "control_step": _control_step, "control_step_real_trace": _control_step_real_trace,
+    "limits": _limits, "ekf": _ekf, "end_of_discharge": _end_of_discharge, "thermal": _thermal,
+    "ecm": _ecm, "closed_loop": _closed_loop, "replay": _replay, "lateness": _lateness,
+    "resim": _resim, "zenoh": _zenoh, "startup": _startup,
+}
+
+
+def _new_record(config: str, quick: bool) -> dict[str, Any]:
+    """The record before any section: schema, start time, config, machine, commit."""
+    return {
         "schema": 1,
         "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "config": config,
         "quick": quick,
         "machine": {**machine(), "load_average_start": load_average()},
-        "git": git_state(Path(__file__).resolve().parents[2]),
+        "git": git_state(_repo_root()),
         "sections": {},
     }
-    extra_versions: dict[str, str | None] = {}
-    sec = result["sections"]
 
-    def skipped(name: str) -> bool:
-        return name in skip
 
-    if not skipped("control_step"):
-        _section(result, "control_step", lambda: loop_body.bench_control_step(
-            config, plan.control_step_s, plan.control_step_runs), progress)
-    if not skipped("control_step_real_trace"):
-        _section(result, "control_step_real_trace", lambda: loop_body.bench_control_step_real_trace(
-            Path(__file__).resolve().parents[2], plan.control_step_runs,
-            30.0 if quick else None), progress)
-    if not skipped("limits"):
-        _section(result, "limits", lambda: models.bench_limits(
-            config, plan.limits_runs, plan.limits_s), progress)
-    if not skipped("ekf"):
-        _section(result, "ekf", lambda: models.bench_ekf(
-            config, plan.ekf_runs, plan.ekf_steps), progress)
-    if not skipped("end_of_discharge"):
-        from sim_harness.bench.end_of_discharge import bench_end_of_discharge
-
-        _section(result, "end_of_discharge", lambda: bench_end_of_discharge(
-            config, plan.ekf_runs, plan.ekf_steps, plan.control_step_s), progress)
-    if not skipped("thermal"):
-        _section(result, "thermal", lambda: models.bench_thermal(
-            plan.thermal_runs, plan.thermal_samples), progress)
-    if not skipped("ecm"):
-        def ecm() -> dict[str, Any]:
-            from controller.config.loader import load_settings
-
-            settings = load_settings(config)
-            cell = settings.resolve(settings.battery.cell_params)
-            fig, reason = ecm_pybamm.run_ecm_vs_pybamm(cell, plan.ecm_runs,
-                                                       bench_python=bench_python)
-            if fig is None:
-                return {"ecm_over_pybamm": None, "ecm_over_pybamm_reason": reason}
-            return fig
-
-        out = _section(result, "ecm", ecm, progress)
-        if isinstance(out.get("pybamm"), str):
-            extra_versions["pybamm"] = f"{out['pybamm']} (in {out.get('python')})"
-            for pkg in ("casadi", "pybammsolvers"):
-                ver = (out.get("bench_venv_versions") or {}).get(pkg)
-                if ver:
-                    extra_versions[pkg] = f"{ver} (benchmark venv)"
-    log_path: Path | None = None
-    log_source = "synthetic"
-    if not skipped("closed_loop"):
-        out = _section(result, "closed_loop", lambda: throughput.bench_closed_loop(
-            config, work, plan.sim_runs), progress)
-        if out.get("log"):
-            log_path = Path(out["log"])
-            log_source = "closed-loop simulator (powerctl sim endurance)"
-    if not skipped("replay"):
-        def replay() -> dict[str, Any]:
-            path, source = log_path, log_source
-            if path is None:
-                progress(f"bench: writing a {plan.replay_log_s:.0f} s synthetic log (cached)")
-                path = throughput.synthetic_log(config, work, plan.replay_log_s)
-                source = (f"synthetic ({plan.replay_log_s:.0f} s, sim_harness.synthetic.write_log;"
-                          " the closed-loop simulator's log was not available)")
-                return throughput.bench_replay(config, path, plan.replay_runs, source)
-            # the simulator's log: all of it, or its first part in a quick run
-            return throughput.bench_replay(config, path, plan.replay_runs, source,
-                                           plan.replay_log_s if quick else None)
-
-        _section(result, "replay", replay, progress)
-    if not skipped("lateness"):
-        _section(result, "lateness", lambda: lateness.bench_lateness(config, plan.lateness_s),
-                 progress)
-    if not skipped("resim"):
-        from sim_harness.bench.resim import bench_resim
-
-        _section(result, "resim", lambda: bench_resim(
-            config, work, plan.resim_logs, plan.resim_log_s, plan.resim_runs,
-            progress=progress), progress)
-    if not skipped("zenoh"):
-        from sim_harness import bench_zenoh
-
-        _section(result, "zenoh", lambda: bench_zenoh.compare(plan.zenoh_pings,
-                                                              plan.zenoh_flood_s), progress)
-    if not skipped("startup"):
-        from sim_harness.bench.startup import bench_startup
-
-        _section(result, "startup", lambda: bench_startup(config, plan.startup_runs, car_python),
-                 progress)
+def run_suite(config: str, quick: bool = False, work_dir: Path | None = None,
+              skip: tuple[str, ...] = (), bench_python: str | None = None,
+              with_profile: bool = False, car_python: str | None = None,
+              progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    """Run every section not in ``skip``; return the full record (JSON-serialisable)."""
+    run = _SuiteRun(config=config, plan=QUICK if quick else FULL, quick=quick,
+                    work=work_dir or Path("out") / "bench", bench_python=bench_python,
+                    car_python=car_python, progress=progress)
+    result = _new_record(config, quick)
+    for name in SECTIONS:
+        if name not in skip:
+            _section(result, name, _MEASURES[name](run), progress)
     if with_profile:
-        from sim_harness.bench import profiling
-
-        _section(result, "profile", lambda: profiling.profile_control_step(
-            config, 2000 if quick else 6000), progress)
+        _section(result, "profile", _profile(run), progress)
     result["machine"]["load_average_end"] = load_average()
-    result["versions"] = versions(extra_versions)
-    _headline(result, sec)
+    result["versions"] = versions(run.extra_versions)
+    _headline(result, result["sections"])
     return result
 
 
