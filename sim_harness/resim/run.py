@@ -185,10 +185,22 @@ def _progress_line(result: dict[str, Any], cached: bool = False) -> str:
     return f"{result['log']}: {what}{' (cached)' if cached else ''}"
 
 
-def run_resim(request: Request, engine: Engine) -> RunResult:
-    """Run a re-simulation on ``engine`` and write the output folder (module docstring)."""
-    started_utc = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    t_start = time.perf_counter()
+@dataclass
+class _Plan:
+    """A checked request: its logs, both set-ups and the gate (what the phases of a run share)."""
+
+    request: Request
+    logs: list[str]
+    config_id: SetupIdentity
+    baseline_header: dict[str, Any]
+    reference: Reference | None
+    conditions: list[Condition]
+    version: dict[str, Any]
+    vid: str
+
+
+def _plan(request: Request) -> _Plan:
+    """Check the request (one-line InputErrors) and create the output folder."""
     if (request.against is None) == (request.reference is None):
         raise InputError("give exactly one of --against CONFIG and --reference DIR")
     logs = collect_logs(request.logs)
@@ -209,16 +221,19 @@ def run_resim(request: Request, engine: Engine) -> RunResult:
                            "fingerprint": ref_config.get("fingerprint", ""),
                            "controller_id": reference.manifest.get("controller_id")}
     conditions: list[Condition] = [parse_condition(c, metrics) for c in request.fail_if]
-    version, vid = controller_version(), controller_version_id()
-    out = request.out
+    plan = _Plan(request, logs, config_id, baseline_header, reference, conditions,
+                 controller_version(), controller_version_id())
     try:
-        (out / "results").mkdir(parents=True, exist_ok=True)
-        (out / "outputs").mkdir(parents=True, exist_ok=True)
+        (request.out / "results").mkdir(parents=True, exist_ok=True)
+        (request.out / "outputs").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+        raise InputError(f"--out {request.out}: cannot create the folder ({exc.strerror})"
+                         ) from None
+    return plan
 
-    # 1. hash every log where it is read (on the workers)
-    t_hash = time.perf_counter()
+
+def _hash_logs(logs: list[str], engine: Engine) -> tuple[list[str | None], list[str | None]]:
+    """Every log's sha256, hashed where it is read (on the workers), or why it could not be."""
     shas: list[str | None] = [None] * len(logs)
     reasons: list[str | None] = [None] * len(logs)
     with items(len(logs), desc="hashing logs", unit="log") as done:
@@ -230,42 +245,55 @@ def run_resim(request: Request, engine: Engine) -> RunResult:
             done("")
 
         engine.map(hash_log, [os.path.abspath(p) for p in logs], hashed)
-    hash_wall_s = time.perf_counter() - t_hash
+    return shas, reasons
 
-    # 2. cache keys; the cached results; the jobs left
-    results: list[dict[str, Any] | None] = [None] * len(logs)
+
+def _baseline(plan: _Plan, log: str, sha: str
+              ) -> tuple[SetupRef | ReferenceRef, str] | dict[str, Any]:
+    """The log's baseline and cache key, or its failed result (not in the reference run)."""
+    fingerprint = plan.config_id.fingerprint
+    if plan.reference is None:
+        assert plan.request.against is not None
+        setup = SetupRef(os.path.abspath(plan.request.against), plan.baseline_header["fingerprint"])
+        return setup, cache_key(sha, fingerprint, {"against": setup.fingerprint}, plan.vid)
+    entry = plan.reference.by_sha.get(sha)
+    if entry is None or entry.get("status") != "ok":
+        why = ("no log with this content in the reference run" if entry is None else
+               f"it failed in the reference run ({entry.get('reason')})")
+        return failed_result(log, sha, None, f"{log}: {why}")
+    ref = ReferenceRef(os.path.abspath(Path(plan.reference.folder) / entry["outputs"]),
+                       entry["outputs_sha256"])
+    return ref, cache_key(sha, fingerprint, {"reference_outputs": ref.sha256}, plan.vid)
+
+
+def _jobs(plan: _Plan, shas: list[str | None], reasons: list[str | None]
+          ) -> tuple[list[dict[str, Any] | None], list[tuple[int, Job]]]:
+    """Results known already (failed or cached), and the jobs left with their log indices."""
+    results: list[dict[str, Any] | None] = [None] * len(plan.logs)
     jobs: list[tuple[int, Job]] = []
-    config_ref = SetupRef(os.path.abspath(request.config), config_id.fingerprint)
-    for i, log in enumerate(logs):
+    config_ref = SetupRef(os.path.abspath(plan.request.config), plan.config_id.fingerprint)
+    for i, log in enumerate(plan.logs):
         sha = shas[i]
         if sha is None:
             results[i] = failed_result(log, None, None, f"{log}: {reasons[i]}")
             continue
-        baseline: SetupRef | ReferenceRef
-        if reference is None:
-            assert request.against is not None
-            baseline = SetupRef(os.path.abspath(request.against), baseline_header["fingerprint"])
-            key = cache_key(sha, config_id.fingerprint, {"against": baseline.fingerprint}, vid)
-        else:
-            entry = reference.by_sha.get(sha)
-            if entry is None or entry.get("status") != "ok":
-                why = ("no log with this content in the reference run" if entry is None else
-                       f"it failed in the reference run ({entry.get('reason')})")
-                results[i] = failed_result(log, sha, None, f"{log}: {why}")
-                continue
-            baseline = ReferenceRef(os.path.abspath(Path(reference.folder) / entry["outputs"]),
-                                    entry["outputs_sha256"])
-            key = cache_key(sha, config_id.fingerprint,
-                            {"reference_outputs": baseline.sha256}, vid)
-        hit = _cached(out, key)
+        baseline = _baseline(plan, log, sha)
+        if isinstance(baseline, dict):
+            results[i] = baseline
+            continue
+        ref, key = baseline
+        hit = _cached(plan.request.out, key)
         if hit is not None and hit.get("log") == log:
             results[i] = hit
         else:
-            jobs.append((i, Job(log, os.path.abspath(log), sha, key, config_ref, baseline, vid)))
-    cached = sum(1 for r in results if r is not None and r["status"] == "ok")
+            jobs.append((i, Job(log, os.path.abspath(log), sha, key, config_ref, ref, plan.vid)))
+    return results, jobs
 
-    # 3. run the rest, writing each result as it arrives
-    t_run = time.perf_counter()
+
+def _run_jobs(out: Path, engine: Engine, jobs: list[tuple[int, Job]],
+              results: list[dict[str, Any] | None]) -> list[dict[str, Any]]:
+    """Run the jobs, writing each result into ``results`` and ``out`` as it arrives; per-log
+    timing."""
     per_log: list[dict[str, Any]] = []
     with items(len(jobs), desc="re-simulating", unit="log") as done:
         def finished(j: int, value: Outcome | BaseException) -> None:
@@ -288,19 +316,40 @@ def run_resim(request: Request, engine: Engine) -> RunResult:
             done(_progress_line(result))
 
         engine.map(run_log, [job for _, job in jobs], finished)
-    run_wall_s = time.perf_counter() - t_run
-    final = [r for r in results if r is not None]
+    return per_log
 
-    # 4. manifest, gate, summary, report
-    gate = _gate(conditions, final) if conditions else None
-    header = {"config": config_id.as_json(), "baseline": baseline_header,
-              "controller": version, "controller_id": vid}
+
+def _write_summary(plan: _Plan, final: list[dict[str, Any]]
+                   ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Write the manifest, summary, report and plot; the summary and the gate's verdict."""
+    out = plan.request.out
+    gate = _gate(plan.conditions, final) if plan.conditions else None
+    header = {"config": plan.config_id.as_json(), "baseline": plan.baseline_header,
+              "controller": plan.version, "controller_id": plan.vid}
     manifest = {"format": MANIFEST_FORMAT, **header, "logs": [_manifest_entry(r) for r in final]}
     summary = summarize(final, header, gate)
     _write(out / "manifest.json", dump_json(manifest))
     _write(out / "summary.json", dump_json(summary))
     _write(out / "report.md", "\n".join(report_lines(summary, final)).rstrip() + "\n")
     plot_differences(summary, out / PLOT_FILE)
+    return summary, gate
+
+
+def run_resim(request: Request, engine: Engine) -> RunResult:
+    """Run a re-simulation on ``engine`` and write the output folder (module docstring)."""
+    started_utc = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    t_start = time.perf_counter()
+    plan = _plan(request)
+    t_hash = time.perf_counter()
+    shas, reasons = _hash_logs(plan.logs, engine)
+    hash_wall_s = time.perf_counter() - t_hash
+    results, jobs = _jobs(plan, shas, reasons)
+    cached = sum(1 for r in results if r is not None and r["status"] == "ok")
+    t_run = time.perf_counter()
+    per_log = _run_jobs(request.out, engine, jobs, results)
+    run_wall_s = time.perf_counter() - t_run
+    final = [r for r in results if r is not None]
+    summary, gate = _write_summary(plan, final)
     wall_s = time.perf_counter() - t_start
     run_log_s = sum(r.get("duration_s", 0.0) for r in final if r["status"] == "ok"
                     and any(p["log"] == r["log"] for p in per_log))
@@ -316,7 +365,7 @@ def run_resim(request: Request, engine: Engine) -> RunResult:
         "log_hours_per_wall_hour": round(run_log_s / run_wall_s, 2) if run_wall_s > 0 else None,
         "per_log": sorted(per_log, key=lambda p: p["log"]),
     }
-    _write(out / "timing.json", dump_json(timing))
+    _write(request.out / "timing.json", dump_json(timing))
     failed_gate = gate is not None and not gate["passed"]
     return RunResult(final, summary, timing, 1 if failed_gate else 0, cached)
 
