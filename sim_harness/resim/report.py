@@ -132,15 +132,14 @@ def _numeric_names(unit: str) -> tuple[str, str, str]:
     return a, b, c
 
 
-def report_lines(summary: dict[str, Any], results: Sequence[dict[str, Any]]) -> list[str]:
-    """``report.md``: the run's identity, a table of all signals, the plot, a table per signal
-    that differs, the failed logs and the gate."""
+def _identity_lines(summary: dict[str, Any]) -> list[str]:
+    """Title, open-loop caveat and the run's identity table (config, baseline, controller, logs)."""
     logs = summary["logs"]
     base = summary["baseline"]
     against = (f"reference run `{base['reference']}` (its config `{base['config']}`)"
                if "reference" in base else f"`{base['config']}`")
     ctl = summary["controller"]
-    lines = [
+    return [
         f"# Re-simulation: `{summary['config']['config']}` against {against}",
         "",
         f"> {OPEN_LOOP}",
@@ -159,13 +158,18 @@ def report_lines(summary: dict[str, Any], results: Sequence[dict[str, Any]]) -> 
         "Differences are config − baseline, tick by tick, in the signal's unit; a reason change"
         " reads baseline → config.",
         "",
+    ]
+
+
+def _signals_table(signals: dict[str, Any]) -> list[str]:
+    """One row per signal: logs and ticks that differ, and for numbers the size of it."""
+    lines = [
         "## Signals",
         "",
         "| signal | unit | logs that differ | ticks that differ | max abs diff | mean abs diff |"
         " mean diff | largest on |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    signals = summary["signals"]
     for key, s in signals.items():
         if s["kind"] == "numeric":
             mx, ma, md = _numeric_names(s["unit"])
@@ -175,68 +179,99 @@ def report_lines(summary: dict[str, Any], results: Sequence[dict[str, Any]]) -> 
             vals = ["", "", "", ""]
         lines.append(f"| {key} | {s['unit'] or '—'} | {s['logs_differ']} of {s['logs_compared']}"
                      f" | {_pct(s['differ_fraction'])} | " + " | ".join(vals) + " |")
-    differing = [k for k, s in signals.items() if s["ticks_differ"]]
-    lines += ["", "## Where the differences sit", "",
-              f"![share of ticks that differ, by position in the log]({PLOT_FILE})", "",
-              "One row per signal that differs; across: the position in the log (0–100 % of its"
-              f" duration, {WHERE_BINS} parts); colour: the share of ticks there that differ,"
-              " over all compared logs.", ""]
-    ok = [r for r in results if r["status"] == "ok"]
-    for key in differing:
-        s = signals[key]
-        lines += [f"## {key}" + (f" ({s['unit']})" if s["unit"] else ""), ""]
-        rows = [(r, r["signals"][key]) for r in ok
-                if r["signals"].get(key, {}).get("ticks_differ")]
-        if s["kind"] == "numeric":
-            mx, ma, md = _numeric_names(s["unit"])
-            rows.sort(key=lambda rm: (-(rm[1].get(mx) or 0.0), rm[0]["log"]))
-            lines += ["| log | ticks that differ | first at | max abs diff | mean abs diff |"
-                      " mean diff |", "|---|---|---|---|---|---|"]
-            for r, m in rows[:REPORT_ROWS]:
-                lines.append(f"| `{_cell(r['log'])}` | {_pct(m['differ_fraction'])} |"
-                             f" {_g(m['first_differ_s'])} s | {_g(m.get(mx))} | {_g(m.get(ma))}"
-                             f" | {_g(m.get(md))} |")
-        else:
-            rows.sort(key=lambda rm: (-rm[1]["ticks_differ"], rm[0]["log"]))
-            lines += ["| log | ticks that differ | first at |", "|---|---|---|"]
-            for r, m in rows[:REPORT_ROWS]:
-                lines.append(f"| `{_cell(r['log'])}` | {_pct(m['differ_fraction'])} |"
-                             f" {_g(m['first_differ_s'])} s |")
-        if len(rows) > REPORT_ROWS:
-            lines.append(f"\n… and {len(rows) - REPORT_ROWS} more logs (summary.json, results/).")
-        if s["kind"] == "enumeration":
-            lines += ["", "| from (baseline) | to (config) | ticks | time |", "|---|---|---|---|"]
-            for c in s["changes"]:
-                lines.append(f"| {c['from']} | {c['to']} | {c['ticks']} | {_g(c['time_s'])} s |")
-        lines.append("")
+    return lines
+
+
+def _where_lines() -> list[str]:
+    """The heading and caption of the plot of where in the logs the differences sit."""
+    return ["", "## Where the differences sit", "",
+            f"![share of ticks that differ, by position in the log]({PLOT_FILE})", "",
+            "One row per signal that differs; across: the position in the log (0–100 % of its"
+            f" duration, {WHERE_BINS} parts); colour: the share of ticks there that differ,"
+            " over all compared logs.", ""]
+
+
+def _signal_lines(key: str, s: dict[str, Any], ok: Sequence[dict[str, Any]]) -> list[str]:
+    """A signal that differs: its logs, largest difference first (at most ``REPORT_ROWS``), and
+    for an enumeration the changes from baseline to config."""
+    lines = [f"## {key}" + (f" ({s['unit']})" if s["unit"] else ""), ""]
+    rows = [(r, r["signals"][key]) for r in ok
+            if r["signals"].get(key, {}).get("ticks_differ")]
+    if s["kind"] == "numeric":
+        mx, ma, md = _numeric_names(s["unit"])
+        rows.sort(key=lambda rm: (-(rm[1].get(mx) or 0.0), rm[0]["log"]))
+        lines += ["| log | ticks that differ | first at | max abs diff | mean abs diff |"
+                  " mean diff |", "|---|---|---|---|---|---|"]
+        lines += [f"| `{_cell(r['log'])}` | {_pct(m['differ_fraction'])} |"
+                  f" {_g(m['first_differ_s'])} s | {_g(m.get(mx))} | {_g(m.get(ma))}"
+                  f" | {_g(m.get(md))} |" for r, m in rows[:REPORT_ROWS]]
+    else:
+        rows.sort(key=lambda rm: (-rm[1]["ticks_differ"], rm[0]["log"]))
+        lines += ["| log | ticks that differ | first at |", "|---|---|---|"]
+        lines += [f"| `{_cell(r['log'])}` | {_pct(m['differ_fraction'])} |"
+                  f" {_g(m['first_differ_s'])} s |" for r, m in rows[:REPORT_ROWS]]
+    if len(rows) > REPORT_ROWS:
+        lines.append(f"\n… and {len(rows) - REPORT_ROWS} more logs (summary.json, results/).")
+    if s["kind"] == "enumeration":
+        lines += ["", "| from (baseline) | to (config) | ticks | time |", "|---|---|---|---|"]
+        lines += [f"| {c['from']} | {c['to']} | {c['ticks']} | {_g(c['time_s'])} s |"
+                  for c in s["changes"]]
+    lines.append("")
+    return lines
+
+
+def _unchanged_lines(signals: dict[str, Any]) -> list[str]:
+    """The signals identical everywhere, and those that could not be compared (with why)."""
+    lines: list[str] = []
     same = [k for k, s in signals.items() if not s["ticks_differ"]]
     if same:
         lines += ["## Identical on every compared log", "", ", ".join(same), ""]
     incomparable = {k: s["incomparable"] for k, s in signals.items() if s.get("incomparable")}
     if incomparable:
         lines += ["## Not compared", ""]
-        for key, entries in incomparable.items():
-            lines.append(f"- {key}: {entries[0]['reason']} ({len(entries)} logs)")
+        lines += [f"- {key}: {entries[0]['reason']} ({len(entries)} logs)"
+                  for key, entries in incomparable.items()]
         lines.append("")
-    if summary["failed"]:
-        lines += ["## Failed logs", "", "| log | reason |", "|---|---|"]
-        lines += [f"| `{_cell(f['log'])}` | {_cell(f['reason'])} |" for f in summary["failed"]]
-        lines.append("")
-    gate = summary.get("gate")
-    if gate is not None:
-        verdict = "passed" if gate["passed"] else "FAILED"
-        lines += ["## Gate", "", f"Conditions: {', '.join(f'`{c}`' for c in gate['conditions'])}"
-                  f" — **{verdict}**", ""]
-        if gate["violations"]:
-            lines += ["| log | condition | signal | value |", "|---|---|---|---|"]
-            for v in gate["violations"]:
-                lines.append(f"| `{_cell(v['log'])}` | `{v['condition']}` | {v['signal']} |"
-                             f" {_g(v['value'])} |")
-            lines.append("")
-        if gate["unevaluated"]:
-            lines.append(f"Not evaluated (the log failed): {len(gate['unevaluated'])} logs.")
-            lines.append("")
     return lines
+
+
+def _failed_lines(failed: Sequence[dict[str, Any]]) -> list[str]:
+    """The logs that failed, with their reasons (nothing when none did)."""
+    if not failed:
+        return []
+    return (["## Failed logs", "", "| log | reason |", "|---|---|"]
+            + [f"| `{_cell(f['log'])}` | {_cell(f['reason'])} |" for f in failed] + [""])
+
+
+def _gate_lines(gate: dict[str, Any] | None) -> list[str]:
+    """The gate's conditions, verdict, violations and the logs it could not evaluate."""
+    if gate is None:
+        return []
+    verdict = "passed" if gate["passed"] else "FAILED"
+    lines = ["## Gate", "", f"Conditions: {', '.join(f'`{c}`' for c in gate['conditions'])}"
+             f" — **{verdict}**", ""]
+    if gate["violations"]:
+        lines += ["| log | condition | signal | value |", "|---|---|---|---|"]
+        lines += [f"| `{_cell(v['log'])}` | `{v['condition']}` | {v['signal']} |"
+                  f" {_g(v['value'])} |" for v in gate["violations"]]
+        lines.append("")
+    if gate["unevaluated"]:
+        lines.append(f"Not evaluated (the log failed): {len(gate['unevaluated'])} logs.")
+        lines.append("")
+    return lines
+
+
+def report_lines(summary: dict[str, Any], results: Sequence[dict[str, Any]]) -> list[str]:
+    """``report.md``: the run's identity, a table of all signals, the plot, a table per signal
+    that differs, the failed logs and the gate."""
+    signals = summary["signals"]
+    ok = [r for r in results if r["status"] == "ok"]
+    lines = _identity_lines(summary) + _signals_table(signals) + _where_lines()
+    for key, s in signals.items():
+        if s["ticks_differ"]:
+            lines += _signal_lines(key, s, ok)
+    return (lines + _unchanged_lines(signals) + _failed_lines(summary["failed"])
+            + _gate_lines(summary.get("gate")))
 
 
 def plot_differences(summary: dict[str, Any], path: Path) -> None:
