@@ -24,6 +24,8 @@ from __future__ import annotations
 import gc
 import itertools
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +116,109 @@ def cantools_messages(settings: Settings, db: Database, controller: Controller
     return out
 
 
+@dataclass
+class _StepSamples:
+    """What the runs of :func:`bench_control_step` collect (ns per tick; one median per run)."""
+
+    step_ns: list[int] = field(default_factory=list)
+    cpu_ns: list[int] = field(default_factory=list)
+    floor_ns: list[int] = field(default_factory=list)
+    stage_ns: dict[str, list[int]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    ratios: list[float] = field(default_factory=list)
+    step_medians: list[float] = field(default_factory=list)
+    floor_medians: list[float] = field(default_factory=list)
+    n_floor_frames: int = 0
+    n_mapped: int = 0
+
+    def add_run(self, run_step: list[int], run_floor: list[int]) -> None:
+        """One run's ticks: pooled, and its step / floor ratio of medians."""
+        s = summarize_us(run_step)["median"]
+        f = summarize_us(run_floor)["median"]
+        self.step_medians.append(s)
+        self.floor_medians.append(f)
+        self.ratios.append(s / f if f > 0 else float("nan"))
+        self.step_ns.extend(run_step)
+        self.floor_ns.extend(run_floor)
+
+
+def _time_ticks(controller: Controller, ticks: list[list[can.Message]], times: list[float],
+                lookup: list[list[Message | None]], send: Callable[[can.Message], Any],
+                samples: _StepSamples) -> tuple[list[int], list[int]]:
+    """One run (garbage collector off): each tick's step, CPU time and stages, then the cantools
+    decode of the same frames; the step and floor ns per tick."""
+    clock = time.perf_counter_ns
+    cpu_clock = time.thread_time_ns
+    gc_was = gc.isenabled()
+    cpu_ns = samples.cpu_ns
+    stage_ns = samples.stage_ns
+    stages = [0] * 5
+    controller.stage_ns = stages
+    receive = controller.receive
+    step = controller.step
+    run_step: list[int] = []
+    run_floor: list[int] = []
+    gc.collect()
+    gc.disable()
+    for k, tick in enumerate(ticks):
+        t = times[k]
+        c0 = cpu_clock()
+        a = clock()
+        for m in tick:
+            receive(m, t)
+        for out in step(t):
+            send(out)
+        b = clock()
+        cpu_ns.append(cpu_clock() - c0)
+        run_step.append(b - a)
+        stage_ns["decode"].append(stages[0] - a)
+        stage_ns["battery"].append(stages[1] - stages[0])
+        stage_ns["motors"].append(stages[2] - stages[1])
+        stage_ns["limits"].append(stages[3] - stages[2])
+        stage_ns["encode"].append(stages[4] - stages[3])
+        stage_ns["send"].append(b - stages[4])
+        # the floor: cantools decode of the same frames, right after
+        msgs = lookup[k]
+        a = clock()
+        for m, msg in zip(tick, msgs, strict=True):
+            if msg is not None:
+                msg.decode(bytes(m.data))
+        run_floor.append(clock() - a)
+    if gc_was:
+        gc.enable()
+    return run_step, run_floor
+
+
+def _step_record(samples: _StepSamples, ticks: list[list[can.Message]], repeats: int,
+                 floor: str) -> dict[str, Any]:
+    """The section's figures from the collected samples."""
+    stage_ns = samples.stage_ns
+    n_frames = sum(len(t) for t in ticks)
+    decode_total_s = sum(stage_ns["decode"]) / 1e9
+    decode_median_us = summarize_us(stage_ns["decode"])["median"]
+    return {
+        "control_step_us": summarize_us(samples.step_ns),
+        "control_step_cpu_us": summarize_us(samples.cpu_ns),
+        "stages_us": {s: summarize_us(v) for s, v in stage_ns.items()},
+        "decode_floor_us": summarize_us(samples.floor_ns),
+        "step_over_floor": summarize_runs(samples.ratios),
+        "control_step_median_by_run_us": summarize_runs(samples.step_medians),
+        "decode_floor_median_by_run_us": summarize_runs(samples.floor_medians),
+        "frames_per_tick": n_frames / len(ticks),
+        "mapped_frames_per_tick": samples.n_mapped / len(ticks),
+        "unmapped_frames_per_tick": (n_frames - samples.n_mapped) / len(ticks),
+        "floor_frames_per_tick": samples.n_floor_frames / len(ticks),
+        "frames_decoded_per_s": (n_frames / len(ticks) / decode_median_us * 1e6
+                                 if decode_median_us > 0 else None),
+        "frames_decoded_per_s_mean": (n_frames * repeats / decode_total_s) if decode_total_s
+        else None,
+        "ticks_per_run": len(ticks),
+        "runs": repeats,
+        "send": "BusIO.send on a python-can virtual bus with no listener",
+        "floor_frames": floor,
+        "hot_path": hot_path_build(),
+    }
+
+
 def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
                        ticks: list[list[can.Message]] | None = None,
                        floor: str = "mapped", cell: CellParameters | None = None) -> dict[str, Any]:
@@ -131,17 +236,7 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
     if ticks is None:
         ticks = tick_frames(settings, duration_s)
     times = [tick_time_s(ticks, settings, k) for k in range(len(ticks))]
-    step_ns: list[int] = []
-    cpu_ns: list[int] = []
-    floor_ns: list[int] = []
-    stage_ns: dict[str, list[int]] = {s: [] for s in STAGES}
-    ratios: list[float] = []
-    step_medians: list[float] = []
-    floor_medians: list[float] = []
-    n_floor_frames = 0
-    n_mapped = 0
-    clock = time.perf_counter_ns
-    cpu_clock = time.thread_time_ns
+    samples = _StepSamples()
     gc_was = gc.isenabled()
     bus = virtual_bus_io()
     try:
@@ -151,81 +246,17 @@ def bench_control_step(config: str, duration_s: float = 60.0, repeats: int = 3,
                         else cantools_messages(settings, db, controller))
             lookup = [[messages.get((m.arbitration_id, m.is_extended_id)) for m in tick]
                       for tick in ticks]
-            stages = [0] * 5
-            controller.stage_ns = stages
-            receive = controller.receive
-            step = controller.step
-            send = bus.send
-            run_step: list[int] = []
-            run_floor: list[int] = []
-            gc.collect()
-            gc.disable()
-            for k, tick in enumerate(ticks):
-                t = times[k]
-                c0 = cpu_clock()
-                a = clock()
-                for m in tick:
-                    receive(m, t)
-                for out in step(t):
-                    send(out)
-                b = clock()
-                cpu_ns.append(cpu_clock() - c0)
-                run_step.append(b - a)
-                stage_ns["decode"].append(stages[0] - a)
-                stage_ns["battery"].append(stages[1] - stages[0])
-                stage_ns["motors"].append(stages[2] - stages[1])
-                stage_ns["limits"].append(stages[3] - stages[2])
-                stage_ns["encode"].append(stages[4] - stages[3])
-                stage_ns["send"].append(b - stages[4])
-                # the floor: cantools decode of the same frames, right after
-                msgs = lookup[k]
-                a = clock()
-                for m, msg in zip(tick, msgs, strict=True):
-                    if msg is not None:
-                        msg.decode(bytes(m.data))
-                run_floor.append(clock() - a)
-            if gc_was:
-                gc.enable()
-            n_floor_frames = sum(1 for row in lookup for x in row if x is not None)
+            run_step, run_floor = _time_ticks(controller, ticks, times, lookup, bus.send, samples)
+            samples.n_floor_frames = sum(1 for row in lookup for x in row if x is not None)
             mapped = controller.signal_map.message_for
-            n_mapped = sum(1 for tick in ticks for m in tick
-                           if mapped(m.arbitration_id, m.is_extended_id) is not None)
-            s = summarize_us(run_step)["median"]
-            f = summarize_us(run_floor)["median"]
-            step_medians.append(s)
-            floor_medians.append(f)
-            ratios.append(s / f if f > 0 else float("nan"))
-            step_ns.extend(run_step)
-            floor_ns.extend(run_floor)
+            samples.n_mapped = sum(1 for tick in ticks for m in tick
+                                   if mapped(m.arbitration_id, m.is_extended_id) is not None)
+            samples.add_run(run_step, run_floor)
     finally:
         if gc_was:
             gc.enable()
         bus.shutdown()
-    n_frames = sum(len(t) for t in ticks)
-    decode_total_s = sum(stage_ns["decode"]) / 1e9
-    decode_median_us = summarize_us(stage_ns["decode"])["median"]
-    return {
-        "control_step_us": summarize_us(step_ns),
-        "control_step_cpu_us": summarize_us(cpu_ns),
-        "stages_us": {s: summarize_us(v) for s, v in stage_ns.items()},
-        "decode_floor_us": summarize_us(floor_ns),
-        "step_over_floor": summarize_runs(ratios),
-        "control_step_median_by_run_us": summarize_runs(step_medians),
-        "decode_floor_median_by_run_us": summarize_runs(floor_medians),
-        "frames_per_tick": n_frames / len(ticks),
-        "mapped_frames_per_tick": n_mapped / len(ticks),
-        "unmapped_frames_per_tick": (n_frames - n_mapped) / len(ticks),
-        "floor_frames_per_tick": n_floor_frames / len(ticks),
-        "frames_decoded_per_s": (n_frames / len(ticks) / decode_median_us * 1e6
-                                 if decode_median_us > 0 else None),
-        "frames_decoded_per_s_mean": (n_frames * repeats / decode_total_s) if decode_total_s
-        else None,
-        "ticks_per_run": len(ticks),
-        "runs": repeats,
-        "send": "BusIO.send on a python-can virtual bus with no listener",
-        "floor_frames": floor,
-        "hot_path": hot_path_build(),
-    }
+    return _step_record(samples, ticks, repeats, floor)
 
 
 #: The recorded bus of the real-trace scenario (Align AR23, ../shared/reference; not copied).
