@@ -126,6 +126,114 @@ def _cell(
     )
 
 
+def _fixed_fields(record: CellRecord, opt: DriveFitOptions, name: str, chemistry: str
+                  ) -> dict[str, Any]:
+    """The cell's fields the fit does not touch; current limits default to the record's peaks
+    (A, at least 0.1)."""
+    discharge = float(max(np.max(record.current_a), 0.1))
+    charge = float(max(-np.min(record.current_a), 0.1))
+    return {
+        "name": name,
+        "chemistry": chemistry,
+        "voltage_min_v": opt.voltage_min_v,
+        "voltage_max_v": opt.voltage_max_v,
+        "max_discharge_current_a": opt.max_discharge_current_a or discharge,
+        "max_charge_current_a": opt.max_charge_current_a or charge,
+        "nominal_voltage_v": opt.nominal_voltage_v,
+    }
+
+
+def _start_and_bounds(record: CellRecord, nk: int, n_rc: int
+                      ) -> tuple[list[float], list[float], list[float]]:
+    """Start point and bounds of x: R0 and R_k (Ω) on ``nk`` knots, then log tau_k (s)."""
+    tau_bounds = TAU_BOUNDS if n_rc == 2 else TAU_BOUNDS_1RC
+    x0 = [0.03] * nk
+    lo = [R0_BOUNDS[0]] * nk
+    hi = [R0_BOUNDS[1]] * nk
+    for _k in range(n_rc):
+        x0 += [0.01] * nk
+        lo += [R_BOUNDS[0]] * nk
+        hi += [R_BOUNDS[1]] * nk
+    # A branch faster than a few samples is indistinguishable from R0 (and from sampling skew).
+    dt_med = float(np.median(np.diff(record.time_s))) if len(record) > 1 else 0.1
+    for k in range(n_rc):
+        tl, th = tau_bounds[k]
+        if k == 0:
+            tl = max(tl, 5.0 * dt_med)
+        x0.append(math.log(math.sqrt(tl * th)))
+        lo.append(math.log(tl))
+        hi.append(math.log(th))
+    return x0, lo, hi
+
+
+def _fit_warnings(soc_range: tuple[float, float], x: np.ndarray, lo: list[float],
+                  hi: list[float]) -> list[str]:
+    """A record covering under half the SoC range; fitted values on a bound."""
+    warnings = []
+    if soc_range[1] - soc_range[0] < 0.5:
+        warnings.append(
+            "the record covers less than half of the SoC range: knots outside "
+            f"[{soc_range[0]:.2f}, {soc_range[1]:.2f}] are poorly determined"
+        )
+    at_bound = [k for k in range(len(lo)) if x[k] <= lo[k] + 1e-9 or x[k] >= hi[k] - 1e-9]
+    if at_bound:
+        warnings.append(f"{len(at_bound)} fitted value(s) on a bound (indices {at_bound})")
+    return warnings
+
+
+def _drive_provenance(record: CellRecord, ocv: OcvTable, capacity_ah: float, soc0: float,
+                      n_rc: int, nk: int, temp_c: float, fun: np.ndarray, samples: int,
+                      status: tuple[int, int], soc_range: tuple[float, float]) -> dict[str, Any]:
+    """What the fitted file records: method, formula, inputs, residuals (mV), SoC covered."""
+    rmse = float(np.sqrt(np.mean(fun**2)))
+    return {
+        "source": f"drive-record fit of {record.source.name}",
+        "method": (
+            f"{n_rc}RC ECM; OCV and capacity given; R0 and R_k on {nk} SoC knots and constant "
+            "tau_k fitted to the terminal voltage of the whole drive record by "
+            "least_squares(trf) with bounds, open loop from the initial SoC; samples at the "
+            "voltage limit and next to current steps left out; no temperature dependence"
+        ),
+        "formula": "V = OCV(soc) - R0(soc) i - sum_k v_k; "
+        "v_k <- exp(-dt/tau_k) v_k + R_k (1 - exp(-dt/tau_k)) i; soc <- soc - i dt / (3600 Q)",
+        "input_files": [
+            {"path": str(record.source), "sha256": record.sha256, "role": "drive record"},
+            {"path": str(ocv.source), "sha256": ocv.sha256, "role": "OCV(SoC)"},
+        ],
+        "capacity_ah": capacity_ah,
+        "initial_soc": soc0,
+        "record_temperature_c_median": temp_c,
+        "fit_residuals": {
+            "voltage_rmse_mv": round(rmse * 1e3, 3),
+            "voltage_max_mv": round(float(np.max(np.abs(fun))) * 1e3, 3),
+            "samples": samples,
+            "least_squares": {"status": status[0], "nfev": status[1]},
+        },
+        "soc_range_covered": [round(soc_range[0], 4), round(soc_range[1], 4)],
+        "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+
+
+def _with_provenance(cell: CellParameters, provenance: dict[str, Any]) -> CellParameters:
+    """The fitted cell carrying its provenance."""
+    return CellParameters(
+        name=cell.name,
+        chemistry=cell.chemistry,
+        n_rc=cell.n_rc,
+        capacity_ah=cell.capacity_ah,
+        ocv_v=cell.ocv_v,
+        r0_ohm=cell.r0_ohm,
+        r_rc_ohm=cell.r_rc_ohm,
+        tau_rc_s=cell.tau_rc_s,
+        voltage_min_v=cell.voltage_min_v,
+        voltage_max_v=cell.voltage_max_v,
+        max_discharge_current_a=cell.max_discharge_current_a,
+        max_charge_current_a=cell.max_charge_current_a,
+        nominal_voltage_v=cell.nominal_voltage_v,
+        provenance=provenance,
+    )
+
+
 def fit_drive(
     record: CellRecord,
     ocv: OcvTable,
@@ -149,34 +257,8 @@ def fit_drive(
     knots = np.linspace(0.0, 1.0, max(2, opt.n_knots))
     nk = knots.size
     n_rc = opt.n_rc
-    discharge = float(max(np.max(record.current_a), 0.1))
-    charge = float(max(-np.min(record.current_a), 0.1))
-    fixed = {
-        "name": name,
-        "chemistry": chemistry,
-        "voltage_min_v": opt.voltage_min_v,
-        "voltage_max_v": opt.voltage_max_v,
-        "max_discharge_current_a": opt.max_discharge_current_a or discharge,
-        "max_charge_current_a": opt.max_charge_current_a or charge,
-        "nominal_voltage_v": opt.nominal_voltage_v,
-    }
-    tau_bounds = TAU_BOUNDS if n_rc == 2 else TAU_BOUNDS_1RC
-    x0 = [0.03] * nk
-    lo = [R0_BOUNDS[0]] * nk
-    hi = [R0_BOUNDS[1]] * nk
-    for _k in range(n_rc):
-        x0 += [0.01] * nk
-        lo += [R_BOUNDS[0]] * nk
-        hi += [R_BOUNDS[1]] * nk
-    # A branch faster than a few samples is indistinguishable from R0 (and from sampling skew).
-    dt_med = float(np.median(np.diff(record.time_s))) if len(record) > 1 else 0.1
-    for k in range(n_rc):
-        tl, th = tau_bounds[k]
-        if k == 0:
-            tl = max(tl, 5.0 * dt_med)
-        x0.append(math.log(math.sqrt(tl * th)))
-        lo.append(math.log(tl))
-        hi.append(math.log(th))
+    fixed = _fixed_fields(record, opt, name, chemistry)
+    x0, lo, hi = _start_and_bounds(record, nk, n_rc)
     t, i, v = record.time_s, record.current_a, record.voltage_v
     use = limit_mask(t, v, opt.voltage_min_v) & step_mask(i, opt.step_a or capacity_ah)
     if use.sum() < 10 * len(x0):
@@ -189,62 +271,14 @@ def fit_drive(
         return np.asarray((sim.voltage_v - v)[use])
 
     sol = least_squares(residual, np.asarray(x0), bounds=(lo, hi), method="trf", x_scale="jac")
-    rmse = float(np.sqrt(np.mean(sol.fun**2)))
     cell = _cell(ocv_tab, capacity_ah, n_rc, knots, sol.x, fixed)
     sim = simulate(cell, t, i, temp, soc0)
     soc_range = (float(np.min(sim.soc)), float(np.max(sim.soc)))
-    provenance: dict[str, Any] = {
-        "source": f"drive-record fit of {record.source.name}",
-        "method": (
-            f"{n_rc}RC ECM; OCV and capacity given; R0 and R_k on {nk} SoC knots and constant "
-            "tau_k fitted to the terminal voltage of the whole drive record by "
-            "least_squares(trf) with bounds, open loop from the initial SoC; samples at the "
-            "voltage limit and next to current steps left out; no temperature dependence"
-        ),
-        "formula": "V = OCV(soc) - R0(soc) i - sum_k v_k; "
-        "v_k <- exp(-dt/tau_k) v_k + R_k (1 - exp(-dt/tau_k)) i; soc <- soc - i dt / (3600 Q)",
-        "input_files": [
-            {"path": str(record.source), "sha256": record.sha256, "role": "drive record"},
-            {"path": str(ocv.source), "sha256": ocv.sha256, "role": "OCV(SoC)"},
-        ],
-        "capacity_ah": capacity_ah,
-        "initial_soc": soc0,
-        "record_temperature_c_median": temp_c,
-        "fit_residuals": {
-            "voltage_rmse_mv": round(rmse * 1e3, 3),
-            "voltage_max_mv": round(float(np.max(np.abs(sol.fun))) * 1e3, 3),
-            "samples": int(use.sum()),
-            "least_squares": {"status": int(sol.status), "nfev": int(sol.nfev)},
-        },
-        "soc_range_covered": [round(soc_range[0], 4), round(soc_range[1], 4)],
-        "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-    }
+    provenance = _drive_provenance(record, ocv, capacity_ah, soc0, n_rc, nk, temp_c, sol.fun,
+                                   int(use.sum()), (int(sol.status), int(sol.nfev)), soc_range)
     if command:
         provenance["command"] = command
-    warnings = []
-    if soc_range[1] - soc_range[0] < 0.5:
-        warnings.append(
-            "the record covers less than half of the SoC range: knots outside "
-            f"[{soc_range[0]:.2f}, {soc_range[1]:.2f}] are poorly determined"
-        )
-    at_bound = [k for k in range(len(x0)) if sol.x[k] <= lo[k] + 1e-9 or sol.x[k] >= hi[k] - 1e-9]
-    if at_bound:
-        warnings.append(f"{len(at_bound)} fitted value(s) on a bound (indices {at_bound})")
+    warnings = _fit_warnings(soc_range, sol.x, lo, hi)
     if warnings:
         provenance["warnings"] = warnings
-    return CellParameters(
-        name=name,
-        chemistry=chemistry,
-        n_rc=n_rc,
-        capacity_ah=cell.capacity_ah,
-        ocv_v=cell.ocv_v,
-        r0_ohm=cell.r0_ohm,
-        r_rc_ohm=cell.r_rc_ohm,
-        tau_rc_s=cell.tau_rc_s,
-        voltage_min_v=cell.voltage_min_v,
-        voltage_max_v=cell.voltage_max_v,
-        max_discharge_current_a=cell.max_discharge_current_a,
-        max_charge_current_a=cell.max_charge_current_a,
-        nominal_voltage_v=cell.nominal_voltage_v,
-        provenance=provenance,
-    )
+    return _with_provenance(cell, provenance)
