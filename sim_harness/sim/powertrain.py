@@ -214,16 +214,21 @@ class Powertrain:
         (Per tick: the helpers are inlined and min()/max() written as comparisons with the same
         results — the first argument wins ties — so the arithmetic is that of the helpers.)
         """
-        n = self.n
-        cfg = self.cfg
         charge_cut = CUT_REGEN + charge_reason
         w = v_mps * self._w_per_mps
         rpm = w * 30.0 / math.pi
         self.speed_rpm = rpm
-        p_fe = cfg.iron_loss_w_per_krpm2 * (rpm / 1000.0) ** 2
+        p_fe = self.cfg.iron_loss_w_per_krpm2 * (rpm / 1000.0) ** 2
         self.iron_loss_w = p_fe
-        # the torque envelope at this speed (the power limit above the base speed), clipped request
-        t_max = cfg.max_torque_nm
+        t_req = self._clipped_request(torque_request_nm, w)
+        self._motor_powers(t_req, w, p_fe, lim, winding_c, charge_cut)
+        v = self._dc_link(pack, lim, w, p_fe, charge_cut)
+        self._currents_and_losses(v, w)
+
+    def _clipped_request(self, torque_request_nm: float, w: float) -> float:
+        """The request (N·m) clipped to the torque envelope at ``w`` rad/s (the power limit above
+        the base speed)."""
+        t_max = self.cfg.max_torque_nm
         if w >= self._w_max:
             env = 0.0
         elif w > 1e-6:
@@ -234,6 +239,14 @@ class Powertrain:
         t_req = torque_request_nm if torque_request_nm < env else env
         if not t_req > -env:
             t_req = -env
+        return t_req
+
+    def _motor_powers(self, t_req: float, w: float, p_fe: float, lim: PlantLimits,
+                      winding_c: list[float], charge_cut: int) -> None:
+        """Per motor: torque within the AC / RMS current limits and its share of the pack's
+        power limits; DC power (W) and the cut reason (into ``torque_nm``, ``p_dc_w``, ``cut``)."""
+        n = self.n
+        cfg = self.cfg
         motoring = t_req >= 0.0
         p_share_dis = lim.discharge_w / n
         p_share_chg = lim.charge_w / n
@@ -268,7 +281,16 @@ class Powertrain:
                 pk, ck = -p_share_chg, charge_cut
                 tk = self._torque(pk, w, c, p_fe)
             t[k], p[k], cut[k] = tk, pk, ck
-        # DC link: V = E − R ΣI, I_k = P_k / V; clip the inverter currents.
+
+    def _dc_link(self, pack: DcSource, lim: PlantLimits, w: float, p_fe: float,
+                 charge_cut: int) -> float:
+        """DC link: V = E − R ΣI, I_k = P_k / V; clip the inverter currents (A) to the inverter
+        and pack shares, re-solving V with the clipped ones fixed. The link voltage (V)."""
+        n = self.n
+        p = self.p_dc_w
+        t = self.torque_nm
+        cut = self.cut
+        cs = self._cs
         e, r = pack.emf_and_resistance()
         p_tot = sum(p)
         disc = e * e - 4.0 * r * p_tot
@@ -309,6 +331,17 @@ class Powertrain:
                 if fixed[k]:
                     p[k] = v * i_dc[k]
                     t[k] = self._torque(p[k], w, cs[k], p_fe)
+        return v
+
+    def _currents_and_losses(self, v: float, w: float) -> None:
+        """The free motors' DC currents at link voltage ``v``; RMS phase currents (A), losses (W)
+        and the pack current (A, discharge positive)."""
+        n = self.n
+        p = self.p_dc_w
+        t = self.torque_nm
+        kt = self._kt
+        fixed = self._fixed
+        i_dc = self.i_dc_a
         i_tot = 0.0
         i_rms = self.i_rms_a
         loss = self.loss_w
