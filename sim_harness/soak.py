@@ -22,12 +22,16 @@ import threading
 import time
 import tracemalloc
 from array import array
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from controller.cli_contract import write_text_atomic
+
+if TYPE_CHECKING:
+    from sim_harness.frames import FrameFactory
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config" / "et17.toml"
@@ -87,6 +91,68 @@ def soak_sim(hours: float, sample_every_s: float = 600.0) -> dict[str, Any]:
     }
 
 
+@dataclass
+class _PlantCounts:
+    """Frames the plant thread sent, and controller frames it read back."""
+
+    sent: int = 0
+    commands: int = 0
+
+
+def _plant_frames(ff: FrameFactory, t: float, k: int) -> list[can.Message]:
+    """Tick ``k`` (at 100 Hz) of the plant: a 20 s current sine (A) with regen; the slow
+    frames every 5th / 10th tick."""
+    current = 60.0 + 60.0 * math.sin(2 * math.pi * t / 20.0)
+    frames = [ff.bms_pack_state(t, current, 560.0 - 0.02 * current, 80.0)]
+    if k % 10 == 0:
+        frames += [ff.bms_limits(t, 180.0, 45.0, 30.0, 29.0),
+                   ff.bms_cell_voltages(t, 3.86, 3.9)]
+    for inv in ("RL", "RR"):
+        frames += [ff.inverter_speed(t, inv, 30000.0, 560.0),
+                   ff.inverter_current(t, inv, abs(current), current / 2)]
+        if k % 10 == 0:
+            frames.append(ff.inverter_temps(t, inv, 40.0, 35.0))
+    if k % 5 == 0:
+        frames.append(ff.vehicle_sensors(t, 30.0, 30.0, 20.0, 12.0))
+    return frames
+
+
+def _run_plant(channel: str, ff: FrameFactory, stop: threading.Event,
+               counts: _PlantCounts) -> None:
+    """The plant thread: send each tick's frames at 100 Hz until ``stop``, reading back what
+    the controller sends."""
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    k = 0
+    next_t = time.monotonic()
+    try:
+        while not stop.is_set():
+            for f in _plant_frames(ff, time.monotonic(), k):
+                bus.send(f)
+                counts.sent += 1
+            # Read what the controller sent (as the inverters would): an unread virtual
+            # bus queue would grow without bound and be mistaken for a leak.
+            while bus.recv(timeout=0) is not None:
+                counts.commands += 1
+            k += 1
+            next_t += 0.01
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        bus.shutdown()
+
+
+def _lateness_histogram(lat: list[float]) -> dict[str, int]:
+    """Ticks per lateness bin (ms, 0.1 to 100 and above)."""
+    hist_edges = [0.1, 0.5, 1, 2, 5, 10, 20, 50, 100, math.inf]
+    hist: dict[str, int] = {}
+    lo = 0.0
+    for edge in hist_edges:
+        hist[f"{lo}-{edge} ms"] = sum(1 for x in lat if lo <= x < edge)
+        lo = edge
+    return hist
+
+
 def soak_realtime(minutes: float) -> dict[str, Any]:
     """Run the service in real time for ``minutes`` against a plant thread on a virtual bus."""
     from controller.config.loader import load_settings
@@ -98,46 +164,10 @@ def soak_realtime(minutes: float) -> dict[str, Any]:
     channel = f"soak-{time.monotonic_ns()}"
     service = ControllerService(settings, BusIO(lambda: can.Bus(
         interface="virtual", channel=channel, ignore_config=True)))
-    ff = FrameFactory(settings)
     stop = threading.Event()
-    sent = [0]
-    commands = [0]
-
-    def plant() -> None:
-        bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-        k = 0
-        next_t = time.monotonic()
-        try:
-            while not stop.is_set():
-                t = time.monotonic()
-                current = 60.0 + 60.0 * math.sin(2 * math.pi * t / 20.0)
-                frames = [ff.bms_pack_state(t, current, 560.0 - 0.02 * current, 80.0)]
-                if k % 10 == 0:
-                    frames += [ff.bms_limits(t, 180.0, 45.0, 30.0, 29.0),
-                               ff.bms_cell_voltages(t, 3.86, 3.9)]
-                for inv in ("RL", "RR"):
-                    frames += [ff.inverter_speed(t, inv, 30000.0, 560.0),
-                               ff.inverter_current(t, inv, abs(current), current / 2)]
-                    if k % 10 == 0:
-                        frames.append(ff.inverter_temps(t, inv, 40.0, 35.0))
-                if k % 5 == 0:
-                    frames.append(ff.vehicle_sensors(t, 30.0, 30.0, 20.0, 12.0))
-                for f in frames:
-                    bus.send(f)
-                    sent[0] += 1
-                # Read what the controller sent (as the inverters would): an unread virtual
-                # bus queue would grow without bound and be mistaken for a leak.
-                while bus.recv(timeout=0) is not None:
-                    commands[0] += 1
-                k += 1
-                next_t += 0.01
-                delay = next_t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-        finally:
-            bus.shutdown()
-
-    thread = threading.Thread(target=plant, daemon=True)
+    counts = _PlantCounts()
+    thread = threading.Thread(target=_run_plant, args=(channel, FrameFactory(settings), stop,
+                                                        counts), daemon=True)
     rss: list[dict[str, float]] = []
     deadline = time.monotonic() + minutes * 60.0
 
@@ -169,12 +199,6 @@ def soak_realtime(minutes: float) -> dict[str, Any]:
         sm = service.controller.signal_map.counters
         service.shutdown()
     lat = sorted(lateness_ms)
-    hist_edges = [0.1, 0.5, 1, 2, 5, 10, 20, 50, 100, math.inf]
-    hist: dict[str, int] = {}
-    lo = 0.0
-    for edge in hist_edges:
-        hist[f"{lo}-{edge} ms"] = sum(1 for x in lat if lo <= x < edge)
-        lo = edge
     t0 = rss[0]["t_s"] if rss else started
     return {
         "mode": "realtime", "minutes": minutes, "wall_s": time.monotonic() - started,
@@ -182,10 +206,10 @@ def soak_realtime(minutes: float) -> dict[str, Any]:
         "worst_lateness_ms": 1e3 * stats.worst_lateness_s,
         "lateness_ms": {"median": lat[len(lat) // 2], "p99": lat[int(0.99 * len(lat))],
                         "max": lat[-1]} if lat else None,
-        "lateness_histogram": hist,
-        "plant_frames_sent": sent[0], "controller_frames_received": counters.received,
-        "controller_frames_sent": counters.sent, "plant_frames_read": commands[0],
-        "missed_frames": sent[0] - counters.received,
+        "lateness_histogram": _lateness_histogram(lat),
+        "plant_frames_sent": counts.sent, "controller_frames_received": counters.received,
+        "controller_frames_sent": counters.sent, "plant_frames_read": counts.commands,
+        "missed_frames": counts.sent - counters.received,
         "frames_decoded": sm.decoded, "frames_rejected": sm.rejected(),
         "rss_kib": [{"t_s": round(r["t_s"] - t0, 1), "rss_kib": r["rss_kib"]} for r in rss],
     }
