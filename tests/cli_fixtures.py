@@ -6,8 +6,10 @@ from __future__ import annotations
 import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_ET17 = REPO / "config" / "et17.toml"
@@ -26,20 +28,33 @@ def write_columns(path: Path, columns: Mapping[str, Sequence[float] | np.ndarray
     return path
 
 
-def _cell_record(path: Path, data: object) -> Path:
+class CellColumns(Protocol):
+    """The four equally long columns a record writer reads (s, A discharge positive, V, °C)."""
+
+    @property
+    def time_s(self) -> npt.ArrayLike: ...
+    @property
+    def current_a(self) -> npt.ArrayLike: ...
+    @property
+    def voltage_v(self) -> npt.ArrayLike: ...
+    @property
+    def temperature_c(self) -> npt.ArrayLike: ...
+
+
+def _cell_record(path: Path, data: CellColumns) -> Path:
     return write_columns(path, {name: getattr(data, name) for name in
                                 ("time_s", "current_a", "voltage_v", "temperature_c")})
 
 
-def write_cell_mat(path: Path, data: object) -> Path:
+def write_cell_mat(path: Path, data: CellColumns) -> Path:
     """A cell record (``time_s``, ``current_a`` discharge positive, ``voltage_v``,
     ``temperature_c``) as the Panasonic tester writes it: MATLAB struct ``meas``, discharge
     NEGATIVE."""
     import scipy.io
 
-    t = np.asarray(data.time_s, dtype=float)
-    i = np.asarray(data.current_a, dtype=float)
-    col = lambda x: np.asarray(x, dtype=float).reshape(-1, 1)  # noqa: E731
+    t = np.asarray(data.time_s, dtype=np.float64)
+    i = np.asarray(data.current_a, dtype=np.float64)
+    col = lambda x: np.asarray(x, dtype=np.float64).reshape(-1, 1)  # noqa: E731
     ah = np.concatenate(([0.0], np.cumsum(i[1:] * np.diff(t)))) / 3600.0
     scipy.io.savemat(str(path), {"meas": {
         "Time": col(t), "Voltage": col(data.voltage_v), "Current": col(-i),
