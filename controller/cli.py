@@ -25,6 +25,7 @@ from controller.cli_contract import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
     OneLineParser,
+    forget_escaped_interrupt,
     one_line,
     report_interrupted,
 )
@@ -143,7 +144,13 @@ def _add(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``powerctl`` console script; returns the process exit code."""
-    args_list = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _run_command(list(sys.argv[1:] if argv is None else argv))
+    finally:
+        forget_escaped_interrupt()  # a command that handled Ctrl-C (monitor: 0) keeps its code
+
+
+def _run_command(args_list: list[str]) -> int:
     try:
         parser = build_parser(args_list)
         try:

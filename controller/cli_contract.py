@@ -307,7 +307,19 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C, after the command saved what it had (the message says what and where)."""
 
 
+def forget_escaped_interrupt() -> None:
+    """Let a handled Ctrl-C end the process with the code the command returned.
+
+    CPython remembers a KeyboardInterrupt that escaped code it ran from source text (``exec`` or
+    ``eval`` of a string, as dataclass and namedtuple creation do while a module is imported) and,
+    under ``python -m``, ends the process by SIGINT at exit although the program caught the
+    interrupt and returned its own code. Running source text again clears that memory.
+    """
+    exec("pass")
+
+
 def report_interrupted(detail: str = "", prog: str = "powerctl") -> int:
     """The one line printed on Ctrl-C; returns :data:`EXIT_INTERRUPTED`."""
     print(f"{prog}: interrupted" + (f"; {one_line(detail)}" if detail else ""), file=sys.stderr)
+    forget_escaped_interrupt()
     return EXIT_INTERRUPTED

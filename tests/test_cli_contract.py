@@ -356,3 +356,21 @@ def test_a_file_system_refusal_during_the_work_is_one_line(
     assert cli.main(["full-disk"]) == 1
     assert capsys.readouterr().err == (
         "powerctl: error: out/summary.json: No space left on device\n")
+
+
+def test_a_handled_ctrl_c_inside_exec_still_exits_130_under_python_m(tmp_path: Path) -> None:
+    # CPython remembers an interrupt that escaped exec'd source (a dataclass created during an
+    # import) and would end a `python -m` process by SIGINT although the command returned 130
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "import sys\n"
+        "from controller.cli_contract import report_interrupted\n"
+        "def main():\n"
+        "    try:\n"
+        "        exec('raise KeyboardInterrupt')\n"
+        "    except KeyboardInterrupt:\n"
+        "        return report_interrupted()\n"
+        "sys.exit(main())\n")
+    proc = subprocess.run([sys.executable, "-m", "interrupted_in_exec"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 130 and proc.stderr.strip() == "powerctl: interrupted", proc
