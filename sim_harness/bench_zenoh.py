@@ -7,8 +7,13 @@ its ``zenoh`` section). For each transport, in one run and two processes on this
 * ``zenoh``: ``can.Bus(interface="zenoh")`` with default options (the echo process holds the
   loopback hub, the driver is its client);
 * ``raw``: raw Zenoh put/subscribe of the same 35-byte payload (one wire-format frame), the same
-  topology (a router session in the echo process, a client session in the driver), the echo
-  answering inside its subscriber callback;
+  topology and session settings (a router session in the echo process, a client session in the
+  driver), a subscriber callback handing each sample to the thread that reads it, as the
+  interface does;
+* ``raw_fast``: the fastest raw set-up found: ``raw`` with Zenoh's low-latency transport (QoS
+  off) on both ends and the samples read from a FIFO channel by the reading thread itself (no
+  Python callback thread); ``raw_lowlatency`` and ``raw_channel`` (only with ``--only``) change
+  one of the two each;
 * ``udp_multicast``: python-can's own ``udp_multicast`` interface (needs ``msgpack``).
 
 Round trip: the driver sends a frame, the echo process receives it and sends it back, the driver
@@ -35,7 +40,17 @@ from typing import Any, Protocol
 
 import can
 
-TRANSPORTS = ("raw", "zenoh", "udp_multicast")
+#: Raw Zenoh variants: (low-latency transport, FIFO channel read by the reader itself).
+RAW_VARIANTS = {
+    "raw": (False, False),
+    "raw_lowlatency": (True, False),
+    "raw_channel": (False, True),
+    "raw_fast": (True, True),
+}
+TRANSPORTS = ("raw", "raw_fast", "zenoh", "udp_multicast")
+CHOICES = (*RAW_VARIANTS, "zenoh", "udp_multicast")
+#: Samples the raw FIFO channel holds (a full one makes Zenoh wait: no loss).
+_RAW_CHANNEL_SAMPLES = 16384
 PING_ID = 0x100
 PONG_ID = 0x101
 FLOOD_ID = 0x200
@@ -102,30 +117,44 @@ class _CanLink:
 
 
 class _RawZenohLink:
-    """Raw Zenoh: one publisher, one subscriber (callback into a queue), the same payload size."""
+    """Raw Zenoh: one publisher, one subscriber, the same payload size. The subscriber is a
+    callback handing samples to a queue (zenoh-python runs it on its own thread), or with
+    ``channel`` a FIFO channel that the reading thread waits on itself; ``lowlatency`` switches
+    both ends to Zenoh's low-latency transport without QoS."""
 
-    def __init__(self, port: int, echo: bool) -> None:
+    def __init__(self, port: int, echo: bool, lowlatency: bool, channel: bool) -> None:
         import zenoh
 
         from controller.transport.wire import encode_frame
         from controller.transport.zenoh_session import client_config, hub_config
 
         self._encode = encode_frame
-        self._zenoh = zenoh
-        self.session = zenoh.open(hub_config(port) if echo else client_config(port))
+        cfg = hub_config(port) if echo else client_config(port)
+        if lowlatency:
+            cfg.insert_json5("transport/unicast/lowlatency", "true")
+            cfg.insert_json5("transport/unicast/qos/enabled", "false")
+        self.session = zenoh.open(cfg)
         out_key, in_key = (_KEY_PONG, _KEY_PING) if echo else (_KEY_PING, _KEY_PONG)
         self.publisher = self.session.declare_publisher(
             out_key, congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
         self.inbox: queue.SimpleQueue[tuple[int, int]] = queue.SimpleQueue()
-        self.received = 0
-        self.subscriber = self.session.declare_subscriber(in_key, self._on_sample)
+        if channel:
+            self.subscriber = self.session.declare_subscriber(
+                in_key, zenoh.handlers.FifoChannel(_RAW_CHANNEL_SAMPLES))
+            self._channel: Any = self.subscriber.handler
+        else:
+            self.subscriber = self.session.declare_subscriber(in_key, self._on_sample)
+            self._channel = None
         self._msg = can.Message(arbitration_id=PING_ID, data=bytes(8), is_extended_id=False)
 
-    def _on_sample(self, sample: Any) -> None:
+    @staticmethod
+    def _unpack(sample: Any) -> tuple[int, int]:
         payload = sample.payload.to_bytes()
-        frame_id = struct.unpack_from("<I", payload, 2)[0]
-        self.inbox.put((frame_id, _SEQ.unpack_from(payload, 27)[0]))
+        return struct.unpack_from("<I", payload, 2)[0], _SEQ.unpack_from(payload, 27)[0]
+
+    def _on_sample(self, sample: Any) -> None:
+        self.inbox.put(self._unpack(sample))
 
     def send(self, frame_id: int, seq: int) -> None:
         msg = self._msg
@@ -134,6 +163,10 @@ class _RawZenohLink:
         self.publisher.put(self._encode(msg, time.time(), 1, seq))
 
     def recv(self, timeout_s: float) -> tuple[int, int] | None:
+        if self._channel is not None:
+            # A Zenoh channel's recv() has no timeout: it waits (GIL released) until a sample
+            # comes; the benchmark's process timeouts end a run whose peer died.
+            return self._unpack(self._channel.recv())
         try:
             return self.inbox.get(timeout=timeout_s)
         except queue.Empty:
@@ -149,8 +182,9 @@ class _RawZenohLink:
 
 
 def _open(transport: str, port: int, echo: bool) -> _Link:
-    if transport == "raw":
-        return _RawZenohLink(port, echo)
+    if transport in RAW_VARIANTS:
+        lowlatency, channel = RAW_VARIANTS[transport]
+        return _RawZenohLink(port, echo, lowlatency, channel)
     if transport == "zenoh":
         return _CanLink(can.Bus(interface="zenoh", channel="bench", port=port,
                                 ignore_config=True))
@@ -401,7 +435,21 @@ def compare(pings: int = 1000, flood_s: float = 10.0,
             errors[transport] = str(exc).splitlines()[-1] if str(exc) else type(exc).__name__
     return {"pings": pings, "flood_s": flood_s, "switch_interval_s": switch_interval_s or
             sys.getswitchinterval(), "transports": results, "errors": errors,
-            "budgets": budgets(results), "costs": costs()}
+            "budgets": budgets(results), "reach": reach(results), "costs": costs()}
+
+
+def reach(results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """Whether any layer on raw Zenoh could meet the median budget against ``udp_multicast`` in
+    this run: the fastest raw variant measured against it (None without both)."""
+    udp = results.get("udp_multicast")
+    raws = {name: r for name, r in results.items() if name in RAW_VARIANTS}
+    if udp is None or not raws:
+        return None
+    name = min(raws, key=lambda n: float(raws[n]["rtt_median_us"]))
+    fastest = float(raws[name]["rtt_median_us"])
+    return {"fastest_raw": name, "fastest_raw_rtt_median_us": fastest,
+            "udp_multicast_rtt_median_us": udp["rtt_median_us"],
+            "raw_within_udp_median": fastest <= udp["rtt_median_us"]}
 
 
 def summary_lines(record: dict[str, Any]) -> list[str]:
@@ -423,6 +471,14 @@ def summary_lines(record: dict[str, Any]) -> list[str]:
             f" can.Message {c['can_message_us']:.1f} us) {c['decode_frame_us']:.1f} us; thread"
             f" hand-over one way: SimpleQueue {c['handover_simplequeue_us']:.0f} us, Condition"
             f" {c['handover_condition_us']:.0f} us")
+    r = record.get("reach")
+    if r:
+        verdict = ("at or below it" if r["raw_within_udp_median"] else
+                   "above it: no layer on raw Zenoh can meet that budget in this run")
+        lines.append(
+            f"  fastest raw Zenoh ({r['fastest_raw']}) RTT median "
+            f"{r['fastest_raw_rtt_median_us']:.0f} us vs udp_multicast "
+            f"{r['udp_multicast_rtt_median_us']:.0f} us: {verdict}")
     for b in record["budgets"]:
         verdict = {True: "met", False: "MISSED", None: "n/a"}[b["met"]]
         value = "-" if b["value"] is None else f"{b['value']:g}"
@@ -436,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--pings", type=int, default=1000, help="measured round trips")
     parser.add_argument("--flood-s", type=float, default=10.0, help="back-to-back flood length")
-    parser.add_argument("--only", action="append", choices=TRANSPORTS,
+    parser.add_argument("--only", action="append", choices=CHOICES,
                         help="measure only this transport (repeatable)")
     parser.add_argument("--switch-interval-s", type=float, default=None,
                         help="sys.setswitchinterval in both processes (default: Python's 0.005)")

@@ -20,9 +20,12 @@ def test_bench_measures_all_three_side_by_side_and_zenoh_loses_nothing() -> None
     assert z["receiver_counters"]["lost_frames"] == 0
     assert z["rtt_median_us"] < 20_000  # loose: a regression to tens of ms, not the budget
     assert z["delivered_frames_per_s"] > 1000
-    for name in ("raw", "udp_multicast"):
+    for name in ("raw", "raw_fast", "udp_multicast"):
         assert record["transports"][name]["pings"] == 200
+    assert record["transports"]["raw_fast"]["flood_lost"] == 0  # its FIFO waits, never drops
+    assert record["reach"]["fastest_raw"] in ("raw", "raw_fast")
     names = [b["budget"] for b in record["budgets"]]
     assert len(names) == 5 and all(b["met"] is not None for b in record["budgets"])
     lines = bench_zenoh.summary_lines(record)
     assert any("budget RTT p99" in line for line in lines)
+    assert any("fastest raw Zenoh" in line for line in lines)
