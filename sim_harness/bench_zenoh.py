@@ -139,13 +139,14 @@ class _RawZenohLink:
             out_key, congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
         self.inbox: queue.SimpleQueue[tuple[int, int]] = queue.SimpleQueue()
+        self._channel: Any = None
+        self.subscriber: Any
         if channel:
             self.subscriber = self.session.declare_subscriber(
                 in_key, zenoh.handlers.FifoChannel(_RAW_CHANNEL_SAMPLES))
-            self._channel: Any = self.subscriber.handler
+            self._channel = self.subscriber.handler
         else:
             self.subscriber = self.session.declare_subscriber(in_key, self._on_sample)
-            self._channel = None
         self._msg = can.Message(arbitration_id=PING_ID, data=bytes(8), is_extended_id=False)
 
     @staticmethod
