@@ -91,9 +91,9 @@ class _Reader(threading.Thread):
                     return
 
 
-def _flood(tx: ZenohBus, n: int) -> None:
+def _flood(tx: ZenohBus, n: int, timeout: float | None = None) -> None:
     for i in range(n):
-        tx.send(_frame(i))
+        tx.send(_frame(i), timeout=timeout)
 
 
 def _accounted(rx: ZenohBus, reader: _Reader) -> int:
@@ -144,7 +144,9 @@ def test_a_shutdown_that_cannot_deliver_warns_and_the_receiver_counts_the_gap(
     reader = _Reader(rx)
     reader.start()
     sent = 100_000
-    _flood(tx, sent)
+    # With a timeout every frame goes through the transmit queue (send(msg) without one puts
+    # it directly while nothing is queued): frames are still queued when shutdown() comes.
+    _flood(tx, sent, timeout=60.0)
     with caplog.at_level(logging.WARNING, logger="controller.transport.zenoh_bus"):
         tx.shutdown()  # no time to deliver: what is queued is discarded, and said so
     assert tx.unconfirmed_frames > 0

@@ -76,7 +76,8 @@ class ZenohBus(can.BusABC):
     ``can.Bus(...)`` returns once every bus already open on the channel has answered a query sent
     after this bus declared itself: a frame sent next reaches each of them, and theirs reach this
     one. ``send(msg, timeout)`` queues the frame for the transmit thread; it waits for room at most
-    ``timeout`` s (``None``: as long as it takes) and raises ``can.CanOperationError`` after that.
+    ``timeout`` s and raises ``can.CanOperationError`` after that. ``send(msg)`` (no timeout: it
+    may wait as long as it takes) puts the frame itself when nothing is queued.
     ``shutdown()`` hands every queued frame to Zenoh and waits until the other buses confirm they
     hold it (``shutdown_flush_s``); what it cannot confirm it logs as a warning and counts in
     ``unconfirmed_frames``, and the receivers count what never arrived in ``lost_frames``.
@@ -319,8 +320,9 @@ class ZenohBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Queue ``msg`` for transmission, waiting at most ``timeout`` s for room in the transmit
-        queue (``None``: as long as it takes; 0: never wait). Raises ``can.CanOperationError``
-        when the timeout passes, the frame cannot be encoded, or the bus is shut down."""
+        queue (0: never wait). With ``timeout=None`` (as long as it takes) and nothing queued the
+        frame is put from this thread. Raises ``can.CanOperationError`` when the timeout passes,
+        the frame cannot be encoded, or the bus is shut down."""
         if self._closed:
             raise CanOperationError(f"zenoh bus {self.key_expr} is shut down")
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
@@ -340,6 +342,9 @@ class ZenohBus(can.BusABC):
         except WireFormatError as exc:
             self._sequence = itertools.count(seq)  # the number was not used
             raise CanOperationError(f"zenoh bus {self.key_expr}: {exc}") from None
+        if timeout is None and outbox.put_now(payload):
+            self._last_sent_seq = seq
+            return
         if not outbox.push(payload, timeout):
             self._sequence = itertools.count(seq)
             if self._closed:

@@ -2,7 +2,9 @@
 
 A Zenoh put with congestion control ``block`` waits while the link is saturated (a peer that stopped
 reading); the thread takes that wait, so ``send(timeout)`` only ever waits for room in this queue
-and can honour its timeout. Frames leave in the order they were queued.
+and can honour its timeout. A send that may wait as long as it takes (``timeout=None``) puts the
+frame itself when nothing is queued (``put_now``): no thread hand-over. Frames of one sending
+thread leave in the order they were sent.
 """
 
 from __future__ import annotations
@@ -39,6 +41,19 @@ class Outbox:
         self._discard = False
         self._thread = threading.Thread(target=self._run, name=f"{name}-tx", daemon=True)
         self._thread.start()
+
+    def put_now(self, payload: bytes) -> bool:
+        """Put ``payload`` from the calling thread when no frame is queued or being put (it may
+        wait while the link is saturated, as a Zenoh put does). False, and nothing done, when
+        frames are queued: then ``push`` keeps the order."""
+        if self._closing or self._queued != self._done:
+            return False
+        try:
+            self._put(payload)
+        except zenoh.ZError:
+            self.put_errors += 1
+            log.debug("zenoh put failed", exc_info=True)
+        return True
 
     @property
     def pending(self) -> int:
