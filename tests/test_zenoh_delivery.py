@@ -64,6 +64,23 @@ def test_a_frame_sent_right_after_open_reaches_every_open_bus(bus_factory: Any) 
             bus.shutdown()
 
 
+def test_sends_with_and_without_a_timeout_arrive_in_order(bus_factory: Any) -> None:
+    # send(msg) puts directly while nothing is queued; send(msg, timeout) goes through the
+    # transmit queue: mixed, the frames of one sender still arrive in the order sent.
+    rx = bus_factory("mixed", rx_queue_size=20_000)
+    tx = bus_factory("mixed")
+    count = 10_000
+    for i in range(count):
+        tx.send(_frame(i), timeout=None if i % 3 else 5.0)
+    got = []
+    while len(got) < count:
+        msg = rx.recv(5.0)
+        assert msg is not None, f"{len(got)} of {count} arrived"
+        got.append(int.from_bytes(msg.data, "little"))
+    assert got == list(range(count))
+    assert rx.lost_frames == 0 and rx.dropped_frames == 0
+
+
 class _Reader(threading.Thread):
     """Reads a bus until ``stop`` is set and nothing came for a while; optionally slow at first."""
 
