@@ -64,6 +64,23 @@ def test_a_frame_sent_right_after_open_reaches_every_open_bus(bus_factory: Any) 
             bus.shutdown()
 
 
+def test_sends_with_and_without_a_timeout_arrive_in_order(bus_factory: Any) -> None:
+    # send(msg) puts directly while nothing is queued; send(msg, timeout) goes through the
+    # transmit queue: mixed, the frames of one sender still arrive in the order sent.
+    rx = bus_factory("mixed", rx_queue_size=20_000)
+    tx = bus_factory("mixed")
+    count = 10_000
+    for i in range(count):
+        tx.send(_frame(i), timeout=None if i % 3 else 5.0)
+    got = []
+    while len(got) < count:
+        msg = rx.recv(5.0)
+        assert msg is not None, f"{len(got)} of {count} arrived"
+        got.append(int.from_bytes(msg.data, "little"))
+    assert got == list(range(count))
+    assert rx.lost_frames == 0 and rx.dropped_frames == 0
+
+
 class _Reader(threading.Thread):
     """Reads a bus until ``stop`` is set and nothing came for a while; optionally slow at first."""
 
@@ -91,9 +108,9 @@ class _Reader(threading.Thread):
                     return
 
 
-def _flood(tx: ZenohBus, n: int) -> None:
+def _flood(tx: ZenohBus, n: int, timeout: float | None = None) -> None:
     for i in range(n):
-        tx.send(_frame(i))
+        tx.send(_frame(i), timeout=timeout)
 
 
 def _accounted(rx: ZenohBus, reader: _Reader) -> int:
@@ -144,7 +161,9 @@ def test_a_shutdown_that_cannot_deliver_warns_and_the_receiver_counts_the_gap(
     reader = _Reader(rx)
     reader.start()
     sent = 100_000
-    _flood(tx, sent)
+    # With a timeout every frame goes through the transmit queue (send(msg) without one puts
+    # it directly while nothing is queued): frames are still queued when shutdown() comes.
+    _flood(tx, sent, timeout=60.0)
     with caplog.at_level(logging.WARNING, logger="controller.transport.zenoh_bus"):
         tx.shutdown()  # no time to deliver: what is queued is discarded, and said so
     assert tx.unconfirmed_frames > 0
