@@ -47,14 +47,27 @@ def measured_record(
     return current, temp, voltage
 
 
+#: R follows the cell file's model-error term (all three cell files below carry one)
+RECOVERY = EkfSettings(
+    soc_process_noise=1e-5,
+    rc_process_noise_v=1e-4,
+    voltage_noise_v=0.005,
+    initial_soc_sigma=0.2,
+    initial_rc_sigma_v=0.01,
+    model_error_noise_scale=2.0,
+)
+
+
+@pytest.mark.parametrize("settings", [SETTINGS, RECOVERY], ids=["plain", "recovery"])
 @pytest.mark.parametrize("path", [P50B, E50, DIAGNOSED])
-def test_ekf_matches_filterpy_to_1e9(path: Path) -> None:
+def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
     """Same model, noises and inputs: state, covariance and NIS agree with filterpy each step."""
     p = load_cell_parameters(path)
+    assert p.voltage_margin is not None
     n, dt = 3000, 0.1
     current, temp, voltage = measured_record(p, n, dt, soc0=0.7, noise_v=0.005, seed=11)
-    ours = SocEkf(p, SETTINGS, 0.85)  # 15 points off: large corrections early on
-    ref = FilterpySocEkf(p, SETTINGS, 0.85)
+    ours = SocEkf(p, settings, 0.85)  # 15 points off: large corrections early on
+    ref = FilterpySocEkf(p, settings, 0.85)
     worst = 0.0
     for k in range(n):
         valid = not (1000 <= k < 1100)  # a stretch of invalid measurements (e.g. 0 V DC link)

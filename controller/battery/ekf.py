@@ -5,7 +5,13 @@ parameters: x⁺ = F x + B i with F = diag(1, e^(−Δt/τ_j)), B = (−Δt/(360
 the parameters are evaluated at the prior SoC (their SoC dependence is not linearised into F).
 Measurement h(x) = OCV(soc, T) − R0(soc, T) i − Σ v_j, Jacobian H = (dOCV/dSoC − i dR0/dSoC, −1, …);
 beyond the OCV table's SoC edges the OCV is extended linearly (see ``measurement_tables``).
-Process noise is a random walk per second: Q = diag(σ_soc², σ_rc², …) · Δt; R = σ_v².
+Process noise is a random walk per second: Q = diag(σ_soc², σ_rc², …) · Δt; R = σ_v², plus, with
+``model_error_noise_scale`` c > 0, the model's own error at the prior SoC and temperature:
+R = σ_v² + (c · σ_model(soc, T))², σ_model the cell file's calibrated model-error term
+(``voltage_margin``) at its shortest horizon (the model error is correlated in time, so c > 1
+counts it as fewer independent samples): where the model is known to be off (the
+end-of-discharge knee, the cold), the filter leans on the coulomb count instead of following
+the model's bias.
 The update uses P − (P Hᵀ)(P Hᵀ)ᵀ / S, algebraically equal to filterpy's Joseph form with the
 optimal gain; ``tests/test_battery_ekf.py`` shows it matches filterpy's ExtendedKalmanFilter.
 NIS = y² / S (chi-square with 1 dof when the filter is consistent) is the health signal.
@@ -72,7 +78,9 @@ class EkfSettings:
 
     soc_process_noise: SoC random-walk density [fraction/√s]; rc_process_noise_v: RC-voltage
     random-walk density [V/√s]; voltage_noise_v: terminal-voltage measurement σ [V];
-    initial_soc_sigma: initial SoC σ [fraction]; initial_rc_sigma_v: initial RC-voltage σ [V].
+    initial_soc_sigma: initial SoC σ [fraction]; initial_rc_sigma_v: initial RC-voltage σ [V];
+    slow_branch_tau_s: branches this slow are open loop [s]; model_error_noise_scale: factor c
+    on the cell's model-error term added to R (0: R = σ_v² alone).
     """
 
     soc_process_noise: float
@@ -81,9 +89,11 @@ class EkfSettings:
     initial_soc_sigma: float
     initial_rc_sigma_v: float
     slow_branch_tau_s: float = SLOW_BRANCH_TAU_S
+    model_error_noise_scale: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("soc_process_noise", "rc_process_noise_v", "initial_rc_sigma_v"):
+        for key in ("soc_process_noise", "rc_process_noise_v", "initial_rc_sigma_v",
+                    "model_error_noise_scale"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
@@ -114,6 +124,8 @@ class SocEkf:
         "_r",
         "_r0",
         "_r_meas",
+        "_r_model",
+        "_r_model_scale",
         "_rc_stack",
         "_tau",
         "_temp_c",
@@ -155,6 +167,16 @@ class SocEkf:
         self._q_soc = settings.soc_process_noise**2
         self._q_rc = settings.rc_process_noise_v**2
         self._r_meas = settings.voltage_noise_v**2
+        #: σ_model(soc, T) at the shortest horizon [V] when R follows the model error, else None
+        self._r_model: Table2D | None = None
+        self._r_model_scale = settings.model_error_noise_scale
+        if self._r_model_scale > 0.0:
+            if params.voltage_margin is None:
+                raise DataError(
+                    f"cell parameters '{params.name}': ekf model_error_noise_scale > 0 needs "
+                    "the file's voltage_margin (its model-error term); set it to 0 or use a "
+                    "cell file with one")
+            self._r_model = params.voltage_margin.model_error_v[0]
         self.x: list[float] = []
         self._pu: list[float] = []  # upper triangle of P, row by row
         self.reset(soc0)
@@ -324,12 +346,13 @@ class SocEkf:
             return
         # ---- update with the scalar measurement, H = (dOCV/dSoC − i dR0/dSoC, −1[, −1])
         ocv, h, r0, fo = self._measurement(x[0], current_a, temp_c)
+        r_meas = self._r_meas if self._r_model is None else self._model_r(x[0], temp_c)
         if self._n == 2:
             p00, p01, p11 = pu
             y = voltage_v - (ocv - r0 * current_a - x[1])
             k0 = h * p00 - p01  # P Hᵀ
             k1 = h * p01 - p11
-            s = h * k0 - k1 + self._r_meas
+            s = h * k0 - k1 + r_meas
             x[0] += k0 / s * y
             x[1] += k1 / s * y
             pu[0] = p00 - k0 * k0 / s
@@ -341,7 +364,7 @@ class SocEkf:
             k0 = h * p00 - p01 - p02  # P Hᵀ
             k1 = h * p01 - p11 - p12
             k2 = h * p02 - p12 - p22
-            s = h * k0 - k1 - k2 + self._r_meas
+            s = h * k0 - k1 - k2 + r_meas
             x[0] += k0 / s * y
             x[1] += k1 / s * y
             x[2] += k2 / s * y
@@ -357,6 +380,14 @@ class SocEkf:
         self.n_updates += 1
         self._temp_c = temp_c
         self.extrapolating = flag or fo
+
+    def _model_r(self, soc: float, temp_c: float) -> float:
+        """R [V²] = σ_v² + (c · σ_model(soc, T))² (only called with the model-error term)."""
+        table = self._r_model
+        if table is None:
+            return self._r_meas
+        e = self._r_model_scale * table.value_slope(soc, temp_c)[0]
+        return self._r_meas + e * e
 
     def _measurement(
         self, soc: float, current_a: float, temp_c: float
@@ -412,7 +443,8 @@ class SocEkf:
             h = [hs] + [-1.0] * (n - 1)
             y = voltage_v - (ocv - r0 * current_a - sum(x[1:]))
             ph = [sum(p[i][j] * h[j] for j in range(n)) for i in range(n)]
-            s = sum(h[i] * ph[i] for i in range(n)) + self._r_meas
+            r_meas = self._r_meas if self._r_model is None else self._model_r(x[0], temp_c)
+            s = sum(h[i] * ph[i] for i in range(n)) + r_meas
             for i in range(n):
                 x[i] += ph[i] / s * y
             for i in range(n):

@@ -164,6 +164,9 @@ class EkfSettingsToml:
     initial_rc_sigma_v: float = field(default=0.01, metadata=bounds(0.0, 1.0))
     #: RC branches with τ ≥ this everywhere run open loop (no Kalman gain) [s]
     slow_branch_tau_s: float = field(default=1000.0, metadata=bounds(0.0, 1e9, min_exclusive=True))
+    #: factor c on the cell file's model-error term in R: R = σ_v² + (c·σ_model(soc, T))²
+    #: (0: off; needs the cell file's voltage_margin)
+    model_error_noise_scale: float = field(default=0.0, metadata=bounds(0.0, 1e3))
 
 
 @dataclass(frozen=True)

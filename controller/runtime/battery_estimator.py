@@ -8,6 +8,7 @@ from controller.battery.ecm import soc_from_ocv
 from controller.battery.ekf import EkfSettings, SocEkf
 from controller.battery.params import CellParameters
 from controller.config.settings import Settings
+from controller.errors import ConfigError
 
 
 class BatteryEstimator:
@@ -30,7 +31,13 @@ class BatteryEstimator:
             initial_soc_sigma=e.initial_soc_sigma,
             initial_rc_sigma_v=e.initial_rc_sigma_v,
             slow_branch_tau_s=e.slow_branch_tau_s,
+            model_error_noise_scale=e.model_error_noise_scale,
         )
+        if e.model_error_noise_scale > 0.0 and cell.voltage_margin is None:
+            raise ConfigError(
+                f"ekf.model_error_noise_scale = {e.model_error_noise_scale:g} needs a cell "
+                f"file with a voltage_margin (model-error term); '{cell.name}' has none: set "
+                "it to 0 or use such a cell file")
         self.ekf: SocEkf | None = None
         self.temp_c = 25.0
 

@@ -72,9 +72,17 @@ def mark_seen(rows: Sequence[dict[str, Any]], provenance: dict[str, Any]) -> Non
         row["seen_as"] = role
 
 
-def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def _recovered(row: dict[str, Any], window_s: float) -> bool:
+    """Whether both mid-record starts (+20 and −20 points) converged within ``window_s``."""
+    minus = row["extra"]["ekf"].get("mid_minus", {}).get("convergence_s")
+    return all(c is not None and c <= window_s for c in (row["convergence_s"], minus))
+
+
+def summarize(rows: Sequence[dict[str, Any]], window_s: float = 300.0) -> list[dict[str, Any]]:
     """Mean, median and max of each figure per ambient temperature (warm to cold), over the
-    records the parameter file has not seen (rows marked by :func:`mark_seen`)."""
+    records the parameter file has not seen (rows marked by :func:`mark_seen`);
+    ``n_converged_in_window``: records whose mid-record starts from +20 and −20 points both
+    converged within ``window_s`` [s]."""
     out = []
     for temp in sorted({r["temperature_c"] for r in rows}, reverse=True):
         at_temp = [r for r in rows if r["temperature_c"] == temp]
@@ -90,9 +98,15 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "soc_rmse_pct": _stats([r["soc_rmse_pct"] for r in group]),
             "soc_max_pct": _stats([r["soc_max_pct"] for r in group]),
             "convergence_s": _stats([r["convergence_s"] for r in group]),
-            # None when no EKF ran (open loop only: nothing to converge)
+            # None when no EKF ran (open loop only: nothing to converge); a record too short
+            # after the mid-record start is "not evaluable", not "not converged"
             "n_not_converged": (
-                sum(1 for r in group if r["convergence_s"] is None)
+                sum(1 for r in group if r["convergence_s"] is None
+                    and r.get("convergence_evaluable") is not False)
+                if any(r["soc_rmse_pct"] is not None for r in group) else None),
+            "n_not_evaluable": sum(1 for r in group if r.get("convergence_evaluable") is False),
+            "n_converged_in_window": (
+                sum(1 for r in group if _recovered(r, window_s))
                 if any(r["soc_rmse_pct"] is not None for r in group) else None),
         })
     return out

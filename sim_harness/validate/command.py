@@ -3,6 +3,7 @@
     powerctl validate battery --params config/cells/panasonic_18650pf_2rc.json \
         --data FILE.mat|FILE.csv ... [--json OUT]
     powerctl validate battery --params P --drive-cycles [--temperatures 25 -10] [--json OUT]
+    powerctl validate battery --params P --drive-cycles --split config/splits/X.toml [--roles score]
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ _EKF_HELP = {
     "voltage_noise_v": "terminal-voltage σ [V] (default 0.02)",
     "initial_soc_sigma": "initial SoC σ [fraction] (default 0.2)",
     "initial_rc_sigma_v": "initial RC-voltage σ [V] (default 0.02)",
+    "model_error_noise_scale": "factor c on the cell file's model-error term in the measurement "
+    "noise, R = σ_v² + (c·σ_model)² (default 0: off)",
 }
 
 
@@ -55,6 +58,21 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="T",
         help="with --drive-cycles: only these ambient temperatures (°C)",
+    )
+    parser.add_argument(
+        "--split",
+        default=None,
+        metavar="FILE",
+        type=InputFile(".toml", what="split file"),
+        help="with --drive-cycles: only the records of --roles in this declared split "
+        "(e.g. config/splits/panasonic_18650pf.toml)",
+    )
+    parser.add_argument(
+        "--roles",
+        nargs="+",
+        default=["score"],
+        choices=["fit", "choose", "score"],
+        help="with --split: the roles whose records are validated (default: score)",
     )
     parser.add_argument("--data-dir", default=None, type=InputDir(what="data folder"),
                         help="data folder for the registry")
@@ -125,13 +143,30 @@ def _collect_files(args: argparse.Namespace) -> tuple[list[Path], Any]:
                 "--temperatures " + " ".join(f"{t:g}" for t in args.temperatures)
                 + ": no registered drive cycle at that ambient; available (°C): "
                 + (", ".join(f"{t:g}" for t in held) or "none"))
+        if args.split is not None:
+            cycles = _in_split(args.split, args.roles, registry, cycles)
         files += [registry.path_of(e) for e in cycles]
+    elif args.split is not None:
+        raise InputError("--split selects among the drive cycles: give it with --drive-cycles")
     if not files:
         raise InputError("nothing to validate: give --data FILE... or --drive-cycles")
     for f in files:
         if not f.is_file():
             raise InputError(f"data file not found: {f}")
     return files, registry
+
+
+def _in_split(path: str, roles: list[str], registry: Any, cycles: list[Any]) -> list[Any]:
+    """The drive cycles of ``cycles`` that the split file gives one of ``roles``."""
+    from sim_harness.datasets.split import load_split, resolve
+
+    resolved = resolve(load_split(path), registry)
+    chosen = {(e.dataset, e.path) for role in roles for e in resolved.records[role]}
+    kept = [e for e in cycles if (e.dataset, e.path) in chosen]
+    if not kept:
+        raise InputError(f"--split {path}: no drive cycle of role {'/'.join(roles)} among the"
+                         " selected ones (check --temperatures)")
+    return kept
 
 
 def _fmt(value: Any, width: int, digits: int = 1) -> str:
@@ -171,7 +206,7 @@ def _run(args: argparse.Namespace) -> int:
     mark_seen(rows, params.provenance)
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
     _print_table(rows, nominal)
-    summary = summarize(rows)
+    summary = summarize(rows, options.converge_window_s)
     if any(r["seen_by_fit"] for r in rows):
         print("seen: fit = the parameters were fitted on it, chose = the fit chose its effects on"
               " it (the file's provenance); the summary below is over the unseen records only")
@@ -179,6 +214,8 @@ def _run(args: argparse.Namespace) -> int:
         v = s["voltage_rmse_mv"]
         soc = s["soc_rmse_pct"]
         seen = f" ({s['n_seen_by_fit']} seen by the fit left out)" if s["n_seen_by_fit"] else ""
+        not_evaluable = (f", not evaluable: {s['n_not_evaluable']}" if s["n_not_evaluable"]
+                         else "")
         print(
             f"{s['temperature_c']:6.1f} °C  n={s['n_files']} unseen{seen}  V RMSE mean "
             f"{_fmt(v['mean'], 5)} "
@@ -186,7 +223,9 @@ def _run(args: argparse.Namespace) -> int:
             f"{_fmt(s['voltage_mae_pct_nominal']['mean'], 5, 3)} % of nominal  SoC RMSE mean "
             f"{_fmt(soc['mean'], 4, 2)} median {_fmt(soc['median'], 4, 2)} pts  "
             f"convergence median {_fmt(s['convergence_s']['median'], 5, 0)} s "
-            f"(not converged: {'-' if s['n_not_converged'] is None else s['n_not_converged']})"
+            f"(not converged: {'-' if s['n_not_converged'] is None else s['n_not_converged']}"
+            f"{not_evaluable}; both mid starts within {options.converge_window_s:g} s: "
+            f"{'-' if s['n_converged_in_window'] is None else s['n_converged_in_window']})"
         )
     print(
         f"{len(rows)} files in {elapsed:.1f} s; SoC errors from {options.settle_s:g} s after each "
@@ -215,6 +254,11 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _conv(row: dict[str, Any], value: Any) -> str:
+    """A convergence time for the table: "n/e" when the record cannot show it."""
+    return "n/e".rjust(6) if row.get("convergence_evaluable") is False else _fmt(value, 6, 0)
+
+
 def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
     head = (
         f"{'file':44s} {'T°C':>5s} {'RMSE':>6s} {'MAE':>6s} {'max':>6s} {'mean':>6s} "
@@ -232,7 +276,7 @@ def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
             f"{_fmt(r['voltage_mae_mv'], 6)} {_fmt(r['voltage_max_mv'], 6, 0)} "
             f"{_fmt(ex['voltage_mean_error_mv'], 6)} {_fmt(ex['voltage_mae_pct_nominal'], 6, 3)} "
             f"{_fmt(r['soc_rmse_pct'], 5, 2)} {_fmt(r['soc_max_pct'], 5, 2)} "
-            f"{_fmt(r['convergence_s'], 6, 0)} {_fmt(mid_minus.get('convergence_s'), 6, 0)} "
+            f"{_conv(r, r['convergence_s'])} {_conv(r, mid_minus.get('convergence_s'))} "
             f"{r.get('seen_as') or '-':>5s}"
         )
     _ = nominal_v

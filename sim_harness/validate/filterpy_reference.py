@@ -4,9 +4,9 @@ Same model and noises as ``controller.battery.ekf.SocEkf``, extensions included 
 correction and current lag, the open-loop hysteresis and surface-concentration states (the OCV
 at the surface SoC), the charge ramp's SoC term in the Jacobian, ΔV in the measurement and its
 R0 Jacobian term, and the charge-transfer branch currents, carried as filterpy's control input
-B·u with u = 1: the input is nonlinear in the current, the transition F stays linear). filterpy
-imports scipy, so it is imported inside the constructor only; the runtime uses ``SocEkf`` (see
-bench.py for the timing).
+B·u with u = 1: the input is nonlinear in the current, the transition F stays linear) and the
+measurement noise that follows the cell's model-error term. filterpy imports scipy, so it is
+imported inside the constructor only; the runtime uses ``SocEkf`` (see bench.py for the timing).
 """
 
 from __future__ import annotations
@@ -122,6 +122,11 @@ class FilterpySocEkf:
         if not voltage_valid:
             self.nis = math.nan
             return
+        scale = self.settings.model_error_noise_scale
+        if scale > 0.0 and p.voltage_margin is not None:
+            # R follows the model's error at the prior SoC (shortest horizon)
+            e = scale * p.voltage_margin.model_error_v[0](float(kf.x[0, 0]), temp_c)
+            kf.R = np.array([[self.settings.voltage_noise_v**2 + e * e]])
         kf.update(
             np.array([[voltage_v]]),
             self._jacobian,

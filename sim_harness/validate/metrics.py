@@ -12,6 +12,8 @@ Conventions (stated in docs/battery.md):
   which gives single-sample spikes. RMSE and MAE use every sample of the mask.
 * Convergence time: from the EKF start until |SoC error| stays below the threshold (2 points)
   for every later evaluated sample; None when the last evaluated sample is still outside.
+  A start whose evaluated span after it is shorter than the recovery window (300 s) cannot show
+  a recovery within that window: its convergence is "not evaluable" (``evaluated_span_s``).
 """
 
 from __future__ import annotations
@@ -122,3 +124,9 @@ def convergence_time(
         return 0.0
     last_out = int(np.flatnonzero(outside)[-1])
     return float(time_s[idx[last_out + 1]] - time_s[start])
+
+
+def evaluated_span_s(time_s: np.ndarray, mask: np.ndarray, start: int) -> float:
+    """Seconds from ``time_s[start]`` to the last evaluated sample at or after it (0 if none)."""
+    idx = np.flatnonzero(mask[start:])
+    return float(time_s[start + int(idx[-1])] - time_s[start]) if idx.size else 0.0

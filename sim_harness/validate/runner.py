@@ -13,7 +13,8 @@ Per record:
 * EKF (``controller.battery.ekf.SocEkf``): started at sample 0 and again mid-record (the first
   sample under load after the middle of the evaluated span), each with the SoC wrong by +20 and
   −20 points and zero RC voltages. SoC RMSE/max are taken from ``settle_s`` after the start to the
-  end; convergence time from the mid-record start (see :mod:`sim_harness.validate.metrics`).
+  end; convergence time from the mid-record start (see :mod:`sim_harness.validate.metrics`),
+  "not evaluable" when the evaluated span after it is shorter than ``converge_window_s``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ class ValidationOptions:
     soc_offset: float = 0.20  # initial EKF SoC error (fraction), applied + and −
     settle_s: float = 120.0  # SoC errors counted from this long after each EKF start
     converge_threshold: float = 0.02  # |SoC error| for "converged" (fraction)
+    # a start followed by a shorter evaluated span cannot show a recovery within this window:
+    # its convergence is "not evaluable" rather than "never"
+    converge_window_s: float = 300.0
     load_current_a: float = 0.5  # "under load" for the mid-record start (|I| above this)
     limit_margin_v: float = 0.01
     limit_guard_s: float = 30.0
@@ -69,6 +73,7 @@ class FileResult:
     nominal_voltage_v: float = math.nan
     current_delay_s: float = 0.0  # measurement-chain skew applied to the record's current
     error_by_soc: list[dict[str, Any]] = field(default_factory=list)  # mean error per SoC band
+    converge_window_s: float = 300.0  # ValidationOptions.converge_window_s
 
     def to_json(self) -> dict[str, Any]:
         """The acceptance-check keys first, then extra figures."""
@@ -83,6 +88,9 @@ class FileResult:
             "soc_rmse_pct": _r(plus.get("rmse")),
             "soc_max_pct": _r(plus.get("max")),
             "convergence_s": _r(mid_plus.get("convergence_s")),
+            "convergence_evaluable": (
+                None if not mid_plus
+                else bool(mid_plus["evaluated_span_s"] >= self.converge_window_s)),
         }
         out["extra"] = {
             "n_samples": self.n_samples,
@@ -240,6 +248,7 @@ def validate_record(
         nominal_voltage_v=nominal,
         current_delay_s=run.current_delay_s,
         error_by_soc=metrics.mean_error_by_soc(err_v, soc_ref, mask),
+        converge_window_s=opt.converge_window_s,
     )
     if not opt.run_ekf:
         return result
@@ -257,5 +266,6 @@ def validate_record(
                 t, err, mask, start, opt.converge_threshold
             )
             figures["start_time_s"] = float(t[start] - t[0])
+            figures["evaluated_span_s"] = metrics.evaluated_span_s(t, mask, start)
             result.ekf[f"{label}_{sign_label}"] = figures
     return result

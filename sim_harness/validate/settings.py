@@ -1,7 +1,7 @@
 """EKF noise settings for validation: documented defaults, a TOML/JSON file, CLI overrides.
 
 The file may be the runtime config itself (its ``[ekf]`` table is used) or a small file with the
-same six keys at the top level or under ``ekf``; either way the keys are checked by the runtime
+same keys at the top level or under ``ekf``; either way the keys are checked by the runtime
 config's own ``[ekf]`` schema (types, ranges, unknown keys).
 """
 
@@ -29,12 +29,13 @@ DEFAULT_EKF = {
     "initial_soc_sigma": 0.2,
     "initial_rc_sigma_v": 0.02,
     "slow_branch_tau_s": SLOW_BRANCH_TAU_S,
+    "model_error_noise_scale": 0.0,
 }
 KEYS = tuple(DEFAULT_EKF)
 
 
 def load_ekf_file(path: str | Path) -> dict[str, float]:
-    """The six EKF keys from a TOML or JSON file (``[ekf]`` table or top level)."""
+    """The EKF keys from a TOML or JSON file (``[ekf]`` table or top level)."""
     p = Path(path)
     text = read_text(p, "EKF settings file", ConfigError)
     try:
