@@ -376,3 +376,66 @@ def test_records_the_file_was_fitted_or_chosen_on_are_marked_and_left_out_of_the
     unseen = next(f for f in doc["files"] if f["file"] == "unseen.csv")
     assert summary["voltage_rmse_mv"]["mean"] == pytest.approx(unseen["voltage_rmse_mv"],
                                                                abs=1e-3)
+
+
+def test_evaluated_span_after_a_start() -> None:
+    t = np.arange(10.0)
+    mask = np.ones(10, dtype=bool)
+    mask[8:] = False
+    assert metrics.evaluated_span_s(t, mask, 2) == 5.0
+    assert metrics.evaluated_span_s(t, mask, 9) == 0.0
+
+
+def test_short_record_after_the_restart_is_not_evaluable_not_never(tmp_path: Path) -> None:
+    """A window longer than the record's evaluated span after the mid-record start: the row says
+    "not evaluable" and the summary counts it there, not as "not converged"."""
+    from sim_harness.validate.battery_files import summarize
+
+    params = synthetic_cell()
+    path = tmp_path / "rec.csv"
+    synthetic_csv(path, params)
+    record = load_csv_record(path)
+    settings = make_settings(None, {})
+    ok = validate_record(params, record, settings, ValidationOptions()).to_json()
+    assert ok["convergence_evaluable"] is True
+    short = validate_record(params, record, settings,
+                            ValidationOptions(converge_window_s=1e5)).to_json()
+    assert short["convergence_evaluable"] is False
+    for row, seen in ((ok, None), (short, None)):
+        row["seen_by_fit"], row["seen_as"] = False, seen
+    (s_ok,) = summarize([ok])
+    (s_short,) = summarize([short], 1e5)
+    assert (s_ok["n_not_evaluable"], s_short["n_not_evaluable"]) == (0, 1)
+    assert s_ok["n_converged_in_window"] == 1  # both mid starts converge within 300 s here
+    never = dict(short, convergence_s=None)
+    assert summarize([never], 1e5)[0]["n_not_converged"] == 0  # not evaluable is not "never"
+
+
+def test_split_needs_drive_cycles(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    ppath = tmp_path / "cell.json"
+    save_cell_parameters(synthetic_cell(), ppath)
+    data = tmp_path / "rec.csv"
+    synthetic_csv(data, synthetic_cell())
+    assert main(["validate", "battery", "--params", str(ppath), "--data", str(data),
+                 "--split", str(REPO / "config" / "splits" / "panasonic_18650pf.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--split selects among the drive cycles" in err
+
+
+def test_split_keeps_the_score_records_only(capsys: pytest.CaptureFixture[str]) -> None:
+    """On the registered Panasonic data: ``--split`` with the default role keeps the SCORE
+    records of the chosen ambient and nothing else (open loop, one ambient, to stay short)."""
+    from sim_harness.datasets.registry import default_data_dir
+
+    if default_data_dir() is None:
+        pytest.skip("the shared data folder is not here: no registered drive cycles to select")
+    argv = ["validate", "battery", "--params",
+            str(REPO / "config" / "cells" / "panasonic_18650pf_2rc.json"), "--drive-cycles",
+            "--temperatures", "25", "--split",
+            str(REPO / "config" / "splits" / "panasonic_18650pf.toml"), "--no-ekf",
+            "--jobs", "1", "--quiet"]
+    assert main(argv) == 0
+    rows = [line.split()[1] for line in capsys.readouterr().out.splitlines()
+            if line.endswith("-") and "25degC_" in line]
+    assert sorted(rows) == [f"25degC_{c}_Pan18650PF.mat" for c in ("Cycle_4", "HWFTb", "NN",
+                                                                     "US06")]
