@@ -168,7 +168,11 @@ ROWS: dict[tuple[str, ...], Row] = {
         refused=(({"--temperatures": ["25"]}, "--drive-cycles"),
                  ({"--jobs": "0"}, "--jobs"),
                  ({"--initial-soc": "1.5"}, "--initial-soc"),
-                 ({"--voltage-noise-v": "0"}, "voltage_noise_v")),
+                 ({"--voltage-noise-v": "0"}, "voltage_noise_v"),
+                 ({"--model-error-noise-scale": "2"}, "needs the file's voltage_margin"),
+                 ({"--split": "{repo}/config/splits/panasonic_18650pf.toml"},
+                  "--split selects among the drive cycles"),
+                 ({"--roles": ["train"]}, "--roles")),
         skip={"--drive-cycles": NEEDS_DATA, "--data-dir": NEEDS_DATA},
     ),
     ("validate", "limits"): Row(
