@@ -4,6 +4,7 @@ regression on two Panasonic drive cycles (25 °C and −10 °C, bounds 20 % abov
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -439,3 +440,34 @@ def test_split_keeps_the_score_records_only(capsys: pytest.CaptureFixture[str]) 
             if line.endswith("-") and "25degC_" in line]
     assert sorted(rows) == [f"25degC_{c}_Pan18650PF.mat" for c in ("Cycle_4", "HWFTb", "NN",
                                                                      "US06")]
+
+
+def test_slow_branch_seed_shows_what_the_unknown_slow_state_costs(tmp_path: Path) -> None:
+    """On records of the diagnosed model itself (slow branch τ 10⁴ s, open loop in the EKF):
+    mid-record the model's slow branch carries a voltage the EKF starts at 0 V, which holds the
+    SoC off; ``seed_slow_branches`` starts it at the model's value and the offset goes."""
+    params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json")
+    rng = np.random.default_rng(5)
+    n = 6000
+    t = np.arange(n) * 1.0
+    i = np.repeat(rng.choice([1.0, 2.0, 4.0, 0.5], size=n // 20), 20)
+    i[:30] = 0.0
+    sim = simulate(params, t, i, 0.0, 1.0)
+    path = tmp_path / "diag.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
+        w.writerows(np.column_stack([t, i, sim.voltage_v + rng.normal(0, 0.002, n),
+                                     np.zeros(n)]).tolist())
+    record = load_csv_record(path)
+    settings = make_settings(None, {})
+    opts = ValidationOptions(initial_soc=1.0)
+    plain = validate_record(params, record, settings, opts).ekf
+    seeded = validate_record(params, record, settings,
+                             dataclasses.replace(opts, seed_slow_branches=True)).ekf
+    assert plain["start_plus"]["slow_branch_v_at_start_mv"] == 0.0
+    assert plain["mid_plus"]["slow_branch_v_at_start_mv"] > 10.0  # tens of mV at 0 °C
+    for key in ("mid_plus", "mid_minus"):  # about 40 mV: 6.6 points low, seeded 0.6
+        assert plain[key]["error_at_window_pct"] < -4.0
+        assert abs(seeded[key]["error_at_window_pct"]) < 1.0
+    assert plain["mid_plus"]["sigma_at_window_pct"] < 0.5  # its σ claims it is sure: collapsed

@@ -85,6 +85,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         help="use the records as logged, without the tester's current-to-voltage skew stored "
         "in the parameter file (provenance.measurement_chain)",
     )
+    parser.add_argument(
+        "--seed-slow-branches",
+        action="store_true",
+        help="diagnostic: start the EKF's open-loop (slow) RC branches at the open-loop model's "
+        "voltage at the start sample instead of 0 V (what a restart does not know)",
+    )
     parser.add_argument("--jobs", type=positive_int, default=2,
                         help="parallel worker processes (2)")
     parser.add_argument(
@@ -198,6 +204,7 @@ def _run(args: argparse.Namespace) -> int:
         initial_soc=args.initial_soc,
         run_ekf=not args.no_ekf,
         measurement_chain=not args.no_measurement_chain,
+        seed_slow_branches=args.seed_slow_branches,
     )
     data_dir = None if registry is None else registry.root
     t0 = time.perf_counter()

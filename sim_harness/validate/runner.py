@@ -14,7 +14,9 @@ Per record:
   sample under load after the middle of the evaluated span), each with the SoC wrong by +20 and
   −20 points and zero RC voltages. SoC RMSE/max are taken from ``settle_s`` after the start to the
   end; convergence time from the mid-record start (see :mod:`sim_harness.validate.metrics`),
-  "not evaluable" when the evaluated span after it is shorter than ``converge_window_s``.
+  "not evaluable" when the evaluated span after it is shorter than ``converge_window_s``; the
+  error and σ at ``converge_window_s`` after each start and the slow branches' open-loop voltage
+  at it (which the EKF starts at 0 V) say why a start converges late.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from controller.battery.ecm import SimulationResult, simulate
-from controller.battery.ekf import EkfSettings, SocEkf
+from controller.battery.ekf import EkfSettings, SocEkf, open_loop_branches
 from controller.battery.params import CellParameters
 from controller.errors import DataError
 from sim_harness.datasets.loaders import CellRecord
@@ -44,6 +46,10 @@ class ValidationOptions:
     # a start followed by a shorter evaluated span cannot show a recovery within this window:
     # its convergence is "not evaluable" rather than "never"
     converge_window_s: float = 300.0
+    # diagnostic: start the EKF's open-loop (slow) branches at the open-loop model's value at
+    # the start sample instead of 0 V (what a restart cannot know; shows how much of a late
+    # convergence that unknown state explains)
+    seed_slow_branches: bool = False
     load_current_a: float = 0.5  # "under load" for the mid-record start (|I| above this)
     limit_margin_v: float = 0.01
     limit_guard_s: float = 30.0
@@ -148,26 +154,34 @@ def run_ekf(
     record: CellRecord,
     start: int,
     soc0: float,
-) -> np.ndarray:
-    """EKF SoC estimate for samples ``start..`` (nan before ``start``)."""
+    v_rc0: list[float] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """EKF SoC estimate and its σ [fraction] for samples ``start..`` (nan before ``start``);
+    ``v_rc0``: the RC voltages it starts with [V] (default 0 V)."""
     t = record.time_s.tolist()
     i = record.current_a.tolist()
     v = record.voltage_v.tolist()
     temp = record.temperature_c.tolist()
     out = np.full(len(t), np.nan)
+    sigma = np.full(len(t), np.nan)
     try:
         ekf = SocEkf(params, settings, soc0)
     except ValueError as exc:
         raise DataError(f"{params.name}: the EKF cannot run this parameter set ({exc})") from None
+    if v_rc0 is not None:
+        ekf.x[1:] = [float(x) for x in v_rc0]
     step = ekf.step
     est = [0.0] * (len(t) - start)
+    var = [0.0] * (len(t) - start)
     prev_t = t[start]
     for n in range(start, len(t)):
         step(i[n], v[n], temp[n], t[n] - prev_t)
         prev_t = t[n]
         est[n - start] = ekf.x[0]
+        var[n - start] = ekf.soc_sigma
     out[start:] = est
-    return out
+    sigma[start:] = var
+    return out, sigma
 
 
 def mid_start_index(record: CellRecord, mask: np.ndarray, load_current_a: float) -> int:
@@ -253,10 +267,16 @@ def validate_record(
     if not opt.run_ekf:
         return result
     mid = mid_start_index(record, mask, opt.load_current_a)
+    slow = open_loop_branches(params, settings.slow_branch_tau_s)
     for label, start in (("start", 0), ("mid", mid)):
+        # the open-loop branches' voltage the model has built up by ``start``: the EKF starts
+        # them at 0 V (or, with ``seed_slow_branches``, at this value)
+        v_slow = [float(run.sim.v_rc_v[k, start]) if s else 0.0 for k, s in enumerate(slow)]
+        v_rc0 = v_slow if opt.seed_slow_branches and any(slow) else None
         for sign_label, sign in (("plus", 1.0), ("minus", -1.0)):
-            est = run_ekf(
-                params, settings, record, start, float(soc_ref[start]) + sign * opt.soc_offset
+            est, sigma = run_ekf(
+                params, settings, record, start, float(soc_ref[start]) + sign * opt.soc_offset,
+                v_rc0,
             )
             err = est - soc_ref
             settled = mask & (t >= t[start] + opt.settle_s)
@@ -267,5 +287,9 @@ def validate_record(
             )
             figures["start_time_s"] = float(t[start] - t[0])
             figures["evaluated_span_s"] = metrics.evaluated_span_s(t, mask, start)
+            at = min(int(np.searchsorted(t, t[start] + opt.converge_window_s)), t.size - 1)
+            figures["error_at_window_pct"] = float(err[at]) * 100.0
+            figures["sigma_at_window_pct"] = float(sigma[at]) * 100.0
+            figures["slow_branch_v_at_start_mv"] = sum(v_slow) * 1e3
             result.ekf[f"{label}_{sign_label}"] = figures
     return result
