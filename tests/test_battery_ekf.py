@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -48,14 +49,7 @@ def measured_record(
 
 
 #: R follows the cell file's model-error term (all three cell files below carry one)
-RECOVERY = EkfSettings(
-    soc_process_noise=1e-5,
-    rc_process_noise_v=1e-4,
-    voltage_noise_v=0.005,
-    initial_soc_sigma=0.2,
-    initial_rc_sigma_v=0.01,
-    model_error_noise_scale=2.0,
-)
+RECOVERY = dataclasses.replace(SETTINGS, model_error_noise_scale=2.0)
 
 
 @pytest.mark.parametrize("settings", [SETTINGS, RECOVERY], ids=["plain", "recovery"])

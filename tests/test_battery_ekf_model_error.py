@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import controller._compiled as compiled
 from controller.battery import CellParameters, EkfSettings, SocEkf, load_cell_parameters, simulate
 from controller.battery.tables import Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
 from controller.errors import DataError
+from tests.both_builds import stdout_of_both_builds
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS = REPO / "config" / "cells"
@@ -135,16 +132,6 @@ print(json.dumps([c.hot_path_is_compiled(), out]))
 
 def test_compiled_filter_equals_the_source_with_the_model_error_noise() -> None:
     """The mypyc build and the Python source give the same floats (states, covariance, NIS)."""
-    if os.environ.get("POWERCTL_PURE_PYTHON", "") not in ("", "0"):
-        pytest.skip("the suite's compiled pass runs this comparison of both builds")
-    if not compiled.build_is_current():
-        pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
-    runs = []
-    for pure in ("0", "1"):
-        res = subprocess.run([sys.executable, "-c", _TRACE], cwd=REPO, capture_output=True,
-                             text=True, env={**os.environ, "POWERCTL_PURE_PYTHON": pure},
-                             check=False, timeout=120)
-        assert res.returncode == 0, res.stderr
-        runs.append(json.loads(res.stdout))
-    assert runs[0][0] is True and runs[1][0] is False
-    assert runs[0][1] == runs[1][1]
+    built, source = (json.loads(out) for out in stdout_of_both_builds(_TRACE, 120.0))
+    assert built[0] is True and source[0] is False
+    assert built[1] == source[1]
