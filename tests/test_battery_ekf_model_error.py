@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -135,3 +136,18 @@ def test_compiled_filter_equals_the_source_with_the_model_error_noise() -> None:
     built, source = (json.loads(out) for out in stdout_of_both_builds(_TRACE, 120.0))
     assert built[0] is True and source[0] is False
     assert built[1] == source[1]
+
+
+def test_runtime_refuses_the_key_for_a_cell_without_a_model_error_term(
+        et17_settings: Any) -> None:
+    """``ekf.model_error_noise_scale`` > 0 with a cell file without ``voltage_margin``: a
+    one-line config error when the estimator is built (at start), not at the first sample."""
+    from controller.errors import ConfigError
+    from controller.runtime.battery_estimator import BatteryEstimator
+
+    settings = dataclasses.replace(
+        et17_settings, ekf=dataclasses.replace(et17_settings.ekf, model_error_noise_scale=2.0))
+    cell = dataclasses.replace(load_cell_parameters(P50B), voltage_margin=None)
+    with pytest.raises(ConfigError, match="needs a cell file with a voltage_margin"):
+        BatteryEstimator(settings, cell)
+    BatteryEstimator(settings, load_cell_parameters(P50B))  # its a-priori term is enough
