@@ -69,7 +69,7 @@ class FakeProblem:
 def test_offsetting_pair_is_added_as_two_steps_with_the_pair_fit_parameters() -> None:
     rmse = {frozenset(): 1.0, frozenset("a"): 1.10, frozenset("b"): 1.05, frozenset("c"): 0.98,
             frozenset("ab"): 0.50}
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1, "c": 1}), max_steps=3)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1, "c": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
     assert [s.effect for s in res.steps] == ["b", "a"]  # b: the better of the two alone
     first, second = res.steps
     assert first.rmse_before == 1.0 and abs(first.rmse_after - 1.05) < 1e-9  # honest: worse
@@ -82,10 +82,10 @@ def test_offsetting_pair_is_added_as_two_steps_with_the_pair_fit_parameters() ->
 def test_two_small_effects_do_not_pass_as_a_pair() -> None:
     """Each gains under 10 %; together 15 % < the two-step bar 19 %: nothing is added."""
     rmse = {frozenset(): 1.0, frozenset("a"): 0.93, frozenset("b"): 0.92, frozenset("ab"): 0.85}
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
     assert res.steps == []
     rmse[frozenset("ab")] = 0.80  # 20 % > 19 %: now it passes
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
     assert [s.effect for s in res.steps] == ["b", "a"]
 
 
@@ -94,7 +94,7 @@ def test_a_passing_single_wins_over_a_lower_bic_candidate_that_misses_the_gain_b
     BIC: a is added; b alone would have stopped the loop."""
     rmse = {frozenset(): 1.0, frozenset("a"): 0.80, frozenset("b"): 0.905,
             frozenset("ab"): 0.80}
-    res = run_loop(FakeProblem(rmse, {"a": 4, "b": 0}), max_steps=1)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 4, "b": 0}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
     scores = {s.effect: s for s in res.rounds[0]}
     assert scores["b"].bic < scores["a"].bic  # the quirk the rule must not fall for
     assert [s.effect for s in res.steps] == ["a"]
@@ -103,7 +103,7 @@ def test_a_passing_single_wins_over_a_lower_bic_candidate_that_misses_the_gain_b
 def test_no_pair_search_without_room_for_two_steps() -> None:
     rmse = {frozenset(): 1.0, frozenset("ab"): 0.3}
     prob = FakeProblem(rmse, {"a": 1, "b": 1}, default_rmse=1.2)
-    res = run_loop(prob, max_steps=1)  # type: ignore[arg-type]
+    res = run_loop(prob, max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
     assert res.steps == [] and ("a", "b") not in prob.fits
 
 
@@ -138,10 +138,10 @@ def test_per_record_choice_lets_the_small_error_record_count() -> None:
     8 % on the large record only and is refused either way."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (4.0, 0.5), frozenset("b"): (3.68, 1.0),
             frozenset("kb"): (3.68, 0.5)}
-    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1)  # type: ignore[arg-type]
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
     assert pooled.steps == []
     each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
-                    choose_by="per-record")
+                    choose_by="per-record", min_gain=0.10)
     assert [s.effect for s in each.steps] == ["k"] and each.choose_by == "per-record"
     k = next(c for c in each.rounds[0] if c.effect == "k")
     assert np.allclose(k.record_rmse, (4.0, 0.5), rtol=1e-3)
@@ -156,7 +156,7 @@ def test_per_record_choice_refuses_an_effect_that_makes_the_pooled_error_worse()
     +20 %, yet the pooled RMSE and BIC rise, so it is not added."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("w"): (4.4, 0.5)}
     res = run_loop(TwoRecordProblem(rmse, {"w": 1}), max_steps=1,  # type: ignore[arg-type]
-                   choose_by="per-record")
+                   choose_by="per-record", min_gain=0.10)
     assert res.steps == []
     w = res.rounds[0][0]
     assert abs(per_record_gain((4.0, 1.0), w.record_rmse) - 0.20) < 1e-3
@@ -166,9 +166,9 @@ def test_per_record_choice_ranks_by_the_mean_record_cut() -> None:
     """Both pass; b has the lower pooled BIC (it cuts the large record), k the larger mean cut
     per record: pooled adds b, per record adds k."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (3.4, 0.3), frozenset("b"): (2.8, 1.0)}
-    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1)  # type: ignore[arg-type]
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
     each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
-                    choose_by="per-record")
+                    choose_by="per-record", min_gain=0.10)
     assert [s.effect for s in pooled.steps] == ["b"]
     assert [s.effect for s in each.steps] == ["k"]
 

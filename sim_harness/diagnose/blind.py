@@ -59,7 +59,15 @@ from controller.battery.ecm import simulate
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
-from sim_harness.diagnose.core import FloatArray, LoopResult, error_stats, run_loop
+from sim_harness.diagnose.core import (
+    ALPHA,
+    FloatArray,
+    LoopResult,
+    critical_t,
+    error_stats,
+    improvement,
+    run_loop,
+)
 
 #: Accepted size error: this fraction of the injected size.
 SIZE_TOLERANCE = 0.2
@@ -72,7 +80,8 @@ BATTERY_EFFECTS: dict[str, tuple[str, str, Callable[[float, float], float]]] = {
     "capacity_fade": ("capacity_error", "capacity_factor", lambda i, c: i / c),
     "current_lag": ("current_lag", "current_lag_s", lambda i, c: i - c),
 }
-#: Gain and capacity fade: either name is accepted from the loop (identical voltage).
+#: Gain and capacity fade: twins (nearly the same voltage); the twin of the injected one is
+#: accepted only where the separability test says the records cannot tell them apart.
 SOC_SCALE_EFFECTS = ("current_sensor_gain", "capacity_error")
 #: The value of each injection when nothing is injected (offsets 0, factors 1).
 NEUTRAL = {"current_offset": 0.0, "current_gain": 1.0, "ocv_offset": 0.0, "capacity_fade": 1.0,
@@ -135,6 +144,22 @@ class BlindRow:
     rmse_on_control: float = math.nan
     fitted_on_control: float = math.nan
     ok_size_on_control: bool = False
+    #: gain vs capacity fade (those injections): the two-sided test of the two forced fits'
+    #: validation errors, t (positive: the injected effect's fit is the better) and whether
+    #: the records separate them, from the baseline and on the control's model
+    twin_t: float = math.nan
+    separable: bool | None = None
+    twin_t_on_control: float = math.nan
+    separable_on_control: bool | None = None
+    #: the twin was named where the test says the records cannot separate the two
+    twin_ok: bool = False
+    twin_ok_on_control: bool = False
+    #: effects the loop listed as indistinguishable from the ones it named (either start)
+    tied_injected: tuple[str, ...] = ()
+    tied_on_control: tuple[str, ...] = ()
+    #: the clean control records run from the control's own model held fixed: what the loop
+    #: added there (each one a false positive of that start)
+    added_on_clean: tuple[str, ...] = ()
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -177,28 +202,60 @@ MakeProblem = Callable[[Sequence[CellData], Sequence[CellData], CellParameters |
                        BatteryProblem]
 
 
-def _on_model(make_problem: MakeProblem, cal: Sequence[CellData], val: Sequence[CellData],
-              model: CellParameters, effect: str) -> BatteryFit:
-    """``effect`` fitted alone on top of ``model`` held fixed (forced, whatever the loop named)."""
-    problem = make_problem(cal, val, model)
-    return problem.fit((effect,), problem.fit((), None))
+#: The control run of a record set: its problem and loop result from the plain baseline, and
+#: the loop on the same clean records from that run's fitted model held fixed (a false-positive
+#: check: anything it adds is not in the records as an injection).
+Control = tuple[BatteryProblem, LoopResult, BatteryProblem, LoopResult]
+
+
+def _forced(problem: BatteryProblem, effects: tuple[str, ...], start: BatteryFit) -> BatteryFit:
+    """``effects`` fitted from ``start`` (forced, whatever the loop named)."""
+    return problem.fit(effects, start)
+
+
+def twin_test(problem: BatteryProblem, start: BatteryFit, rest: tuple[str, ...],
+              effect: str) -> tuple[float, bool]:
+    """Separability of a gain and a capacity fade: ``effect`` (one of ``SOC_SCALE_EFFECTS``)
+    and its twin, each fitted with ``rest`` from ``start``; the t of the effect's validation
+    error against the twin's (``core.improvement``'s ``t_better`` from the twin's residual to
+    the effect's: positive, the effect fits better) and whether the records separate them (|t|
+    above the two-sided point of ``ALPHA``)."""
+    twin = next(e for e in SOC_SCALE_EFFECTS if e != effect)
+    rest = tuple(e for e in rest if e not in SOC_SCALE_EFFECTS)
+    fit_e, fit_t = (_forced(problem, (*rest, e), start) for e in (effect, twin))
+    test = improvement(problem.residual(fit_t), problem.residual(fit_e))
+    return test.t_better, abs(test.t_better) > critical_t(ALPHA / 2.0, test.df)
+
+
+def _tied(result: LoopResult) -> tuple[str, ...]:
+    """The effects the loop listed as indistinguishable from those it named."""
+    return tuple(dict.fromkeys(k for s in result.steps for k in s.indistinguishable))
+
+
+def control_run(make_problem: MakeProblem, cal: Sequence[CellData], val: Sequence[CellData],
+                **loop_kw: Any) -> Control:
+    """The control of a record set (``Control``)."""
+    p_ctrl = make_problem(cal, val, None)
+    r_ctrl = run_loop(p_ctrl, **loop_kw)
+    p_clean = make_problem(cal, val, r_ctrl.final.params)
+    return p_ctrl, r_ctrl, p_clean, run_loop(p_clean, **loop_kw)
 
 
 def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  cal: Sequence[CellData], val: Sequence[CellData], ocv: Table2D,
-                 capacity_ah: float, control: tuple[BatteryProblem, LoopResult] | None = None,
+                 capacity_ah: float, control: Control | None = None,
                  plots: Path | None = None,
-                 **loop_kw: Any) -> tuple[BlindRow, tuple[BatteryProblem, LoopResult]]:
+                 **loop_kw: Any) -> tuple[BlindRow, Control]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
     the injected records from the control's fitted model held fixed; the row and the control
-    run (pass it back for the next effect on the same records). The capacity fade is the
-    control model's own (``fade_shifts``). ``plots``: the residual plots (before/after each step,
-    ``sim_harness.diagnose.plots``) of both injected runs go under this folder."""
+    run (``control_run``; pass it back for the next effect on the same records). The capacity
+    fade is the control model's own (``fade_shifts``). ``plots``: the residual plots
+    (before/after each step, ``sim_harness.diagnose.plots``) of both injected runs go under
+    this folder."""
     loop_kw = {"intervals": False, **loop_kw}
     if control is None:
-        p_ctrl = make_problem(cal, val, None)
-        control = (p_ctrl, run_loop(p_ctrl, **loop_kw))
-    p_ctrl, r_ctrl = control
+        control = control_run(make_problem, cal, val, **loop_kw)
+    p_ctrl, r_ctrl, p_clean, r_clean = control
     shifts: tuple[Sequence[FloatArray | None], Sequence[FloatArray | None]] = (
         fade_shifts(p_ctrl, r_ctrl.final, size) if effect == "capacity_fade"
         else ([None] * len(cal), [None] * len(val)))
@@ -218,20 +275,28 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
         residual_plots(p_inj, r_inj, plots / slug / "from_baseline")
         residual_plots(p_top, r_top, plots / slug / "on_control_model")
     name, param, size_of = BATTERY_EFFECTS[effect]
-    on_top = size_of(_on_model(make_problem, cal_i, val_i, model, name).values[param],
-                     _on_model(make_problem, cal, val, model, name).values[param])
+    on_top = size_of(_forced(p_top, (name,), r_top.baseline).values[param],
+                     _forced(p_clean, (name,), r_clean.baseline).values[param])
     # both sized on one structure: what either run named, plus the effect (forced)
     both = tuple(dict.fromkeys((*r_ctrl.final.effects, *r_inj.final.effects, name)))
     if name in SOC_SCALE_EFFECTS:  # the other one is the same voltage: sized as this one alone
         both = tuple(e for e in both if e == name or e not in SOC_SCALE_EFFECTS)
     f_inj, f_ctrl = _sized(p_inj, r_inj, both), _sized(p_ctrl, r_ctrl, both)
     fitted = size_of(f_inj.values[param], f_ctrl.values[param])
-    named = tuple(r_inj.final.effects)
-    accepted = SOC_SCALE_EFFECTS if name in SOC_SCALE_EFFECTS else (name,)
+    named, added = tuple(r_inj.final.effects), tuple(r_top.final.effects)
+    twin: dict[str, Any] = {"twin_t": math.nan, "separable": None, "twin_t_on_control": math.nan,
+            "separable_on_control": None, "twin_ok": False, "twin_ok_on_control": False}
+    if name in SOC_SCALE_EFFECTS:
+        other = next(e for e in SOC_SCALE_EFFECTS if e != name)
+        t_b, sep_b = twin_test(p_inj, r_inj.final, r_inj.final.effects, name)
+        t_c, sep_c = twin_test(p_top, r_top.baseline, (), name)
+        in_ctrl = any(e in r_ctrl.final.effects for e in SOC_SCALE_EFFECTS)
+        twin = {"twin_t": t_b, "separable": sep_b, "twin_t_on_control": t_c,
+                "separable_on_control": sep_c,
+                "twin_ok": other in named and name not in named and not sep_b and not in_ctrl,
+                "twin_ok_on_control": other in added and name not in added and not sep_c}
     # named because of the injection: in the injected run, not already in the control
-    in_control = any(e in r_ctrl.final.effects for e in accepted)
-    ok_name = any(e in named for e in accepted) and not in_control
-    added = tuple(r_top.final.effects)
+    ok_name = name in named and name not in r_ctrl.final.effects
     neutral = NEUTRAL[effect]
 
     def within(value: float) -> bool:
@@ -247,7 +312,9 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                    added_on_control=added,
                    ok_name_on_control=name in added,
                    rmse_on_control=_final_rmse(p_top, r_top),
-                   fitted_on_control=on_top, ok_size_on_control=within(on_top))
+                   fitted_on_control=on_top, ok_size_on_control=within(on_top),
+                   tied_injected=_tied(r_inj), tied_on_control=_tied(r_top),
+                   added_on_clean=tuple(r_clean.final.effects), **twin)
     return row, control
 
 
@@ -259,12 +326,25 @@ def gain_or_capacity(r0_ratio: float, gain: float) -> str:
 
 
 def _name_mark(row: BlindRow) -> str:
-    """ok; ctrl: named in both runs (the name shows nothing, the size does); NO."""
+    """From the baseline: ok (the exact name, not in the control); twin (the twin, where the
+    records cannot separate the two); ctrl (named in both runs: the name shows nothing, the
+    size does); NO."""
     if row.ok_name:
         return "ok"
-    accepted = (SOC_SCALE_EFFECTS if BATTERY_EFFECTS.get(row.effect, ("",))[0] in
-                SOC_SCALE_EFFECTS else (BATTERY_EFFECTS.get(row.effect, (row.effect,))[0],))
-    return "ctrl" if any(e in row.named_injected for e in accepted) else "NO"
+    if row.twin_ok:
+        return "twin"
+    name = BATTERY_EFFECTS.get(row.effect, (row.effect,))[0]
+    return "ctrl" if name in row.named_injected else "NO"
+
+
+def _top_mark(row: BlindRow) -> str:
+    """On the control's model: ok (the exact name added), twin (where inseparable), NO."""
+    return "ok" if row.ok_name_on_control else "twin" if row.twin_ok_on_control else "NO"
+
+
+def _separable(flag: bool | None, t: float) -> str:
+    """"separable (t = …)", "not separable (t = …)" or "" (not a gain or fade)."""
+    return "" if flag is None else f"{'' if flag else 'not '}separable (t = {t:.2f})"
 
 
 def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
@@ -280,23 +360,33 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                    f"{_name_mark(r):>4} {ratio:>7} "
                    f"{r.rmse_control:10.4g} / {r.rmse_baseline:7.4g} → {r.rmse_final:7.4g}")
         out.append(f"  control run named: {', '.join(r.named_control) or '—'}")
+        if r.tied_injected:
+            out.append(f"  indistinguishable from those named: {', '.join(r.tied_injected)}")
+        if r.separable is not None:
+            out.append(f"  gain vs fade from the baseline: {_separable(r.separable, r.twin_t)}")
         if math.isfinite(r.rmse_on_control):
             out.append(f"  from the control's model: added "
-                       f"{', '.join(r.added_on_control) or '—'} "
-                       f"({'ok' if r.ok_name_on_control else 'NO'}), sized "
+                       f"{', '.join(r.added_on_control) or '—'} ({_top_mark(r)}), sized "
                        f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'}), "
-                       f"VAL RMSE {r.rmse_on_control:.4g} {unit}")
+                       f"VAL RMSE {r.rmse_on_control:.4g} {unit}"
+                       + (f"; {_separable(r.separable_on_control, r.twin_t_on_control)}"
+                          if r.separable_on_control is not None else "")
+                       + (f"; indistinguishable: {', '.join(r.tied_on_control)}"
+                          if r.tied_on_control else ""))
+            out.append(f"  clean control records on the control's model: added "
+                       f"{', '.join(r.added_on_clean) or '—'}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
     on_top = [r for r in rows if math.isfinite(r.rmse_on_control)]
     if on_top:
         out.append(f"from the control's model: named {sum(r.ok_name_on_control for r in on_top)}"
-                   f"/{len(on_top)}, sized within {100 * SIZE_TOLERANCE:.0f} % "
+                   f"/{len(on_top)} (+ {sum(r.twin_ok_on_control for r in on_top)} twin where "
+                   f"inseparable), sized within {100 * SIZE_TOLERANCE:.0f} % "
                    f"{sum(r.ok_size_on_control for r in on_top)}/{len(on_top)}")
-    out.append(f"named {sum(r.ok_name for r in rows)}/{n} (ctrl: also named in the control run; "
-               f"NO: not named), sized within "
-               f"{100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
+    out.append(f"named {sum(r.ok_name for r in rows)}/{n} (+ {sum(r.twin_ok for r in rows)} twin "
+               f"where inseparable; ctrl: also named in the control run; NO: not named), sized "
+               f"within {100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
     return "\n".join(out)
 
 
@@ -336,6 +426,12 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
                     rmse_final=rmse_inj)
 
 
+def _found(row: BlindRow, on_control: bool) -> bool:
+    """Named exactly, or as the twin where the records cannot separate the two."""
+    return (row.ok_name_on_control or row.twin_ok_on_control if on_control
+            else row.ok_name or row.twin_ok)
+
+
 def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
     """The smallest size tried above which every size tried was named (or none)."""
     smallest = None
@@ -347,36 +443,85 @@ def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> s
 
 
 def format_detection(rows: Sequence[BlindRow]) -> str:
-    """Per injection: the sizes tried on one record set, whether the loop named each (y/n: from
-    the plain baseline / from the control's model), and the smallest size above which every
-    size tried was named."""
+    """Per injection: the sizes tried on one record set, whether the loop named each (y: exact,
+    t: the twin where inseparable, n; from the plain baseline / from the control's model), and
+    the smallest size above which every size tried was named (exact or twin-accepted)."""
+    def mark(r: BlindRow, on_control: bool) -> str:
+        exact = r.ok_name_on_control if on_control else r.ok_name
+        return "y" if exact else "t" if _found(r, on_control) else "n"
+
     out = []
     for effect in dict.fromkeys(r.effect for r in rows):
         tried = sorted((r for r in rows if r.effect == effect),
                        key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
-        marks = ", ".join(f"{r.injected:g} ({'y' if r.ok_name else 'n'}/"
-                          f"{'y' if r.ok_name_on_control else 'n'})" for r in tried)
+        marks = ", ".join(f"{r.injected:g} ({mark(r, False)}/{mark(r, True)})" for r in tried)
         out.append(f"{effect}: {marks} → smallest named from the baseline: "
-                   f"{_smallest(tried, lambda r: r.ok_name)}, from the control's model: "
-                   f"{_smallest(tried, lambda r: r.ok_name_on_control)}")
+                   f"{_smallest(tried, lambda r: _found(r, False))}, from the control's model: "
+                   f"{_smallest(tried, lambda r: _found(r, True))}")
     return "\n".join(out)
+
+
+def format_counts(rows: Sequence[BlindRow]) -> str:
+    """Per injection, from the plain baseline and from the control's model: the cases, named
+    exactly, twin accepted where inseparable, sized; the separability of gain and fade; and
+    the false positives on the clean controls (Markdown)."""
+    out = ["| injection | cases | from the baseline: exact / twin / sized | on the control's "
+           "model: exact / twin / sized | gain vs fade separable (baseline / control model) |",
+           "|---|---|---|---|---|"]
+    for effect in dict.fromkeys(r.effect for r in rows):
+        these = [r for r in rows if r.effect == effect]
+        sep = [r for r in these if r.separable is not None]
+        seps = (f"{sum(bool(r.separable) for r in sep)}/{len(sep)} / "
+                f"{sum(bool(r.separable_on_control) for r in sep)}/{len(sep)}" if sep else "")
+        out.append(f"| {effect} | {len(these)} | {sum(r.ok_name for r in these)} / "
+                   f"{sum(r.twin_ok for r in these)} / {sum(r.ok_size for r in these)} | "
+                   f"{sum(r.ok_name_on_control for r in these)} / "
+                   f"{sum(r.twin_ok_on_control for r in these)} / "
+                   f"{sum(r.ok_size_on_control for r in these)} | {seps} |")
+    out.append("")
+    out.append(false_positives(rows))
+    return "\n".join(out)
+
+
+def false_positives(rows: Sequence[BlindRow]) -> str:
+    """The clean controls: from the baseline, the cases whose injected effect the control run
+    named already (its name then shows nothing); on the control's model, the record sets where
+    the loop added an effect to the clean records."""
+    ctrl = [r for r in rows
+            if BATTERY_EFFECTS.get(r.effect, (r.effect,))[0] in r.named_control]
+    sets: dict[str, tuple[str, ...]] = {}
+    for r in rows:
+        sets.setdefault(r.case, r.added_on_clean)
+    added = {k: v for k, v in sets.items() if v}
+    return (f"false positives on the clean controls: on the control's model "
+            f"{len(added)}/{len(sets)} record sets had an effect added"
+            + (" (" + "; ".join(f"{k}: {', '.join(v)}" for k, v in added.items()) + ")"
+               if added else "")
+            + f"; from the baseline {len(ctrl)}/{len(rows)} cases had the injected effect "
+            f"named on the control already")
 
 
 def markdown_rows(rows: Sequence[BlindRow]) -> str:
     """The rows as a Markdown table (the manual's copy of the printed table)."""
     out = ["| case | injection | injected | fitted | size | named from the baseline "
-           "| added on the control's model | sized there | R0 i/c | VAL RMSE: control / "
-           "injected baseline → final |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "| added on the control's model | sized there | gain vs fade (baseline; control "
+           "model) | R0 i/c | VAL RMSE: control / injected baseline → final |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def twins(r: BlindRow) -> str:
+        if r.separable is None:
+            return ""
+        return (f"{_separable(r.separable, r.twin_t)}; "
+                f"{_separable(r.separable_on_control, r.twin_t_on_control)}")
+
     for r in rows:
         ratio = "" if not math.isfinite(r.r0_ratio) else f"{r.r0_ratio:.3f}"
         finite = math.isfinite(r.rmse_on_control)
-        on_top = (f"{', '.join(r.added_on_control) or '—'} "
-                  f"({'ok' if r.ok_name_on_control else 'NO'})") if finite else ""
+        on_top = (f"{', '.join(r.added_on_control) or '—'} ({_top_mark(r)})") if finite else ""
         sized = (f"{r.fitted_on_control:.4g} ({'ok' if r.ok_size_on_control else 'NO'})"
                  if finite else "")
         out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
                    f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
-                   f"({_name_mark(r)}) | {on_top} | {sized} | {ratio} | "
+                   f"({_name_mark(r)}) | {on_top} | {sized} | {twins(r)} | {ratio} | "
                    f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
     return "\n".join(out)

@@ -71,7 +71,8 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
     parser.add_argument("--plots", default=None, type=OutputDir(what="plot folder"),
                         help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
-                        help="fraction of validation RMSE a candidate must cut (default 0.10)")
+                        help="fraction of validation RMSE a candidate must cut, beside the"
+                        " significance test (default 0.02)")
     parser.add_argument("--max-steps", type=int, default=None, help="most effects added (3)")
     add_quiet_option(parser, also="print only the table")
 

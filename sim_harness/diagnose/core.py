@@ -10,16 +10,26 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
 3. fits every remaining candidate effect on CAL (baseline parameters refitted with it), scores
    it on VAL and ranks by the validation BIC  n_eff ln(SSE/n) + k ln(n_eff), where n_eff is the
    number of effectively independent residual samples (lag-1 autocorrelation);
-4. adds, of the candidates that cut the validation RMSE by more than ``min_gain`` (a fraction)
-   and lower the BIC, the one with the lowest BIC; repeats. With ``choose_by="per-record"``
-   (problems with several validation records) the cut is the mean over the records of each
-   record's relative RMSE cut, so every record counts equally whatever its error, and the best
-   passing candidate is the one with the largest such cut; the pooled BIC must still fall, so an
-   effect that helps the small-error records by making the large-error ones worse is refused;
+4. adds, of the candidates that pass, the one with the lowest BIC; repeats. A candidate passes
+   when its change of the validation residual, δ = r_now − r_cand, is **significant** against
+   the residual's own noise — the regression r_now ≈ β δ + e, t = β / se(β) with se from
+   ``BATCHES`` batch sums of δ·e (:func:`improvement`: the residual's autocorrelation and
+   uneven noise are counted), above the Student-t point of ``ALPHA`` divided by the number of
+   candidates of the round (Bonferroni) — **and** it cuts the validation RMSE by more than
+   ``min_gain`` (a fraction: the practical-relevance floor). Passing candidates the best one is
+   not significantly better than (the same regression from each to the best, t of β − ½, the
+   point where the squared error starts to fall, at ``ALPHA``) are **indistinguishable** from
+   it: the step names the best and lists them. With
+   ``choose_by="per-record"`` (problems with several validation records) the cut is the mean
+   over the records of each record's relative RMSE cut, so every record counts equally whatever
+   its error, and the best passing candidate is the one with the largest such cut; the pooled
+   test must still pass, so an effect that helps the small-error records by making the
+   large-error ones worse is refused;
 4b. when no single candidate passes, tries the pairs of the ``PAIR_POOL`` candidates with the
    lowest validation RMSE (two effects that offset each other — a heat source and a heat path
    — can each make the fit worse alone); of the pairs that earn two steps' worth (an RMSE cut
-   above 1 − (1 − ``min_gain``)²) and lower the BIC, the lowest-BIC one is added as two steps;
+   above 1 − (1 − ``min_gain``)²) and pass the test (Bonferroni over the pairs), the lowest-BIC
+   one is added as two steps;
 5. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
@@ -35,8 +45,13 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-#: A candidate must cut the validation RMSE by more than this fraction to be added.
-MIN_GAIN = 0.10
+#: A candidate must cut the validation RMSE by more than this fraction to be added (beside the
+#: significance test: the practical-relevance floor).
+MIN_GAIN = 0.02
+#: Significance of a candidate's validation improvement: the test's level (one-sided; divided by
+#: the number of candidates of a round) and the number of batch means its standard error uses.
+ALPHA = 0.05
+BATCHES = 20
 #: Most effects added by one run.
 MAX_STEPS = 3
 #: Remaining |correlation| above which a regressor is reported as unexplained structure.
@@ -160,6 +175,76 @@ def bic(residual: FloatArray, n_params: int, n_eff: float) -> float:
     return n_eff * math.log(mse) + n_params * math.log(n_eff)
 
 
+@dataclass(frozen=True)
+class Improvement:
+    """A candidate's change of the validation residual, δ = before − after, tested against the
+    residual's own noise: the regression of ``before`` on δ, before ≈ β δ + e (β = 1: the change
+    is exactly what the residual holds; 0: none of it), β's standard error from batch sums of
+    δ·e (heteroscedasticity- and autocorrelation-consistent: batches of a few hundred samples
+    are nearly independent even when the residual is strongly autocorrelated), its degrees of
+    freedom (batches − 1) and the critical t it is judged against."""
+
+    beta: float
+    se: float
+    df: int
+    critical: float
+
+    @property
+    def t(self) -> float:
+        """β / se: the effect's signature is in the residual (0 for no change)."""
+        return _ratio(self.beta, self.se)
+
+    @property
+    def t_better(self) -> float:
+        """(β − ½) / se: the change lowers the squared error (SSE_after − SSE_before =
+        (1 − 2β) Σδ², so β > ½ is an improvement)."""
+        return _ratio(self.beta - 0.5, self.se) if self.beta != 0.0 else 0.0
+
+    @property
+    def significant(self) -> bool:
+        """t above the critical point."""
+        return self.t > self.critical
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form: beta, t, t_better, df, critical_t, significant."""
+        return {"beta": _r(self.beta, 4), "t": _r(self.t, 3), "t_better": _r(self.t_better, 3),
+                "df": self.df, "critical_t": _r(self.critical, 3),
+                "significant": self.significant}
+
+
+def _ratio(num: float, se: float) -> float:
+    if se > 0.0:
+        return num / se
+    return 0.0 if num == 0.0 else math.copysign(math.inf, num)
+
+
+def critical_t(alpha: float, df: int) -> float:
+    """The one-sided Student-t point of level ``alpha`` with ``df`` degrees of freedom."""
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(1.0 - alpha, max(df, 1)))
+
+
+def improvement(before: FloatArray, after: FloatArray, alpha: float = ALPHA,
+                batches: int = BATCHES) -> Improvement:
+    """The test of ``after`` against ``before`` (:class:`Improvement`): ``batches``
+    consecutive batches (fewer for short residuals, at least 2 samples each); var(Σ δe) is
+    B/(B−1) Σ_b (Σ_{t∈b} δ_t e_t)², se(β) = √var / Σδ². No change (δ = 0) is β = 0, t = 0."""
+    r0 = np.asarray(before, dtype=float)
+    delta = r0 - np.asarray(after, dtype=float)
+    sdd = float(np.dot(delta, delta))
+    n_b = max(2, min(batches, delta.size // 2))
+    crit = critical_t(alpha, n_b - 1)
+    if sdd <= 1e-30 * max(float(np.dot(r0, r0)), 1e-300):
+        return Improvement(0.0, 0.0, n_b - 1, crit)
+    beta = float(np.dot(r0, delta)) / sdd
+    e = r0 - beta * delta
+    sums = np.array([float(np.dot(dp, ep)) for dp, ep in
+                     zip(np.array_split(delta, n_b), np.array_split(e, n_b), strict=True)])
+    se = math.sqrt(n_b / (n_b - 1) * float(np.dot(sums, sums))) / sdd
+    return Improvement(beta, se, n_b - 1, crit)
+
+
 #: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
 #: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
 PROFILE_CHI2 = 3.841
@@ -264,6 +349,11 @@ class Step:
     params_fit: Any = field(default=None, repr=False)  # the fit ``params`` come from
     #: name → (low, high) 95 % interval of each of ``params`` (problems that size them)
     intervals: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: the significance test of the step's validation improvement
+    test: Improvement | None = None
+    #: passing candidates whose validation error is not significantly worse than this one's
+    #: (name → the test of this step against it): the data cannot tell them from it
+    indistinguishable: dict[str, Improvement] = field(default_factory=dict)
 
 
 @dataclass
@@ -278,6 +368,8 @@ class CandidateScore:
     residual: FloatArray = field(repr=False)
     #: validation RMSE of each validation record (problems that have several), SI
     record_rmse: tuple[float, ...] = ()
+    #: the significance test of its validation improvement on the round's current model
+    test: Improvement | None = None
 
 
 @dataclass
@@ -368,7 +460,8 @@ def _pairs(problem: Problem, scores: list[CandidateScore], current: Any, n_eff: 
 
 
 def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: float,
-          char: Characterisation, note: str, params_of: CandidateScore | None = None) -> Step:
+          char: Characterisation, note: str, params_of: CandidateScore | None = None,
+          ties: dict[str, Improvement] | None = None) -> Step:
     """The report step of adding ``effect`` (the structure of ``score``; its parameters from
     ``params_of`` when given — the pair fit the model keeps, for a pair's first step)."""
     stats = error_stats(score.residual, problem.scale)
@@ -376,14 +469,38 @@ def _step(problem: Problem, effect: str, score: CandidateScore, rmse_before: flo
     return Step(effect=effect, evidence=_evidence(problem, effect, char) + note,
                 rmse_before=rmse_before * problem.scale, rmse_after=stats.rmse,
                 params=params, stats_after=stats, residual_after=score.residual,
-                fitted=score.fitted, params_fit=(params_of or score).fitted)
+                fitted=score.fitted, params_fit=(params_of or score).fitted, test=score.test,
+                indistinguishable=dict(ties or {}))
+
+
+def _test_all(scores: list[CandidateScore], res_now: FloatArray, alpha: float) -> None:
+    """Each score's significance test against ``res_now`` (Bonferroni over the scores)."""
+    for sc in scores:
+        sc.test = improvement(res_now, sc.residual, alpha / max(len(scores), 1))
+
+
+def _ties(best: CandidateScore, passing: list[CandidateScore], alpha: float,
+          name_of: Callable[[CandidateScore], str] = lambda sc: sc.effect
+          ) -> dict[str, Improvement]:
+    """The passing candidates the best one is not significantly better than (name → the test
+    of the best against it: its ``t_better`` at most the critical point)."""
+    out = {}
+    for sc in passing:
+        if sc is best:
+            continue
+        test = improvement(sc.residual, best.residual, alpha)
+        if not test.t_better > test.critical:
+            out[name_of(sc)] = test
+    return out
 
 
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
              progress: Callable[[str], None] | None = None,
-             intervals: bool = True, choose_by: str = "pooled") -> LoopResult:
+             intervals: bool = True, choose_by: str = "pooled",
+             alpha: float = ALPHA) -> LoopResult:
     """The greedy add-refit-repeat loop (module docstring); ``intervals``: size the named
-    effects with their intervals (problems that can); ``choose_by``: one of ``CHOOSE_BY``."""
+    effects with their intervals (problems that can); ``choose_by``: one of ``CHOOSE_BY``;
+    ``alpha``: the significance test's level (one-sided, before Bonferroni)."""
     if choose_by not in CHOOSE_BY:
         raise ValueError(f"choose_by {choose_by!r}: expected one of {', '.join(CHOOSE_BY)}")
     say = progress or (lambda _m: None)
@@ -404,7 +521,6 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     while len(steps) < max_steps:
         rmse_cur = float(np.sqrt(np.mean(res_cur**2)))
         records_cur = record_rmses(problem, res_cur) if per_record else ()
-        bic_cur = bic(res_cur, current.n_params, n_eff)
         if rmse_cur <= NOISE_FACTOR * sigma:
             say(f"stop: RMSE {rmse_cur * problem.scale:.4g} {problem.unit} is at the noise floor "
                 f"({sigma * problem.scale:.4g} {problem.unit})")
@@ -428,27 +544,36 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         def rank(sc: CandidateScore) -> float:  # lower is better
             return -gain(sc) if per_record else sc.bic
 
-        passing = [sc for sc in scores if gain(sc) > min_gain and sc.bic < bic_cur]
+        def passes(sc: CandidateScore, bar: float) -> bool:
+            return gain(sc) > bar and sc.test is not None and sc.test.significant
+
+        _test_all(scores, res_cur, alpha)
+        passing = [sc for sc in scores if passes(sc, min_gain)]
         if passing:
             best = min(passing, key=rank)
-            steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, ""))
+            ties = _ties(best, passing, alpha)
+            steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, "", ties=ties))
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
-                f"{steps[-1].rmse_after:.4g}")
+                f"{steps[-1].rmse_after:.4g}"
+                + (f" (indistinguishable: {', '.join(ties)})" if ties else ""))
             current, res_cur = best.fitted, best.residual
             char_cur = characterise(problem, current, res_cur)
             continue
         best = min(scores, key=rank)
+        test = best.test
         why = (f"needs > {100 * min_gain:.0f} %" if gain(best) <= min_gain
-               else "validation BIC does not improve")
+               else f"not significant: t = {test.t:.2f} ≤ {test.critical:.2f}" if test
+               else "not tested")
         say(f"best candidate {best.effect} gains {100 * gain(best):.1f} % "
             f"({'mean per record; ' if per_record else ''}{why})")
         pairs = (_pairs(problem, scores, current, n_eff, say)
                  if len(steps) + 2 <= max_steps else [])
         if pairs:
             rounds.append(pairs)  # the pairs tried, as one more round of the report
+            _test_all(pairs, res_cur, alpha)
         # two effects must earn two steps' worth: 1 − (1 − min_gain)² (19 % for 10 %)
         pair_bar = 1.0 - (1.0 - min_gain) ** 2
-        passing = [pr for pr in pairs if gain(pr) > pair_bar and pr.bic < bic_cur]
+        passing = [pr for pr in pairs if passes(pr, pair_bar)]
         if not passing:
             say("stop: no candidate and no pair of candidates passes")
             break
@@ -457,9 +582,12 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         alone = next(sc for sc in scores if sc.effect == first)
         note = (f"; added with {second} as a pair: alone it changes the validation RMSE by "
                 f"{100 * (alone.rmse - rmse_cur) / rmse_cur:+.1f} % (parameters: the pair's fit)")
-        steps.append(_step(problem, first, alone, rmse_cur, char_cur, note, params_of=pair))
+        ties = _ties(pair, passing, alpha)
+        steps.append(_step(problem, first, alone, rmse_cur, char_cur, note, params_of=pair,
+                           ties=ties))
         steps.append(_step(problem, second, pair, alone.rmse, char_cur,
-                           f"; added with {first} as a pair"))
+                           f"; added with {first} as a pair", ties=ties))
+        steps[-2].test = steps[-1].test = pair.test
         say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
             f"{steps[-1].rmse_after:.4g}")
         current, res_cur = pair.fitted, pair.residual
@@ -533,6 +661,8 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
             **({"params_interval": {k: [_r(lo, 9), _r(hi, 9)]
                                     for k, (lo, hi) in s.intervals.items()}}
                if s.intervals else {}),
+            **({"significance": s.test.to_dict()} if s.test is not None else {}),
+            "indistinguishable": {k: t.to_dict() for k, t in s.indistinguishable.items()},
         })
     score = ({"baseline": result.score_baseline.to_dict(unit),
               "final": result.score_final.to_dict(unit)}
@@ -563,6 +693,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
         "candidates": [
             [{"effect": c.effect, "rmse": _r(c.rmse * problem.scale), "bic": _r(c.bic, 2),
               "n_params": c.n_params,
+              **({"significance": c.test.to_dict()} if c.test is not None else {}),
               **({"record_rmse": [_r(r * problem.scale) for r in c.record_rmse]}
                  if len(c.record_rmse) > 1 else {})}
              for c in sorted(rnd, key=lambda c: c.bic)]
@@ -583,6 +714,14 @@ def format_table(problem: Problem, result: LoopResult) -> str:
         out.append(f"{name:<32} {st.rmse:10.4g} {st.mae:10.4g} {st.max:10.4g} {pct:7.1f}%")
     for s in result.steps:
         out.append(f"  {s.effect}: {s.evidence}")
+        if s.test is not None:
+            out.append(f"    its signature in the validation residual: β = {s.test.beta:.3g}, "
+                       f"t = {s.test.t:.2f} > {s.test.critical:.2f} ({s.test.df} df, Bonferroni "
+                       "over the round)")
+        if s.indistinguishable:
+            out.append("    indistinguishable on the validation records (not significantly "
+                       "worse): " + ", ".join(f"{k} (t = {t.t_better:.2f})"
+                                              for k, t in s.indistinguishable.items()))
         for k, v in s.params.items():
             if k in s.intervals:
                 lo, hi = s.intervals[k]

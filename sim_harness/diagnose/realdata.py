@@ -298,6 +298,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     from sim_harness.diagnose.blind import (
         BlindRow,
         battery_case,
+        format_counts,
         format_detection,
         format_rows,
         markdown_rows,
@@ -411,7 +412,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     say("")
     say(format_rows(rows, "mV"))
     say(format_rows(vrows, "m/s"))
-    tables = [markdown_rows(rows), markdown_rows(vrows)]
+    say(format_counts(rows + sweep))
+    tables = [markdown_rows(rows), markdown_rows(vrows), format_counts(rows + sweep)]
     if sweep:
         say("detection sweep (default --min-gain):")
         say(format_rows(sweep, "mV"))
@@ -422,8 +424,14 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                               "sweep": [asdict(r) for r in sweep]}
     write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
     write_text_atomic(out / "blind.md", "\n\n".join(tables) + "\n")
+    clean_sets = {r.case: r.added_on_clean for r in rows + sweep}
     return {"named": sum(r.ok_name for r in rows + vrows),
+            "twin_accepted": sum(r.twin_ok for r in rows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
+            "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
+            "clean_sets_with_an_effect_added_on_control_model":
+                sum(bool(v) for v in clean_sets.values()),
+            "clean_sets": len(clean_sets),
             "sized": sum(r.ok_size for r in rows + vrows),
             "sized_on_control_model": sum(r.ok_size_on_control for r in rows),
             "cases": len(rows) + len(vrows), "battery_cases": len(rows)}
