@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim_harness.diagnose.core import per_record_gain, report_dict, run_loop
+from sim_harness.diagnose.core import improvement, per_record_gain, report_dict, run_loop
 
 N = 2000
 SIGNAL = np.sin(2 * np.pi * np.arange(N) / 20.0) * np.sqrt(2.0)  # RMSE 1, not white
@@ -178,3 +178,83 @@ def test_per_record_choice_needs_records() -> None:
         run_loop(FakeProblem({}, {"a": 1}), choose_by="per-record")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="choose_by"):
         run_loop(FakeProblem({}, {"a": 1}), choose_by="median")  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- significance
+RNG = np.random.default_rng(7)
+SLOW = np.sin(2 * np.pi * np.arange(N) / 700.0)  # the effect's signature: slow, RMSE 0.71
+NOISE = [0.3 * RNG.standard_normal(N) for _ in range(4)]
+
+
+class ArrayProblem(FakeProblem):
+    """Structure → validation residual given as an array (``residuals``, by effect set)."""
+
+    def __init__(self, residuals: dict[frozenset[str], np.ndarray],
+                 extra_params: dict[str, int]) -> None:
+        super().__init__({}, extra_params)
+        self.residuals = residuals
+
+    def residual(self, fitted: FakeFit) -> np.ndarray:
+        return self.residuals.get(frozenset(fitted.effects), self.residuals[frozenset()])
+
+
+def test_improvement_counts_the_residuals_own_noise() -> None:
+    """Removing the signature the residual holds is significant (β ≈ 1); a change of the same
+    size that is only noise is not; a slow (autocorrelated) residual widens the interval."""
+    before = SLOW + NOISE[0]
+    right = improvement(before, NOISE[0])
+    assert right.beta == pytest.approx(1.0, abs=0.05) and right.significant
+    noise_only = improvement(before, before - NOISE[1])  # the error grows: t < 0
+    assert not noise_only.significant and noise_only.t < 0 and abs(noise_only.t_signature) < 3
+    assert improvement(before, before).t == 0.0
+    walk = np.cumsum(RNG.standard_normal(N)) * 0.05  # strongly autocorrelated model error
+    small = 0.02 * SLOW
+    iid_se = float(np.std(walk) / np.sqrt(np.dot(small, small)))  # as if every sample counted
+    assert improvement(walk + small, walk).se > 3.0 * iid_se
+
+
+def _ar1(rho: float, seed: int) -> np.ndarray:
+    """An AR(1) model error of unit RMSE (not white: the noise floor stop does not fire)."""
+    w = np.random.default_rng(seed).standard_normal(N)
+    x = np.empty(N)
+    x[0] = w[0]
+    for k in range(1, N):
+        x[k] = rho * x[k - 1] + w[k]
+    return np.asarray(x / np.sqrt(np.mean(x**2)))
+
+
+def test_a_small_cut_is_added_when_significant_and_refused_when_it_is_noise() -> None:
+    """Both cut the validation RMSE by ~3 % (above a 2 % --min-gain, below the old 10 %): s
+    removes a small slow signature the residual holds, n swaps one model error for another."""
+    error = _ar1(0.7, 3)
+    base = 0.35 * SLOW + error
+    now = float(np.sqrt(np.mean(base**2)))
+    other = _ar1(0.7, 4) * (0.97 * now)
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("n"): other},  # type: ignore[arg-type]
+                                {"n": 1}), max_steps=1, min_gain=0.02)
+    test = res.rounds[0][0].test
+    assert res.steps == [] and test is not None and not test.significant
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},  # type: ignore[arg-type]
+                                {"s": 1}), max_steps=1, min_gain=0.02)
+    assert [s.effect for s in res.steps] == ["s"] and res.steps[0].test is not None
+    step = res.steps[0]
+    assert 0.95 * step.rmse_before < step.rmse_after < 0.98 * step.rmse_before
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},  # type: ignore[arg-type]
+                                {"s": 1}), max_steps=1, min_gain=0.10)
+    assert res.steps == []  # --min-gain still applies beside the test
+
+
+def test_candidates_within_noise_of_the_best_are_listed_as_indistinguishable() -> None:
+    """a and b both remove the signature and differ only by noise: a tie, reported; c removes
+    half of it: it passes, but the best is significantly better than c."""
+    base = SLOW + NOISE[0]
+    residuals = {frozenset(): base, frozenset("a"): NOISE[0] + 0.02 * NOISE[1],
+                 frozenset("b"): NOISE[0] + 0.02 * NOISE[2], frozenset("c"): 0.5 * SLOW + NOISE[0]}
+    prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1})
+    res = run_loop(prob, max_steps=1)  # type: ignore[arg-type]
+    (step,) = res.steps
+    other = ({"a", "b"} - {step.effect}).pop()
+    assert step.effect in {"a", "b"} and set(step.indistinguishable) == {other}
+    rep = report_dict(prob, res)  # type: ignore[arg-type]
+    assert set(rep["steps"][0]["indistinguishable"]) == {other}
+    assert rep["steps"][0]["significance"]["significant"] is True

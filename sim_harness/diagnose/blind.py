@@ -61,6 +61,7 @@ from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import (
     ALPHA,
+    MIN_GAIN_BATTERY,
     FloatArray,
     LoopResult,
     critical_t,
@@ -217,14 +218,14 @@ def twin_test(problem: BatteryProblem, start: BatteryFit, rest: tuple[str, ...],
               effect: str) -> tuple[float, bool]:
     """Separability of a gain and a capacity fade: ``effect`` (one of ``SOC_SCALE_EFFECTS``)
     and its twin, each fitted with ``rest`` from ``start``; the t of the effect's validation
-    error against the twin's (``core.improvement``'s ``t_better`` from the twin's residual to
+    error against the twin's (``core.improvement``'s t from the twin's residual to
     the effect's: positive, the effect fits better) and whether the records separate them (|t|
     above the two-sided point of ``ALPHA``)."""
     twin = next(e for e in SOC_SCALE_EFFECTS if e != effect)
     rest = tuple(e for e in rest if e not in SOC_SCALE_EFFECTS)
     fit_e, fit_t = (_forced(problem, (*rest, e), start) for e in (effect, twin))
     test = improvement(problem.residual(fit_t), problem.residual(fit_e))
-    return test.t_better, abs(test.t_better) > critical_t(ALPHA / 2.0, test.df)
+    return test.t, abs(test.t) > critical_t(ALPHA / 2.0, test.df)
 
 
 def _tied(result: LoopResult) -> tuple[str, ...]:
@@ -247,12 +248,13 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  plots: Path | None = None,
                  **loop_kw: Any) -> tuple[BlindRow, Control]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
-    the injected records from the control's fitted model held fixed; the row and the control
-    run (``control_run``; pass it back for the next effect on the same records). The capacity
+    the injected records from the control's fitted model held fixed (``loop_kw``: ``run_loop``'s
+    options, ``min_gain`` by default ``MIN_GAIN_BATTERY``); the row and the control run
+    (``control_run``; pass it back for the next effect on the same records). The capacity
     fade is the control model's own (``fade_shifts``). ``plots``: the residual plots
     (before/after each step, ``sim_harness.diagnose.plots``) of both injected runs go under
     this folder."""
-    loop_kw = {"intervals": False, **loop_kw}
+    loop_kw = {"intervals": False, "min_gain": MIN_GAIN_BATTERY, **loop_kw}
     if control is None:
         control = control_run(make_problem, cal, val, **loop_kw)
     p_ctrl, r_ctrl, p_clean, r_clean = control
@@ -486,19 +488,27 @@ def format_counts(rows: Sequence[BlindRow]) -> str:
 def false_positives(rows: Sequence[BlindRow]) -> str:
     """The clean controls: from the baseline, the cases whose injected effect the control run
     named already (its name then shows nothing); on the control's model, the record sets where
-    the loop added an effect to the clean records."""
+    the loop added one of the injections' effects to the clean records (the harness would
+    count it as found) and where it added anything (the records' own effects the control's
+    ``--max-steps`` left out)."""
     ctrl = [r for r in rows
             if BATTERY_EFFECTS.get(r.effect, (r.effect,))[0] in r.named_control]
+    injected_names = {name for name, _, _ in BATTERY_EFFECTS.values()}
     sets: dict[str, tuple[str, ...]] = {}
     for r in rows:
         sets.setdefault(r.case, r.added_on_clean)
+    named = {k: v for k, v in sets.items() if injected_names & set(v)}
     added = {k: v for k, v in sets.items() if v}
+
+    def listed(d: dict[str, tuple[str, ...]]) -> str:
+        return (" (" + "; ".join(f"{k}: {', '.join(v)}" for k, v in d.items()) + ")"
+                if d else "")
+
     return (f"false positives on the clean controls: on the control's model "
-            f"{len(added)}/{len(sets)} record sets had an effect added"
-            + (" (" + "; ".join(f"{k}: {', '.join(v)}" for k, v in added.items()) + ")"
-               if added else "")
-            + f"; from the baseline {len(ctrl)}/{len(rows)} cases had the injected effect "
-            f"named on the control already")
+            f"{len(named)}/{len(sets)} record sets had an injection's effect added"
+            f"{listed(named)}, {len(added)}/{len(sets)} any effect{listed(added)}; from the "
+            f"baseline {len(ctrl)}/{len(rows)} cases had the injected effect named on the "
+            f"control already")
 
 
 def markdown_rows(rows: Sequence[BlindRow]) -> str:

@@ -33,7 +33,7 @@ from typing import Any
 from controller.cli_contract import InputDir, InputFile, OutputDir, OutputFile, write_text_atomic
 from controller.commands import Command
 from controller.errors import InputError
-from sim_harness.diagnose.core import CHOOSE_BY
+from sim_harness.diagnose.core import CHOOSE_BY, MIN_GAIN_BATTERY
 from sim_harness.progress import add_quiet_option, note, set_quiet
 
 #: The description shown by ``--help``: what the loop does and what it writes.
@@ -72,7 +72,7 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
                         help="folder for PNG residual plots (created)")
     parser.add_argument("--min-gain", type=float, default=None,
                         help="fraction of validation RMSE a candidate must cut, beside the"
-                        " significance test (default 0.02)")
+                        " significance test (default: battery 0.02, thermal and vehicle 0.10)")
     parser.add_argument("--max-steps", type=int, default=None, help="most effects added (3)")
     add_quiet_option(parser, also="print only the table")
 
@@ -160,8 +160,9 @@ def _vehicle_args(parser: argparse.ArgumentParser) -> None:
     _score_option(parser, (".csv",), "trip CSV")
 
 
-def _loop_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    kw: dict[str, Any] = {}
+def _loop_kwargs(args: argparse.Namespace, min_gain: float | None = None) -> dict[str, Any]:
+    """The loop's options from the command line (``min_gain``: the default of this model)."""
+    kw: dict[str, Any] = {} if min_gain is None else {"min_gain": min_gain}
     if args.min_gain is not None:
         if not 0.0 <= args.min_gain < 1.0:
             raise InputError(f"--min-gain {args.min_gain}: expected a fraction 0 ≤ g < 1")
@@ -284,7 +285,7 @@ def _run_loop_battery(args: argparse.Namespace) -> int:
     def one_or_list(items: list[str]) -> str | list[str]:
         return items[0] if len(items) == 1 else items
 
-    result = run_loop(problem, **_loop_kwargs(args))
+    result = run_loop(problem, **_loop_kwargs(args, MIN_GAIN_BATTERY))
     if args.save_params:
         params = result.final.params
         from dataclasses import replace

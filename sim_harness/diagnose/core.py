@@ -11,15 +11,15 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    it on VAL and ranks by the validation BIC  n_eff ln(SSE/n) + k ln(n_eff), where n_eff is the
    number of effectively independent residual samples (lag-1 autocorrelation);
 4. adds, of the candidates that pass, the one with the lowest BIC; repeats. A candidate passes
-   when its change of the validation residual, δ = r_now − r_cand, is **significant** against
-   the residual's own noise — the regression r_now ≈ β δ + e, t = β / se(β) with se from
+   when the validation error it leaves is **significantly** lower, against the residual's own
+   noise: with its change of the validation residual δ = r_now − r_cand, the regression
+   r_now ≈ β δ + e gives SSE_cand − SSE_now = (1 − 2β) Σδ², and t = (β − ½) / se(β), se from
    ``BATCHES`` batch sums of δ·e (:func:`improvement`: the residual's autocorrelation and
-   uneven noise are counted), above the Student-t point of ``ALPHA`` divided by the number of
-   candidates of the round (Bonferroni) — **and** it cuts the validation RMSE by more than
-   ``min_gain`` (a fraction: the practical-relevance floor). Passing candidates the best one is
-   not significantly better than (the same regression from each to the best, t of β − ½, the
-   point where the squared error starts to fall, at ``ALPHA``) are **indistinguishable** from
-   it: the step names the best and lists them. With
+   uneven noise are counted), must exceed the Student-t point of ``ALPHA`` divided by the
+   number of candidates of the round (Bonferroni) — **and** it must cut the validation RMSE by
+   more than ``min_gain`` (a fraction: the practical-relevance floor). Passing candidates the
+   best one is not significantly better than (the same test from each to the best, at
+   ``ALPHA``) are **indistinguishable** from it: the step names the best and lists them. With
    ``choose_by="per-record"`` (problems with several validation records) the cut is the mean
    over the records of each record's relative RMSE cut, so every record counts equally whatever
    its error, and the best passing candidate is the one with the largest such cut; the pooled
@@ -46,8 +46,12 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 #: A candidate must cut the validation RMSE by more than this fraction to be added (beside the
-#: significance test: the practical-relevance floor).
-MIN_GAIN = 0.02
+#: significance test: the practical-relevance floor). The default of the loop (thermal, vehicle:
+#: on their clean synthetic records a baseline fitted on CAL leaves out-of-sample gains of a
+#: few per cent that are significant), and the battery's (``diagnose battery``, the blind
+#: harness: the bar that lets a 20 mV offset under a 48 mV model error be named).
+MIN_GAIN = 0.10
+MIN_GAIN_BATTERY = 0.02
 #: Significance of a candidate's validation improvement: the test's level (one-sided; divided by
 #: the number of candidates of a round) and the number of batch means its standard error uses.
 ALPHA = 0.05
@@ -191,14 +195,14 @@ class Improvement:
 
     @property
     def t(self) -> float:
-        """β / se: the effect's signature is in the residual (0 for no change)."""
-        return _ratio(self.beta, self.se)
+        """(β − ½) / se: the change lowers the squared error beyond the noise (SSE_after −
+        SSE_before = (1 − 2β) Σδ², so β > ½ is an improvement; 0 for no change)."""
+        return _ratio(self.beta - 0.5, self.se) if self.se > 0.0 or self.beta != 0.0 else 0.0
 
     @property
-    def t_better(self) -> float:
-        """(β − ½) / se: the change lowers the squared error (SSE_after − SSE_before =
-        (1 − 2β) Σδ², so β > ½ is an improvement)."""
-        return _ratio(self.beta - 0.5, self.se) if self.beta != 0.0 else 0.0
+    def t_signature(self) -> float:
+        """β / se: the change's shape is in the residual (whatever its size)."""
+        return _ratio(self.beta, self.se)
 
     @property
     def significant(self) -> bool:
@@ -206,10 +210,10 @@ class Improvement:
         return self.t > self.critical
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON form: beta, t, t_better, df, critical_t, significant."""
-        return {"beta": _r(self.beta, 4), "t": _r(self.t, 3), "t_better": _r(self.t_better, 3),
-                "df": self.df, "critical_t": _r(self.critical, 3),
-                "significant": self.significant}
+        """JSON form: beta, t, t_signature, df, critical_t, significant."""
+        return {"beta": _r(self.beta, 4), "t": _r(self.t, 3),
+                "t_signature": _r(self.t_signature, 3), "df": self.df,
+                "critical_t": _r(self.critical, 3), "significant": self.significant}
 
 
 def _ratio(num: float, se: float) -> float:
@@ -227,7 +231,8 @@ def critical_t(alpha: float, df: int) -> float:
 
 def improvement(before: FloatArray, after: FloatArray, alpha: float = ALPHA,
                 batches: int = BATCHES) -> Improvement:
-    """The test of ``after`` against ``before`` (:class:`Improvement`): ``batches``
+    """The test of ``after`` against ``before`` (:class:`Improvement`), conditional on the
+    change δ (fitted elsewhere, fixed here: the only random part is the residual e): ``batches``
     consecutive batches (fewer for short residuals, at least 2 samples each); var(Σ δe) is
     B/(B−1) Σ_b (Σ_{t∈b} δ_t e_t)², se(β) = √var / Σδ². No change (δ = 0) is β = 0, t = 0."""
     r0 = np.asarray(before, dtype=float)
@@ -483,13 +488,13 @@ def _ties(best: CandidateScore, passing: list[CandidateScore], alpha: float,
           name_of: Callable[[CandidateScore], str] = lambda sc: sc.effect
           ) -> dict[str, Improvement]:
     """The passing candidates the best one is not significantly better than (name → the test
-    of the best against it: its ``t_better`` at most the critical point)."""
+    of the best against it)."""
     out = {}
     for sc in passing:
         if sc is best:
             continue
         test = improvement(sc.residual, best.residual, alpha)
-        if not test.t_better > test.critical:
+        if not test.significant:
             out[name_of(sc)] = test
     return out
 
@@ -715,12 +720,12 @@ def format_table(problem: Problem, result: LoopResult) -> str:
     for s in result.steps:
         out.append(f"  {s.effect}: {s.evidence}")
         if s.test is not None:
-            out.append(f"    its signature in the validation residual: β = {s.test.beta:.3g}, "
+            out.append(f"    validation error lower beyond the noise: β = {s.test.beta:.3g}, "
                        f"t = {s.test.t:.2f} > {s.test.critical:.2f} ({s.test.df} df, Bonferroni "
                        "over the round)")
         if s.indistinguishable:
             out.append("    indistinguishable on the validation records (not significantly "
-                       "worse): " + ", ".join(f"{k} (t = {t.t_better:.2f})"
+                       "worse): " + ", ".join(f"{k} (t = {t.t:.2f})"
                                               for k, t in s.indistinguishable.items()))
         for k, v in s.params.items():
             if k in s.intervals:

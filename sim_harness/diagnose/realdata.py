@@ -296,6 +296,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     from sim_harness.diagnose.battery import BatteryProblem
     from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
+        BATTERY_EFFECTS,
         BlindRow,
         battery_case,
         format_counts,
@@ -304,7 +305,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         markdown_rows,
         vehicle_case,
     )
-    from sim_harness.diagnose.core import format_table, run_loop
+    from sim_harness.diagnose.core import MIN_GAIN_BATTERY, format_table, run_loop
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -397,7 +398,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         shown.scores = tuple(shifted[-1:])
         full = (f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, "
                 f"score Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:\n"
-                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)))
+                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS,
+                                               min_gain=MIN_GAIN_BATTERY)))
         say(full)
         write_text_atomic(out / "blind_full_report.txt", full + "\n")
     root = data_dir / "bmw-i3-real-driving"
@@ -431,6 +433,9 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
             "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
             "clean_sets_with_an_effect_added_on_control_model":
                 sum(bool(v) for v in clean_sets.values()),
+            "clean_sets_with_an_injection_effect_added_on_control_model":
+                sum(bool({n for n, _, _ in BATTERY_EFFECTS.values()} & set(v))
+                    for v in clean_sets.values()),
             "clean_sets": len(clean_sets),
             "sized": sum(r.ok_size for r in rows + vrows),
             "sized_on_control_model": sum(r.ok_size_on_control for r in rows),
