@@ -19,7 +19,13 @@ from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
-from sim_harness.diagnose.blind import battery_case, gain_or_capacity, inject_battery
+from sim_harness.diagnose.blind import (
+    battery_case,
+    false_positives,
+    gain_or_capacity,
+    inject_battery,
+    twin_test,
+)
 from sim_harness.diagnose.core import run_loop
 from sim_harness.diagnose.refit import write_cell_csv
 from sim_harness.diagnose.synthetic import (
@@ -99,6 +105,27 @@ def test_gain_and_capacity_fade_are_told_apart_by_the_ir_drop() -> None:
     assert gain_or_capacity(gain.r0_ratio, 1.05) == "current_gain"
     assert gain_or_capacity(fade.r0_ratio, 1.05) == "capacity_fade"
     assert gain.ok_size and fade.ok_size, (gain, fade)
+
+
+def test_separability_test_tells_gain_from_fade_where_r_is_held() -> None:
+    """On the control's model (R0 not refitted) the injected gain's fit beats the fade's beyond
+    the noise on the synthetic records: separable, t > 0; each run's clean control on the
+    control's model adds none of the injections' effects."""
+    cal, val = _records()
+    gain, _ = battery_case("synthetic", "current_gain", 1.05, _make, cal, val, _ocv(),
+                           CAPACITY_AH, max_steps=1)
+    assert gain.separable_on_control is True and gain.twin_t_on_control > 2.0, gain
+    assert not gain.twin_ok_on_control  # separable: only the exact name counts
+    assert gain.separable is not None and math.isfinite(gain.twin_t)
+    assert not {"current_sensor_offset", "current_sensor_gain", "capacity_error",
+                "ocv_offset", "current_lag"} & set(gain.added_on_clean), gain
+    prob = _make(cal, val)
+    base = prob.fit((), None)
+    (t_cap, sep_cap), (t_gain, sep_gain) = (twin_test(prob, base, (), e) for e in
+                                            ("capacity_error", "current_sensor_gain"))
+    assert t_cap == pytest.approx(-t_gain) and sep_cap == sep_gain  # one test, either side
+    fp = false_positives([gain])
+    assert "0/1 record sets had an injection's effect added" in fp
 
 
 def test_on_the_control_model_the_loop_names_each_injection_by_its_own_name() -> None:
@@ -313,12 +340,12 @@ def test_two_calibration_cycles_name_and_size_the_offset(
 def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``powerctl diagnose blind --fast`` (25 °C, CAL US06 + HWFET, VAL LA92; +0.08 A and a 0.95
-    fade; +500 W on one BMW i3 trip pair): prints the table and writes blind.json; against the
-    control's fitted model the offset is named and both are sized within the tolerance; the
-    fade is named as itself or as its twin, the current gain (on these records the gain's
-    extra IR drop, 5 % of R0·I, is within the control model's own error on the validation
-    cycle, so the loop's choice between the two is not the data's); the auxiliary load is
-    sized."""
+    fade; +500 W on one BMW i3 trip pair): prints the table and writes blind.json; the offset
+    is named by its own name from both starts and sized; the fade is named on the control's
+    model by its own name, or by its twin (the current gain) only where the separability test
+    says the records cannot tell them apart, and sized there; the clean control on the
+    control's model gets none of the injections' effects (the false-positive check); the
+    auxiliary load is sized."""
     data = _data_dir()
     if data is None or not (data / "bmw-i3-real-driving").is_dir():
         pytest.skip("Panasonic 18650PF and BMW i3 data not found (POWERCTL_DATA or ../shared/data)")
@@ -327,17 +354,25 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
                  "--plots", str(plots), "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "from the control's model" in text and "auxiliary_load" in text
+    assert "false positives on the clean controls" in text
     res = json.loads((out / "blind.json").read_text())
     rows = {r["effect"]: r for r in res["battery"]}
     assert set(rows) == {"current_offset", "capacity_fade"}
-    for effect, names in (("current_offset", {"current_sensor_offset"}),
-                          ("capacity_fade", {"capacity_error", "current_sensor_gain"})):
-        row = rows[effect]
-        assert row["ok_size_on_control"], row
-        assert names & set(row["added_on_control"]), row
-    assert rows["current_offset"]["ok_name_on_control"]
+    offset, fade = rows["current_offset"], rows["capacity_fade"]
+    assert offset["ok_name_on_control"] and offset["ok_size_on_control"], offset
+    assert offset["ok_name"] and offset["ok_size"], offset
+    assert fade["ok_size_on_control"], fade
+    assert fade["ok_name_on_control"] or (fade["twin_ok_on_control"]
+                                          and fade["separable_on_control"] is False), fade
+    assert fade["separable"] is not None and fade["separable_on_control"] is not None
+    injections = {"current_sensor_offset", "current_sensor_gain", "capacity_error",
+                  "ocv_offset", "current_lag"}
+    assert not injections & set(offset["added_on_clean"]), offset
+    summary = json.loads((out / "summary_blind.json").read_text())
+    assert summary["clean_sets_with_an_injection_effect_added_on_control_model"] == 0
     (veh,) = res["vehicle"]
     assert veh["ok_size"], veh
+    assert "| injection | cases |" in (out / "blind.md").read_text()
     assert (out / "blind.md").read_text().count("| case |") == 2
     for case in ("25C_CAL_US06_HWFET_current_offset_0_08", "25C_CAL_US06_HWFET_capacity_fade_0_95"):
         for start in ("from_baseline", "on_control_model"):
