@@ -296,14 +296,16 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     from sim_harness.diagnose.battery import BatteryProblem
     from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
+        BATTERY_EFFECTS,
         BlindRow,
         battery_case,
+        format_counts,
         format_detection,
         format_rows,
         markdown_rows,
         vehicle_case,
     )
-    from sim_harness.diagnose.core import format_table, run_loop
+    from sim_harness.diagnose.core import MIN_GAIN_BATTERY, format_table, run_loop
     from sim_harness.diagnose.vehicle import load_vehicle_records
     from sim_harness.identify.drive import load_ocv_csv
 
@@ -396,7 +398,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         shown.scores = tuple(shifted[-1:])
         full = (f"full report, {first_val[:3]} CAL {' + '.join(first_cal)}, VAL {first_val}, "
                 f"score Cycle_2, +{BLIND_SIZES['current_offset']:g} A on every record:\n"
-                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS)))
+                + format_table(shown, run_loop(shown, max_steps=BLIND_MAX_STEPS,
+                                               min_gain=MIN_GAIN_BATTERY)))
         say(full)
         write_text_atomic(out / "blind_full_report.txt", full + "\n")
     root = data_dir / "bmw-i3-real-driving"
@@ -411,7 +414,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     say("")
     say(format_rows(rows, "mV"))
     say(format_rows(vrows, "m/s"))
-    tables = [markdown_rows(rows), markdown_rows(vrows)]
+    say(format_counts(rows + sweep))
+    tables = [markdown_rows(rows), markdown_rows(vrows), format_counts(rows + sweep)]
     if sweep:
         say("detection sweep (default --min-gain):")
         say(format_rows(sweep, "mV"))
@@ -422,8 +426,17 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                               "sweep": [asdict(r) for r in sweep]}
     write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
     write_text_atomic(out / "blind.md", "\n\n".join(tables) + "\n")
+    clean_sets = {r.case: r.added_on_clean for r in rows + sweep}
     return {"named": sum(r.ok_name for r in rows + vrows),
+            "twin_accepted": sum(r.twin_ok for r in rows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
+            "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
+            "clean_sets_with_an_effect_added_on_control_model":
+                sum(bool(v) for v in clean_sets.values()),
+            "clean_sets_with_an_injection_effect_added_on_control_model":
+                sum(bool({n for n, _, _ in BATTERY_EFFECTS.values()} & set(v))
+                    for v in clean_sets.values()),
+            "clean_sets": len(clean_sets),
             "sized": sum(r.ok_size for r in rows + vrows),
             "sized_on_control_model": sum(r.ok_size_on_control for r in rows),
             "cases": len(rows) + len(vrows), "battery_cases": len(rows)}
