@@ -14,9 +14,11 @@ Voltage margin: the bound is ``V − k·σ_V ≥ V_min`` (``V + k·σ_V ≤ V_ma
 ``k·σ_V = sqrt(ΔOCV² + (k·σ_model)²)`` (:mod:`controller.battery.voltage_margin`): ``ΔOCV`` is
 how far the OCV at the point's SoC (the present SoC right after the step, the SoC reached at the
 horizon's end at the horizon's end) moves when the SoC is k·σ_soc lower (higher for the charge
-bound), the EKF's SoC uncertainty through the OCV curve; ``σ_model(soc, T, H)`` is the model's
-measured horizon error. The SoC itself is the estimate (no SoC shift of the whole prediction: the
-SoC uncertainty enters once, through ΔOCV).
+bound), the EKF's SoC uncertainty through the OCV curve; ``σ_model(soc, T, H, i) = a + b·|i|`` is
+the model's measured horizon error at the present SoC and the current being tried (a resistance
+error b [Ω] × current: the margin grows with the current, so ``V − k·σ_V`` still falls
+monotonically with it and the root stays bracketed). The SoC itself is the estimate (no SoC
+shift of the whole prediction: the SoC uncertainty enters once, through ΔOCV).
 
 Surface concentration (``extensions.surface_drop_s``; ``controller.battery.extension_state``): the
 OCV is felt at the surface SoC z − Δz. Right after the step Δz is the present state Δz₀ (from the
@@ -100,9 +102,10 @@ def _ocv(sl: _Slice, soc: float) -> float:
 
 
 class _ModelError:
-    """σ_model(soc) [V] of one temperature step and horizon, clamped piecewise-linear in SoC."""
+    """σ_model's parts a(soc) [V] and b(soc) [Ω] of one temperature step and horizon, clamped
+    piecewise-linear in SoC."""
 
-    __slots__ = ("grid", "horizon_s", "temp_c", "values")
+    __slots__ = ("grid", "horizon_s", "slopes", "temp_c", "values")
 
     def __init__(self, params: CellParameters, temp_c: float, horizon_s: float) -> None:
         #: the (unrounded) temperature it was last used at, and its horizon (fast path)
@@ -112,23 +115,33 @@ class _ModelError:
         if term is None or temp_c != temp_c:
             self.grid = [0.0, 1.0]
             self.values = [0.0, 0.0]
+            self.slopes = [0.0, 0.0]
             return
-        grid = sorted({float(x) for t in term.model_error_v for x in t.soc_grid})
+        tables = term.model_error_v + term.resistance_error_ohm
+        grid = sorted({float(x) for t in tables for x in t.soc_grid})
         if len(grid) == 1:
             grid = [grid[0], grid[0] + 1.0]
         self.grid = grid
         self.values = [term.sigma_v(s, temp_c, horizon_s) for s in grid]
+        self.slopes = [term.resistance_ohm(s, temp_c, horizon_s) for s in grid]
 
     def at(self, soc: float) -> float:
-        """σ_model [V] at ``soc``."""
-        g = self.grid
-        if soc <= g[0]:
-            return self.values[0]
-        if soc >= g[-1]:
-            return self.values[-1]
-        j = bisect_right(g, soc) - 1
-        v = self.values
-        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
+        """a [V] at ``soc``."""
+        return _lerp(self.grid, self.values, soc)
+
+    def slope_at(self, soc: float) -> float:
+        """b [Ω] at ``soc``."""
+        return _lerp(self.grid, self.slopes, soc)
+
+
+def _lerp(g: list[float], v: list[float], x: float) -> float:
+    """Piecewise-linear ``v`` over the grid ``g`` at ``x``, clamped outside."""
+    if x <= g[0]:
+        return v[0]
+    if x >= g[-1]:
+        return v[-1]
+    j = bisect_right(g, x) - 1
+    return v[j] + (v[j + 1] - v[j]) * (x - g[j]) / (g[j + 1] - g[j])
 
 
 class BatteryHorizonSolver:
@@ -171,12 +184,12 @@ class BatteryHorizonSolver:
         self._last_slice = sl
         return sl
 
-    def model_sigma_v(self, soc: float, temp_c: float, horizon_s: float) -> float:
-        """σ_model [V] of the cell file's voltage-margin term (0 without one), tables collapsed
+    def model_error(self, temp_c: float, horizon_s: float) -> _ModelError:
+        """σ_model's tables of the cell file's voltage-margin term (0 without one), collapsed
         per 0.1 °C step and horizon (cached)."""
         last = self._last_error
         if temp_c == last.temp_c and horizon_s == last.horizon_s:
-            return last.at(soc)  # the usual case: the published horizon, same temperature
+            return last  # the usual case: the published horizon, same temperature
         key = (round(temp_c, 1) if temp_c == temp_c else temp_c, horizon_s)
         table = self._error_cache.get(key)
         if table is None:
@@ -185,7 +198,13 @@ class BatteryHorizonSolver:
             table = self._error_cache[key] = _ModelError(self.params, key[0], horizon_s)
         table.temp_c = temp_c
         self._last_error = table
-        return table.at(soc)
+        return table
+
+    def model_sigma_v(self, soc: float, temp_c: float, horizon_s: float, current_a: float = 0.0,
+                      ) -> float:
+        """σ_model [V] at a cell current ``current_a`` [A] (its magnitude counts)."""
+        table = self.model_error(temp_c, horizon_s)
+        return table.at(soc) + abs(current_a) * table.slope_at(soc)
 
     def prediction(
         self,
@@ -201,7 +220,7 @@ class BatteryHorizonSolver:
         ``soc_shift`` (k·σ_soc, towards lower SoC; negative: higher) at each point's SoC) [V]
         for a constant cell current from the surface-SoC drop ``surface_drop``: what
         :meth:`solve` checks (offline scoring; the margin at a point is
-        ``margin_v(|shift|, k, model_sigma_v(soc, T, H))``)."""
+        ``margin_v(|shift|, k, model_sigma_v(soc, T, H, current_a))``)."""
         sl = self.slice_at(temp_c)
         now = sl.row(soc)
         d = soc - now[0]
@@ -328,21 +347,31 @@ class BatteryHorizonSolver:
         voltage_end = self._voltage_end
         # SoC k·σ lower (discharge) or higher (charge): the OCV shift it makes is the SoC term.
         shift = sign * k_sigma * soc_sigma
+        # σ_model = a + b·|i| at the present SoC: the margin grows with the current tried, so
+        # V − margin still falls monotonically with the current and the root stays bracketed.
         if k_sigma > 0.0:
-            sm = self.model_sigma_v(soc, temp_c, horizon_s)
-            m_start = margin_v(ocv0 - _ocv(sl, soc_ocv0 - shift), k_sigma, sm)
+            table = self.model_error(temp_c, horizon_s)
+            sm = table.at(soc)
+            sb = table.slope_at(soc)
+            shift0 = ocv0 - _ocv(sl, soc_ocv0 - shift)
+            m_start_a = margin_v(shift0, k_sigma, sm)  # the margin without the current part
         else:
-            sm = m_start = 0.0
+            sm = sb = shift0 = m_start_a = 0.0
 
         def excess(mag: float) -> float:
             nonlocal v_end
             i = sign * mag
             v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now, surface_drop)
             v_start = ocv0 - r0_0 * i - v_rc_sum
-            m_end = (
-                margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, sm)
-                if k_sigma > 0.0 else 0.0
-            )
+            if k_sigma > 0.0:
+                if sb != 0.0:
+                    s_i = sm + sb * mag
+                    m_start = margin_v(shift0, k_sigma, s_i)
+                else:
+                    s_i, m_start = sm, m_start_a
+                m_end = margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, s_i)
+            else:
+                m_start = m_end = 0.0
             # v_end is reported on the bound's side of the margin (the voltage the power uses)
             if discharge:
                 v_end -= m_end
