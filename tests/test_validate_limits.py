@@ -67,8 +67,11 @@ def test_json_keys_and_values(record_csv: Path, tmp_path: Path) -> None:
     assert row["file"] == "synthetic.csv" and row["temperature_c"] == 25.0
     assert set(row["horizons"]) == {"2", "10", "30"}
     for key, fig in row["horizons"].items():
-        assert set(fig) == KEYS | {"constant_current"}
+        assert set(fig) == KEYS | {"constant_current", "discharge_limit_a"}
         assert set(fig["constant_current"]) == KEYS
+        lim = fig["discharge_limit_a"]  # the limit calculator's own, cell level
+        assert 0.0 <= lim["p5"] <= lim["median"] <= load_cell_parameters(
+            PARAMS).max_discharge_current_a
         assert fig["nominal_coverage_pct"] == pytest.approx(97.725, abs=1e-3)
         assert fig["n_windows"] > 100
         # The record is the model itself: the errors are the EKF's (started 20 points off), and

@@ -14,8 +14,10 @@ configured horizon H, over the window (t, t + H]:
   current, on windows whose measured current stays within ±``constant_band`` of its mean (mean
   magnitude at least ``min_current_a``);
 * the **margin** the limit uses at that state: k·σ_V at the window's end (the OCV shift over k
-  SoC σ at the SoC reached under the window's mean current and the cell file's model-error term,
-  :func:`controller.limits.battery_limits.margin_v`);
+  SoC σ at the SoC reached under the window's mean current and the cell file's model-error term
+  at that current's magnitude, :func:`controller.limits.battery_limits.margin_v`);
+* the horizon's discharge current limit at t (unslewed, the limit calculator's own, from the
+  EKF's state), to show what the margin costs;
 * a window is *optimistic* when its predicted minimum voltage exceeds the measured minimum by more
   than the margin; a window is *covered* when its last measured voltage is at or above predicted −
   margin (coverage = share of covered windows, nominal = Φ(k) for a Gaussian error).
@@ -36,7 +38,8 @@ from controller.battery.ecm import simulate
 from controller.battery.params import CellParameters
 from controller.config.settings import Settings
 from controller.limits.battery_limits import margin_v
-from controller.limits.calculator import PredictiveLimitCalculator
+from controller.limits.calculator import PackInputs, PredictiveLimitCalculator
+from controller.limits.reasons import Reason
 from controller.runtime.battery_estimator import BatteryEstimator
 from sim_harness.datasets.loaders import CellRecord
 from sim_harness.validate.runner import ValidationOptions, mid_start_index, open_loop
@@ -44,6 +47,8 @@ from sim_harness.validate.runner import ValidationOptions, mid_start_index, open
 #: Per-window arrays kept per horizon (pooled over files for the summary and the calibration).
 FIELDS = (
     "tick",  # sample index of t
+    "time_s",  # time of t [s]
+    "current_a",  # |mean measured current| over the window [A]: the margin's current
     "soc_ref",  # reference SoC at t
     "soc_est",  # EKF SoC at t
     "temp_c",  # cell temperature at t
@@ -56,6 +61,7 @@ FIELDS = (
     "cc_err_v",  # (b) solver prediction − measured at the window's end (nan if not const)
     "cc_pred_min_v",  # (b) min of the solver's two points
     "cc_margin_v",  # (b) the margin at the mean current
+    "discharge_limit_a",  # the horizon's unslewed discharge current limit at t [A, cell]
 )
 
 
@@ -185,7 +191,9 @@ def record_windows(
     base = ValidationOptions()
     mid = mid_start_index(rec, mask, base.load_current_a)
     trace = run_estimator(pack, cell, rec, soc_ref, mid, opt.soc_offset)
-    solver = PredictiveLimitCalculator(pack, cell).solver
+    calculator = PredictiveLimitCalculator(pack, cell)
+    solver = calculator.solver
+    pack_in = PackInputs(fault=Reason.NONE, v_rc_v=[0.0] * cell.n_rc)
     t, cur, volt, temp = rec.time_s, rec.current_a, rec.voltage_v, rec.temperature_c
     n = t.size
     h_max = max(horizons)
@@ -209,7 +217,11 @@ def record_windows(
         )
         pred = sim.voltage_v
         temp0 = float(temp[start])
-        for h in horizons:
+        pack_in.soc, pack_in.soc_sigma, pack_in.v_rc_v = soc0, sigma, vrc0
+        pack_in.surface_soc_drop, pack_in.model_temp_c = dz0, temp0
+        pack_in.cell_temp_max_c = pack_in.cell_temp_min_c = temp0
+        dis_limits = calculator.compute(pack_in, [], 1e6, True).horizon_discharge_a
+        for h_index, h in enumerate(horizons):
             end = int(ends[h][start])
             if end >= n or end <= start or not mask[end] or t[end] - t[start] > h + 1.0:
                 continue
@@ -220,12 +232,15 @@ def record_windows(
                 soc0, temp0, vrc0, i_mean, h, k * sigma, dz0
             )
             shift_end = abs(shift_end)
-            margin = margin_v(shift_end, k, solver.model_sigma_v(soc0, temp0, h))
+            margin = margin_v(shift_end, k, solver.model_sigma_v(soc0, temp0, h, i_mean))
             const = abs(i_mean) >= opt.min_current_a and bool(
                 np.all(np.abs(seg - i_mean) <= opt.constant_band * abs(i_mean))
             )
             r = rows[h]
             r["tick"].append(float(start))
+            r["time_s"].append(float(t[start]))
+            r["current_a"].append(abs(i_mean))
+            r["discharge_limit_a"].append(dis_limits[h_index])
             r["soc_ref"].append(float(soc_ref[start]))
             r["soc_est"].append(soc0)
             r["temp_c"].append(temp0)
@@ -276,6 +291,11 @@ def scores(w: dict[str, np.ndarray], k: float, low_soc: float) -> dict[str, Any]
 
     all_sel = np.ones(w["err_v"].size, dtype=bool)
     out = block(w["err_v"], w["pred_min_v"], w["margin_v"], all_sel)
+    lim = w["discharge_limit_a"]
+    out["discharge_limit_a"] = {
+        "median": _r(float(np.median(lim))) if lim.size else None,
+        "p5": _r(float(np.quantile(lim, 0.05))) if lim.size else None,
+    }
     out["constant_current"] = block(
         w["cc_err_v"], w["cc_pred_min_v"], w["cc_margin_v"], w["const"] > 0.5
     )

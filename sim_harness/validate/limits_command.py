@@ -156,7 +156,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _rescored(params: Any, settings: Any, record: Any) -> Any:
-    """The record's windows with the margin of ``params`` (the windows' errors do not change)."""
+    """The record's windows with the margin of ``params`` (the windows' errors do not change; the
+    discharge limits, which would need the estimator's states again, are dropped: NaN)."""
     import numpy as np
 
     from controller.limits.battery_limits import BatteryHorizonSolver, margin_v
@@ -165,10 +166,12 @@ def _rescored(params: Any, settings: Any, record: Any) -> Any:
     solver = BatteryHorizonSolver(params)
     for h, w in record.horizons.items():
         w["margin_v"] = np.array([
-            margin_v(shift, k, solver.model_sigma_v(soc, temp, h))
-            for shift, soc, temp in zip(w["ocv_shift_v"], w["soc_est"], w["temp_c"], strict=True)
+            margin_v(shift, k, solver.model_sigma_v(soc, temp, h, i))
+            for shift, soc, temp, i in zip(w["ocv_shift_v"], w["soc_est"], w["temp_c"],
+                                           w["current_a"], strict=True)
         ])
         w["cc_margin_v"] = np.where(w["const"] > 0.5, w["margin_v"], np.nan)
+        w["discharge_limit_a"] = np.full_like(w["margin_v"], np.nan)
     return record
 
 
