@@ -8,9 +8,10 @@ shift over k SoC σ, so the SoC uncertainty, already the margin's other term, is
 Per temperature group (records of one nominal ambient) and horizon:
 
 * **b** [Ω] (one value per group and horizon, the resistance error × current) is the value of a
-  fixed grid that minimises the mean margin a + b·|i| over the group's windows, where for each b
-  every SoC band's **a** [V] is the smallest value meeting the bound below: a quantile regression
-  of the required σ on the window's |mean current|.
+  fixed grid that minimises the quantile-regression (pinball) loss of a + b·|i| against the
+  required σ over the group's windows (|i|: the window's |mean current|), where for each b every
+  SoC band's **a** [V] is the smallest value meeting the bound below (the loss's level: the
+  band's covered share), so the margin follows the error's quantile at every current.
 * **a** per SoC band (of the EKF's SoC at the window's start): the exceedances allowed are those
   whose share has a one-sided Wilson upper confidence bound (``confidence``) at most 1 − Φ(k),
   computed with the **effective** sample size n / τ, not n: windows start every tick and overlap,
@@ -162,6 +163,17 @@ class _Band:
         """a [V] meeting the bound on both criteria with the resistance error ``b`` [Ω]."""
         return max(_upper_order(req - b * self.current_a, self.n_allowed) for req in self.need)
 
+    def check_loss(self, b: float) -> float:
+        """Quantile-regression (pinball) loss [V] of a + b·|i| at the band's covered share,
+        summed over the windows and both criteria."""
+        q = 1.0 - self.share
+        fitted = self.a_for(b) + b * self.current_a
+        total = 0.0
+        for req in self.need:
+            u = req - fitted
+            total += float(np.sum(np.where(u >= 0.0, q * u, (q - 1.0) * u)))
+        return total
+
 
 def _fill(values: list[float | None]) -> list[float]:
     known = [j for j, v in enumerate(values) if v is not None]
@@ -212,8 +224,8 @@ def _calibrate_group(members: Sequence[RecordWindows], h: float, k: float, alpha
         raise DataError("no SoC band has enough windows to calibrate")
     best_b, best_cost = 0.0, math.inf
     for b in B_GRID_OHM:
-        cost = sum(band.n * band.a_for(b) + b * float(band.current_a.sum()) for band in live)
-        if cost < best_cost - 1e-12:
+        cost = sum(band.check_loss(b) for band in live)
+        if cost < best_cost * (1.0 - 1e-9):
             best_b, best_cost = b, cost
     values: list[float | None] = [None if band is None else band.a_for(best_b) for band in bands]
     rows = []
@@ -270,8 +282,8 @@ def calibrate(
             "validate limits --calibrate-out: sigma_model = a + b*|i|. Per window the required "
             "sigma covers model - measured (window end) and predicted - measured window minimum "
             f"within sqrt(dOCV(k*sigma_soc)^2 + (k*sigma)^2) (k = {k:g}). Per temperature group "
-            "and horizon, b (one value) is the grid value minimising the mean margin over the "
-            "windows; per SoC band, a is the smallest value whose share of uncovered windows has "
+            "and horizon, b (one value) is the grid value minimising the quantile-regression "
+            "(pinball) loss of a + b*|i| against the required sigma; per SoC band, a is the smallest value whose share of uncovered windows has "
             f"a one-sided {CONFIDENCE:.0%} Wilson upper bound <= 1 - Phi(k) = {alpha:.4f} on the "
             "effective sample size n/tau (tau: integrated autocorrelation time of the exceedance "
             "indicator per record, Sokal window c = 5, at least the horizon over the window "
