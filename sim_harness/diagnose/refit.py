@@ -216,7 +216,8 @@ def _temperature_figures(battery: dict[str, Any], limits: dict[str, Any]) -> dic
         out.setdefault(temp, {})["limits"] = {
             h: {k: fig[k] for k in ("low_soc_p99_abs_mv", "p99_abs_mv", "rmse_mv",
                                     "optimistic_window_pct", "coverage_pct",
-                                    "nominal_coverage_pct", "n_windows")}
+                                    "nominal_coverage_pct", "n_windows",
+                                    "discharge_limit_a")}
             for h, fig in s["horizons"].items()
         }
     return out

@@ -157,7 +157,7 @@ class _Band:
         self.tau = max(taus)
         self.n_eff = self.n / self.tau
         self.share = allowed_share(self.n_eff, alpha)
-        self.n_allowed = int(math.floor(self.share * self.n + 1e-9))
+        self.n_allowed = math.floor(self.share * self.n + 1e-9)
 
     def a_for(self, b: float) -> float:
         """a [V] meeting the bound on both criteria with the resistance error ``b`` [Ω]."""
@@ -283,9 +283,10 @@ def calibrate(
             "sigma covers model - measured (window end) and predicted - measured window minimum "
             f"within sqrt(dOCV(k*sigma_soc)^2 + (k*sigma)^2) (k = {k:g}). Per temperature group "
             "and horizon, b (one value) is the grid value minimising the quantile-regression "
-            "(pinball) loss of a + b*|i| against the required sigma; per SoC band, a is the smallest value whose share of uncovered windows has "
-            f"a one-sided {CONFIDENCE:.0%} Wilson upper bound <= 1 - Phi(k) = {alpha:.4f} on the "
-            "effective sample size n/tau (tau: integrated autocorrelation time of the exceedance "
+            "(pinball) loss of a + b*|i| against the required sigma; per SoC band, a is the "
+            "smallest value whose share of uncovered windows has a one-sided "
+            f"{CONFIDENCE:.0%} Wilson upper bound <= 1 - Phi(k) = {alpha:.4f} on the effective "
+            "sample size n/tau (tau: integrated autocorrelation time of the exceedance "
             "indicator per record, Sokal window c = 5, at least the horizon over the window "
             f"spacing); bands with fewer than {min_windows} windows take the nearest band's value"
         ),
