@@ -222,4 +222,9 @@ def test_shipped_panasonic_margin_is_calibrated_with_relative_provenance() -> No
     assert len(records) == 10
     assert all(r["name"].startswith("panasonic-18650pf/") and len(r["sha256"]) == 64
                for r in records)
-    assert all("_Cycle_2_" in r["name"] or "_Cycle_3_" in r["name"] for r in records)
+    # the split's fitting records (Cycle_1 and Cycle_2 at every ambient) and nothing else
+    assert all("_Cycle_1_" in r["name"] or "_Cycle_2_" in r["name"] for r in records)
+    # the current-dependent part and the confidence of the honest calibration are stated
+    assert len(term.resistance_error_ohm) == len(term.horizons_s)
+    assert term.provenance["confidence"] == 0.9
+    assert "effective sample size" in term.provenance["method"]
