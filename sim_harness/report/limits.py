@@ -13,8 +13,8 @@ from sim_harness.report.data import registry_of
 REPO = Path(__file__).resolve().parents[2]
 PARAMS = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
 CONFIG = REPO / "config" / "et17.toml"
-#: The scoring cycles (the margin was calibrated on Cycle_2 and Cycle_3; Cycle_1 and LA92 are in
-#: neither set).
+#: The scoring cycles (the margin was calibrated on the split's fitting cycles, Cycle_1 and
+#: Cycle_2; Cycle_3 and LA92 are in neither set).
 SCORING_CYCLES = ("Cycle_4", "US06", "HWFET", "HWFTa", "HWFTb", "UDDS", "NN")
 #: windows start every 1 s on the 0.1 s records (--quick: every 5 s, one record)
 TICK_STRIDE = 10
