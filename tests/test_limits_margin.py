@@ -40,9 +40,11 @@ def plain():  # type: ignore[no-untyped-def]
     )
 
 
-def _term(values_v: tuple[float, ...], horizons: tuple[float, ...]) -> ModelErrorTerm:
-    tables = tuple(Table2D([0.0, 1.0], [25.0], [[v], [v]]) for v in values_v)
-    return ModelErrorTerm("a_priori", horizons, tables, {"method": "test"})
+def _term(values_v: tuple[float, ...], horizons: tuple[float, ...],
+          resistance_ohm: tuple[float, ...] = ()) -> ModelErrorTerm:
+    flat = lambda v: Table2D([0.0, 1.0], [25.0], [[v], [v]])  # noqa: E731
+    return ModelErrorTerm("a_priori", horizons, tuple(flat(v) for v in values_v),
+                          {"method": "test"}, tuple(flat(b) for b in resistance_ohm))
 
 
 def _solve(cell, soc, k, sigma, discharge=True, h=10.0):  # type: ignore[no-untyped-def]
@@ -134,12 +136,17 @@ def test_old_schema_files_load_and_the_term_round_trips(tmp_path: Path, plain) -
         (lambda m: m["model_error_v"][0].update(values=[[-0.01], [0.01]]), ">= 0 V"),
         (lambda m: m.update(horizons_s=[10.0, 2.0]), "increasing positive"),
         (lambda m: m["model_error_v"].pop(), "one table per horizon"),
+        (lambda m: m["resistance_error_ohm"].pop(), "resistance_error_ohm needs one table per"),
+        (lambda m: m["resistance_error_ohm"][1].update(values=[[-0.001], [0.0]]), ">= 0 ohm"),
+        (lambda m: m.update(resistance_error_ohm=0.002), "resistance_error_ohm must be a list"),
+        (lambda m: m["resistance_error_ohm"][0].pop("values"), "resistance_error_ohm[0]"),
+        (lambda m: m.update(resistance_error=[]), "unknown key 'resistance_error'"),
     ],
 )
 def test_bad_margin_term_is_a_one_line_error(tmp_path: Path, plain, change, expected) -> None:  # type: ignore[no-untyped-def]
-    data = parameters_to_dict(
-        dataclasses.replace(plain, voltage_margin=_term((0.01, 0.02), (2.0, 30.0)))
-    )
+    data = parameters_to_dict(dataclasses.replace(
+        plain, voltage_margin=_term((0.01, 0.02), (2.0, 30.0), (0.001, 0.002))
+    ))
     change(data["voltage_margin"])
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(data))

@@ -1,29 +1,21 @@
 """The current-dependent model error σ_model = a + b·|i| of the limits' voltage margin: the term
-(file format, interpolation, malformed keys), the solver (a larger current gets a larger margin,
-the limit is still the largest current that holds the bound, compiled = pure) and the calibration
-(the current dependence recovered; overlapping windows counted by their effective number)."""
+(file format, interpolation; its malformed keys are in test_limits_margin.py), the solver (a
+larger current gets a larger margin, the limit is still the largest current that holds the
+bound) and the calibration (the current dependence recovered; overlapping windows counted by
+their effective number)."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from controller.battery.params import (
-    load_cell_parameters,
-    parameters_to_dict,
-    save_cell_parameters,
-)
+from controller.battery.params import load_cell_parameters, save_cell_parameters
 from controller.battery.tables import Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
-from controller.errors import DataError
 from controller.limits.battery_limits import BatteryHorizonSolver, margin_v
 from sim_harness.validate.limits import FIELDS, RecordWindows
 from sim_harness.validate.limits_calibrate import (
@@ -85,29 +77,6 @@ def test_a_term_without_the_key_is_written_and_applied_as_before(tmp_path: Path,
     assert load_cell_parameters(tmp_path / "new.json") == new
 
 
-@pytest.mark.parametrize(
-    ("change", "expected"),
-    [
-        (lambda m: m["resistance_error_ohm"].pop(), "resistance_error_ohm needs one table per"),
-        (lambda m: m["resistance_error_ohm"][1].update(values=[[-0.001], [0.0]]), ">= 0 ohm"),
-        (lambda m: m.update(resistance_error_ohm=0.002), "resistance_error_ohm must be a list"),
-        (lambda m: m["resistance_error_ohm"][0].pop("values"), "resistance_error_ohm[0]"),
-        (lambda m: m.update(resistance_error=[]), "unknown key 'resistance_error'"),
-    ],
-)
-def test_bad_resistance_error_is_a_one_line_error(tmp_path: Path, plain, change, expected) -> None:  # type: ignore[no-untyped-def]
-    data = parameters_to_dict(
-        dataclasses.replace(plain, voltage_margin=_term((0.01, 0.02), (0.001, 0.002)))
-    )
-    change(data["voltage_margin"])
-    path = tmp_path / "bad.json"
-    path.write_text(json.dumps(data))
-    with pytest.raises(DataError) as err:
-        load_cell_parameters(path)
-    message = str(err.value)
-    assert "voltage_margin" in message and expected in message and "\n" not in message
-
-
 # ----------------------------------------------------------------------------- the solver
 def _solve(cell, soc=0.3, sigma=0.01, h=10.0):  # type: ignore[no-untyped-def]
     return BatteryHorizonSolver(cell).solve(soc, 25.0, [0.0] * cell.n_rc, h, cell.voltage_min_v,
@@ -138,48 +107,9 @@ def test_a_larger_current_gets_a_larger_margin_and_the_limit_holds_it_exactly(pl
     assert more < limit < without
 
 
-_SCRIPT = """
-import dataclasses
-import numpy as np
-from controller.battery.params import load_cell_parameters
-from controller.battery.tables import Table2D
-from controller.battery.voltage_margin import ModelErrorTerm
-from controller.limits.battery_limits import BatteryHorizonSolver
-import controller._compiled as c
-flat = lambda v: Table2D([0.0, 0.5, 1.0], [0.0, 25.0], [[v, v], [0.5 * v, v], [v, 2 * v]])
-term = ModelErrorTerm('calibrated', (2.0, 10.0, 30.0), (flat(0.01), flat(0.02), flat(0.03)),
-                      {'method': 'test'}, (flat(0.001), flat(0.002), flat(0.003)))
-p = dataclasses.replace(load_cell_parameters('config/cells/molicel_p50b.json'),
-                        voltage_margin=term)
-solver = BatteryHorizonSolver(p)
-rng = np.random.default_rng(2)
-out = []
-for k in range(2000):
-    soc, temp = float(rng.uniform(0.02, 0.98)), float(rng.uniform(-5.0, 30.0))
-    for h in (2.0, 10.0, 30.0):
-        for dis in (True, False):
-            bound = p.voltage_min_v if dis else p.voltage_max_v
-            out.append(solver.solve(soc, temp, [0.01], h, bound, dis, 60.0, 2.0, 0.02))
-print(c.hot_path_is_compiled(), repr(out[-1]), hash(repr(out)))
-"""
-
-
-def test_compiled_solver_equals_the_sources_with_a_current_term() -> None:
-    from controller import _compiled as compiled
-
-    if os.environ.get("POWERCTL_PURE_PYTHON", "") not in ("", "0"):
-        pytest.skip("the suite's compiled pass runs this comparison of both builds")
-    if not compiled.build_is_current():
-        pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
-    runs = []
-    for pure in ("0", "1"):
-        env = {**os.environ, "POWERCTL_PURE_PYTHON": pure, "PYTHONHASHSEED": "0"}
-        res = subprocess.run([sys.executable, "-c", _SCRIPT], cwd=REPO, env=env,
-                             capture_output=True, text=True, timeout=300, check=False)
-        assert res.returncode == 0, res.stderr
-        runs.append(res.stdout.split(maxsplit=1))
-    assert runs[0][0] == "True" and runs[1][0] == "False"
-    assert runs[0][1] == runs[1][1]
+# Compiled = pure with a current part: tests/test_end_of_discharge.py runs the solver on the
+# shipped diagnosed file (whose calibrated margin has one, test_limits_margin.py checks that) on
+# both builds and compares every result.
 
 
 # ----------------------------------------------------------------------------- the calibration
