@@ -103,9 +103,9 @@ def _ocv(sl: _Slice, soc: float) -> float:
 
 class _ModelError:
     """σ_model's parts a(soc) [V] and b(soc) [Ω] of one temperature step and horizon, clamped
-    piecewise-linear in SoC."""
+    piecewise-linear in SoC (``has_slope``: b is not zero everywhere)."""
 
-    __slots__ = ("grid", "horizon_s", "slopes", "temp_c", "values")
+    __slots__ = ("grid", "has_slope", "horizon_s", "slopes", "temp_c", "values")
 
     def __init__(self, params: CellParameters, temp_c: float, horizon_s: float) -> None:
         #: the (unrounded) temperature it was last used at, and its horizon (fast path)
@@ -116,6 +116,7 @@ class _ModelError:
             self.grid = [0.0, 1.0]
             self.values = [0.0, 0.0]
             self.slopes = [0.0, 0.0]
+            self.has_slope = False
             return
         tables = term.model_error_v + term.resistance_error_ohm
         grid = sorted({float(x) for t in tables for x in t.soc_grid})
@@ -124,24 +125,31 @@ class _ModelError:
         self.grid = grid
         self.values = [term.sigma_v(s, temp_c, horizon_s) for s in grid]
         self.slopes = [term.resistance_ohm(s, temp_c, horizon_s) for s in grid]
+        self.has_slope = any(b != 0.0 for b in self.slopes)
 
     def at(self, soc: float) -> float:
         """a [V] at ``soc``."""
-        return _lerp(self.grid, self.values, soc)
+        g = self.grid
+        if soc <= g[0]:
+            return self.values[0]
+        if soc >= g[-1]:
+            return self.values[-1]
+        j = bisect_right(g, soc) - 1
+        v = self.values
+        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
 
     def slope_at(self, soc: float) -> float:
         """b [Ω] at ``soc``."""
-        return _lerp(self.grid, self.slopes, soc)
-
-
-def _lerp(g: list[float], v: list[float], x: float) -> float:
-    """Piecewise-linear ``v`` over the grid ``g`` at ``x``, clamped outside."""
-    if x <= g[0]:
-        return v[0]
-    if x >= g[-1]:
-        return v[-1]
-    j = bisect_right(g, x) - 1
-    return v[j] + (v[j + 1] - v[j]) * (x - g[j]) / (g[j + 1] - g[j])
+        if not self.has_slope:
+            return 0.0
+        g = self.grid
+        if soc <= g[0]:
+            return self.slopes[0]
+        if soc >= g[-1]:
+            return self.slopes[-1]
+        j = bisect_right(g, soc) - 1
+        v = self.slopes
+        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
 
 
 class BatteryHorizonSolver:
@@ -354,9 +362,9 @@ class BatteryHorizonSolver:
             sm = table.at(soc)
             sb = table.slope_at(soc)
             shift0 = ocv0 - _ocv(sl, soc_ocv0 - shift)
-            m_start_a = margin_v(shift0, k_sigma, sm)  # the margin without the current part
+            m_start_fixed = margin_v(shift0, k_sigma, sm)  # the margin without a current part
         else:
-            sm = sb = shift0 = m_start_a = 0.0
+            sm = sb = shift0 = m_start_fixed = 0.0
 
         def excess(mag: float) -> float:
             nonlocal v_end
@@ -364,11 +372,11 @@ class BatteryHorizonSolver:
             v_end = voltage_end(sl, soc, v_rc_v, i, horizon_s, r0_0, r_now, tau_now, surface_drop)
             v_start = ocv0 - r0_0 * i - v_rc_sum
             if k_sigma > 0.0:
+                s_i = sm
+                m_start = m_start_fixed
                 if sb != 0.0:
-                    s_i = sm + sb * mag
+                    s_i += sb * mag
                     m_start = margin_v(shift0, k_sigma, s_i)
-                else:
-                    s_i, m_start = sm, m_start_a
                 m_end = margin_v(self._end_ocv - _ocv(sl, self._end_soc - shift), k_sigma, s_i)
             else:
                 m_start = m_end = 0.0
