@@ -13,6 +13,7 @@ import pytest
 
 import controller._compiled as compiled
 from controller._compiled import HOT_PATH_MODULES, source_path
+from tests.both_builds import skip_unless_both_builds
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -106,10 +107,7 @@ def test_service_reports_the_build() -> None:
 def test_both_builds_give_the_same_closed_loop_bytes(tmp_path: Path) -> None:
     """30 s of the closed-loop endurance on the compiled build and on the Python source: the CAN
     log (every frame the controller sent and received) and the signal trace are identical."""
-    if os.environ.get("POWERCTL_PURE_PYTHON", "") not in ("", "0"):
-        pytest.skip("the suite's compiled pass runs this comparison of both builds")
-    if not compiled.build_is_current():
-        pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
+    skip_unless_both_builds()
     outputs = []
     for pure in ("0", "1"):
         out = tmp_path / f"pure{pure}"

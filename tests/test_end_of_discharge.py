@@ -7,9 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,6 +26,7 @@ from controller.errors import DataError
 from controller.limits.battery_limits import BatteryHorizonSolver
 from sim_harness.diagnose.battery import CellData
 from sim_harness.diagnose.synthetic import battery_pair
+from tests.both_builds import stdout_of_both_builds
 from tests.conftest import REPO, stepped_cell_voltage
 
 CELLS = REPO / "config" / "cells"
@@ -351,20 +349,8 @@ print(c.hot_path_is_compiled(), repr(out[-1]), hash(repr(out)))
 
 
 def test_compiled_build_equals_the_sources_with_the_effects() -> None:
-    from controller import _compiled as compiled
-
-    if os.environ.get("POWERCTL_PURE_PYTHON", "") not in ("", "0"):
-        pytest.skip("the suite's compiled pass runs this comparison of both builds")
-    if not compiled.build_is_current():
-        pytest.skip("the hot path is not compiled (and current) here: nothing to compare")
-    runs = []
-    for pure in ("0", "1"):
-        env = {**os.environ, "POWERCTL_PURE_PYTHON": pure, "PYTHONHASHSEED": "0"}
-        res = subprocess.run([sys.executable, "-c", _SCRIPT.format(all=json.dumps(ALL))],
-                             cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
-                             check=False)
-        assert res.returncode == 0, res.stderr
-        runs.append(res.stdout.split(maxsplit=1))
+    outputs = stdout_of_both_builds(_SCRIPT.format(all=json.dumps(ALL)), PYTHONHASHSEED="0")
+    runs = [out.split(maxsplit=1) for out in outputs]
     assert runs[0][0] == "True" and runs[1][0] == "False"
     assert runs[0][1] == runs[1][1]
 
