@@ -52,7 +52,14 @@ def measured_record(
 RECOVERY = dataclasses.replace(SETTINGS, model_error_noise_scale=2.0)
 
 
-@pytest.mark.parametrize("settings", [SETTINGS, RECOVERY], ids=["plain", "recovery"])
+#: the model error as a Gauss–Markov bias state (τ_b 30 s); and with the slow branch's voltage
+#: unknown at the start (a consider state, 30 mV)
+BIAS = dataclasses.replace(SETTINGS, model_error_bias_tau_s=30.0)
+BIAS_SLOW = dataclasses.replace(BIAS, initial_slow_sigma_v=0.03)
+
+
+@pytest.mark.parametrize("settings", [SETTINGS, RECOVERY, BIAS, BIAS_SLOW],
+                         ids=["plain", "recovery", "bias", "bias-slow"])
 @pytest.mark.parametrize("path", [P50B, E50, DIAGNOSED])
 def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
     """Same model, noises and inputs: state, covariance and NIS agree with filterpy each step."""
@@ -71,8 +78,12 @@ def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
             worst,
             abs(ours.soc - ref.soc),
             max(abs(a - b) for a, b in zip(ours.v_rc_v, ref.v_rc_v, strict=True)),
-            float(np.max(np.abs(np.asarray(ours.p) - ref.covariance))),
+            float(np.max(np.abs(np.asarray(ours.p) - ref.covariance[:p.n_rc + 1, :p.n_rc + 1]))),
+            abs(ours.bias_v - ref.bias_v),
         )
+        if settings.model_error_bias_tau_s > 0.0:
+            cov_b = ref.covariance[-1, :]
+            assert np.max(np.abs(np.asarray(ours.bias_covariance) - cov_b)) < 1e-9
         if valid:
             assert ours.nis == pytest.approx(ref.nis, rel=1e-9, abs=1e-9)
         else:

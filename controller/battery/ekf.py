@@ -12,6 +12,16 @@ R = σ_v² + (c · σ_model(soc, T))², σ_model the cell file's calibrated mode
 counts it as fewer independent samples): where the model is known to be off (the
 end-of-discharge knee, the cold), the filter leans on the coulomb count instead of following
 the model's bias.
+With ``model_error_bias_tau_s`` τ_b > 0 the model's error is coloured instead of white: the state
+is augmented with a first-order Gauss–Markov voltage bias b, y = h(x) + b + v, ḃ = −b/τ_b + w,
+stationary σ_b(soc, T) = the same σ_model (shortest horizon), discretised exactly (b⁺ = a b,
+var⁺ = a² var + σ_b² (1 − a²), a = e^(−Δt/τ_b)); b starts at 0 with variance σ_b² at each
+(re)start. b lives beside ``x`` (``bias_v``, its covariances in ``_pb``), so ``x`` stays
+[soc, v_rc…] and the filter with τ_b = 0 is unchanged.
+Open-loop branches are Schmidt "consider" states: never corrected by the measurement, their
+variance carried (``initial_slow_sigma_v`` at a (re)start, no process noise), their covariance
+with the estimated states updated, so the SoC σ includes what the slow state's unknown voltage
+leaves open; with ``initial_slow_sigma_v`` = 0 their covariance stays 0 and nothing changes.
 The update uses P − (P Hᵀ)(P Hᵀ)ᵀ / S, algebraically equal to filterpy's Joseph form with the
 optimal gain; ``tests/test_battery_ekf.py`` shows it matches filterpy's ExtendedKalmanFilter.
 NIS = y² / S (chi-square with 1 dof when the filter is consistent) is the health signal.
@@ -80,7 +90,10 @@ class EkfSettings:
     random-walk density [V/√s]; voltage_noise_v: terminal-voltage measurement σ [V];
     initial_soc_sigma: initial SoC σ [fraction]; initial_rc_sigma_v: initial RC-voltage σ [V];
     slow_branch_tau_s: branches this slow are open loop [s]; model_error_noise_scale: factor c
-    on the cell's model-error term added to R (0: R = σ_v² alone).
+    on the cell's model-error term added to R (0: R = σ_v² alone); model_error_bias_tau_s:
+    correlation time τ_b of the model-error bias state [s] (0: no bias state);
+    initial_slow_sigma_v: σ of an open-loop branch's voltage at a (re)start [V] (0: known to be
+    0 V, the cell rested).
     """
 
     soc_process_noise: float
@@ -90,10 +103,12 @@ class EkfSettings:
     initial_rc_sigma_v: float
     slow_branch_tau_s: float = SLOW_BRANCH_TAU_S
     model_error_noise_scale: float = 0.0
+    model_error_bias_tau_s: float = 0.0
+    initial_slow_sigma_v: float = 0.0
 
     def __post_init__(self) -> None:
         for key in ("soc_process_noise", "rc_process_noise_v", "initial_rc_sigma_v",
-                    "model_error_noise_scale"):
+                    "model_error_noise_scale", "model_error_bias_tau_s", "initial_slow_sigma_v"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
@@ -112,12 +127,16 @@ class SocEkf:
     """
 
     __slots__ = (
+        "_bias_fresh",
+        "_bias_table",
+        "_bias_tau_s",
         "_cap",
         "_ext",
         "_generic",
         "_n",
         "_ocv",
         "_open_loop",
+        "_pb",
         "_pu",
         "_q_rc",
         "_q_soc",
@@ -129,6 +148,7 @@ class SocEkf:
         "_rc_stack",
         "_tau",
         "_temp_c",
+        "bias_v",
         "extrapolating",
         "innovation_sigma_v",
         "innovation_v",
@@ -177,6 +197,22 @@ class SocEkf:
                     "the file's voltage_margin (its model-error term); set it to 0 or use a "
                     "cell file with one")
             self._r_model = params.voltage_margin.model_error_v[0]
+        #: σ_b(soc, T) of the model-error bias state [V] (the shortest horizon's model error), or
+        #: None without the bias state
+        self._bias_table: Table2D | None = None
+        self._bias_tau_s = settings.model_error_bias_tau_s
+        if self._bias_tau_s > 0.0:
+            if params.voltage_margin is None:
+                raise DataError(
+                    f"cell parameters '{params.name}': ekf model_error_bias_tau_s > 0 needs "
+                    "the file's voltage_margin (its model-error term); set it to 0 or use a "
+                    "cell file with one")
+            self._bias_table = params.voltage_margin.model_error_v[0]
+        #: model-error bias b [V] (measured − model): 0 without the bias state
+        self.bias_v = 0.0
+        #: covariance of b with each state, then var(b) [V², V·fraction]
+        self._pb: list[float] = [0.0] * (self._n + 1)
+        self._bias_fresh = True
         self.x: list[float] = []
         self._pu: list[float] = []  # upper triangle of P, row by row
         self.reset(soc0)
@@ -188,12 +224,18 @@ class SocEkf:
         s = self.settings
         var_soc = s.initial_soc_sigma**2
         var_rc = s.initial_rc_sigma_v**2
+        var_slow = s.initial_slow_sigma_v**2
         # upper triangle of P row by row (n = 2: 3 values, n = 3: 6, n = 4: 10)
         self._pu = [
-            (var_soc if i == 0 else (0.0 if self._open_loop[i] else var_rc)) if i == j else 0.0
+            (var_soc if i == 0 else (var_slow if self._open_loop[i] else var_rc)) if i == j
+            else 0.0
             for i in range(n)
             for j in range(i, n)
         ]
+        self.bias_v = 0.0
+        for k in range(n + 1):
+            self._pb[k] = 0.0
+        self._bias_fresh = True  # var(b) is set to σ_b² at the first step (its T known)
         self.nis = math.nan
         self.innovation_v = math.nan
         self.innovation_sigma_v = math.nan
@@ -241,6 +283,12 @@ class SocEkf:
                 out[i][j] = out[j][i] = self._pu[k]
                 k += 1
         return out
+
+    @property
+    def bias_covariance(self) -> list[float]:
+        """Covariances of the bias state with soc, v_rc… then its variance (a copy; zeros
+        without the bias state)."""
+        return list(self._pb)
 
     @property
     def v_rc_v(self) -> list[float]:
@@ -336,6 +384,14 @@ class SocEkf:
             pu[3] = a1 * a1 * pu[3] + dt_q_rc
             pu[4] *= a1 * a2
             pu[5] = a2 * a2 * pu[5] + dt_q_rc
+        bias = self._bias_table is not None
+        pb = self._pb
+        if bias:
+            ab = self._predict_bias(soc, temp_c, dt_s)
+            pb[0] *= ab
+            pb[1] *= a1 * ab
+            if self._n == 3:
+                pb[2] *= a2 * ab
         if not voltage_valid:
             self.nis = math.nan
             self.innovation_v = math.nan
@@ -352,7 +408,19 @@ class SocEkf:
             y = voltage_v - (ocv - r0 * current_a - x[1])
             k0 = h * p00 - p01  # P Hᵀ
             k1 = h * p01 - p11
-            s = h * k0 - k1 + r_meas
+            if bias:  # augmented with b: H = (h, −1, 1)
+                pb0, pb1, pbb = pb
+                y -= self.bias_v
+                k0 += pb0
+                k1 += pb1
+                kb = h * pb0 - pb1 + pbb
+                s = h * k0 - k1 + kb + r_meas
+                self.bias_v += kb / s * y
+                pb[0] = pb0 - k0 * kb / s
+                pb[1] = pb1 - k1 * kb / s
+                pb[2] = pbb - kb * kb / s
+            else:
+                s = h * k0 - k1 + r_meas
             x[0] += k0 / s * y
             x[1] += k1 / s * y
             pu[0] = p00 - k0 * k0 / s
@@ -364,7 +432,21 @@ class SocEkf:
             k0 = h * p00 - p01 - p02  # P Hᵀ
             k1 = h * p01 - p11 - p12
             k2 = h * p02 - p12 - p22
-            s = h * k0 - k1 - k2 + r_meas
+            if bias:  # augmented with b: H = (h, −1, −1, 1)
+                pb0, pb1, pb2, pbb = pb
+                y -= self.bias_v
+                k0 += pb0
+                k1 += pb1
+                k2 += pb2
+                kb = h * pb0 - pb1 - pb2 + pbb
+                s = h * k0 - k1 - k2 + kb + r_meas
+                self.bias_v += kb / s * y
+                pb[0] = pb0 - k0 * kb / s
+                pb[1] = pb1 - k1 * kb / s
+                pb[2] = pb2 - k2 * kb / s
+                pb[3] = pbb - kb * kb / s
+            else:
+                s = h * k0 - k1 - k2 + r_meas
             x[0] += k0 / s * y
             x[1] += k1 / s * y
             x[2] += k2 / s * y
@@ -380,6 +462,27 @@ class SocEkf:
         self.n_updates += 1
         self._temp_c = temp_c
         self.extrapolating = flag or fo
+
+    def _predict_bias(self, soc: float, temp_c: float, dt_s: float) -> float:
+        """Propagate the bias state over ``dt_s`` (first-order Gauss–Markov, exact: b⁺ = a b,
+        var⁺ = a² var + σ_b²(1 − a²), a = e^(−Δt/τ_b), σ_b at the prior SoC and ``temp_c``);
+        returns a, by which the caller scales b's covariances with the other states."""
+        table = self._bias_table
+        if table is None:
+            return 1.0
+        sigma = table.value_slope(soc, temp_c)[0]
+        var = sigma * sigma
+        n = self._n
+        pb = self._pb
+        if self._bias_fresh:  # a (re)start: b unknown within its stationary spread
+            pb[n] = var
+            self._bias_fresh = False
+        g = -2.0 * dt_s / self._bias_tau_s
+        a_sq = math.exp(g)
+        a = math.sqrt(a_sq)
+        self.bias_v *= a
+        pb[n] = a_sq * pb[n] - var * math.expm1(g)
+        return a
 
     def _model_r(self, soc: float, temp_c: float) -> float:
         """R [V²] = σ_v² + (c · σ_model(soc, T))² (only called with the model-error term)."""
@@ -435,21 +538,43 @@ class SocEkf:
             for j in range(n):
                 p[i][j] *= f[i] * f[j]
         p[0][0] += self._q_soc * dt_s
+        open_loop = self._open_loop
         for i in range(1, n):
-            if not self._open_loop[i]:
+            if not open_loop[i]:
                 p[i][i] += self._q_rc * dt_s
+        bias = self._bias_table is not None
+        pb = self._pb
+        if bias:
+            ab = self._predict_bias(soc, temp_c, dt_s)
+            for i in range(n):
+                pb[i] *= f[i] * ab
         if voltage_valid:
             ocv, hs, r0, fo = self._measurement(x[0], current_a, temp_c)
             h = [hs] + [-1.0] * (n - 1)
             y = voltage_v - (ocv - r0 * current_a - sum(x[1:]))
             ph = [sum(p[i][j] * h[j] for j in range(n)) for i in range(n)]
             r_meas = self._r_meas if self._r_model is None else self._model_r(x[0], temp_c)
-            s = sum(h[i] * ph[i] for i in range(n)) + r_meas
+            kb = 0.0
+            if bias:  # augmented with b: H = (h, −1, …, 1)
+                y -= self.bias_v
+                kb = sum(h[i] * pb[i] for i in range(n)) + pb[n]
+                for i in range(n):
+                    ph[i] += pb[i]
+            s = sum(h[i] * ph[i] for i in range(n)) + kb + r_meas
+            # open-loop branches are "consider" states (Schmidt): never corrected, their
+            # variance kept, their covariance with the estimated states updated
             for i in range(n):
-                x[i] += ph[i] / s * y
+                if not open_loop[i]:
+                    x[i] += ph[i] / s * y
             for i in range(n):
                 for j in range(n):
-                    p[i][j] -= ph[i] * ph[j] / s
+                    if not (open_loop[i] and open_loop[j]):
+                        p[i][j] -= ph[i] * ph[j] / s
+            if bias:
+                self.bias_v += kb / s * y
+                for i in range(n):
+                    pb[i] -= ph[i] * kb / s
+                pb[n] -= kb * kb / s
             self.innovation_v = y
             self.innovation_sigma_v = math.sqrt(s)
             self.nis = y * y / s

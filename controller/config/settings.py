@@ -167,6 +167,13 @@ class EkfSettingsToml:
     #: factor c on the cell file's model-error term in R: R = σ_v² + (c·σ_model(soc, T))²
     #: (0: off; needs the cell file's voltage_margin)
     model_error_noise_scale: float = field(default=0.0, metadata=bounds(0.0, 1e3))
+    #: correlation time τ_b of the model-error bias state [s]: the state is augmented with a
+    #: Gauss–Markov voltage bias of σ_b = the cell file's model error (0: off; needs the cell
+    #: file's voltage_margin)
+    model_error_bias_tau_s: float = field(default=0.0, metadata=bounds(0.0, 1e6))
+    #: σ of the open-loop (slow) branches' voltage at a (re)start [V], carried as a consider
+    #: state (0: the branch is known to start at 0 V)
+    initial_slow_sigma_v: float = field(default=0.0, metadata=bounds(0.0, 1.0))
 
 
 @dataclass(frozen=True)

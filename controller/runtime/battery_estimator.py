@@ -32,12 +32,16 @@ class BatteryEstimator:
             initial_rc_sigma_v=e.initial_rc_sigma_v,
             slow_branch_tau_s=e.slow_branch_tau_s,
             model_error_noise_scale=e.model_error_noise_scale,
+            model_error_bias_tau_s=e.model_error_bias_tau_s,
+            initial_slow_sigma_v=e.initial_slow_sigma_v,
         )
-        if e.model_error_noise_scale > 0.0 and cell.voltage_margin is None:
-            raise ConfigError(
-                f"ekf.model_error_noise_scale = {e.model_error_noise_scale:g} needs a cell "
-                f"file with a voltage_margin (model-error term); '{cell.name}' has none: set "
-                "it to 0 or use such a cell file")
+        for key, value in (("model_error_noise_scale", e.model_error_noise_scale),
+                           ("model_error_bias_tau_s", e.model_error_bias_tau_s)):
+            if value > 0.0 and cell.voltage_margin is None:
+                raise ConfigError(
+                    f"ekf.{key} = {value:g} needs a cell file with a voltage_margin "
+                    f"(model-error term); '{cell.name}' has none: set it to 0 or use such a "
+                    "cell file")
         self.ekf: SocEkf | None = None
         self.temp_c = 25.0
 

@@ -78,6 +78,15 @@ def _recovered(row: dict[str, Any], window_s: float) -> bool:
     return all(c is not None and c <= window_s for c in (row["convergence_s"], minus))
 
 
+def _mid_mean(row: dict[str, Any], key: str) -> float | None:
+    """Mean of ``key`` over the +20 and −20 mid-record starts (None when either lacks it)."""
+    ekf = row["extra"]["ekf"]
+    values = [ekf.get(label, {}).get(key) for label in ("mid_plus", "mid_minus")]
+    if any(v is None for v in values):
+        return None
+    return 0.5 * (float(values[0]) + float(values[1]))
+
+
 def summarize(rows: Sequence[dict[str, Any]], window_s: float = 300.0) -> list[dict[str, Any]]:
     """Mean, median and max of each figure per ambient temperature (warm to cold), over the
     records the parameter file has not seen (rows marked by :func:`mark_seen`);
@@ -108,5 +117,11 @@ def summarize(rows: Sequence[dict[str, Any]], window_s: float = 300.0) -> list[d
             "n_converged_in_window": (
                 sum(1 for r in group if _recovered(r, window_s))
                 if any(r["soc_rmse_pct"] is not None for r in group) else None),
+            # mean over both mid-record starts of the share of samples with |error| ≤ 2σ
+            "mid_within_2sigma_pct": _stats([_mid_mean(r, "within_2sigma_pct") for r in group]),
+            "mid_within_2sigma_window_pct": _stats(
+                [_mid_mean(r, "within_2sigma_window_pct") for r in group]),
+            "model_error_correlation_s": _stats(
+                [r["extra"].get("model_error_correlation_s") for r in group]),
         })
     return out

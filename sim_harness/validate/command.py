@@ -34,6 +34,10 @@ _EKF_HELP = {
     "initial_rc_sigma_v": "initial RC-voltage σ [V] (default 0.02)",
     "model_error_noise_scale": "factor c on the cell file's model-error term in the measurement "
     "noise, R = σ_v² + (c·σ_model)² (default 0: off)",
+    "model_error_bias_tau_s": "correlation time [s] of a Gauss–Markov model-error bias state "
+    "whose σ is the cell file's model-error term (default 0: no bias state)",
+    "initial_slow_sigma_v": "σ [V] of the open-loop (slow) branches' voltage at each EKF start, "
+    "carried as a consider state (default 0: they start at 0 V, known)",
 }
 
 
@@ -232,7 +236,9 @@ def _run(args: argparse.Namespace) -> int:
             f"convergence median {_fmt(s['convergence_s']['median'], 5, 0)} s "
             f"(not converged: {'-' if s['n_not_converged'] is None else s['n_not_converged']}"
             f"{not_evaluable}; both mid starts within {options.converge_window_s:g} s: "
-            f"{'-' if s['n_converged_in_window'] is None else s['n_converged_in_window']})"
+            f"{'-' if s['n_converged_in_window'] is None else s['n_converged_in_window']}; "
+            f"|error| <= 2σ after mid starts {_fmt(s['mid_within_2sigma_pct']['mean'], 4, 0)} %,"
+            f" within the window {_fmt(s['mid_within_2sigma_window_pct']['mean'], 4, 0)} %)"
         )
     print(
         f"{len(rows)} files in {elapsed:.1f} s; SoC errors from {options.settle_s:g} s after each "

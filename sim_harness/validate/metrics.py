@@ -130,3 +130,25 @@ def evaluated_span_s(time_s: np.ndarray, mask: np.ndarray, start: int) -> float:
     """Seconds from ``time_s[start]`` to the last evaluated sample at or after it (0 if none)."""
     idx = np.flatnonzero(mask[start:])
     return float(time_s[start + int(idx[-1])] - time_s[start]) if idx.size else 0.0
+
+
+def within_sigma_pct(err: np.ndarray, sigma: np.ndarray, mask: np.ndarray, k: float = 2.0,
+                     ) -> float:
+    """Share [%] of ``mask`` samples whose |error| ≤ k·σ (nan when ``mask`` is empty): how
+    honest the filter's σ is (95 % for k = 2 when the errors are Gaussian with that σ)."""
+    e, s = np.abs(err[mask]), sigma[mask]
+    if e.size == 0:
+        return math.nan
+    return float(np.mean(e <= k * s)) * 100.0
+
+
+def correlation_time_s(err: np.ndarray, mask: np.ndarray, dt_s: float) -> float:
+    """Correlation time [s] of an error series over its masked span (first to last masked
+    sample): half the integrated autocorrelation time (Sokal window), i.e. τ of the
+    first-order Gauss–Markov process with the same integral, ∫ρ = τ (nan below 2 samples)."""
+    from sim_harness.validate.limits_calibrate import autocorrelation_time
+
+    idx = np.flatnonzero(mask)
+    if idx.size < 2:
+        return math.nan
+    return 0.5 * autocorrelation_time([err[idx[0]:idx[-1] + 1]]) * dt_s

@@ -16,7 +16,11 @@ Per record:
   end; convergence time from the mid-record start (see :mod:`sim_harness.validate.metrics`),
   "not evaluable" when the evaluated span after it is shorter than ``converge_window_s``; the
   error and σ at ``converge_window_s`` after each start and the slow branches' open-loop voltage
-  at it (which the EKF starts at 0 V) say why a start converges late.
+  at it (which the EKF starts at 0 V) say why a start converges late; the share of samples with
+  |error| ≤ 2σ (after ``settle_s``, and within ``converge_window_s`` of the start) says whether
+  the filter's σ is honest.
+* The open-loop voltage error's correlation time (:func:`metrics.correlation_time_s`): what the
+  EKF's model-error bias state's τ_b is measured from.
 """
 
 from __future__ import annotations
@@ -80,6 +84,8 @@ class FileResult:
     current_delay_s: float = 0.0  # measurement-chain skew applied to the record's current
     error_by_soc: list[dict[str, Any]] = field(default_factory=list)  # mean error per SoC band
     converge_window_s: float = 300.0  # ValidationOptions.converge_window_s
+    #: correlation time of the open-loop voltage error [s] (``metrics.correlation_time_s``)
+    model_error_correlation_s: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         """The acceptance-check keys first, then extra figures."""
@@ -106,6 +112,7 @@ class FileResult:
             "voltage_mae_pct_nominal": _r(self.voltage["mae"] / 10.0 / self.nominal_voltage_v, 4),
             "voltage_rmse_pct_nominal": _r(self.voltage["rmse"] / 10.0 / self.nominal_voltage_v, 4),
             "current_delay_s": self.current_delay_s,
+            "model_error_correlation_s": _r(self.model_error_correlation_s, 1),
             "voltage_mean_error_by_soc_mv": self.error_by_soc,
             "ekf": {k: {kk: _r(vv) for kk, vv in v.items()} for k, v in self.ekf.items()},
         }
@@ -263,6 +270,8 @@ def validate_record(
         current_delay_s=run.current_delay_s,
         error_by_soc=metrics.mean_error_by_soc(err_v, soc_ref, mask),
         converge_window_s=opt.converge_window_s,
+        model_error_correlation_s=metrics.correlation_time_s(
+            err_v, mask, float(np.median(np.diff(t))) if t.size > 1 else math.nan),
     )
     if not opt.run_ekf:
         return result
@@ -290,6 +299,12 @@ def validate_record(
             at = min(int(np.searchsorted(t, t[start] + opt.converge_window_s)), t.size - 1)
             figures["error_at_window_pct"] = float(err[at]) * 100.0
             figures["sigma_at_window_pct"] = float(sigma[at]) * 100.0
+            # is the σ honest? share of samples with |error| ≤ 2σ, after the settle time and
+            # within the window after the start
+            figures["within_2sigma_pct"] = metrics.within_sigma_pct(err, sigma, settled)
+            window = mask & (t <= t[start] + opt.converge_window_s)
+            window[:start] = False
+            figures["within_2sigma_window_pct"] = metrics.within_sigma_pct(err, sigma, window)
             figures["slow_branch_v_at_start_mv"] = sum(v_slow) * 1e3
             result.ekf[f"{label}_{sign_label}"] = figures
     return result

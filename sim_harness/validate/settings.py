@@ -30,6 +30,8 @@ DEFAULT_EKF = {
     "initial_rc_sigma_v": 0.02,
     "slow_branch_tau_s": SLOW_BRANCH_TAU_S,
     "model_error_noise_scale": 0.0,
+    "model_error_bias_tau_s": 0.0,
+    "initial_slow_sigma_v": 0.0,
 }
 KEYS = tuple(DEFAULT_EKF)
 
