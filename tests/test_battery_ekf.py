@@ -56,10 +56,12 @@ RECOVERY = dataclasses.replace(SETTINGS, model_error_noise_scale=2.0)
 #: unknown at the start (a consider state, 30 mV)
 BIAS = dataclasses.replace(SETTINGS, model_error_bias_tau_s=30.0)
 BIAS_SLOW = dataclasses.replace(BIAS, initial_slow_sigma_v=0.03)
+#: one voltage sample fused per second (of ten)
+DECIMATED = dataclasses.replace(BIAS_SLOW, measurement_interval_s=1.0)
 
 
-@pytest.mark.parametrize("settings", [SETTINGS, RECOVERY, BIAS, BIAS_SLOW],
-                         ids=["plain", "recovery", "bias", "bias-slow"])
+@pytest.mark.parametrize("settings", [SETTINGS, RECOVERY, BIAS, BIAS_SLOW, DECIMATED],
+                         ids=["plain", "recovery", "bias", "bias-slow", "decimated"])
 @pytest.mark.parametrize("path", [P50B, E50, DIAGNOSED])
 def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
     """Same model, noises and inputs: state, covariance and NIS agree with filterpy each step."""
@@ -84,10 +86,12 @@ def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
         if settings.model_error_bias_tau_s > 0.0:
             cov_b = ref.covariance[-1, :]
             assert np.max(np.abs(np.asarray(ours.bias_covariance) - cov_b)) < 1e-9
-        if valid:
+        # fused: every valid sample, or with decimation one per interval
+        assert math.isnan(ours.nis) == math.isnan(ref.nis)
+        assert math.isnan(ours.nis) == (not valid or (settings.measurement_interval_s > 0.0
+                                                      and k % 10 != 0))
+        if not math.isnan(ours.nis):
             assert ours.nis == pytest.approx(ref.nis, rel=1e-9, abs=1e-9)
-        else:
-            assert math.isnan(ours.nis) and math.isnan(ref.nis)
     assert worst < 1e-9
     assert abs(ours.soc - 0.7) < 0.2  # it did move towards the truth (not a frozen filter)
 

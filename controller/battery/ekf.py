@@ -22,6 +22,9 @@ Open-loop branches are Schmidt "consider" states: never corrected by the measure
 variance carried (``initial_slow_sigma_v`` at a (re)start, no process noise), their covariance
 with the estimated states updated, so the SoC σ includes what the slow state's unknown voltage
 leaves open; with ``initial_slow_sigma_v`` = 0 their covariance stays 0 and nothing changes.
+With ``measurement_interval_s`` > 0 only one voltage sample per interval is fused (the others
+predict only): decimation to the model error's correlation time, the other remedy for
+correlated measurement error.
 The update uses P − (P Hᵀ)(P Hᵀ)ᵀ / S, algebraically equal to filterpy's Joseph form with the
 optimal gain; ``tests/test_battery_ekf.py`` shows it matches filterpy's ExtendedKalmanFilter.
 NIS = y² / S (chi-square with 1 dof when the filter is consistent) is the health signal.
@@ -93,7 +96,8 @@ class EkfSettings:
     on the cell's model-error term added to R (0: R = σ_v² alone); model_error_bias_tau_s:
     correlation time τ_b of the model-error bias state [s] (0: no bias state);
     initial_slow_sigma_v: σ of an open-loop branch's voltage at a (re)start [V] (0: known to be
-    0 V, the cell rested).
+    0 V, the cell rested); measurement_interval_s: a voltage sample is fused only when at least
+    this long has passed since the last fused one [s] (0: every sample).
     """
 
     soc_process_noise: float
@@ -105,10 +109,12 @@ class EkfSettings:
     model_error_noise_scale: float = 0.0
     model_error_bias_tau_s: float = 0.0
     initial_slow_sigma_v: float = 0.0
+    measurement_interval_s: float = 0.0
 
     def __post_init__(self) -> None:
         for key in ("soc_process_noise", "rc_process_noise_v", "initial_rc_sigma_v",
-                    "model_error_noise_scale", "model_error_bias_tau_s", "initial_slow_sigma_v"):
+                    "model_error_noise_scale", "model_error_bias_tau_s", "initial_slow_sigma_v",
+                    "measurement_interval_s"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
@@ -133,6 +139,7 @@ class SocEkf:
         "_cap",
         "_ext",
         "_generic",
+        "_interval_s",
         "_n",
         "_ocv",
         "_open_loop",
@@ -146,6 +153,7 @@ class SocEkf:
         "_r_model",
         "_r_model_scale",
         "_rc_stack",
+        "_since_update_s",
         "_tau",
         "_temp_c",
         "bias_v",
@@ -213,6 +221,8 @@ class SocEkf:
         #: covariance of b with each state, then var(b) [V², V·fraction]
         self._pb: list[float] = [0.0] * (self._n + 1)
         self._bias_fresh = True
+        self._interval_s = settings.measurement_interval_s
+        self._since_update_s = math.inf
         self.x: list[float] = []
         self._pu: list[float] = []  # upper triangle of P, row by row
         self.reset(soc0)
@@ -236,6 +246,7 @@ class SocEkf:
         for k in range(n + 1):
             self._pb[k] = 0.0
         self._bias_fresh = True  # var(b) is set to σ_b² at the first step (its T known)
+        self._since_update_s = math.inf  # the first valid sample is fused
         self.nis = math.nan
         self.innovation_v = math.nan
         self.innovation_sigma_v = math.nan
@@ -325,6 +336,12 @@ class SocEkf:
             return
         if voltage_valid and not math.isfinite(voltage_v):
             voltage_valid = False
+        if self._interval_s > 0.0 and voltage_valid:  # decimated: fuse one sample per interval
+            self._since_update_s += dt_s
+            if self._since_update_s + 0.5 * dt_s < self._interval_s:  # the nearest sample
+                voltage_valid = False
+            else:
+                self._since_update_s = 0.0
         if self._generic:
             self._step_generic(current_a, voltage_v, temp_c, dt_s, voltage_valid)
             return

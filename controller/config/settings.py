@@ -174,6 +174,8 @@ class EkfSettingsToml:
     #: σ of the open-loop (slow) branches' voltage at a (re)start [V], carried as a consider
     #: state (0: the branch is known to start at 0 V)
     initial_slow_sigma_v: float = field(default=0.0, metadata=bounds(0.0, 1.0))
+    #: fuse one voltage sample per this interval [s] (0: every sample)
+    measurement_interval_s: float = field(default=0.0, metadata=bounds(0.0, 1e4))
 
 
 @dataclass(frozen=True)

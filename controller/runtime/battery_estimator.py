@@ -34,6 +34,7 @@ class BatteryEstimator:
             model_error_noise_scale=e.model_error_noise_scale,
             model_error_bias_tau_s=e.model_error_bias_tau_s,
             initial_slow_sigma_v=e.initial_slow_sigma_v,
+            measurement_interval_s=e.measurement_interval_s,
         )
         for key, value in (("model_error_noise_scale", e.model_error_noise_scale),
                            ("model_error_bias_tau_s", e.model_error_bias_tau_s)):

@@ -38,6 +38,8 @@ _EKF_HELP = {
     "whose σ is the cell file's model-error term (default 0: no bias state)",
     "initial_slow_sigma_v": "σ [V] of the open-loop (slow) branches' voltage at each EKF start, "
     "carried as a consider state (default 0: they start at 0 V, known)",
+    "measurement_interval_s": "fuse one voltage sample per this interval [s] (default 0: "
+    "every sample)",
 }
 
 

@@ -55,6 +55,7 @@ class FilterpySocEkf:
         self.kf.R = np.array([[settings.voltage_noise_v**2]])
         self.nis = math.nan
         self._ext = None if params.extensions is None else ExtensionState(params.extensions)
+        self._since_update_s = math.inf
 
     @property
     def soc(self) -> float:
@@ -149,6 +150,12 @@ class FilterpySocEkf:
             q.append(sigma_b**2 * (1.0 - a * a))
         kf.Q = np.diag(q)
         kf.predict(u=1.0)
+        if voltage_valid and self.settings.measurement_interval_s > 0.0:
+            self._since_update_s += dt_s
+            if self._since_update_s + 0.5 * dt_s < self.settings.measurement_interval_s:
+                voltage_valid = False
+            else:
+                self._since_update_s = 0.0
         if not voltage_valid:
             self.nis = math.nan
             return

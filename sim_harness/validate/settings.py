@@ -32,6 +32,7 @@ DEFAULT_EKF = {
     "model_error_noise_scale": 0.0,
     "model_error_bias_tau_s": 0.0,
     "initial_slow_sigma_v": 0.0,
+    "measurement_interval_s": 0.0,
 }
 KEYS = tuple(DEFAULT_EKF)
 
