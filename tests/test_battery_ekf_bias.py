@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -190,3 +191,21 @@ def test_compiled_filter_equals_the_source_with_the_bias_state() -> None:
     built, source = (json.loads(out) for out in stdout_of_both_builds(_TRACE, 120.0))
     assert built[0] is True and source[0] is False
     assert built[1] == source[1]
+
+
+def test_runtime_refuses_the_bias_state_for_a_cell_without_a_model_error_term(
+        et17_settings: Any) -> None:
+    """``ekf.model_error_bias_tau_s`` > 0 with a cell file without ``voltage_margin``: a
+    one-line config error at start naming the key; the other new keys pass to the filter."""
+    from controller.errors import ConfigError
+    from controller.runtime.battery_estimator import BatteryEstimator
+
+    ekf = dataclasses.replace(et17_settings.ekf, model_error_bias_tau_s=20.0,
+                              initial_slow_sigma_v=0.01, measurement_interval_s=5.0)
+    settings = dataclasses.replace(et17_settings, ekf=ekf)
+    cell = dataclasses.replace(load_cell_parameters(P50B), voltage_margin=None)
+    with pytest.raises(ConfigError, match=r"ekf\.model_error_bias_tau_s = 20 needs a cell file"):
+        BatteryEstimator(settings, cell)
+    built = BatteryEstimator(settings, load_cell_parameters(P50B)).ekf_settings
+    assert (built.model_error_bias_tau_s, built.initial_slow_sigma_v,
+            built.measurement_interval_s) == (20.0, 0.01, 5.0)
