@@ -20,18 +20,9 @@ from controller.errors import DataError
 from sim_harness.bench.battery_models import drive_profile
 from sim_harness.validate import metrics
 from tests.both_builds import stdout_of_both_builds
+from tests.test_battery_ekf import DIAGNOSED, P50B
+from tests.test_battery_ekf import SETTINGS as OLD
 
-CELLS = Path(__file__).resolve().parents[1] / "config" / "cells"
-P50B = CELLS / "molicel_p50b.json"
-DIAGNOSED = CELLS / "panasonic_18650pf_diagnosed.json"
-
-OLD = EkfSettings(
-    soc_process_noise=1e-5,
-    rc_process_noise_v=1e-4,
-    voltage_noise_v=0.005,
-    initial_soc_sigma=0.2,
-    initial_rc_sigma_v=0.01,
-)
 BIAS_SIGMA_V = 0.02
 BIAS_TAU_S = 30.0
 BIAS = dataclasses.replace(OLD, model_error_bias_tau_s=BIAS_TAU_S)
@@ -193,19 +184,13 @@ def test_compiled_filter_equals_the_source_with_the_bias_state() -> None:
     assert built[1] == source[1]
 
 
-def test_runtime_refuses_the_bias_state_for_a_cell_without_a_model_error_term(
-        et17_settings: Any) -> None:
-    """``ekf.model_error_bias_tau_s`` > 0 with a cell file without ``voltage_margin``: a
-    one-line config error at start naming the key; the other new keys pass to the filter."""
-    from controller.errors import ConfigError
+
+def test_runtime_passes_the_new_keys_to_the_filter(et17_settings: Any) -> None:
     from controller.runtime.battery_estimator import BatteryEstimator
 
     ekf = dataclasses.replace(et17_settings.ekf, model_error_bias_tau_s=20.0,
                               initial_slow_sigma_v=0.01, measurement_interval_s=5.0)
-    settings = dataclasses.replace(et17_settings, ekf=ekf)
-    cell = dataclasses.replace(load_cell_parameters(P50B), voltage_margin=None)
-    with pytest.raises(ConfigError, match=r"ekf\.model_error_bias_tau_s = 20 needs a cell file"):
-        BatteryEstimator(settings, cell)
-    built = BatteryEstimator(settings, load_cell_parameters(P50B)).ekf_settings
+    built = BatteryEstimator(dataclasses.replace(et17_settings, ekf=ekf),
+                             load_cell_parameters(P50B)).ekf_settings
     assert (built.model_error_bias_tau_s, built.initial_slow_sigma_v,
             built.measurement_interval_s) == (20.0, 0.01, 5.0)

@@ -138,16 +138,19 @@ def test_compiled_filter_equals_the_source_with_the_model_error_noise() -> None:
     assert built[1] == source[1]
 
 
+@pytest.mark.parametrize("key", ["model_error_noise_scale", "model_error_bias_tau_s"])
 def test_runtime_refuses_the_key_for_a_cell_without_a_model_error_term(
-        et17_settings: Any) -> None:
-    """``ekf.model_error_noise_scale`` > 0 with a cell file without ``voltage_margin``: a
-    one-line config error when the estimator is built (at start), not at the first sample."""
+        et17_settings: Any, key: str) -> None:
+    """``ekf.model_error_noise_scale`` or ``ekf.model_error_bias_tau_s`` > 0 with a cell file
+    without ``voltage_margin``: a one-line config error naming the key when the estimator is
+    built (at start), not at the first sample."""
     from controller.errors import ConfigError
     from controller.runtime.battery_estimator import BatteryEstimator
 
     settings = dataclasses.replace(
-        et17_settings, ekf=dataclasses.replace(et17_settings.ekf, model_error_noise_scale=2.0))
+        et17_settings, ekf=dataclasses.replace(et17_settings.ekf, **{key: 2.0}))
     cell = dataclasses.replace(load_cell_parameters(P50B), voltage_margin=None)
-    with pytest.raises(ConfigError, match="needs a cell file with a voltage_margin"):
+    with pytest.raises(ConfigError, match=f"ekf.{key} = 2 needs a cell file with a "
+                                          "voltage_margin"):
         BatteryEstimator(settings, cell)
     BatteryEstimator(settings, load_cell_parameters(P50B))  # its a-priori term is enough

@@ -85,6 +85,18 @@ def measurement_tables(
     return ocv, docv, r0, dr0, flag
 
 
+def _model_error_table(params: CellParameters, key: str, value: float) -> Table2D | None:
+    """The cell file's model-error table at its shortest horizon [V] when the setting ``key``
+    is on (``value`` > 0), else None; a DataError when the file has no model-error term."""
+    if value <= 0.0:
+        return None
+    if params.voltage_margin is None:
+        raise DataError(
+            f"cell parameters '{params.name}': ekf {key} > 0 needs the file's voltage_margin "
+            "(its model-error term); set it to 0 or use a cell file with one")
+    return params.voltage_margin.model_error_v[0]
+
+
 @dataclass(frozen=True)
 class EkfSettings:
     """Noise settings (from config).
@@ -196,26 +208,13 @@ class SocEkf:
         self._q_rc = settings.rc_process_noise_v**2
         self._r_meas = settings.voltage_noise_v**2
         #: σ_model(soc, T) at the shortest horizon [V] when R follows the model error, else None
-        self._r_model: Table2D | None = None
         self._r_model_scale = settings.model_error_noise_scale
-        if self._r_model_scale > 0.0:
-            if params.voltage_margin is None:
-                raise DataError(
-                    f"cell parameters '{params.name}': ekf model_error_noise_scale > 0 needs "
-                    "the file's voltage_margin (its model-error term); set it to 0 or use a "
-                    "cell file with one")
-            self._r_model = params.voltage_margin.model_error_v[0]
+        self._r_model = _model_error_table(params, "model_error_noise_scale",
+                                           self._r_model_scale)
         #: σ_b(soc, T) of the model-error bias state [V] (the shortest horizon's model error), or
         #: None without the bias state
-        self._bias_table: Table2D | None = None
         self._bias_tau_s = settings.model_error_bias_tau_s
-        if self._bias_tau_s > 0.0:
-            if params.voltage_margin is None:
-                raise DataError(
-                    f"cell parameters '{params.name}': ekf model_error_bias_tau_s > 0 needs "
-                    "the file's voltage_margin (its model-error term); set it to 0 or use a "
-                    "cell file with one")
-            self._bias_table = params.voltage_margin.model_error_v[0]
+        self._bias_table = _model_error_table(params, "model_error_bias_tau_s", self._bias_tau_s)
         #: model-error bias b [V] (measured − model): 0 without the bias state
         self.bias_v = 0.0
         #: covariance of b with each state, then var(b) [V², V·fraction]
