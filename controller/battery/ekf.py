@@ -141,7 +141,8 @@ class SocEkf:
 
     After each ``step``: ``soc`` [fraction], ``soc_sigma`` [fraction], ``v_rc_v`` [V],
     ``ocv_v`` (OCV at the posterior SoC) [V], ``innovation_v`` [V], ``innovation_sigma_v`` (√S)
-    [V], ``nis`` (nan when the update was skipped), ``extrapolating`` (a table was clamped).
+    [V], ``nis`` (nan when the update was skipped), ``extrapolating`` (a table was clamped),
+    ``bias_v`` (the model-error bias state [V], 0 without it).
     """
 
     __slots__ = (
