@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database
+
+    from controller.config.settings import Settings
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_ET17 = REPO / "config" / "et17.toml"
@@ -67,14 +73,14 @@ def stepped_cell_voltage(params, data, soc0: float):  # type: ignore[no-untyped-
 
 
 @pytest.fixture(scope="session")
-def et17_settings():  # type: ignore[no-untyped-def]
+def et17_settings() -> Settings:
     from controller.config.loader import load_settings
 
     return load_settings(CONFIG_ET17)
 
 
 @pytest.fixture(scope="session")
-def et17_db(et17_settings):  # type: ignore[no-untyped-def]
+def et17_db(et17_settings: Settings) -> Database:
     from controller.runtime.dbc import load_settings_dbc
 
     return load_settings_dbc(et17_settings)

@@ -21,6 +21,7 @@ from controller.runtime.boot_frame import (
 )
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
+from tests.can_helpers import decode_signals
 from tests.cli_fixtures import CONFIG_ET17, REPO
 
 #: Modules that the start path must not import before the boot frame is sent (they come with
@@ -46,8 +47,8 @@ def test_boot_frame_is_the_first_frame_with_counter_zero(cache: Path) -> None:
     message = db.get_message_by_name("PowerLimits")
     first = next(f for f in Controller(settings, db).step(0.0)
                  if f.arbitration_id == message.frame_id)
-    b = message.decode(bytes(boot.data), decode_choices=False)
-    f = message.decode(bytes(first.data), decode_choices=False)
+    b = decode_signals(message, boot.data, decode_choices=False)
+    f = decode_signals(message, first.data, decode_choices=False)
     assert boot.arbitration_id == message.frame_id
     assert b["Counter"] == 0 and f["Counter"] == 1  # the controller's frames follow on
     assert all(b[name] == 0 for name in LIMIT_SIGNALS)
@@ -88,7 +89,7 @@ def test_run_sends_the_boot_frame_first_from_the_second_start(cache: Path,
         assert main(["run", "--config", str(CONFIG_ET17), "--interface", "virtual",
                      "--channel", f"boot-{k}", "--max-ticks", "2", "--record", str(rec)]) == 0
         sent = [m for m in can.LogReader(str(rec)) if m.arbitration_id == message.frame_id]
-        counters.append([message.decode(bytes(m.data))["Counter"] for m in sent[:3]])
+        counters.append([decode_signals(message, m.data)["Counter"] for m in sent[:3]])
     assert counters[0][:2] == [1, 2]  # first start: no boot frame, it caches one
     assert counters[1][:3] == [0, 1, 2]  # then the boot frame leads
 

@@ -12,12 +12,14 @@ from pathlib import Path
 import can
 import pytest
 
+from controller.config.settings import Settings
 from controller.limits.reasons import Reason, Status
 from controller.runtime.bus_io import CAN_ERR_BUSOFF, BusIO
 from controller.runtime.clock import SimulatedClock
 from controller.runtime.recorder import FrameRecorder
 from controller.service import ControllerService
 from sim_harness.frames import FrameFactory
+from tests.can_helpers import decode_signals, load_dbc
 from tests.conftest import CONFIG_ET17, REPO
 
 
@@ -30,7 +32,9 @@ def _read(path: Path) -> list[can.Message]:
         return list(reader)
 
 
-def test_service_receives_and_publishes_on_a_virtual_bus(et17_settings, tmp_path: Path) -> None:
+def test_service_receives_and_publishes_on_a_virtual_bus(
+    et17_settings: Settings, tmp_path: Path
+) -> None:
     channel = f"svc-{os.getpid()}"
     plant = _virtual(channel)
     vehicle_listener = _virtual(channel)
@@ -68,8 +72,8 @@ def test_service_receives_and_publishes_on_a_virtual_bus(et17_settings, tmp_path
         frames = _read(tmp_path / "rec.log")
         assert any(f.is_rx for f in frames) and any(not f.is_rx for f in frames)
         last_limits = [f for f in frames if f.arbitration_id == 0x300][-1]
-        status = service.controller.outputs.power.message.decode(
-            last_limits.data, decode_choices=False
+        status = decode_signals(
+            service.controller.outputs.power.message, last_limits.data, decode_choices=False
         )["Status"]
         assert int(status) == Status.FAULT
     finally:
@@ -150,10 +154,9 @@ def test_sigterm_sends_fault_frame_flushes_and_exits_zero(tmp_path: Path) -> Non
     assert proc.returncode == 0, err
     frames = [f for f in can.LogReader(str(rec)) if f.arbitration_id == 0x300]
     assert len(frames) > 10
-    import cantools
-
-    db = cantools.database.load_file(str(REPO / "dbc" / "powerctl.dbc"))
-    last = db.get_message_by_name("PowerLimits").decode(frames[-1].data, decode_choices=False)
+    db = load_dbc(REPO / "dbc" / "powerctl.dbc")
+    last = decode_signals(db.get_message_by_name("PowerLimits"), frames[-1].data,
+                          decode_choices=False)
     assert last["Status"] == Status.FAULT and last["ActiveConstraint"] == Reason.SHUTDOWN
     assert last["DischargeCurrentLimit"] == 0
 
@@ -163,7 +166,7 @@ def test_sigterm_sends_fault_frame_flushes_and_exits_zero(tmp_path: Path) -> Non
     reason="no vcan0: this kernel has no CAN support (CONFIG_CAN not set);"
     " run deploy/vcan-up.sh where it does",
 )
-def test_service_on_socketcan_vcan(et17_settings) -> None:
+def test_service_on_socketcan_vcan(et17_settings: Settings) -> None:
     bus = can.Bus(interface="socketcan", channel="vcan0", ignore_config=True)
     try:
         io = BusIO(lambda: can.Bus(interface="socketcan", channel="vcan0", ignore_config=True))

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
-import cantools
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.can_codec import NotCompilable, compile_decoder, compile_encoder
+from tests.can_helpers import decode_signals, load_dbc
 from tests.conftest import REPO, shared_dir
 
 OUR_DBCS = sorted((REPO / "dbc").glob("*.dbc"))
@@ -17,8 +18,7 @@ OUR_DBCS = sorted((REPO / "dbc").glob("*.dbc"))
 
 def _messages(paths: list[Path], strict: bool = True):  # type: ignore[no-untyped-def]
     for path in paths:
-        db = cantools.database.load_file(str(path), strict=strict)
-        for m in db.messages:
+        for m in load_dbc(path, strict).messages:
             yield pytest.param(m, id=f"{path.stem}:{m.name}")
 
 
@@ -65,7 +65,7 @@ def test_reference_dbcs_decode_like_cantools(reference_dir: Path) -> None:
     checked = skipped = 0
     for path in paths:
         try:
-            db = cantools.database.load_file(str(path), strict=False)
+            db = load_dbc(path, strict=False)
         except Exception:
             continue
         for m in db.messages:
@@ -78,12 +78,17 @@ def test_reference_dbcs_decode_like_cantools(reference_dir: Path) -> None:
                 skipped += 1
                 continue
             frame = bytes((i * 37 + 11) & 0xFF for i in range(m.length))
-            ref = m.decode(frame, decode_choices=False, scaling=True)
+            ref = decode_signals(m, frame, decode_choices=False, scaling=True)
             for name, value in zip(names, decode(frame), strict=True):
                 assert value == pytest.approx(float(ref[name]), rel=1e-9, abs=1e-9)
             checked += 1
     assert checked > 100, (checked, skipped)
     assert shared_dir("reference").is_dir()
+
+
+def _half_step(lo: float, step: float, k: int) -> float:
+    """The value half a quantisation step above ``lo`` + k steps."""
+    return lo + (k + 0.5) * step
 
 
 @pytest.mark.parametrize("message", list(_messages(OUR_DBCS)))
@@ -101,7 +106,7 @@ def test_native_and_generated_encoders_agree_bit_for_bit(message, data) -> None:
         step = float(s.scale)
         lo = float(s.minimum if s.minimum is not None else -1e6)
         hi = float(s.maximum if s.maximum is not None else 1e6)
-        half = st.integers(-3, 3).map(lambda k, lo=lo, step=step: lo + (k + 0.5) * step)
+        half = st.integers(-3, 3).map(functools.partial(_half_step, lo, step))
         values.append(data.draw(st.one_of(
             st.floats(lo - 10 * step, hi + 10 * step), half, st.integers(-5, 5),
             st.sampled_from([float("nan"), float("inf"), -float("inf"), -0.0]))))

@@ -30,6 +30,7 @@ from controller.cli_contract import (
     write_text_atomic,
 )
 from controller.commands import Command
+from tests.can_helpers import decode_signals
 from tests.cli_fixtures import CONFIG_ET17, GOLDEN_LOG, REPO, build_cell
 
 pytestmark = pytest.mark.timeout(300)
@@ -188,7 +189,7 @@ def test_ctrl_c_on_run_sends_the_fault_frame_and_exits_0(tmp_path: Path) -> None
     limits = db.get_message_by_name("PowerLimits")
     with can.LogReader(str(rec)) as reader:
         sent = [m for m in reader if m.arbitration_id == limits.frame_id and not m.is_rx]
-    assert limits.decode(sent[-1].data, decode_choices=False)["Status"] == 2  # FAULT
+    assert decode_signals(limits, sent[-1].data, decode_choices=False)["Status"] == 2  # FAULT
 
 
 def test_ctrl_c_on_sim_writes_a_partial_summary(tmp_path: Path) -> None:

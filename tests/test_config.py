@@ -5,20 +5,23 @@ from __future__ import annotations
 import subprocess
 import sys
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from controller.config.loader import load_settings, parse_settings
+from controller.config.settings import Settings
 from controller.errors import ConfigError
 from tests.conftest import CONFIG_ET17, REPO
 
 
-def _et17_data() -> dict:
+def _et17_data() -> dict[str, Any]:
     return tomllib.loads(CONFIG_ET17.read_text())
 
 
-def test_et17_loads_with_seed_table_1_values(et17_settings) -> None:
+def test_et17_loads_with_seed_table_1_values(et17_settings: Settings) -> None:
     b = et17_settings.battery
     assert (b.n_series, b.n_parallel) == (144, 3)
     assert (b.pack_voltage_min_v, b.pack_voltage_nominal_v, b.pack_voltage_max_v) == (
@@ -63,7 +66,9 @@ def test_two_wheeler_loads() -> None:
         (lambda d: d["battery"].update(pack_voltage_min_v=700.0), "pack_voltage_min_v <"),
     ],
 )
-def test_bad_config_gives_one_line_naming_the_key(mutate, expected: str) -> None:
+def test_bad_config_gives_one_line_naming_the_key(
+    mutate: Callable[[dict[str, Any]], object], expected: str
+) -> None:
     data = _et17_data()
     mutate(data)
     with pytest.raises(ConfigError) as info:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 import cantools
 import pytest
@@ -17,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.can_crc import crc8_sae_j1850, orion_checksum
+from tests.can_helpers import decode_signals, load_dbc
 
 DBC_DIR = Path(__file__).resolve().parents[1] / "dbc"
 DBC_NAMES = ("orion_bms2", "dti_hv500", "powerctl")
@@ -122,9 +122,7 @@ EXPECTED: dict[str, tuple[str, int, bool, int, int | None, set[str]]] = {
 
 
 def _load(name: str) -> Database:
-    db = cantools.database.load_file(str(DBC_DIR / f"{name}.dbc"), strict=True)
-    assert isinstance(db, Database)
-    return db
+    return load_dbc(DBC_DIR / f"{name}.dbc")
 
 
 DBS: dict[str, Database] = {name: _load(name) for name in DBC_NAMES}
@@ -133,13 +131,6 @@ ALL_MESSAGES: list[Message] = [m for db in DBS.values() for m in db.messages]
 
 def _msg(name: str) -> Message:
     return DBS[EXPECTED[name][0]].get_message_by_name(name)
-
-
-def _decode(msg: Message, data: bytes, **kwargs: Any) -> dict[str, Any]:
-    """``msg.decode`` narrowed to the plain dict it returns for non-container messages."""
-    decoded = msg.decode(data, **kwargs)
-    assert isinstance(decoded, dict)
-    return decoded
 
 
 def _range(sig: Signal) -> tuple[float, float]:
@@ -234,7 +225,7 @@ def test_orion_packstate_bytes() -> None:
          "Relay_State": 0x0123, "BMS_Checksum": 0xAB}
     )
     assert data == bytes([0xFF, 0x85, 0x14, 0xD0, 0x7D, 0x01, 0x23, 0xAB])
-    decoded = _decode(msg, bytes([0x01, 0xF4, 0x0F, 0xA0, 0xC8, 0x00, 0x03, 0x00]))
+    decoded = decode_signals(msg, bytes([0x01, 0xF4, 0x0F, 0xA0, 0xC8, 0x00, 0x03, 0x00]))
     assert decoded["Pack_Current"] == pytest.approx(50.0)  # discharge positive
     assert decoded["Pack_Inst_Voltage"] == pytest.approx(400.0)
     assert decoded["Pack_SOC"] == pytest.approx(100.0)
@@ -248,7 +239,7 @@ def test_orion_limits_and_cells_bytes() -> None:
     )
     assert data == bytes([0x01, 0x2C, 0x2D, 0x00, 0x29, 0xFB, 0x00, 0x00])
     cell_frame = bytes([0x7D, 0x00, 0xA4, 0x10, 0x8F, 0xC0, 0x00, 0x00])
-    cells = _decode(_msg("BMS_CellVoltages"), cell_frame)
+    cells = decode_signals(_msg("BMS_CellVoltages"), cell_frame)
     assert cells["Low_Cell_Voltage"] == pytest.approx(3.2)
     assert cells["High_Cell_Voltage"] == pytest.approx(4.2)
     assert cells["Avg_Cell_Voltage"] == pytest.approx(3.68)
@@ -259,13 +250,13 @@ def test_dti_status_bytes() -> None:
         {"ERPM": -80000, "Duty": 12.5, "Input_Voltage": 532}
     )
     assert erpm == bytes([0xFF, 0xFE, 0xC7, 0x80, 0x00, 0x7D, 0x02, 0x14])
-    cur = _decode(_msg("AC_DC_Current"), bytes([0x07, 0xD0, 0xFF, 0x38, 0, 0, 0, 0]))
+    cur = decode_signals(_msg("AC_DC_Current"), bytes([0x07, 0xD0, 0xFF, 0x38, 0, 0, 0, 0]))
     assert cur["AC_Current"] == pytest.approx(200.0)
     assert cur["DC_Current"] == pytest.approx(-20.0)
     temp_frame = bytes([0x01, 0x9A, 0x03, 0x20, 0x06, 0, 0, 0])
-    temps = _decode(_msg("Temperatures_Fault"), temp_frame, decode_choices=False)
+    temps = decode_signals(_msg("Temperatures_Fault"), temp_frame, decode_choices=False)
     assert temps == pytest.approx({"Controller_Temp": 41.0, "Motor_Temp": 80.0, "Fault_Code": 6})
-    foc = _decode(_msg("Id_Iq"), bytes([0xFF, 0xFF, 0xD8, 0xF0, 0x00, 0x00, 0x4E, 0x20]))
+    foc = decode_signals(_msg("Id_Iq"), bytes([0xFF, 0xFF, 0xD8, 0xF0, 0x00, 0x00, 0x4E, 0x20]))
     assert foc["Id"] == pytest.approx(-100.0)
     assert foc["Iq"] == pytest.approx(200.0)
 
@@ -275,7 +266,7 @@ def test_dti_io_status_bits() -> None:
     # byte2 = 0b1000_0010: Digital_Input_2 and Digital_Output_4; byte3 drive enable;
     # byte4 bit1 DC current limit, bit7 motor temp limit; byte5 bit2 power limit; byte7 = 25.
     data = bytes([0x32, 0x00, 0x82, 0x01, 0x82, 0x04, 0x00, 0x19])
-    dec = _decode(msg, data, decode_choices=False)
+    dec = decode_signals(msg, data, decode_choices=False)
     assert dec["Throttle"] == 50
     assert dec["Digital_Input_2"] == 1 and dec["Digital_Input_1"] == 0
     assert dec["Digital_Output_4"] == 1 and dec["Digital_Output_1"] == 0
@@ -351,7 +342,7 @@ def test_full_power_limits_frame_with_crc_verifies() -> None:
     }
     body = msg.encode(values)[:7]
     frame = body + bytes([crc8_sae_j1850(body)])
-    dec = _decode(msg, frame, decode_choices=False)
+    dec = decode_signals(msg, frame, decode_choices=False)
     assert dec["Checksum"] == crc8_sae_j1850(frame[:7])
     assert dec["Counter"] == 7 and dec["ActiveConstraint"] == 9
     corrupted = bytes([frame[0] ^ 0x01]) + frame[1:]
@@ -432,7 +423,7 @@ def test_round_trip_physical(msg: Message, data: st.DataObject) -> None:
         values[sig.name] = raw * sig.scale + sig.offset
     frame = msg.encode(values)
     assert len(frame) == msg.length
-    decoded = _decode(msg, frame, decode_choices=False)
+    decoded = decode_signals(msg, frame, decode_choices=False)
     for sig in msg.signals:
         assert decoded[sig.name] == pytest.approx(values[sig.name], abs=sig.scale * 1e-6), sig.name
     assert msg.encode(decoded) == frame
@@ -443,7 +434,7 @@ def test_round_trip_physical(msg: Message, data: st.DataObject) -> None:
 @given(data=st.data())
 def test_round_trip_raw_payload(msg: Message, data: st.DataObject) -> None:
     payload = data.draw(st.binary(min_size=msg.length, max_size=msg.length))
-    raw = _decode(msg, payload, scaling=False, decode_choices=False)
+    raw = decode_signals(msg, payload, scaling=False, decode_choices=False)
     again = msg.encode(raw, scaling=False, strict=False)
     mask = _mask(msg)
     assert int.from_bytes(again, "big") == int.from_bytes(payload, "big") & mask
@@ -467,7 +458,7 @@ def test_representative_values_round_trip() -> None:
     }
     for name, values in cases.items():
         msg = _msg(name)
-        decoded = _decode(msg, msg.encode(values), decode_choices=False)
+        decoded = decode_signals(msg, msg.encode(values), decode_choices=False)
         for key, value in values.items():
             sig = msg.get_signal_by_name(key)
             assert decoded[key] == pytest.approx(value, abs=sig.scale / 2 + 1e-9), (name, key)

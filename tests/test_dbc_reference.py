@@ -22,6 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.can_crc import orion_checksum
+from tests.can_helpers import decode_signals, load_dbc
 
 REPO = Path(__file__).resolve().parents[1]
 REFERENCE = REPO.parent / "shared" / "reference"
@@ -41,9 +42,7 @@ def _need(path: Path) -> Path:
 
 @functools.cache
 def _load_cached(path: Path, strict: bool) -> Database:
-    db = cantools.database.load_file(str(path), strict=strict)
-    assert isinstance(db, Database)
-    return db
+    return load_dbc(path, strict)
 
 
 def _load(path: Path, strict: bool = True) -> Database:
@@ -52,15 +51,11 @@ def _load(path: Path, strict: bool = True) -> Database:
 
 @functools.cache
 def _ours(name: str) -> Database:
-    db = cantools.database.load_file(str(REPO / "dbc" / f"{name}.dbc"), strict=True)
-    assert isinstance(db, Database)
-    return db
+    return load_dbc(REPO / "dbc" / f"{name}.dbc")
 
 
 def _decode(msg: Message, data: bytes, **kwargs: Any) -> dict[str, Any]:
-    decoded = msg.decode(data, decode_choices=False, **kwargs)
-    assert isinstance(decoded, dict)
-    return decoded
+    return decode_signals(msg, data, decode_choices=False, **kwargs)
 
 
 def _layout(msg: Message, signal: str) -> tuple[int, int, str, bool, float, float]:

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import random
+from pathlib import Path
 
 import can
 import pytest
 
+from controller.config.settings import Settings
 from controller.limits.reasons import Reason, Status
 from controller.runtime.clock import SimulatedClock
 from controller.runtime.loop import FixedStepLoop
@@ -19,7 +21,7 @@ from sim_harness.sil import SilRig
 
 
 @pytest.fixture
-def rig(et17_settings) -> SilRig:  # type: ignore[no-untyped-def]
+def rig(et17_settings: Settings) -> SilRig:
     r = SilRig(et17_settings)
     r.run(3.0)
     return r
@@ -80,7 +82,7 @@ def test_frame_burst(rig: SilRig) -> None:
     assert rig.controller.signal_map.counters.unknown_id >= 250
 
 
-def test_duplicated_and_out_of_order_timestamps(et17_settings) -> None:
+def test_duplicated_and_out_of_order_timestamps(et17_settings: Settings) -> None:
     """Log time that repeats or goes backwards: no integration backwards, no crash, no rise."""
     from controller.runtime.controller import Controller
     from controller.runtime.dbc import load_settings_dbc
@@ -100,7 +102,7 @@ def test_duplicated_and_out_of_order_timestamps(et17_settings) -> None:
     assert messy.last_output.discharge_current_a <= clean.last_output.discharge_current_a + 1e-6
 
 
-def test_counter_jump_and_stuck_counter(et17_settings, tmp_path) -> None:
+def test_counter_jump_and_stuck_counter(et17_settings: Settings, tmp_path: Path) -> None:
     """A message with a rolling counter: a jump is counted, a repeated counter is rejected."""
     dbc = tmp_path / "counter.dbc"
     dbc.write_text(
@@ -236,7 +238,7 @@ def test_clock_jump_forward_and_back(rig: SilRig) -> None:
     assert rows[-1][3] == Reason.STALE_BMS_PACKSTATE and rows[-1][4] == Status.FAULT
 
 
-def test_overrunning_step(et17_settings) -> None:
+def test_overrunning_step(et17_settings: Settings) -> None:
     """A tick that takes 55 ms (injected): counted, the loop skips ahead, the models integrate
     the elapsed time, limits stay sane."""
     rig = SilRig(et17_settings)

@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller.config.loader import parse_settings
+from controller.config.settings import Settings
 from controller.errors import ConfigError, DataError
 from sim_harness.replay.readers import read_log
 from sim_harness.sil import SilRig
@@ -24,18 +25,24 @@ _MAPPED_IDS = [0x6B0, 0x6B1, 0x6B2, 0x2014, 0x2114, 0x2214, 0x2015, 0x2115, 0x22
 
 
 @pytest.fixture(scope="module")
-def warm_rig(et17_settings):  # type: ignore[no-untyped-def]
+def warm_rig(et17_settings: Settings) -> SilRig:
     rig = SilRig(et17_settings)
     rig.run(3.0)
     return rig
 
 
+def _frame(arbitration_id: int, extended: bool, data: bytes) -> can.Message:
+    """A frame; an identifier above 0x7FF is always extended."""
+    return can.Message(arbitration_id=arbitration_id, data=data,
+                       is_extended_id=extended or arbitration_id > 0x7FF)
+
+
 frames = st.builds(
-    lambda arb, ext, data: can.Message(arbitration_id=arb, is_extended_id=ext, data=data),
+    _frame,
     st.one_of(st.sampled_from(_MAPPED_IDS), st.integers(0, 0x7FF)),
     st.booleans(),
     st.binary(min_size=0, max_size=8),
-).map(lambda m: m.__setattr__("is_extended_id", m.arbitration_id > 0x7FF or m.is_extended_id) or m)
+)
 
 
 @settings(
@@ -107,7 +114,9 @@ def test_config_mutations_give_config_error_or_valid_settings(mutations) -> None
 
 @settings(max_examples=200, deadline=None)
 @given(content=st.binary(max_size=400), suffix=st.sampled_from([".log", ".asc", ".trc", ".csv"]))
-def test_log_readers_on_garbage(tmp_path_factory, content: bytes, suffix: str) -> None:
+def test_log_readers_on_garbage(
+    tmp_path_factory: pytest.TempPathFactory, content: bytes, suffix: str
+) -> None:
     path: Path = tmp_path_factory.mktemp("fuzz") / f"x{suffix}"
     path.write_bytes(content)
     try:
@@ -119,7 +128,9 @@ def test_log_readers_on_garbage(tmp_path_factory, content: bytes, suffix: str) -
 
 @settings(max_examples=200, deadline=None)
 @given(lines=st.lists(st.text(alphabet="0123456789ABCDEF#.() x-", max_size=30), max_size=10))
-def test_candump_and_ms_trace_lines(tmp_path_factory, lines: list[str]) -> None:
+def test_candump_and_ms_trace_lines(
+    tmp_path_factory: pytest.TempPathFactory, lines: list[str]
+) -> None:
     for suffix in (".log", ".trc"):
         path: Path = tmp_path_factory.mktemp("fuzz") / f"y{suffix}"
         path.write_text("\n".join(lines))

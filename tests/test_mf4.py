@@ -66,7 +66,7 @@ def test_replay_out_mf4_equals_replay_out_log(sim_log: Path, tmp_path: Path,
     for out in outs:
         assert main(["replay", str(sim_log), "--config", str(CONFIG_ET17), "--out",
                      str(out)]) == 0, capsys.readouterr().err
-    _same(*(_frames(p) for p in outs), direction=False)
+    _same(_frames(outs[0]), _frames(outs[1]), direction=False)
 
 
 def test_replay_reads_an_mf4_log_as_the_same_candump_log(sim_log: Path, tmp_path: Path,

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cantools
 import pytest
 
 from controller.config.loader import load_settings
 from controller.limits.reasons import Status
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
+from tests.can_helpers import load_dbc
 from tests.conftest import CONFIG_ET17, REPO
 
 
@@ -116,13 +116,10 @@ def test_foreign_dbcs_map_through_config_alone(reference_dir: Path, tmp_path: Pa
     settings = load_settings(_config(reference_dir, tmp_path))
     db = load_settings_dbc(settings)
     controller = Controller(settings, db)
-    ref_orion = cantools.database.load_file(
-        str(reference_dir / "dbc/orion_bms2_dbc/fslart_t26/Orion_CANBUS_22_07_2025.dbc"),
-        strict=False,
+    ref_orion = load_dbc(
+        reference_dir / "dbc/orion_bms2_dbc/fslart_t26/Orion_CANBUS_22_07_2025.dbc", strict=False
     )
-    ref_dti = cantools.database.load_file(
-        str(reference_dir / "dbc/dti_hv500_dbc/fslart_t26/hv500_can2_map_v25_SID.dbc")
-    )
+    ref_dti = load_dbc(reference_dir / "dbc/dti_hv500_dbc/fslart_t26/hv500_can2_map_v25_SID.dbc")
     m80 = ref_orion.get_message_by_name("MSGID_0X80")
     # A charging frame: -12.3 A as Orion sends it (int16), i.e. raw 0xFF85 in the unsigned export.
     raw = bytearray(8)

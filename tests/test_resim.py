@@ -18,6 +18,7 @@ import pytest
 
 from controller.cli import main
 from controller.config.loader import load_settings
+from controller.config.settings import Settings
 from controller.errors import DataError, InputError
 from controller.runtime.controller import Controller
 from controller.runtime.dbc import load_settings_dbc
@@ -32,6 +33,7 @@ from sim_harness.resim.outputs import RunOutputs
 from sim_harness.resim.run import Request, collect_logs, run_resim
 from sim_harness.resim.signals import decode_column, metric_names, published_signals
 from sim_harness.synthetic import write_log
+from tests.can_helpers import decode_signals
 from tests.conftest import CONFIG_ET17, REPO
 
 LOG_S = 20.0
@@ -93,7 +95,7 @@ def tree(folder: Path) -> dict[str, bytes]:
 # ---------------------------------------------------------------- decoding and comparison
 
 
-def test_bulk_decoding_matches_cantools(et17_settings, et17_db) -> None:  # type: ignore[no-untyped-def]
+def test_bulk_decoding_matches_cantools(et17_settings: Settings, et17_db) -> None:  # type: ignore[no-untyped-def]
     specs = published_signals(Controller(et17_settings, et17_db))
     keys = {s.key for s in specs}
     for name in ("DischargeCurrentLimit", "ChargeCurrentLimit", "DischargePowerLimit",
@@ -169,7 +171,7 @@ def test_held_values_match_per_frame_cantools_decoding(archive: dict[str, Any]) 
         row: dict[str, Any] = {}
         for f in frames:
             if f.arbitration_id == message.frame_id:
-                row = message.decode(bytes(f.data), decode_choices=False)
+                row = decode_signals(message, f.data, decode_choices=False)
         per_tick.append(row)
 
     replay_stepped(Controller(settings, db), read_frames(log), None, on_tick_outputs=sink)

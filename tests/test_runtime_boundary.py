@@ -78,7 +78,7 @@ def test_powerctl_run_imports_no_offline_tools(run_modules: list[str]) -> None:
 
 def test_core_dependencies_are_exactly_what_run_imports(run_modules: list[str]) -> None:
     distributions = packages_distributions()
-    imported_by_controller = set()
+    imported_by_controller: set[str] = set()
     for name in _third_party_imports(REPO / "controller"):
         assert name in distributions, f"controller/ imports {name!r}, which is not installed"
         imported_by_controller.update(_normalise(d) for d in distributions[name])

@@ -7,12 +7,13 @@ import math
 import can
 import pytest
 
+from controller.config.settings import Settings
 from controller.limits.reasons import Reason, Status
 from sim_harness.sil import SilRig
 
 
 @pytest.fixture
-def rig(et17_settings) -> SilRig:  # type: ignore[no-untyped-def]
+def rig(et17_settings: Settings) -> SilRig:
     r = SilRig(et17_settings)
     r.run(3.0)  # settle: all messages fresh, limits ramped up through the slew limiter
     return r
@@ -26,7 +27,9 @@ def test_steady_state_is_ok_with_positive_limits(rig: SilRig) -> None:
     assert all(m > 50.0 for m in out.motor_current_a)
 
 
-def test_stale_bms_falls_to_safe_values_within_two_ticks(rig: SilRig, et17_settings) -> None:
+def test_stale_bms_falls_to_safe_values_within_two_ticks(
+    rig: SilRig, et17_settings: Settings
+) -> None:
     timeout = et17_settings.messages["BMS_PackState"].timeout_s
     period = et17_settings.loop.period_s
     safe = et17_settings.limits.safe_discharge_current_a
@@ -53,7 +56,7 @@ def test_stale_bms_falls_to_safe_values_within_two_ticks(rig: SilRig, et17_setti
     assert rows[-1][1] > 50.0 and rows[-1][4] == Status.OK
 
 
-def test_one_inverter_silent_takes_its_motor_to_safe(rig: SilRig, et17_settings) -> None:
+def test_one_inverter_silent_takes_its_motor_to_safe(rig: SilRig, et17_settings: Settings) -> None:
     rig.switches.inverters["RR"] = False
     rig.run(0.5)
     out = rig.tick()
@@ -92,7 +95,7 @@ def _garbage(rig: SilRig) -> list[can.Message]:
     return frames
 
 
-def test_malformed_frames_are_counted_and_never_raise_a_limit(et17_settings) -> None:
+def test_malformed_frames_are_counted_and_never_raise_a_limit(et17_settings: Settings) -> None:
     clean, dirty = SilRig(et17_settings), SilRig(et17_settings)
     clean_rows = clean.run(2.0)
     dirty_rows = []
@@ -111,7 +114,7 @@ def test_malformed_frames_are_counted_and_never_raise_a_limit(et17_settings) -> 
         assert d_dirty <= d_clean + 1e-9 and c_dirty <= c_clean + 1e-9
 
 
-def test_nan_after_scaling_is_rejected(et17_settings) -> None:
+def test_nan_after_scaling_is_rejected(et17_settings: Settings) -> None:
     """A mapping whose scaling overflows gives inf/NaN: counted and ignored, never used."""
     import dataclasses
 
@@ -127,7 +130,7 @@ def test_nan_after_scaling_is_rejected(et17_settings) -> None:
     assert out.status is Status.FAULT and out.discharge_current_a == 0.0
 
 
-def test_zero_volt_dc_link_is_voltage_not_valid(rig: SilRig, et17_settings) -> None:
+def test_zero_volt_dc_link_is_voltage_not_valid(rig: SilRig, et17_settings: Settings) -> None:
     ekf = rig.controller.battery.ekf
     assert ekf is not None
     soc_before, skipped_before = ekf.soc, ekf.n_skipped
@@ -148,7 +151,7 @@ def test_zero_volt_dc_link_is_voltage_not_valid(rig: SilRig, et17_settings) -> N
     assert rig.tick().status is Status.OK
 
 
-def test_controller_never_starts_from_a_zero_volt_pack(et17_settings) -> None:
+def test_controller_never_starts_from_a_zero_volt_pack(et17_settings: Settings) -> None:
     rig = SilRig(et17_settings)
     rig.plant.dc_link_voltage_override_v = 0.0
     rig.run(1.0)
@@ -159,7 +162,9 @@ def test_controller_never_starts_from_a_zero_volt_pack(et17_settings) -> None:
     assert rig.controller.battery.soc == pytest.approx(rig.pack.soc, abs=0.05)
 
 
-def test_stale_bms_current_is_counted_from_the_inverters(rig: SilRig, et17_settings) -> None:
+def test_stale_bms_current_is_counted_from_the_inverters(
+    rig: SilRig, et17_settings: Settings
+) -> None:
     """While the BMS pack frame is stale the EKF keeps counting charge with the inverters' DC
     currents (limits stay at the safe values); with the inverters silent too it holds."""
     b = et17_settings.battery
@@ -184,7 +189,7 @@ def test_stale_bms_current_is_counted_from_the_inverters(rig: SilRig, et17_setti
 
 
 def test_fresh_bms_current_is_counted_while_another_bms_frame_is_stale(
-    rig: SilRig, et17_settings
+    rig: SilRig, et17_settings: Settings
 ) -> None:
     """BMS_Limits stale faults the pack limits, but the pack current's own frame is fresh: the
     EKF counts the measured current (not a stand-in), even with the inverters silent."""
@@ -203,7 +208,7 @@ def test_fresh_bms_current_is_counted_while_another_bms_frame_is_stale(
     assert soc0 - ekf.soc == pytest.approx(100.0 * 10.0 / q_as, rel=0.1)
 
 
-def test_stand_in_current_widens_the_soc_sigma(rig: SilRig, et17_settings) -> None:
+def test_stand_in_current_widens_the_soc_sigma(rig: SilRig, et17_settings: Settings) -> None:
     """Counting with a stand-in current (inverter sum, or 0 A) widens σ_SoC by its bias bound:
     by current_mismatch_a × Δt / Q with the inverters, by the pack maximum without them."""
     b = et17_settings.battery

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import can
 
+from controller.config.settings import Settings
 from controller.runtime.bus_io import BusIO
 from controller.runtime.clock import SimulatedClock
 from controller.runtime.watchdog import SystemdNotifier
@@ -28,7 +29,7 @@ def _received(sock: socket.socket) -> list[str]:
             return out
 
 
-def test_service_pets_only_while_on_time(et17_settings, tmp_path: Path) -> None:
+def test_service_pets_only_while_on_time(et17_settings: Settings, tmp_path: Path) -> None:
     path = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(path)

@@ -72,7 +72,7 @@ def test_sends_with_and_without_a_timeout_arrive_in_order(bus_factory: Any) -> N
     count = 10_000
     for i in range(count):
         tx.send(_frame(i), timeout=None if i % 3 else 5.0)
-    got = []
+    got: list[int] = []
     while len(got) < count:
         msg = rx.recv(5.0)
         assert msg is not None, f"{len(got)} of {count} arrived"

@@ -6,6 +6,7 @@ skips and says why."""
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
@@ -42,7 +43,9 @@ def test_unknown_module_names_are_refused() -> None:
         python_can_suite.pytest_command(python_can_suite.cache_dir(), only=["nope"])
 
 
-def test_a_missing_registry_is_reported_not_raised(monkeypatch, tmp_path) -> None:
+def test_a_missing_registry_is_reported_not_raised(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     """No cache and no registry: SdistUnavailable with pip's reason (the suite test then skips)."""
     monkeypatch.setenv("POWERCTL_PYTHON_CAN_CACHE", str(tmp_path))
     monkeypatch.setenv("PIP_INDEX_URL", "http://127.0.0.1:9/simple")

@@ -21,6 +21,7 @@ from pathlib import Path
 import can
 import pytest
 
+from controller.config.settings import Settings
 from controller.limits.reasons import Reason, Status
 from controller.runtime.bus_io import BusIO
 from controller.runtime.clock import SimulatedClock
@@ -173,7 +174,7 @@ def _plant_frames(ff: FrameFactory, k: int, t: float) -> list[can.Message]:
 
 
 def test_controller_loop_survives_a_peer_that_stops_reading(
-    et17_settings, stuck_peer: dict[str, object]
+    et17_settings: Settings, stuck_peer: dict[str, object]
 ) -> None:
     clock = SimulatedClock(0.0)
     bus_io = BusIO(lambda: _open(stuck_peer), stall_after_s=et17_settings.bus.stall_after_s)

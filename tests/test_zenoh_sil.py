@@ -15,6 +15,7 @@ from pathlib import Path
 
 import can
 
+from controller.config.settings import Settings
 from sim_harness.synthetic import write_log
 from tests.conftest import CONFIG_ET17, REPO
 
@@ -30,7 +31,7 @@ def _wait_for(path: Path, min_bytes: int, timeout_s: float) -> None:
         time.sleep(0.05)
 
 
-def test_plant_controller_logger_over_zenoh(et17_settings, tmp_path: Path) -> None:
+def test_plant_controller_logger_over_zenoh(et17_settings: Settings, tmp_path: Path) -> None:
     channel = f"sil-{os.getpid()}"
     plant_log = tmp_path / "plant.log"
     n_plant = write_log(et17_settings, plant_log, duration_s=3.0, seed=2)
