@@ -64,13 +64,13 @@ def test_residual_signature_is_the_effects_regressor(effect: str) -> None:
 
 
 def _pattern_record(params: CellParameters, name: str, levels: list[float],
-                    lengths: list[int], n: int) -> CellData:
+                    lengths: list[int], n: int, temp_c: float = 25.0) -> CellData:
     """1 s record from full: a repeated C-rate pattern (discharge +) down to SoC ≈ 0.08, the
-    voltage from ``params`` (its extensions included)."""
+    voltage from ``params`` (its extensions included) at a held ``temp_c``."""
     q_ah = float(params.capacity_ah(25.0))
     current = np.resize(np.repeat(levels, lengths) * q_ah, n)
     t = np.arange(n, dtype=float)
-    temp = np.full(n, 25.0)
+    temp = np.full(n, temp_c)
     sim = simulate(params, t, current, temp, 1.0)
     return CellData(name, t, current, sim.voltage_v, temp, np.ones(n, dtype=bool))
 
@@ -105,6 +105,30 @@ def test_given_file_surface_state_is_recovered_with_unit_table_scales() -> None:
         assert fit.values[spec.name] == pytest.approx(1.0, abs=0.05), spec.name
     assert float(np.sqrt(np.mean(prob.residual(fit) ** 2))) < 5e-4
     # the loop names it on the given file
+    res = run_loop(prob, max_steps=1, intervals=False)
+    assert [s.effect for s in res.steps] == ["surface_concentration"]
+
+
+def test_given_file_surface_activation_is_recovered_from_two_temperatures() -> None:
+    """CAL at 25 and 0 °C: the surface state carries its Arrhenius law (``TEMP_LAWS``), and
+    κ_s, τ_s (at 25 °C) and E_d/R are recovered; the loop names the effect."""
+    kappa_s, tau_s, act_k = 150.0, 40.0, 3000.0
+    params = load_cell_parameters(PARAMS_2RC)
+    truth = replace(params, extensions=CellExtensions(
+        surface_drop_s=kappa_s, surface_tau_s=tau_s, surface_activation_k=act_k))
+    pattern = ([1.0, 2.0, 0.0, -0.5, 1.5, 0.0], [120, 40, 60, 30, 60, 40])
+    cals = [_pattern_record(truth, f"cal{t:g}", *pattern, 4000, temp_c=t) for t in (25.0, 0.0)]
+    vals = [_pattern_record(truth, f"val{t:g}", [1.5, 0.0, 2.5, -0.8, 1.0, 0.0],
+                            [90, 50, 30, 20, 120, 30], 3800, temp_c=t) for t in (25.0, 0.0)]
+    prob = BatteryProblem(cals, vals, None, None, float(params.capacity_ah(25.0)),
+                          base_params=params, initial_soc=1.0)
+    assert "surface_activation_k" in {s.name for s in prob.specs(("surface_concentration",))}
+    fit = prob.fit(("surface_concentration",), prob.fit((), None))
+    assert fit.values["surface_drop_s"] == pytest.approx(kappa_s, rel=0.05)
+    assert fit.values["surface_tau_s"] == pytest.approx(tau_s, rel=0.1)
+    assert fit.values["surface_activation_k"] == pytest.approx(act_k, rel=0.1)
+    ext = fit.params.extensions
+    assert ext is not None and ext.surface_activation_k == fit.values["surface_activation_k"]
     res = run_loop(prob, max_steps=1, intervals=False)
     assert [s.effect for s in res.steps] == ["surface_concentration"]
 

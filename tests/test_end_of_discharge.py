@@ -33,8 +33,9 @@ CELLS = REPO / "config" / "cells"
 SETTINGS = EkfSettings(soc_process_noise=1e-5, rc_process_noise_v=1e-4, voltage_noise_v=0.003,
                        initial_soc_sigma=0.2, initial_rc_sigma_v=0.02)
 #: every end-of-discharge effect on (sizes like the 25 °C Panasonic fits: κ 0.05 h, τ 35 s,
-#: τ_lag 0.11 s, ρ 0.35 → 0.9 below SoC 0.2)
-ALL = {"surface_drop_s": 180.0, "surface_tau_s": 35.0, "current_lag_s": 0.11,
+#: τ_lag 0.11 s, ρ 0.35 → 0.9 below SoC 0.2; κ_s, τ_s thermally activated, E_d/R 3000 K)
+ALL = {"surface_drop_s": 180.0, "surface_tau_s": 35.0, "surface_activation_k": 3000.0,
+       "current_lag_s": 0.11,
        "charge_r0_ratio": 0.9, "charge_r0_ratio_empty": 0.35, "charge_r0_ramp_soc": 0.2}
 
 
@@ -58,6 +59,9 @@ def _pair(hidden: tuple[str, ...] = (), seed: int = 3,
     ("charge_r0_ratio_empty", 0.0, "charge_r0_ratio_empty must be > 0"),
     ("current_lag_s", "fast", "current_lag_s must be a number"),
     ("surface_drop_s", math.inf, "surface_drop_s must be finite"),
+    ("surface_activation_k", -100.0, "surface_activation_k must be 0 (off) or an E_d/R"),
+    ("surface_activation_k", 3e4, "surface_activation_k must be 0 (off) or an E_d/R"),
+    ("surface_activation_k", 2000.0, "surface_activation_k needs surface_drop_s > 0"),
 ])
 def test_bad_keys_are_one_line_errors(key: str, value: object, named: str) -> None:
     data = parameters_to_dict(load_cell_parameters(CELLS / "panasonic_18650pf_2rc.json"))
@@ -107,6 +111,39 @@ def test_surface_drop_is_first_order_towards_kappa_c_rate_and_charge_reverses_it
         z, np.full(z.size, 25.0))
     np.testing.assert_allclose(gap, expect, atol=1e-12)
     assert np.all(gap[1:] < 0.0)
+
+
+def test_surface_activation_scales_kappa_and_tau_by_one_arrhenius_factor() -> None:
+    """κ_s and τ_s × exp(E_d/R (1/T − 1/T₂₅)): at 25 °C the state is the one without the
+    activation, at 0 °C both the steady drop and the time constant grow by the same factor;
+    the factor is clamped to −40 … 80 °C and a nan temperature takes the cold end."""
+    from controller.battery.extension_state import surface_factor
+
+    p0, _ = _pair()
+    q = float(p0.capacity_ah(25.0))
+    kappa_s, tau_s, act_k = 180.0, 35.0, 3000.0
+    plain = _with(p0, surface_drop_s=kappa_s, surface_tau_s=tau_s)
+    hot = _with(plain, surface_activation_k=act_k)
+    i, n = 1.5 * q, 2000
+    t = np.arange(n, dtype=float)
+    at25 = simulate(hot, t, np.full(n, i), np.full(n, 25.0), 0.95).surface_soc_drop
+    ref = simulate(plain, t, np.full(n, i), np.full(n, 25.0), 0.95).surface_soc_drop
+    assert at25 is not None and ref is not None
+    np.testing.assert_allclose(at25, ref, rtol=1e-12, atol=0.0)
+    f = math.exp(act_k * (1.0 / 273.15 - 1.0 / 298.15))
+    assert surface_factor(act_k, 0.0) == pytest.approx(f, rel=1e-14) and f > 2.5
+    cold = simulate(hot, t, np.full(n, i), np.full(n, 0.0), 0.95).surface_soc_drop
+    assert cold is not None
+    q0 = float(p0.capacity_ah(0.0))
+    target = kappa_s * f * i / (3600.0 * q0)
+    assert cold[-1] == pytest.approx(target, rel=1e-6)
+    k_tau = round(tau_s * f)
+    assert cold[k_tau] == pytest.approx(target * (1.0 - math.exp(-k_tau / (tau_s * f))),
+                                        rel=1e-9)
+    assert surface_factor(act_k, -100.0) == surface_factor(act_k, -40.0)
+    assert surface_factor(act_k, 200.0) == surface_factor(act_k, 80.0)
+    assert surface_factor(act_k, math.nan) == surface_factor(act_k, -40.0)
+    assert surface_factor(0.0, -30.0) == 1.0
 
 
 def test_the_same_surface_drop_costs_more_voltage_near_empty() -> None:
@@ -277,6 +314,31 @@ def test_limit_solver_predicts_the_surface_ocv_at_both_points() -> None:
     assert v_end == pytest.approx(cell.terminal_voltage(i, 25.0), abs=1e-9)
 
 
+@pytest.mark.parametrize("temp_c", [0.0, -20.0, 25.0])
+def test_limit_solver_carries_the_surface_activation(temp_c: float) -> None:
+    """With ``surface_activation_k`` the solver's two points are the exact model at every
+    temperature (κ_s, τ_s at the slice's temperature), and in the cold the larger drop gives
+    the lower end-of-horizon voltage."""
+    p0, _ = _pair()
+    p = _with(p0, surface_drop_s=300.0, surface_tau_s=40.0, surface_activation_k=3000.0)
+    solver = BatteryHorizonSolver(p)
+    soc, dz0, i, h = 0.25, 0.02, 6.0, 10.0
+    v_start, v_end, _, _ = solver.prediction(soc, temp_c, [0.004], i, h, 0.0, dz0)
+    cell = EcmCell(p, soc, [0.004])
+    cell._ext.surface_drop = dz0  # type: ignore[union-attr]
+    assert v_start == pytest.approx(cell.terminal_voltage(i, temp_c), abs=1e-9)
+    cell.step(i, temp_c, h)
+    assert v_end == pytest.approx(cell.terminal_voltage(i, temp_c), abs=1e-9)
+    assert v_end == pytest.approx(predict_terminal_voltage(p, soc, [0.004], i, temp_c, h, dz0),
+                                  abs=1e-9)
+    plain = BatteryHorizonSolver(_with(p, surface_activation_k=0.0))
+    v_plain = plain.prediction(soc, temp_c, [0.004], i, h, 0.0, dz0)[1]
+    if temp_c < 25.0:
+        assert v_end < v_plain - 1e-4
+    else:
+        assert v_end == v_plain
+
+
 def test_large_surface_term_lowers_the_discharge_limit_near_empty() -> None:
     """Near empty the surface term lowers the discharge limit (the plain prediction is
     optimistic there); in mid SoC it costs far less."""
@@ -340,8 +402,9 @@ rng = np.random.default_rng(1)
 out = []
 for k in range(3000):
     i = float(rng.uniform(-3.0, 6.0))
-    ekf.step(i, 3.5 - 0.01 * i - 1e-4 * k, 25.0, 0.1)
-    lim = solver.solve(min(max(ekf.soc, 0.0), 1.0), 25.0, ekf.v_rc_v, 10.0, 2.5, True, 20.0,
+    temp = 10.0 + 15.0 * math.sin(k / 300.0)  # the surface state's Arrhenius factor moves
+    ekf.step(i, 3.5 - 0.01 * i - 1e-4 * k, temp, 0.1)
+    lim = solver.solve(min(max(ekf.soc, 0.0), 1.0), temp, ekf.v_rc_v, 10.0, 2.5, True, 20.0,
                        2.0, ekf.soc_sigma, ekf.surface_soc_drop)
     out.append((ekf.soc, ekf.surface_soc_drop, ekf.nis, lim[0], lim[1]))
 print(c.hot_path_is_compiled(), repr(out[-1]), hash(repr(out)))

@@ -103,7 +103,7 @@ class EcmCell:
         ext = self._ext
         if ext is not None:
             current_a = ext.cell_current(current_a, dt_s)
-            ext.step(current_a, dt_s, q)
+            ext.step(current_a, dt_s, q, temp_c)
         v = self.v_rc_v
         n = self._n
         ct = ext if ext is not None and ext.ct_branches > 0 else None
@@ -293,7 +293,7 @@ def simulate(
     ocv = out[0]
     h = dz = None
     if ext is not None and ext.has_surface:
-        dz = surface_drop_vectorised(ext, dt, i, q, surface_drop0)
+        dz = surface_drop_vectorised(ext, dt, i, q, surface_drop0, temp)
         w = params.ocv_v.weights(soc - dz, temp)
         ocv = params.ocv_v.evaluate_at(w)
         flag = flag | w.extrapolating
@@ -336,7 +336,7 @@ def predict_terminal_voltage(
     if params.extensions is not None and params.extensions.has_surface:
         state = ExtensionState(params.extensions)
         state.surface_drop = surface_drop
-        soc_ocv -= state.surface_drop_after(current_a, horizon_s, q)
+        soc_ocv -= state.surface_drop_after(current_a, horizon_s, q, temp_c)
     return params.ocv_v(soc_ocv, temp_c) - params.r0_ohm(soc_end, temp_c) * current_a - v_sum
 
 

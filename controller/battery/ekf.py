@@ -290,7 +290,7 @@ class SocEkf:
         ext = self._ext
         if ext is not None:
             current_a = ext.cell_current(current_a, dt_s)
-            ext.step(current_a, dt_s, q_ah)
+            ext.step(current_a, dt_s, q_ah, temp_c)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
         r_t = self._r
         tau_t = self._tau
@@ -417,7 +417,7 @@ class SocEkf:
         ext = self._ext
         if ext is not None:
             current_a = ext.cell_current(current_a, dt_s)
-            ext.step(current_a, dt_s, q_ah)
+            ext.step(current_a, dt_s, q_ah, temp_c)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
         f = [1.0] * n
         ct = ext if ext is not None and ext.ct_branches > 0 else None

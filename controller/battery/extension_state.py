@@ -21,6 +21,27 @@ CT_REF_K = 298.15
 #: Absolute temperature floor of V_ct(T) [K]: only garbage input gets near 0 K, and V_ct must
 #: stay > 0 (it divides).
 CT_MIN_K = 1.0
+#: Reference temperature of the surface state's κ_s, τ_s [K] (25 °C).
+SURFACE_REF_K = 298.15
+#: Absolute temperature range of the surface state's Arrhenius factor [K] (−40 … 80 °C): the
+#: cell's plausible range; a temperature outside it (or nan) takes the nearer end (nan: the cold
+#: end, the larger drop, the lower limit).
+SURFACE_MIN_K = 233.15
+SURFACE_MAX_K = 353.15
+
+
+def surface_factor(activation_k: float, temp_c: float) -> float:
+    """Arrhenius factor [-] of the surface state's κ_s and τ_s at ``temp_c`` [°C]:
+    exp(E_d/R · (1/T − 1/T_ref)), T clamped to [SURFACE_MIN_K, SURFACE_MAX_K], T_ref = 25 °C;
+    exactly 1 with ``activation_k`` (E_d/R [K]) = 0."""
+    if activation_k == 0.0:
+        return 1.0
+    t_k = temp_c + KELVIN
+    if not t_k >= SURFACE_MIN_K:  # also nan
+        t_k = SURFACE_MIN_K
+    elif t_k > SURFACE_MAX_K:
+        t_k = SURFACE_MAX_K
+    return math.exp(activation_k * (1.0 / t_k - 1.0 / SURFACE_REF_K))
 
 
 def relax(value: float, target: float, dt_s: float, tau_s: float) -> float:
@@ -32,7 +53,8 @@ def relax(value: float, target: float, dt_s: float, tau_s: float) -> float:
 
 class ExtensionState:
     """States: hysteresis ``h`` [-], lagged cell current ``lag_a`` [A] (nan until the first
-    current), surface-SoC drop ``surface_drop`` Δz [fraction]."""
+    current), surface-SoC drop ``surface_drop`` Δz [fraction]. κ_s and τ_s at the last
+    temperature seen are cached (the Arrhenius factor is recomputed only when it changes)."""
 
     def __init__(self, ext: CellExtensions, h0: float = 0.0) -> None:
         self.ext = ext
@@ -54,6 +76,11 @@ class ExtensionState:
         self.surface_drop_h = ext.surface_drop_s / SECONDS_PER_HOUR
         self.surface_tau_s = float(ext.surface_tau_s) if self.surface_on else 1.0
         self.surface_drop = 0.0
+        self._surface_act_k = float(ext.surface_activation_k) if self.surface_on else 0.0
+        #: the temperature [°C] the two below are at, κ_s(T) / 3600 [h] and τ_s(T) [s]
+        self._surface_temp_c = 25.0
+        self._surface_drop_h_t = self.surface_drop_h
+        self._surface_tau_t = self.surface_tau_s
         self._ramp_on = ext.charge_r0_ramp_soc > 0.0
         self._ramp_soc = float(ext.charge_r0_ramp_soc)
         self._rho0 = float(ext.charge_r0_ratio_empty)
@@ -91,23 +118,35 @@ class ExtensionState:
             return i
         return self.lag_a
 
-    def step(self, current_a: float, dt_s: float, capacity_ah: float) -> None:
-        """Advance the hysteresis and surface states with the cell current held over ``dt_s``."""
+    def _surface_at(self, temp_c: float) -> None:
+        """κ_s(T), τ_s(T) at ``temp_c`` [°C] into the cache (only with an activation)."""
+        if self._surface_act_k != 0.0 and temp_c != self._surface_temp_c:
+            f = surface_factor(self._surface_act_k, temp_c)
+            self._surface_temp_c = temp_c
+            self._surface_drop_h_t = self.surface_drop_h * f
+            self._surface_tau_t = self.surface_tau_s * f
+
+    def step(self, current_a: float, dt_s: float, capacity_ah: float, temp_c: float) -> None:
+        """Advance the hysteresis and surface states with the cell current held over ``dt_s``
+        at the cell temperature ``temp_c`` [°C] (the surface state's Arrhenius factor)."""
         if self._m > 0.0 and current_a != 0.0:
             g = self._gamma * abs(current_a) * dt_s / capacity_ah
             s = 1.0 if current_a > 0.0 else -1.0
             self.h = math.exp(-g) * self.h + s * math.expm1(-g)
         if self.surface_on:
-            target = self.surface_drop_h * current_a / capacity_ah
-            self.surface_drop = relax(self.surface_drop, target, dt_s, self.surface_tau_s)
+            self._surface_at(temp_c)
+            target = self._surface_drop_h_t * current_a / capacity_ah
+            self.surface_drop = relax(self.surface_drop, target, dt_s, self._surface_tau_t)
 
-    def surface_drop_after(self, current_a: float, horizon_s: float, capacity_ah: float) -> float:
+    def surface_drop_after(self, current_a: float, horizon_s: float, capacity_ah: float,
+                           temp_c: float) -> float:
         """Δz [fraction] after holding the cell current ``current_a`` for ``horizon_s`` [s]
-        from the present state (0 without the state)."""
+        at ``temp_c`` [°C] from the present state (0 without the state)."""
         if not self.surface_on:
             return 0.0
-        target = self.surface_drop_h * current_a / capacity_ah
-        return relax(self.surface_drop, target, horizon_s, self.surface_tau_s)
+        self._surface_at(temp_c)
+        target = self._surface_drop_h_t * current_a / capacity_ah
+        return relax(self.surface_drop, target, horizon_s, self._surface_tau_t)
 
     def charge_ratio(self, soc: float) -> float:
         """ρ_chg(z) [-]: the charge-direction R0 ratio at SoC ``soc``."""

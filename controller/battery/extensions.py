@@ -24,8 +24,9 @@ nonlinear), so the EKF's state Jacobian is unchanged.
 End-of-discharge effects (all off at their defaults)::
 
     i_cell[k] = e^(−Δt/τ_lag) i_cell[k−1] + (1 − e^(−Δt/τ_lag)) i_corr[k]      (current lag)
-    Δz[k]     = e^(−Δt/τ_s) Δz[k−1] + (1 − e^(−Δt/τ_s)) κ_s i_cell[k] / (3600 Q)
+    Δz[k]     = e^(−Δt/τ_s(T)) Δz[k−1] + (1 − e^(−Δt/τ_s(T))) κ_s(T) i_cell[k] / (3600 Q)
     OCV felt  = OCV(z − Δz, T)                                         (surface concentration)
+    κ_s(T), τ_s(T) = κ_s, τ_s × exp(E_d/R · (1/T − 1/T_ref)),  T_ref = 25 °C   (activation)
     ρ_chg(z)  = ρ_0 + (ρ_chg − ρ_0) min(max(z, 0) / z_ramp, 1)          (charge ramp, z_ramp > 0)
 
 ``current_lag_s`` (τ_lag) is a first-order lag of the corrected measured current ``i_corr`` on top
@@ -35,9 +36,12 @@ and the lagged current is the cell current of everything downstream (SoC, branch
 far the particle surface SoC sits below the bulk SoC z under discharge (above it under charge;
 steady state Δz = κ_s · i / (3600 Q), the charge the current draws in κ_s seconds), relaxing with
 τ_s; the cell feels the OCV at the surface SoC, where the curve is steep near empty. It starts at
-0 (a rested cell). ``charge_r0_ramp_soc`` (z_ramp) turns the charge-direction ratio into a
-function of SoC, from ``charge_r0_ratio_empty`` (ρ_0) at SoC 0 to ``charge_r0_ratio`` at z_ramp
-and above.
+0 (a rested cell). ``surface_activation_k`` (E_d/R [K], 0: off) makes both κ_s and τ_s
+thermally activated like the solid-phase diffusivity D(T) they scale with (κ_s, τ_s ∝ 1/D):
+the keys hold their 25 °C values, T is the cell temperature of the step, clamped to −40 … 80 °C
+(``extension_state.surface_factor``). ``charge_r0_ramp_soc`` (z_ramp) turns the
+charge-direction ratio into a function of SoC, from ``charge_r0_ratio_empty`` (ρ_0) at SoC 0
+to ``charge_r0_ratio`` at z_ramp and above.
 ``apply_vectorised`` (numpy, fitting) and ``ExtensionState`` (``extension_state.py``, plain floats,
 runtime, compiled) implement the same equations; a test checks they agree.
 """
@@ -56,6 +60,9 @@ from controller.battery.extension_state import (
     CT_REF_K,
     KELVIN,
     SECONDS_PER_HOUR,
+    SURFACE_MAX_K,
+    SURFACE_MIN_K,
+    SURFACE_REF_K,
     ExtensionState,
 )
 
@@ -65,6 +72,8 @@ _SECONDS_PER_HOUR = SECONDS_PER_HOUR
 #: Smallest non-zero ``ct_voltage_v`` [V] (a thermal-voltage scale; below it the law is a step).
 CT_VOLTAGE_MIN_V = 1e-4
 _CT_MIN_K = CT_MIN_K
+#: Largest ``surface_activation_k`` [K] (E_d ≈ 166 kJ/mol: beyond any solid-phase diffusion).
+SURFACE_ACTIVATION_MAX_K = 20000.0
 
 
 @dataclass(frozen=True)
@@ -83,6 +92,7 @@ class CellExtensions:
     current_lag_s: float = 0.0  # τ_lag [s]; 0: no lag
     surface_drop_s: float = 0.0  # κ_s [s]; 0: no surface-concentration state
     surface_tau_s: float = 0.0  # τ_s [s] (> 0 with κ_s > 0)
+    surface_activation_k: float = 0.0  # E_d/R [K] of κ_s and τ_s; 0: the same at every T
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -118,6 +128,13 @@ class CellExtensions:
         if self.surface_drop_s > 0.0 and not self.surface_tau_s > 0.0:
             raise ValueError("extensions.surface_tau_s must be > 0 s when surface_drop_s > 0 "
                              f"(got surface_tau_s = {self.surface_tau_s})")
+        if not 0.0 <= self.surface_activation_k <= SURFACE_ACTIVATION_MAX_K:
+            raise ValueError("extensions.surface_activation_k must be 0 (off) or an E_d/R in (0, "
+                             f"{SURFACE_ACTIVATION_MAX_K:g}] K, got {self.surface_activation_k}")
+        if self.surface_activation_k > 0.0 and not self.surface_drop_s > 0.0:
+            raise ValueError("extensions.surface_activation_k needs surface_drop_s > 0 (the "
+                             "surface state it scales), got surface_drop_s = "
+                             f"{self.surface_drop_s}")
 
     @property
     def has_hysteresis(self) -> bool:
@@ -165,7 +182,7 @@ class CellExtensions:
 
 #: Keys of the end-of-discharge effects (written only when set).
 END_OF_DISCHARGE_KEYS = ("charge_r0_ratio_empty", "charge_r0_ramp_soc", "current_lag_s",
-                         "surface_drop_s", "surface_tau_s")
+                         "surface_drop_s", "surface_tau_s", "surface_activation_k")
 
 
 def cell_current_a(ext: CellExtensions, measured_current_a: Any) -> Any:
@@ -188,15 +205,30 @@ def cell_current_vectorised(ext: CellExtensions, dt_s: FloatArray, measured_curr
     return first_order_recursion(g, -np.expm1(-g) * i, start)
 
 
+def surface_factor_vectorised(ext: CellExtensions, temp_c: FloatArray) -> FloatArray | float:
+    """The surface state's Arrhenius factor per sample (``extension_state.surface_factor``),
+    1.0 (a scalar) without an activation."""
+    a = ext.surface_activation_k
+    if a == 0.0:
+        return 1.0
+    t_k = np.asarray(temp_c, dtype=np.float64) + KELVIN
+    t_k = np.where(t_k >= SURFACE_MIN_K, np.minimum(t_k, SURFACE_MAX_K), SURFACE_MIN_K)
+    return np.asarray(np.exp(a * (1.0 / t_k - 1.0 / SURFACE_REF_K)), dtype=np.float64)
+
+
 def surface_drop_vectorised(ext: CellExtensions, dt_s: FloatArray, current_a: FloatArray,
-                            capacity_ah: FloatArray, dz0: float = 0.0) -> FloatArray:
+                            capacity_ah: FloatArray, dz0: float = 0.0,
+                            temp_c: FloatArray | None = None) -> FloatArray:
     """Surface-SoC drop Δz per sample (sample 0 keeps ``dz0``; sample k: the cell current[k]
-    over dt[k], Q[k]) [fraction]."""
+    over dt[k], Q[k], the cell temperature[k] [°C], needed with an activation) [fraction]."""
     from controller.battery.ecm import first_order_recursion
 
-    g = dt_s / ext.surface_tau_s
+    if ext.surface_activation_k != 0.0 and temp_c is None:
+        raise ValueError("surface_drop_vectorised: the surface activation needs the temperature")
+    f = surface_factor_vectorised(ext, temp_c) if temp_c is not None else 1.0
+    g = dt_s / (ext.surface_tau_s * f)
     g[0] = 0.0
-    target = ext.surface_drop_s * current_a / (_SECONDS_PER_HOUR * capacity_ah)
+    target = (ext.surface_drop_s * f) * current_a / (_SECONDS_PER_HOUR * capacity_ah)
     return first_order_recursion(g, -np.expm1(-g) * target, dz0)
 
 
@@ -269,4 +301,5 @@ __all__ = [
     "extra_voltage_vectorised",
     "hysteresis_vectorised",
     "surface_drop_vectorised",
+    "surface_factor_vectorised",
 ]

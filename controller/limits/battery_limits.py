@@ -22,7 +22,9 @@ shift of the whole prediction: the SoC uncertainty enters once, through ΔOCV).
 
 Surface concentration (``extensions.surface_drop_s``; ``controller.battery.extension_state``): the
 OCV is felt at the surface SoC z − Δz. Right after the step Δz is the present state Δz₀ (from the
-estimator); at the horizon's end Δz relaxes towards κ_s i / (3600 Q) (closed form). Along the path
+estimator); at the horizon's end Δz relaxes towards κ_s i / (3600 Q) (closed form), κ_s and τ_s at
+the slice's temperature (``extensions.surface_activation_k``: Arrhenius, one factor per 0.1 °C
+slice, as the tables). Along the path
 z(t) − Δz(t) is monotone or concave, so its extreme is at one of the two points checked. The
 current lag is taken as settled (the limit is the current the cell carries). The other extensions
 stay out of the prediction, as before: the charge-transfer law only lowers the real overpotential
@@ -38,7 +40,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
-from controller.battery.extension_state import SECONDS_PER_HOUR, relax
+from controller.battery.extension_state import SECONDS_PER_HOUR, relax, surface_factor
 from controller.battery.params import CellParameters
 
 _S_PER_H = 3600.0
@@ -56,7 +58,8 @@ class _Slice:
     Outside the grid the edge row has zero slopes (clamped).
     """
 
-    __slots__ = ("capacity_ah", "first", "grid", "hi", "last", "lo", "rows")
+    __slots__ = ("capacity_ah", "first", "grid", "hi", "last", "lo", "rows", "surface_drop_h",
+                 "surface_tau_s")
 
     def __init__(self, params: CellParameters, temp_c: float) -> None:
         tables = [params.ocv_v, params.r0_ohm]
@@ -79,6 +82,15 @@ class _Slice:
         self.first = tuple([grid[0], *(x for col in columns for x in (col[0], 0.0))])
         self.last = tuple([grid[-1], *(x for col in columns for x in (col[-1], 0.0))])
         self.capacity_ah = params.capacity_ah(temp_c)
+        ext = params.extensions
+        #: the surface state at this temperature: κ_s(T) / 3600 [h], τ_s(T) [s] (1 s when off)
+        if ext is not None and ext.surface_drop_s > 0.0:
+            f = surface_factor(ext.surface_activation_k, temp_c)
+            self.surface_drop_h = ext.surface_drop_s / SECONDS_PER_HOUR * f
+            self.surface_tau_s = ext.surface_tau_s * f
+        else:
+            self.surface_drop_h = 0.0
+            self.surface_tau_s = 1.0
 
     def row(self, soc: float) -> tuple[float, ...]:
         """The segment row holding ``soc`` (the edge row outside the grid)."""
@@ -172,10 +184,8 @@ class BatteryHorizonSolver:
         self._last_temp_c = math.nan
         self._last_slice = _Slice(params, 25.0)
         ext = params.extensions
-        #: the surface-concentration state: on, κ_s / 3600 [h], τ_s [s]
+        #: the surface-concentration state is on (its κ_s, τ_s: per slice)
         self._surface_on = ext is not None and ext.surface_drop_s > 0.0
-        self._surface_drop_h = ext.surface_drop_s / SECONDS_PER_HOUR if ext is not None else 0.0
-        self._surface_tau_s = ext.surface_tau_s if self._surface_on and ext is not None else 1.0
 
     def slice_at(self, temp_c: float) -> _Slice:
         """The tables collapsed at ``temp_c`` rounded to 0.1 °C (cached: a new slice only when
@@ -289,8 +299,8 @@ class BatteryHorizonSolver:
         d = soc_end - row[0]
         r0 = row[3] + row[4] * d
         if self._surface_on:
-            target = self._surface_drop_h * current_a / sl.capacity_ah
-            soc_end -= relax(surface_drop, target, horizon_s, self._surface_tau_s)
+            target = sl.surface_drop_h * current_a / sl.capacity_ah
+            soc_end -= relax(surface_drop, target, horizon_s, sl.surface_tau_s)
             ocv = _ocv(sl, soc_end)
         else:
             ocv = row[1] + row[2] * d

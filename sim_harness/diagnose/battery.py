@@ -20,6 +20,7 @@ current_sensor_gain            g · i (extensions)                              
 capacity_error                 Q × f (capacity table)                                  f
 ocv_offset                     OCV + c                                                 c [V]
 surface_concentration          OCV at the surface SoC z − Δz, Δz → κ_s i/(3600 Q), τ_s  κ_s, τ_s [s]
+                               several temperatures: × exp(E_d/R (1/T − 1/T₂₅))        E_d/R [K]
 current_lag                    first-order lag τ_lag of the measured current           τ_lag [s]
 charge_direction_ramp          R0 × ρ(z) when charging, ρ falling to ρ_0 at SoC 0      ρ_0
                                from SoC 0.2 (the SoC form of charge_direction_…)
@@ -35,7 +36,9 @@ the record does not start at rest), the model parameters fixed.
 When the CAL records span more than ``MULTI_TEMP_SPAN_K`` of temperature, the added RC branches
 (``second_rc``, ``slow_diffusion``) carry an Arrhenius law of their own, R(T) = R exp(θ (1/T −
 1/T_ref)) (one more parameter θ, ``TEMP_LAWS``), written as a table over ``TEMP_GRID_C``; from one
-temperature θ is not identifiable and the branch is one constant.
+temperature θ is not identifiable and the branch is one constant. ``surface_concentration`` gets
+its Arrhenius law the same way (``surface_activation_k``, a key of the file's extensions, with
+κ_s and τ_s at 25 °C).
 """
 
 from __future__ import annotations
@@ -156,6 +159,8 @@ END_OF_DISCHARGE_EFFECTS = ("surface_concentration", "current_lag", "charge_dire
 TEMP_LAWS: dict[str, tuple[ParamSpec, ...]] = {
     "second_rc": (ParamSpec("r2_activation_k", 1000.0, -3000.0, 10000.0),),
     "slow_diffusion": (ParamSpec("r_slow_activation_k", 1000.0, -3000.0, 10000.0),),
+    # E_d/R of the surface state's κ_s and τ_s (25 °C values; a file key, extensions.py)
+    "surface_concentration": (ParamSpec("surface_activation_k", 2000.0, 0.0, 10000.0),),
 }
 
 EFFECT_REGRESSOR = {
@@ -379,7 +384,8 @@ class BatteryProblem:
             ext_kw["ct_rc_branches"] = fast_branches(bp) if bp is not None else 1
         for effect in END_OF_DISCHARGE_EFFECTS:  # their parameters are the file's keys
             if effect in effects:
-                ext_kw.update({s.name: v[s.name] for s in PARAMS[effect]})
+                ext_kw.update({s.name: v[s.name] for s in PARAMS[effect] + TEMP_LAWS.get(effect, ())
+                               if s.name in v})
         if "charge_direction_ramp" in effects:
             ext_kw["charge_r0_ramp_soc"] = CHARGE_RAMP_SOC
         ext = (bp.extensions if bp is not None else None)

@@ -100,7 +100,7 @@ class FilterpySocEkf:
         n_ct = 0
         if ext is not None:
             current_a = ext.cell_current(current_a, dt_s)
-            ext.step(current_a, dt_s, q_ah)
+            ext.step(current_a, dt_s, q_ah, temp_c)
             n_ct = ext.ct_branches
         f = np.eye(self.n)
         b = np.zeros((self.n, 1))  # the whole input term, u = 1
