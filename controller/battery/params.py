@@ -13,7 +13,7 @@ File format (``format_version`` 1), all at CELL level, SI units, SoC as a fracti
      "extensions": optional {hysteresis_v, hysteresis_rate, charge_r0_ratio, ct_voltage_v,
                              ct_rc_branches, current_gain, current_offset_a,
                              charge_r0_ratio_empty, charge_r0_ramp_soc, current_lag_s,
-                             surface_drop_s, surface_tau_s}
+                             surface_drop_s, surface_tau_s, surface_activation_k}
                    (extensions.py),
      "provenance": {"source": str, "method": str, ...}}
 
