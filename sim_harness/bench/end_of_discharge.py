@@ -1,4 +1,5 @@
-"""Cost of the end-of-discharge effects (surface concentration, current lag, charge ramp).
+"""Cost of the end-of-discharge effects (surface concentration with and without its temperature
+law, current lag, charge ramp).
 
 Two figures, each measured against the same model without the effects in the same run,
 interleaved run by run (a shared machine's load changes between runs, not within one):
@@ -32,6 +33,10 @@ from sim_harness.bench.stats import median_of, summarize_runs, summarize_us
 
 EFFECT_SIZES: dict[str, dict[str, float]] = {
     "surface_concentration": {"surface_drop_s": 180.0, "surface_tau_s": 35.0},
+    # the same state with its Arrhenius law (the drive profile's temperature moves every step,
+    # so the factor is recomputed every step: the worst case)
+    "surface_activation": {"surface_drop_s": 180.0, "surface_tau_s": 35.0,
+                           "surface_activation_k": 3000.0},
     "current_lag": {"current_lag_s": 0.11},
     "charge_ramp": {"charge_r0_ratio_empty": 0.35, "charge_r0_ramp_soc": 0.2},
 }
