@@ -131,6 +131,7 @@ def test_given_file_surface_activation_is_recovered_from_two_temperatures() -> N
     assert ext is not None and ext.surface_activation_k == fit.values["surface_activation_k"]
     res = run_loop(prob, max_steps=1, intervals=False)
     assert [s.effect for s in res.steps] == ["surface_concentration"]
+    assert res.steps[0].params["surface_activation_k"] == pytest.approx(act_k, rel=0.1)
 
 
 def test_given_file_lag_is_recovered_and_named_over_a_second_branch() -> None:

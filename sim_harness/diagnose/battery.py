@@ -698,8 +698,9 @@ class BatteryProblem:
         return EFFECT_REGRESSOR[effect]
 
     def effect_params(self, fitted: BatteryFit, effect: str) -> dict[str, float]:
-        """The fitted values of the effect's parameters."""
-        return {s.name: fitted.values[s.name] for s in PARAMS[effect]}
+        """The fitted values of the effect's parameters (with its temperature law when fitted)."""
+        specs = PARAMS[effect] + TEMP_LAWS.get(effect, ())
+        return {s.name: fitted.values[s.name] for s in specs if s.name in fitted.values}
 
     def export(self, fitted: BatteryFit) -> dict[str, Any]:
         """The controller's parameter file of the structure, plus the fitted values."""
