@@ -1,6 +1,7 @@
-"""Report ``limits``: ``validate limits`` of the shipped default cell file on the scoring drive
-cycles (never those its voltage margin was calibrated on): horizon errors, optimistic windows,
-margin coverage against the nominal, and the plots of ``validate limits --plots``."""
+"""Report ``limits``: ``validate limits`` of the shipped default cell file on the declared split's
+scoring records (never those its model was fitted or chosen on, nor those its voltage margin was
+calibrated on): horizon errors, optimistic windows, margin coverage against the nominal, and the
+plots of ``validate limits --plots``."""
 
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ from sim_harness.report.data import registry_of
 REPO = Path(__file__).resolve().parents[2]
 PARAMS = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
 CONFIG = REPO / "config" / "et17.toml"
-#: The scoring cycles (the margin was calibrated on the split's fitting cycles, Cycle_1 and
-#: Cycle_2; Cycle_3 and LA92 are in neither set).
-SCORING_CYCLES = ("Cycle_4", "US06", "HWFET", "HWFTa", "HWFTb", "UDDS", "NN")
+#: The declared split: its ``score`` records are the report's (the margin is calibrated on its
+#: ``fit`` records, the model's effects chosen on its ``choose`` records).
+SPLIT = REPO / "config" / "splits" / "panasonic_18650pf.toml"
 #: windows start every 1 s on the 0.1 s records (--quick: every 5 s, one record)
 TICK_STRIDE = 10
 QUICK_TICK_STRIDE = 50
@@ -24,14 +25,13 @@ QUICK_TICK_STRIDE = 50
 def limits_section(ctx: ReportContext) -> None:
     """Score the limits on the scoring cycles at every held ambient; tables and plots."""
     from controller.config.loader import load_settings
-    from sim_harness.datasets.registry import drive_cycle_name, validation_drive_cycles
+    from sim_harness.datasets.split import load_split, resolve
     from sim_harness.validate.limits import LimitsOptions
     from sim_harness.validate.limits_files import record_windows_of, score_tables
     from sim_harness.validate.limits_plots import limits_plots
 
     registry = registry_of(ctx)
-    entries = [e for e in validation_drive_cycles(registry)
-               if drive_cycle_name(e.name) in SCORING_CYCLES]
+    entries = list(resolve(load_split(SPLIT), registry).records["score"])
     stride = TICK_STRIDE
     if ctx.quick:
         entries = [next(e for e in entries if e.ambient_c == 25.0)]
@@ -54,8 +54,11 @@ def limits_section(ctx: ReportContext) -> None:
         " below SoC 0.2, optimistic windows: the measured minimum below the prediction minus the"
         " margin; coverage: measured ≥ predicted − margin); (b) the limit solver's"
         " constant-current prediction on windows whose current stays within ±10 % of its mean."
-        " The records are the scoring drive cycles"
-        f" ({', '.join(SCORING_CYCLES)}), never the cycles the margin was calibrated on."
+        f" The records are the scoring drive cycles of `config/splits/{SPLIT.name}` (per"
+        " ambient: " + "; ".join(f"{a.temperature_c:g} °C {', '.join(a.score)}"
+                                 for a in load_split(SPLIT).ambient) + "),"
+        " never the cycles the model was fitted or chosen on, nor those the margin was"
+        " calibrated on."
         " Command: `powerctl validate limits --params"
         f" config/cells/{PARAMS.name} --data FILE... --tick-stride {stride} --json OUT --plots"
         " DIR`.")
