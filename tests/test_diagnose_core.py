@@ -11,7 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim_harness.diagnose.core import improvement, per_record_gain, report_dict, run_loop
+from sim_harness.diagnose.core import (
+    excess_improvement,
+    improvement,
+    per_record_gain,
+    relative_choice,
+    report_dict,
+    run_loop,
+)
 
 N = 2000
 SIGNAL = np.sin(2 * np.pi * np.arange(N) / 20.0) * np.sqrt(2.0)  # RMSE 1, not white
@@ -258,3 +265,76 @@ def test_candidates_within_noise_of_the_best_are_listed_as_indistinguishable() -
     rep = report_dict(prob, res)  # type: ignore[arg-type]
     assert set(rep["steps"][0]["indistinguishable"]) == {other}
     assert rep["steps"][0]["significance"]["significant"] is True
+
+
+# ----------------------------------------------------------------------------- step swap
+def test_swap_pass_replaces_a_step_the_greedy_order_chose_wrong() -> None:
+    """a alone fits best (it carries part of b and of c), so the greedy loop adds a, then b;
+    {c, b} is the true structure and fits far better: the swap pass puts c in a's place."""
+    residuals = {frozenset(): SLOW + NOISE[0], frozenset("a"): 0.55 * SLOW + NOISE[0],
+                 frozenset("b"): 0.75 * SLOW + NOISE[0], frozenset("c"): 0.8 * SLOW + NOISE[0],
+                 frozenset("ab"): 0.4 * SLOW + NOISE[0], frozenset("ac"): 0.45 * SLOW + NOISE[0],
+                 frozenset("bc"): NOISE[0]}
+    prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1})
+    greedy = run_loop(prob, max_steps=2, min_gain=0.02)  # type: ignore[arg-type]
+    assert [s.effect for s in greedy.steps] == ["a", "b"] and greedy.swaps == []
+    res = run_loop(prob, max_steps=2, min_gain=0.02, swap=True)  # type: ignore[arg-type]
+    assert set(res.final.effects) == {"b", "c"} and [s.effect for s in res.steps] == ["c", "b"]
+    assert len(res.swaps) == 1 and res.swaps[0].startswith("a → c")
+    assert "swapped in for a" in res.steps[0].evidence
+    assert np.allclose(res.final_residual, NOISE[0])
+    assert res.steps[-1].rmse_after == pytest.approx(float(np.sqrt(np.mean(NOISE[0] ** 2))))
+    assert report_dict(prob, res)["swaps"] == res.swaps  # type: ignore[arg-type]
+
+
+def test_swap_pass_keeps_the_steps_when_no_alternative_is_significantly_better() -> None:
+    """The alternative in a's place differs from the greedy structure by noise only: no swap."""
+    residuals = {frozenset(): SLOW + NOISE[0], frozenset("a"): 0.5 * SLOW + NOISE[0],
+                 frozenset("b"): 0.8 * SLOW + NOISE[0], frozenset("c"): 0.8 * SLOW + NOISE[0],
+                 frozenset("ab"): NOISE[0], frozenset("bc"): NOISE[0] + 0.01 * NOISE[1]}
+    res = run_loop(ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1}),  # type: ignore[arg-type]
+                   max_steps=2, min_gain=0.02, swap=True)
+    assert [s.effect for s in res.steps] == ["a", "b"] and res.swaps == []
+
+
+# ----------------------------------------------------------------------------- control records
+def test_excess_test_tells_the_records_own_effect_from_the_injected_one() -> None:
+    """The same cut on the records and on the control is no excess; a cut only the records
+    have is; the control must be the same samples."""
+    before, ctrl_before = SLOW + NOISE[0], SLOW + NOISE[1]
+    same = excess_improvement(before, NOISE[0], ctrl_before, NOISE[1])
+    assert not same.significant and abs(same.t) < 3
+    only_here = excess_improvement(before, NOISE[0], ctrl_before, ctrl_before)
+    assert only_here.significant and only_here.t > 5
+    with pytest.raises(ValueError, match="same samples"):
+        excess_improvement(before, NOISE[0], ctrl_before[:10], NOISE[1][:10])
+
+
+def test_control_records_keep_the_loop_from_naming_the_records_own_effect() -> None:
+    """own cuts the error of both the records and the control (it is the records' own effect),
+    more than fault does; the plain loop names own, the loop with the control names fault,
+    and ``relative_choice`` on the plain runs' first rounds gives the same answer."""
+    fault = 0.6 * np.cos(2 * np.pi * np.arange(N) / 50.0)
+    records = {frozenset(): SLOW + fault + NOISE[0], frozenset(["own"]): fault + NOISE[0],
+               frozenset(["fault"]): SLOW + NOISE[0]}
+    control = {frozenset(): SLOW + NOISE[1], frozenset(["own"]): NOISE[1],
+               frozenset(["fault"]): SLOW + NOISE[1]}
+    extra = {"own": 1, "fault": 1}
+    plain = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02)  # type: ignore[arg-type]
+    assert [s.effect for s in plain.steps] == ["own"]
+    rel = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02,  # type: ignore[arg-type]
+                   control=ArrayProblem(control, extra))  # type: ignore[arg-type]
+    assert [s.effect for s in rel.steps] == ["fault"]
+    scores = {c.effect: c for c in rel.rounds[0]}
+    assert scores["own"].excess is not None and not scores["own"].excess.significant
+    assert scores["fault"].excess is not None and scores["fault"].excess.significant
+    ctrl_run = run_loop(ArrayProblem(control, extra), max_steps=1, min_gain=0.02)  # type: ignore[arg-type]
+    chosen = relative_choice(plain.rounds[0], plain.baseline_residual, ctrl_run.rounds[0],
+                             ctrl_run.baseline_residual, min_gain=0.02)
+    assert chosen is not None and chosen.effect == "fault"
+    same = relative_choice(ctrl_run.rounds[0], ctrl_run.baseline_residual, ctrl_run.rounds[0],
+                           ctrl_run.baseline_residual, min_gain=0.02)
+    assert same is None  # the clean control against itself: nothing, by construction
+    with pytest.raises(ValueError, match="pooled"):
+        run_loop(ArrayProblem(records, extra), choose_by="per-record",  # type: ignore[arg-type]
+                 control=ArrayProblem(control, extra))  # type: ignore[arg-type]

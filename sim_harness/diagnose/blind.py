@@ -62,11 +62,13 @@ from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import (
     ALPHA,
     MIN_GAIN_BATTERY,
+    CandidateScore,
     FloatArray,
     LoopResult,
     critical_t,
     error_stats,
     improvement,
+    relative_choice,
     run_loop,
 )
 
@@ -161,6 +163,11 @@ class BlindRow:
     #: the clean control records run from the control's own model held fixed: what the loop
     #: added there (each one a false positive of that start)
     added_on_clean: tuple[str, ...] = ()
+    #: named relative to the control (``core.relative_choice`` on the first round): the
+    #: effect whose gain on the injected records exceeds its gain on the clean ones by the
+    #: paired test ("" for none), from the plain baseline and from the control's model
+    relative: str = ""
+    relative_on_control: str = ""
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -286,6 +293,11 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
     f_inj, f_ctrl = _sized(p_inj, r_inj, both), _sized(p_ctrl, r_ctrl, both)
     fitted = size_of(f_inj.values[param], f_ctrl.values[param])
     named, added = tuple(r_inj.final.effects), tuple(r_top.final.effects)
+    gain_kw = {"min_gain": loop_kw["min_gain"], "alpha": loop_kw.get("alpha", ALPHA)}
+    rel = relative_choice(_first_round(r_inj), r_inj.baseline_residual, _first_round(r_ctrl),
+                          r_ctrl.baseline_residual, **gain_kw)
+    rel_top = relative_choice(_first_round(r_top), r_top.baseline_residual,
+                              _first_round(r_clean), r_clean.baseline_residual, **gain_kw)
     twin: dict[str, Any] = {"twin_t": math.nan, "separable": None, "twin_t_on_control": math.nan,
             "separable_on_control": None, "twin_ok": False, "twin_ok_on_control": False}
     if name in SOC_SCALE_EFFECTS:
@@ -316,8 +328,34 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                    rmse_on_control=_final_rmse(p_top, r_top),
                    fitted_on_control=on_top, ok_size_on_control=within(on_top),
                    tied_injected=_tied(r_inj), tied_on_control=_tied(r_top),
-                   added_on_clean=tuple(r_clean.final.effects), **twin)
+                   added_on_clean=tuple(r_clean.final.effects),
+                   relative=rel.effect if rel is not None else "",
+                   relative_on_control=rel_top.effect if rel_top is not None else "", **twin)
     return row, control
+
+
+def _first_round(result: LoopResult) -> list[CandidateScore]:
+    """The candidates the loop fitted from its start (empty when it stopped at the noise floor
+    before trying any: then nothing is named relative to the control)."""
+    return list(result.rounds[0]) if result.rounds else []
+
+
+def relative_mark(row: BlindRow, on_control: bool) -> str:
+    """Named relative to the control: exact, twin (the twin where the records cannot separate
+    the two), wrong (another effect), nothing."""
+    got = row.relative_on_control if on_control else row.relative
+    name = BATTERY_EFFECTS.get(row.effect, (row.effect,))[0]
+    separable = row.separable_on_control if on_control else row.separable
+    if not got:
+        return "nothing"
+    if got == name:
+        return "exact"
+    if name in SOC_SCALE_EFFECTS and got in SOC_SCALE_EFFECTS and separable is False:
+        return "twin"
+    return "wrong"
+
+
+RELATIVE_MARKS = ("exact", "twin", "wrong", "nothing")
 
 
 def gain_or_capacity(r0_ratio: float, gain: float) -> str:
@@ -377,6 +415,9 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                           if r.tied_on_control else ""))
             out.append(f"  clean control records on the control's model: added "
                        f"{', '.join(r.added_on_clean) or '—'}")
+        if r.effect in BATTERY_EFFECTS:
+            out.append(f"  named relative to the control (baseline; control's model): "
+                       f"{_relative_cell(r)}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
@@ -515,8 +556,9 @@ def markdown_rows(rows: Sequence[BlindRow]) -> str:
     """The rows as a Markdown table (the manual's copy of the printed table)."""
     out = ["| case | injection | injected | fitted | size | named from the baseline "
            "| added on the control's model | sized there | gain vs fade (baseline; control "
-           "model) | R0 i/c | VAL RMSE: control / injected baseline → final |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "model) | R0 i/c | VAL RMSE: control / injected baseline → final | relative to the "
+           "control: baseline; control model |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def twins(r: BlindRow) -> str:
         if r.separable is None:
@@ -533,5 +575,33 @@ def markdown_rows(rows: Sequence[BlindRow]) -> str:
         out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
                    f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
                    f"({_name_mark(r)}) | {on_top} | {sized} | {twins(r)} | {ratio} | "
-                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
+                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} | "
+                   f"{_relative_cell(r)} |")
+    return "\n".join(out)
+
+
+def _relative_cell(r: BlindRow) -> str:
+    """"name (mark); name (mark)" relative to the control (battery rows), else ""."""
+    if r.effect not in BATTERY_EFFECTS:
+        return ""
+    return "; ".join(f"{(r.relative_on_control if top else r.relative) or '—'} "
+                     f"({relative_mark(r, top)})" for top in (False, True))
+
+
+def format_relative_counts(rows: Sequence[BlindRow]) -> str:
+    """Per injection, named relative to the control (``relative_mark``): exact / twin / wrong /
+    nothing from the plain baseline and from the control's model, and the clean controls
+    (Markdown)."""
+    out = ["| injection | cases | relative, from the baseline: exact / twin / wrong / nothing | "
+           "relative, on the control's model: exact / twin / wrong / nothing |",
+           "|---|---|---|---|"]
+    battery = [r for r in rows if r.effect in BATTERY_EFFECTS]
+    for effect in dict.fromkeys(r.effect for r in battery):
+        these = [r for r in battery if r.effect == effect]
+        cells = [" / ".join(str(sum(relative_mark(r, top) == m for r in these))
+                            for m in RELATIVE_MARKS) for top in (False, True)]
+        out.append(f"| {effect} | {len(these)} | {cells[0]} | {cells[1]} |")
+    cells = [" / ".join(str(sum(relative_mark(r, top) == m for r in battery))
+                        for m in RELATIVE_MARKS) for top in (False, True)]
+    out.append(f"| all | {len(battery)} | {cells[0]} | {cells[1]} |")
     return "\n".join(out)

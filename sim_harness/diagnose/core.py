@@ -30,14 +30,23 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    — can each make the fit worse alone); of the pairs that earn two steps' worth (an RMSE cut
    above 1 − (1 − ``min_gain``)²) and pass the test (Bonferroni over the pairs), the lowest-BIC
    one is added as two steps;
-5. reports the structure that remains (autocorrelation, strongest remaining regressor).
+4c. with ``control`` (the same records without the fault looked for, e.g. a clean drive of the
+   same cell): every candidate is also fitted on the control from the control's model of the
+   same structure, and it passes only when its validation gain on the records exceeds its gain
+   on the control by the paired test (:func:`excess_improvement`): an effect that improves the
+   control as much is the records' own effect, not what sets them apart;
+5. with ``swap``, once no candidate passes (at least two steps taken): each step is refitted
+   with each of the ``SWAP_POOL`` best other candidates of its round in its place (the others
+   kept) and replaced when the validation error is significantly lower (Bonferroni over the
+   alternatives tried); repeated until no swap (at most ``SWAP_PASSES`` passes);
+6. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -69,6 +78,9 @@ NOISE_FACTOR = 1.3
 PAIR_POOL = 4
 #: How the validation RMSE cut of a candidate is measured (module docstring, step 4).
 CHOOSE_BY = ("pooled", "per-record")
+#: The step-swap pass (step 5): the alternatives tried per step and the most passes.
+SWAP_POOL = 4
+SWAP_PASSES = 3
 
 
 class Fitted(Protocol):
@@ -250,6 +262,56 @@ def improvement(before: FloatArray, after: FloatArray, alpha: float = ALPHA,
     return Improvement(beta, se, n_b - 1, crit)
 
 
+
+@dataclass(frozen=True)
+class Excess:
+    """A candidate's validation gain on the records against its gain on control records of the
+    same samples (the same records without the fault): per sample, the squared-error cut on
+    the records less the cut on the control, d_t; ``total`` Σd [report unit²-free: SI²], its
+    standard error from ``BATCHES`` batch sums (the same batch construction as
+    :func:`improvement`: autocorrelation and uneven noise counted), degrees of freedom and the
+    critical t (one-sided)."""
+
+    total: float
+    se: float
+    df: int
+    critical: float
+
+    @property
+    def t(self) -> float:
+        """Σd / se (positive: the candidate helps the records more than the control)."""
+        return _ratio(self.total, self.se)
+
+    @property
+    def significant(self) -> bool:
+        """t above the critical point."""
+        return self.t > self.critical
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form: t, df, critical_t, significant."""
+        return {"t": _r(self.t, 3), "df": self.df, "critical_t": _r(self.critical, 3),
+                "significant": self.significant}
+
+
+def excess_improvement(before: FloatArray, after: FloatArray, before_ctrl: FloatArray,
+                       after_ctrl: FloatArray, alpha: float = ALPHA,
+                       batches: int = BATCHES) -> Excess:
+    """The paired test of a candidate's gain on the records (residual ``before`` → ``after``)
+    against its gain on the control records (``before_ctrl`` → ``after_ctrl``, the same
+    samples): d_t = (before² − after²) − (before_ctrl² − after_ctrl²); var(Σd) is
+    B/(B−1) Σ_b (S_b − S̄)², S_b the batch sums (``batches`` consecutive batches)."""
+    arrays = [np.asarray(x, dtype=float) for x in (before, after, before_ctrl, after_ctrl)]
+    if len({x.size for x in arrays}) != 1 or arrays[0].size < 4:
+        raise ValueError(f"control residuals of {arrays[2].size} and {arrays[3].size} samples "
+                         f"against {arrays[0].size} and {arrays[1].size}: the control must be "
+                         "the same samples (at least 4)")
+    d = (arrays[0] ** 2 - arrays[1] ** 2) - (arrays[2] ** 2 - arrays[3] ** 2)
+    n_b = max(2, min(batches, d.size // 2))
+    sums = np.array([float(p.sum()) for p in np.array_split(d, n_b)])
+    dev = sums - sums.mean()
+    se = math.sqrt(n_b / (n_b - 1) * float(np.dot(dev, dev)))
+    return Excess(float(d.sum()), se, n_b - 1, critical_t(alpha, n_b - 1))
+
 #: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
 #: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
 PROFILE_CHI2 = 3.841
@@ -375,6 +437,8 @@ class CandidateScore:
     record_rmse: tuple[float, ...] = ()
     #: the significance test of its validation improvement on the round's current model
     test: Improvement | None = None
+    #: with control records: the paired test of its gain there against its gain here
+    excess: Excess | None = None
 
 
 @dataclass
@@ -402,6 +466,8 @@ class LoopResult:
     identifiability: list[str] = field(default_factory=list)
     #: how the validation RMSE cut was measured (one of ``CHOOSE_BY``)
     choose_by: str = "pooled"
+    #: the step-swap pass: one line per swap made (old → new, the validation RMSE, the test)
+    swaps: list[str] = field(default_factory=list)
 
 
 def _evidence(problem: Problem, effect: str, char: Characterisation) -> str:
@@ -484,6 +550,119 @@ def _test_all(scores: list[CandidateScore], res_now: FloatArray, alpha: float) -
         sc.test = improvement(res_now, sc.residual, alpha / max(len(scores), 1))
 
 
+def _excess_all(scores: list[CandidateScore], res_now: FloatArray,
+                ctrl: dict[str, CandidateScore], res_ctrl_now: FloatArray, alpha: float) -> None:
+    """Each score's paired test against the control's score of the same name (Bonferroni over
+    the scores; no control score: no test, the candidate cannot pass)."""
+    for sc in scores:
+        other = ctrl.get(sc.effect)
+        sc.excess = (None if other is None else
+                     excess_improvement(res_now, sc.residual, res_ctrl_now, other.residual,
+                                        alpha / max(len(scores), 1)))
+
+
+def _passes(sc: CandidateScore, gain: float, bar: float, relative: bool) -> bool:
+    """The gain above ``bar``, the improvement significant and (``relative``) its excess over
+    the control significant."""
+    return (gain > bar and sc.test is not None and sc.test.significant
+            and (not relative or (sc.excess is not None and sc.excess.significant)))
+
+
+def relative_choice(scores: list[CandidateScore], res_now: FloatArray,
+                    ctrl_scores: Sequence[CandidateScore], res_ctrl_now: FloatArray,
+                    min_gain: float = MIN_GAIN, alpha: float = ALPHA) -> CandidateScore | None:
+    """Of one round's candidates (fitted from the model whose validation residual is
+    ``res_now``), the one ``run_loop`` with control records adds: the lowest validation BIC of
+    those that cut the RMSE by more than ``min_gain``, significantly, and whose gain exceeds
+    their gain on the control (``ctrl_scores``, the same candidates fitted on the control from
+    its model of validation residual ``res_ctrl_now``) by the paired test; None when none
+    does. Sets each score's ``test`` and ``excess``."""
+    if not scores:
+        return None
+    _test_all(scores, res_now, alpha)
+    _excess_all(scores, res_now, {c.effect: c for c in ctrl_scores}, res_ctrl_now, alpha)
+    rmse_now = float(np.sqrt(np.mean(res_now**2)))
+    passing = [sc for sc in scores
+               if _passes(sc, (rmse_now - sc.rmse) / rmse_now if rmse_now > 0 else 0.0,
+                          min_gain, True)]
+    return min(passing, key=lambda sc: sc.bic) if passing else None
+
+
+def _control_scores(control: Problem, names: Sequence[str], ctrl_cur: Any, n_eff: float
+                    ) -> dict[str, CandidateScore]:
+    """The candidates ``names`` ("A" or "A + B") fitted on the control from ``ctrl_cur``."""
+    out = {}
+    for name in names:
+        sc = _score(control, (*ctrl_cur.effects, *name.split(" + ")), ctrl_cur, n_eff,
+                    lambda _m: None)
+        if sc is not None:
+            out[name] = sc
+    return out
+
+
+def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[CandidateScore]],
+               current: Any, res_cur: FloatArray, n_eff: float, alpha: float,
+               say: Callable[[str], None], control: Problem | None, ctrl_cur: Any,
+               res_ctrl: FloatArray | None) -> tuple[Any, FloatArray, Any, FloatArray | None,
+                                                      list[str]]:
+    """The step-swap pass (module docstring, step 5); returns the final fit and residual, the
+    control's, and one line per swap. ``steps`` are updated in place (the swapped step's effect,
+    parameters and test; the last step's error after)."""
+    swaps: list[str] = []
+    for _ in range(SWAP_PASSES):
+        swapped = False
+        for k, step in enumerate(steps):
+            chosen = {s.effect for s in steps}
+            alts = [sc.effect for sc in sorted(step_rounds[k], key=lambda sc: sc.rmse)
+                    if " + " not in sc.effect and sc.effect not in chosen][:SWAP_POOL]
+            if not alts:
+                continue
+            structure = {a: tuple(a if e == step.effect else e for e in current.effects)
+                         for a in alts}
+            tried = []
+            ctrl: dict[str, CandidateScore] = {}
+            for alt in alts:
+                sc = _score(problem, structure[alt], current, n_eff, lambda _m: None)
+                if sc is not None:
+                    sc.effect = alt
+                    tried.append(sc)
+            _test_all(tried, res_cur, alpha)
+            if control is not None and res_ctrl is not None:
+                for sc in tried:
+                    c = _score(control, structure[sc.effect], ctrl_cur, n_eff, lambda _m: None)
+                    if c is not None:
+                        c.effect = sc.effect
+                        ctrl[sc.effect] = c
+                _excess_all(tried, res_cur, ctrl, res_ctrl, alpha)
+            better = [sc for sc in tried if _passes(sc, 1.0, 0.0, control is not None)]
+            if not better:
+                continue
+            best = min(better, key=lambda sc: sc.rmse)
+            rmse_old = float(np.sqrt(np.mean(res_cur**2))) * problem.scale
+            line = (f"{step.effect} → {best.effect}: validation RMSE {rmse_old:.4g} → "
+                    f"{best.rmse * problem.scale:.4g} {problem.unit}"
+                    + (f" (t = {best.test.t:.2f} > {best.test.critical:.2f})"
+                       if best.test is not None else ""))
+            say(f"swap {line}")
+            swaps.append(line)
+            steps[k] = replace(step, effect=best.effect,
+                               evidence=f"swapped in for {step.effect} after the greedy loop",
+                               params=problem.effect_params(best.fitted, best.effect),
+                               fitted=best.fitted, params_fit=best.fitted, test=best.test,
+                               indistinguishable={})
+            stats = error_stats(best.residual, problem.scale)
+            steps[-1] = replace(steps[-1], rmse_after=stats.rmse, stats_after=stats,
+                                residual_after=best.residual, fitted=best.fitted)
+            current, res_cur = best.fitted, best.residual
+            if best.effect in ctrl:
+                ctrl_cur, res_ctrl = ctrl[best.effect].fitted, ctrl[best.effect].residual
+            swapped = True
+            break
+        if not swapped:
+            break
+    return current, res_cur, ctrl_cur, res_ctrl, swaps
+
+
 def _ties(best: CandidateScore, passing: list[CandidateScore], alpha: float,
           name_of: Callable[[CandidateScore], str] = lambda sc: sc.effect
           ) -> dict[str, Improvement]:
@@ -502,12 +681,17 @@ def _ties(best: CandidateScore, passing: list[CandidateScore], alpha: float,
 def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_STEPS,
              progress: Callable[[str], None] | None = None,
              intervals: bool = True, choose_by: str = "pooled",
-             alpha: float = ALPHA) -> LoopResult:
+             alpha: float = ALPHA, control: Problem | None = None,
+             swap: bool = False) -> LoopResult:
     """The greedy add-refit-repeat loop (module docstring); ``intervals``: size the named
     effects with their intervals (problems that can); ``choose_by``: one of ``CHOOSE_BY``;
-    ``alpha``: the significance test's level (one-sided, before Bonferroni)."""
+    ``alpha``: the significance test's level (one-sided, before Bonferroni); ``control``: the
+    same problem on control records (the same validation samples without the fault looked
+    for; step 4c); ``swap``: the step-swap pass after the greedy loop (step 5)."""
     if choose_by not in CHOOSE_BY:
         raise ValueError(f"choose_by {choose_by!r}: expected one of {', '.join(CHOOSE_BY)}")
+    if control is not None and choose_by != "pooled":
+        raise ValueError("control records need choose_by 'pooled'")
     say = progress or (lambda _m: None)
     base = problem.fit((), None)
     res0 = problem.residual(base)
@@ -518,6 +702,10 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     n_eff = effective_samples(res0)
     steps: list[Step] = []
     rounds: list[list[CandidateScore]] = []
+    step_rounds: list[list[CandidateScore]] = []  # the singles round each step was chosen in
+    ctrl_cur = control.fit((), None) if control is not None else None
+    res_ctrl = control.residual(ctrl_cur) if control is not None else None
+    relative = control is not None
     sigma = noise_floor(res0)
     per_record = choose_by == "per-record"
     if per_record and len(record_rmses(problem, res0)) < 1:
@@ -550,14 +738,21 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
             return -gain(sc) if per_record else sc.bic
 
         def passes(sc: CandidateScore, bar: float) -> bool:
-            return gain(sc) > bar and sc.test is not None and sc.test.significant
+            return _passes(sc, gain(sc), bar, relative)
 
         _test_all(scores, res_cur, alpha)
+        ctrl_by: dict[str, CandidateScore] = {}
+        if control is not None and res_ctrl is not None:
+            ctrl_by = _control_scores(control, [sc.effect for sc in scores], ctrl_cur, n_eff)
+            _excess_all(scores, res_cur, ctrl_by, res_ctrl, alpha)
         passing = [sc for sc in scores if passes(sc, min_gain)]
         if passing:
             best = min(passing, key=rank)
             ties = _ties(best, passing, alpha)
             steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, "", ties=ties))
+            step_rounds.append(scores)
+            if best.effect in ctrl_by:
+                ctrl_cur, res_ctrl = ctrl_by[best.effect].fitted, ctrl_by[best.effect].residual
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
                 f"{steps[-1].rmse_after:.4g}"
                 + (f" (indistinguishable: {', '.join(ties)})" if ties else ""))
@@ -567,8 +762,12 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         best = min(scores, key=rank)
         test = best.test
         why = (f"needs > {100 * min_gain:.0f} %" if gain(best) <= min_gain
-               else f"not significant: t = {test.t:.2f} ≤ {test.critical:.2f}" if test
-               else "not tested")
+               else "not tested" if test is None
+               else f"not significant: t = {test.t:.2f} ≤ {test.critical:.2f}"
+               if not test.significant
+               else "no control fit" if best.excess is None
+               else f"no more than on the control: t = {best.excess.t:.2f} ≤ "
+                    f"{best.excess.critical:.2f}")
         say(f"best candidate {best.effect} gains {100 * gain(best):.1f} % "
             f"({'mean per record; ' if per_record else ''}{why})")
         pairs = (_pairs(problem, scores, current, n_eff, say)
@@ -576,6 +775,9 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         if pairs:
             rounds.append(pairs)  # the pairs tried, as one more round of the report
             _test_all(pairs, res_cur, alpha)
+            if control is not None and res_ctrl is not None:
+                ctrl_by = _control_scores(control, [pr.effect for pr in pairs], ctrl_cur, n_eff)
+                _excess_all(pairs, res_cur, ctrl_by, res_ctrl, alpha)
         # two effects must earn two steps' worth: 1 − (1 − min_gain)² (19 % for 10 %)
         pair_bar = 1.0 - (1.0 - min_gain) ** 2
         passing = [pr for pr in pairs if passes(pr, pair_bar)]
@@ -593,10 +795,20 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         steps.append(_step(problem, second, pair, alone.rmse, char_cur,
                            f"; added with {first} as a pair", ties=ties))
         steps[-2].test = steps[-1].test = pair.test
+        step_rounds += [scores, scores]
+        if pair.effect in ctrl_by:
+            ctrl_cur, res_ctrl = ctrl_by[pair.effect].fitted, ctrl_by[pair.effect].residual
         say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
             f"{steps[-1].rmse_after:.4g}")
         current, res_cur = pair.fitted, pair.residual
         char_cur = characterise(problem, current, res_cur)
+    swaps: list[str] = []
+    if swap and len(steps) >= 2:
+        current, res_cur, ctrl_cur, res_ctrl, swaps = _swap_pass(
+            problem, steps, step_rounds, current, res_cur, n_eff, alpha, say, control, ctrl_cur,
+            res_ctrl)
+        if swaps:
+            char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
     sizes = getattr(problem, "effect_intervals", None) if intervals else None
     final_params: dict[str, float] = {}
@@ -622,7 +834,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
             score_final = error_stats(r_final, problem.scale)
     return LoopResult(base, res0, stats0, char0, steps, current, res_cur, char_cur,
                       rounds, unexplained, sigma, score_base, score_final, final_params,
-                      final_intervals, notes, choose_by)
+                      final_intervals, notes, choose_by, swaps)
 
 
 def describe_unexplained(problem: Problem, char: Characterisation) -> str | None:
@@ -691,6 +903,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
         },
         **({"score": score} if score is not None else {}),
         **({"identifiability": result.identifiability} if result.identifiability else {}),
+        **({"swaps": result.swaps} if result.swaps else {}),
         "unexplained": result.unexplained,
         "noise_floor": _r(result.noise_floor * problem.scale),
         "baseline_model": problem.export(result.baseline),
@@ -699,6 +912,7 @@ def report_dict(problem: Problem, result: LoopResult) -> dict[str, Any]:
             [{"effect": c.effect, "rmse": _r(c.rmse * problem.scale), "bic": _r(c.bic, 2),
               "n_params": c.n_params,
               **({"significance": c.test.to_dict()} if c.test is not None else {}),
+              **({"excess_over_control": c.excess.to_dict()} if c.excess is not None else {}),
               **({"record_rmse": [_r(r * problem.scale) for r in c.record_rmse]}
                  if len(c.record_rmse) > 1 else {})}
              for c in sorted(rnd, key=lambda c: c.bic)]
@@ -739,6 +953,8 @@ def format_table(problem: Problem, result: LoopResult) -> str:
                 out.append(f"    {k} = {v:.4g}  (95 % interval {lo:.4g} … {hi:.4g})")
     for note in result.identifiability:
         out.append(f"identifiability: {note}")
+    for line in result.swaps:
+        out.append(f"swapped after the greedy loop: {line}")
     if result.score_baseline is not None and result.score_final is not None:
         b, f = result.score_baseline, result.score_final
         out.append(f"score records (never fitted on nor used to choose): RMSE {b.rmse:.4g} → "
