@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from controller.battery.ecm import simulate
-from controller.battery.extensions import CellExtensions
+from controller.battery.extensions import CellExtensions, cell_current_vectorised
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from controller.cli import main
@@ -71,10 +71,15 @@ def test_injections_are_the_sensor_faults() -> None:
     assert shift[0] == pytest.approx(0.0, abs=1e-9)  # nothing discharged yet
     net_ah = float(np.sum(rec.current_a * np.diff(rec.time_s, prepend=0.0))) / 3600.0
     assert net_ah > 0 and shift[-1] < -1e-4  # less capacity: deeper in the OCV, lower
-    lagged = inject_battery(rec, "current_lag", 2.0, ocv, CAPACITY_AH)
-    dt = float(rec.time_s[1] - rec.time_s[0])
-    k = round(2.0 / dt)  # a whole number of samples: the current shifted by k samples
-    assert np.allclose(lagged.current_a[:-k], rec.current_a[k:])
+    # the lag: a first-order filter on the voltage channel, which for a resistive cell is the
+    # model's current lag of the same time constant exactly (a linear filter commutes)
+    resistive = replace(rec, voltage_v=3.7 - 0.02 * rec.current_a)
+    lagged = inject_battery(resistive, "current_lag", 2.0, ocv, CAPACITY_AH)
+    assert np.array_equal(lagged.current_a, rec.current_a)
+    dt = np.diff(rec.time_s, prepend=rec.time_s[0])
+    i_cell = cell_current_vectorised(CellExtensions(current_lag_s=2.0), dt, rec.current_a)
+    assert np.allclose(lagged.voltage_v, 3.7 - 0.02 * i_cell, atol=1e-12)
+    assert not np.allclose(lagged.voltage_v, resistive.voltage_v, atol=1e-4)
     with pytest.raises(ValueError, match="unknown injection"):
         inject_battery(rec, "current_delay", 1.0, ocv, CAPACITY_AH)
 
@@ -171,6 +176,14 @@ def test_effects_a_given_model_holds_are_not_refitted_as_candidates() -> None:
         current_offset_a=0.02))
     cands = _make(cal, val, model).candidates()
     assert "surface_concentration" not in cands and "ocv_hysteresis" not in cands
+    # a current lag adds to the model's own (a sensor chain's lag on top of the cell's)
+    lagged = replace(plain, extensions=CellExtensions(current_lag_s=0.5))
+    problem = _make(cal, val, lagged)
+    assert "current_lag" in problem.candidates()
+    fit = problem.fit(("current_lag",), None)
+    ext = fit.params.extensions
+    assert ext is not None
+    assert ext.current_lag_s == pytest.approx(0.5 + fit.values["current_lag_s"])
     for kept in ("current_sensor_offset", "current_sensor_gain", "capacity_error",
                  "ocv_offset", "slow_diffusion", "current_lag"):
         assert kept in cands
@@ -370,6 +383,16 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     assert not injections & set(offset["added_on_clean"]), offset
     summary = json.loads((out / "summary_blind.json").read_text())
     assert summary["clean_sets_with_an_injection_effect_added_on_control_model"] == 0
+    # named relative to the control: the offset from both starts, the fade on the control's
+    # model (its twin only where inseparable); counted in the summary
+    assert offset["relative"] == offset["relative_on_control"] == "current_sensor_offset"
+    assert fade["relative_on_control"] == "capacity_error" or (
+        fade["relative_on_control"] == "current_sensor_gain"
+        and fade["separable_on_control"] is False), fade
+    assert summary["relative_on_control_model"]["exact"] + \
+        summary["relative_on_control_model"]["twin"] == 2
+    assert "relative, from the baseline: exact / twin / wrong / nothing" in \
+        (out / "blind.md").read_text()
     (veh,) = res["vehicle"]
     assert veh["ok_size"], veh
     assert "| injection | cases |" in (out / "blind.md").read_text()

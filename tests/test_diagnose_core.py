@@ -338,3 +338,11 @@ def test_control_records_keep_the_loop_from_naming_the_records_own_effect() -> N
     with pytest.raises(ValueError, match="pooled"):
         run_loop(ArrayProblem(records, extra), choose_by="per-record",  # type: ignore[arg-type]
                  control=ArrayProblem(control, extra))  # type: ignore[arg-type]
+
+
+def test_excess_test_without_a_change_on_the_control_is_the_loops_own_test() -> None:
+    before = SLOW + NOISE[0]
+    for after in (NOISE[0], 0.5 * SLOW + NOISE[0], before - NOISE[1]):
+        plain = improvement(before, after)
+        paired = excess_improvement(before, after, NOISE[2], NOISE[2])
+        assert paired.t == pytest.approx(plain.t, rel=1e-9) and paired.df == plain.df

@@ -91,11 +91,12 @@ TABLE_SCALED = ("surface_concentration",)
 TABLE_SCALE_BOUNDS = (0.05, 3.0)
 #: Effects held as one extension value that a refit replaces (not adds to), by the key that
 #: shows a given model holds them (a value other than the neutral one): not candidates on such
-#: a model. The sensor corrections, the capacity, the OCV offset and the added branches act on
-#: top of the given model instead, and stay candidates.
+#: a model. The sensor corrections (a current lag among them: a sensor chain's lag adds to the
+#: model's own), the capacity, the OCV offset and the added branches act on top of the given
+#: model instead, and stay candidates.
 HELD_BY = {"ocv_hysteresis": "hysteresis_v", "current_dependent_resistance": "ct_voltage_v",
            "charge_direction_resistance": "charge_r0_ratio",
-           "surface_concentration": "surface_drop_s", "current_lag": "current_lag_s",
+           "surface_concentration": "surface_drop_s",
            "charge_direction_ramp": "charge_r0_ramp_soc"}
 #: Parameters whose fit also starts from the middle of their (log) search range.
 SECOND_START = ("tau2_s", "hysteresis_rate", "ct_voltage_v", "surface_tau_s")
@@ -390,6 +391,8 @@ class BatteryProblem:
             ext_kw["current_offset_a"] = given.current_offset_a + v["current_offset_a"]
         if "current_sensor_gain" in effects:
             ext_kw["current_gain"] = given.current_gain * v["current_gain"]
+        if "current_lag" in effects:  # τ_lag adds to the given model's (two lags ≈ one of Στ)
+            ext_kw["current_lag_s"] = given.current_lag_s + v["current_lag_s"]
         if ext_kw:
             ext = replace(ext, **ext_kw) if ext is not None else CellExtensions(**ext_kw)
         return CellParameters(

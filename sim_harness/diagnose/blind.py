@@ -12,16 +12,19 @@ current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj
 OCV offset          v + c                                        c_inj − c_ctrl = c
 capacity fade       v + V_f − V: V the control model's voltage,  f_inj / f_ctrl = f
                     V_f the same with f × its capacity
-current lag         i(t + d): the current channel leads the      τ_inj − τ_ctrl = d
-                    voltage by d (the cell sees it d later)
+current lag         v ← first-order low-pass of v, τ = d (an     τ_inj − τ_ctrl = d
+                    RC filter on the voltage sense line)
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
-The current and voltage injections are exactly what a sensor fault does to a record; the capacity
-fade changes the measured voltage by what a fraction f of the capacity changes in the control
-model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the one
-injection that uses a model. The loop runs on the injected records
-twice:
+The current and voltage injections are exactly what a sensor fault does to a record (the lag:
+an anti-aliasing RC filter of time constant d on the voltage channel, run on the record's samples
+with the recursion the model runs — for the linear parts of the model it is the model's current
+lag of τ = d exactly, since a linear filter commutes with them; a pure time skew between the
+channels is a measurement chain's ``current_delay_s``, given to the loop, not diagnosed); the
+capacity fade changes the measured voltage by what a fraction f of the capacity changes in the
+control model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the
+one injection that uses a model. The loop runs on the injected records twice:
 
 * from the plain baseline (everything refitted): the records' own effects — a capacity-like
   drift of several per cent, the end-of-discharge knee, the temperature rise — compete with the
@@ -55,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.battery.ecm import simulate
+from controller.battery.ecm import first_order_recursion, simulate
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
@@ -95,7 +98,7 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
                    capacity_ah: float, soc_path: FloatArray | None = None,
                    shift_v: FloatArray | None = None) -> CellData:
     """``rec`` with ``effect`` of ``size`` injected (module docstring; a current lag of ``size``
-    seconds by linear interpolation between the samples); the capacity fade shifts the voltage
+    seconds as the voltage channel's first-order low-pass); the capacity fade shifts the voltage
     by ``shift_v`` when given (``fade_shifts``: what the control model does with a fraction f
     of its capacity), else by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC
     over the record (``soc_path``; default coulomb counting of ``rec`` from full) and
@@ -106,8 +109,11 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
         return replace(rec, current_a=rec.current_a * size)
     if effect == "ocv_offset":
         return replace(rec, voltage_v=rec.voltage_v + size)
-    if effect == "current_lag":  # the current as it was ``size`` seconds later (held at the end)
-        return replace(rec, current_a=np.interp(rec.time_s + size, rec.time_s, rec.current_a))
+    if effect == "current_lag":  # v[k] = a v[k−1] + (1 − a) v_cell[k], a = e^(−Δt/d), settled
+        g = np.diff(rec.time_s, prepend=rec.time_s[0]) / size
+        g[0] = 0.0
+        return replace(rec, voltage_v=first_order_recursion(g, -np.expm1(-g) * rec.voltage_v,
+                                                            float(rec.voltage_v[0])))
     if effect == "capacity_fade":
         if shift_v is not None:
             return replace(rec, voltage_v=rec.voltage_v + shift_v)
@@ -256,12 +262,13 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  **loop_kw: Any) -> tuple[BlindRow, Control]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
     the injected records from the control's fitted model held fixed (``loop_kw``: ``run_loop``'s
-    options, ``min_gain`` by default ``MIN_GAIN_BATTERY``); the row and the control run
+    options, ``min_gain`` by default ``MIN_GAIN_BATTERY``, the step-swap pass on by default); the
+    row and the control run
     (``control_run``; pass it back for the next effect on the same records). The capacity
     fade is the control model's own (``fade_shifts``). ``plots``: the residual plots
     (before/after each step, ``sim_harness.diagnose.plots``) of both injected runs go under
     this folder."""
-    loop_kw = {"intervals": False, "min_gain": MIN_GAIN_BATTERY, **loop_kw}
+    loop_kw = {"intervals": False, "min_gain": MIN_GAIN_BATTERY, "swap": True, **loop_kw}
     if control is None:
         control = control_run(make_problem, cal, val, **loop_kw)
     p_ctrl, r_ctrl, p_clean, r_clean = control
@@ -485,22 +492,35 @@ def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> s
     return "none of these" if smallest is None else f"{smallest:g}"
 
 
+def _found_relative(row: BlindRow, on_control: bool) -> bool:
+    """Named relative to the control, exactly or as the twin where inseparable."""
+    return relative_mark(row, on_control) in ("exact", "twin")
+
+
 def format_detection(rows: Sequence[BlindRow]) -> str:
-    """Per injection: the sizes tried on one record set, whether the loop named each (y: exact,
-    t: the twin where inseparable, n; from the plain baseline / from the control's model), and
+    """Per temperature (the case label's first word) and injection: the sizes tried on one
+    record set, whether the loop named each (y: exact, t: the twin where inseparable, n; from
+    the plain baseline / from the control's model; then the same relative to the control), and
     the smallest size above which every size tried was named (exact or twin-accepted)."""
     def mark(r: BlindRow, on_control: bool) -> str:
         exact = r.ok_name_on_control if on_control else r.ok_name
         return "y" if exact else "t" if _found(r, on_control) else "n"
 
+    def rel(r: BlindRow, on_control: bool) -> str:
+        got = relative_mark(r, on_control)
+        return "y" if got == "exact" else "t" if got == "twin" else "n"
+
     out = []
-    for effect in dict.fromkeys(r.effect for r in rows):
-        tried = sorted((r for r in rows if r.effect == effect),
+    for temp, effect in dict.fromkeys((r.case.split()[0], r.effect) for r in rows):
+        tried = sorted((r for r in rows if r.effect == effect and r.case.split()[0] == temp),
                        key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
-        marks = ", ".join(f"{r.injected:g} ({mark(r, False)}/{mark(r, True)})" for r in tried)
-        out.append(f"{effect}: {marks} → smallest named from the baseline: "
+        marks = ", ".join(f"{r.injected:g} ({mark(r, False)}/{mark(r, True)}; "
+                          f"{rel(r, False)}/{rel(r, True)})" for r in tried)
+        out.append(f"- {temp} {effect}: {marks} → smallest named from the baseline: "
                    f"{_smallest(tried, lambda r: _found(r, False))}, from the control's model: "
-                   f"{_smallest(tried, lambda r: _found(r, True))}")
+                   f"{_smallest(tried, lambda r: _found(r, True))}; relative to the control: "
+                   f"{_smallest(tried, lambda r: _found_relative(r, False))} / "
+                   f"{_smallest(tried, lambda r: _found_relative(r, True))}")
     return "\n".join(out)
 
 

@@ -35,10 +35,13 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    same structure, and it passes only when its validation gain on the records exceeds its gain
    on the control by the paired test (:func:`excess_improvement`): an effect that improves the
    control as much is the records' own effect, not what sets them apart;
-5. with ``swap``, once no candidate passes (at least two steps taken): each step is refitted
-   with each of the ``SWAP_POOL`` best other candidates of its round in its place (the others
-   kept) and replaced when the validation error is significantly lower (Bonferroni over the
-   alternatives tried); repeated until no swap (at most ``SWAP_PASSES`` passes);
+5. with ``swap``, once no candidate passes (at least two steps taken): each step but the last
+   is refitted with each of the ``SWAP_POOL`` best other candidates of its round (lowest
+   validation RMSE) in its place (the others kept) and replaced when the validation error is
+   significantly lower (the test of step 4, Bonferroni over the alternatives tried; with
+   ``control``, its excess too); repeated until no swap (at most ``SWAP_PASSES`` passes). The
+   last step is not swapped: the structures with an alternative in its place are the ones its
+   own round fitted;
 6. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
@@ -266,11 +269,10 @@ def improvement(before: FloatArray, after: FloatArray, alpha: float = ALPHA,
 @dataclass(frozen=True)
 class Excess:
     """A candidate's validation gain on the records against its gain on control records of the
-    same samples (the same records without the fault): per sample, the squared-error cut on
-    the records less the cut on the control, d_t; ``total`` Σd [report unit²-free: SI²], its
-    standard error from ``BATCHES`` batch sums (the same batch construction as
-    :func:`improvement`: autocorrelation and uneven noise counted), degrees of freedom and the
-    critical t (one-sided)."""
+    same samples (the same records without the fault): ``total`` the squared-error cut on the
+    records less the cut on the control [SI²], its standard error, degrees of freedom and the
+    critical t (one-sided). :func:`improvement`'s test extended to two changes: with no change
+    on the control it is that test exactly."""
 
     total: float
     se: float
@@ -279,7 +281,7 @@ class Excess:
 
     @property
     def t(self) -> float:
-        """Σd / se (positive: the candidate helps the records more than the control)."""
+        """total / se (positive: the candidate helps the records more than the control)."""
         return _ratio(self.total, self.se)
 
     @property
@@ -293,24 +295,39 @@ class Excess:
                 "significant": self.significant}
 
 
+def _noise_part(before: FloatArray, after: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The change δ = before − after and the residual's part e = before − β δ it leaves
+    (:class:`Improvement`; e = before for no change)."""
+    delta = before - after
+    sdd = float(np.dot(delta, delta))
+    if sdd <= 1e-30 * max(float(np.dot(before, before)), 1e-300):
+        return np.zeros_like(before), before
+    return delta, before - float(np.dot(before, delta)) / sdd * delta
+
+
 def excess_improvement(before: FloatArray, after: FloatArray, before_ctrl: FloatArray,
                        after_ctrl: FloatArray, alpha: float = ALPHA,
                        batches: int = BATCHES) -> Excess:
     """The paired test of a candidate's gain on the records (residual ``before`` → ``after``)
     against its gain on the control records (``before_ctrl`` → ``after_ctrl``, the same
-    samples): d_t = (before² − after²) − (before_ctrl² − after_ctrl²); var(Σd) is
-    B/(B−1) Σ_b (S_b − S̄)², S_b the batch sums (``batches`` consecutive batches)."""
+    samples), conditional on both changes δ, δ_c as :func:`improvement` is: the statistic is
+    Σ(before² − after²) − Σ(before_ctrl² − after_ctrl²) = 2⟨r, δ⟩ − |δ|² − (the same on the
+    control); its noise is 2 Σ (e δ − e_c δ_c), e and e_c the residuals' parts the changes
+    leave, var from B/(B−1) Σ_b W_b², W_b the ``batches`` batch sums of e δ − e_c δ_c."""
     arrays = [np.asarray(x, dtype=float) for x in (before, after, before_ctrl, after_ctrl)]
     if len({x.size for x in arrays}) != 1 or arrays[0].size < 4:
         raise ValueError(f"control residuals of {arrays[2].size} and {arrays[3].size} samples "
                          f"against {arrays[0].size} and {arrays[1].size}: the control must be "
                          "the same samples (at least 4)")
-    d = (arrays[0] ** 2 - arrays[1] ** 2) - (arrays[2] ** 2 - arrays[3] ** 2)
-    n_b = max(2, min(batches, d.size // 2))
-    sums = np.array([float(p.sum()) for p in np.array_split(d, n_b)])
-    dev = sums - sums.mean()
-    se = math.sqrt(n_b / (n_b - 1) * float(np.dot(dev, dev)))
-    return Excess(float(d.sum()), se, n_b - 1, critical_t(alpha, n_b - 1))
+    r0, r1, c0, c1 = arrays
+    total = float(np.dot(r0, r0) - np.dot(r1, r1) - np.dot(c0, c0) + np.dot(c1, c1))
+    delta, e = _noise_part(r0, r1)
+    delta_c, e_c = _noise_part(c0, c1)
+    w = e * delta - e_c * delta_c
+    n_b = max(2, min(batches, w.size // 2))
+    sums = np.array([float(p.sum()) for p in np.array_split(w, n_b)])
+    se = 2.0 * math.sqrt(n_b / (n_b - 1) * float(np.dot(sums, sums)))
+    return Excess(total, se, n_b - 1, critical_t(alpha, n_b - 1))
 
 #: Profile likelihood: the 95 % point of χ² with one degree of freedom, the first step (a
 #: fraction of the parameter's search range, in its fitted coordinate) and the most refits a side.
@@ -611,7 +628,7 @@ def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[Candi
     swaps: list[str] = []
     for _ in range(SWAP_PASSES):
         swapped = False
-        for k, step in enumerate(steps):
+        for k, step in enumerate(steps[:-1]):  # the last one's alternatives were its round
             chosen = {s.effect for s in steps}
             alts = [sc.effect for sc in sorted(step_rounds[k], key=lambda sc: sc.rmse)
                     if " + " not in sc.effect and sc.effect not in chosen][:SWAP_POOL]

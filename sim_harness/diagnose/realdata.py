@@ -18,8 +18,9 @@ of different mean current, VAL a third), a current offset, a current gain, an OC
 capacity fade injected one at a time, each against a control run on the same records, from the
 plain baseline and from the control's fitted model held fixed; the failing cases of a single
 CAL cycle (25 °C, CAL US06, VAL LA92, start SoC 1.0, 1 s, +0.08 and +0.03 A, both OCV routes);
-a current lag (the current channel leading the voltage by 1 s; 1 s records, CAL US06, VAL LA92
-at 25 and 0 °C); a detection sweep of smaller and larger sizes on the first record set; a
+a current lag (a 1 s first-order filter on the voltage channel; 0.5 s records, CAL US06, VAL
+LA92 at 25 and 0 °C); a detection sweep of smaller and larger sizes on the first record set of
+each temperature; each injection also named relative to its control (``blind.relative_mark``); a
 constant auxiliary load on two BMW i3 trip pairs. Prints the table, writes ``OUT/blind.json``,
 ``OUT/blind.md`` (the tables as Markdown) and ``OUT/blind_full_report.txt`` (one loop report
 with intervals and an untouched score record).
@@ -110,18 +111,22 @@ BLIND_SETS = {f"{t}_{k}": ([f"{t}_{a}" for a in cal], f"{t}_{v}")
                                   "B": (("Cycle_1", "US06"), "Cycle_2")}.items()}
 BLIND_SIZES = {"current_offset": 0.08, "current_gain": 1.05, "ocv_offset": 0.02,
                "capacity_fade": 0.95}
-# the detection sweep: sizes of each injection on the first record set (25 °C, set A)
+# the detection sweep: sizes of each injection on the first record set of each temperature
+# (set A; at 25 °C more sizes, at 10 and 0 °C one smaller and one larger than the matrix's)
 BLIND_SWEEP = {"current_offset": (0.005, 0.01, 0.02, 0.04), "current_gain": (1.01, 1.02, 1.1),
                "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.97, 0.9)}
+BLIND_SWEEP_COLD = {"current_offset": (0.02, 0.16), "current_gain": (1.02, 1.1),
+                    "ocv_offset": (0.01, 0.04), "capacity_fade": (0.97, 0.9)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
-# the current lag (a fast effect: 1 s records, one CAL cycle): per temperature (CAL, VAL), the
+# the current lag (a fast effect: 0.5 s records — in 1 s blocks a lag of one block is mostly
+# inside the block and looks like a smaller R0 —, one CAL cycle): per temperature (CAL, VAL), the
 # lag injected [s], and the smaller lags of the detection sweep (25 °C)
 BLIND_LAG_SETS = {"25C": ("25C_US06", "25C_LA92"), "0C": ("0C_US06", "0C_LA92")}
 BLIND_LAG_S = 1.0
 BLIND_LAG_SWEEP_S = (0.3, 0.5)
-BLIND_LAG_PERIOD_S = 1.0
+BLIND_LAG_PERIOD_S = 0.5
 BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
 #: the fast subset (``--fast``; the test suite): one record set, two injections, one trip pair
 BLIND_FAST: dict[str, tuple[str, ...]] = {"sets": ("25C_A",),
@@ -297,12 +302,15 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     from sim_harness.diagnose.battery_data import load_cell_data
     from sim_harness.diagnose.blind import (
         BATTERY_EFFECTS,
+        RELATIVE_MARKS,
         BlindRow,
         battery_case,
         format_counts,
         format_detection,
+        format_relative_counts,
         format_rows,
         markdown_rows,
+        relative_mark,
         vehicle_case,
     )
     from sim_harness.diagnose.core import MIN_GAIN_BATTERY, format_table, run_loop
@@ -380,9 +388,11 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         for effect, size in sizes.items():
             row, control = case(label, effect, size, make, cal, val, control)
             rows.append(row)
-        if any(r.effect != "current_lag" for r in sweep) or fast:
+        if fast or not name.endswith("_A"):
             continue
-        for effect, tried in BLIND_SWEEP.items():  # the detection sweep, first record set
+        # the detection sweep, the first record set of each temperature
+        for effect, tried in (BLIND_SWEEP if name.startswith("25C") else
+                              BLIND_SWEEP_COLD).items():
             for size in tried:
                 row, control = case(label, effect, size, make, cal, val, control)
                 sweep.append(row)
@@ -415,7 +425,9 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     say(format_rows(rows, "mV"))
     say(format_rows(vrows, "m/s"))
     say(format_counts(rows + sweep))
-    tables = [markdown_rows(rows), markdown_rows(vrows), format_counts(rows + sweep)]
+    say(format_relative_counts(rows + sweep))
+    tables = [markdown_rows(rows), markdown_rows(vrows), format_counts(rows + sweep),
+              format_relative_counts(rows + sweep)]
     if sweep:
         say("detection sweep (default --min-gain):")
         say(format_rows(sweep, "mV"))
@@ -427,7 +439,10 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     write_text_atomic(out / "blind.json", json.dumps(res, indent=1, ensure_ascii=False))
     write_text_atomic(out / "blind.md", "\n\n".join(tables) + "\n")
     clean_sets = {r.case: r.added_on_clean for r in rows + sweep}
-    return {"named": sum(r.ok_name for r in rows + vrows),
+    relative = {f"relative_{where}": {m: sum(relative_mark(r, top) == m for r in rows)
+                                      for m in RELATIVE_MARKS}
+                for where, top in (("from_baseline", False), ("on_control_model", True))}
+    return {**relative,"named": sum(r.ok_name for r in rows + vrows),
             "twin_accepted": sum(r.twin_ok for r in rows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
             "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
