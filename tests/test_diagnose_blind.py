@@ -400,3 +400,45 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     for case in ("25C_CAL_US06_HWFET_current_offset_0_08", "25C_CAL_US06_HWFET_capacity_fade_0_95"):
         for start in ("from_baseline", "on_control_model"):
             assert list((plots / case / start).glob("*.png")), (case, start)
+
+
+# ----------------------------------------------------------------------------- CLI: control
+def test_cli_control_records_name_the_fault_not_the_records_own_effect(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Records with an effect of their own (a slow diffusion branch) and a 0.2 A current offset
+    on top; the control is the same records without the offset: with --control-data/--validate
+    the loop names the offset, and the records' own effect shows no excess over the control;
+    a control that is not the same samples is refused in one line."""
+    pair = battery_pair(seed=11, hidden=("slow_diffusion",))
+    ocv_table_2d = _ocv()
+    files = {}
+    for name, rec in (("cal", pair.cal), ("val", pair.val)):
+        for tag, r in (("ctrl", rec), ("inj", inject_battery(rec, "current_offset", 0.2,
+                                                              ocv_table_2d, CAPACITY_AH))):
+            files[f"{name}_{tag}"] = tmp_path / f"{name}_{tag}.csv"
+            write_cell_csv(files[f"{name}_{tag}"], r.time_s, r.current_a, r.voltage_v,
+                           r.temperature_c)
+    ocv = write_ocv_csv(tmp_path / "ocv.csv")
+    out = tmp_path / "out.json"
+    common = ["diagnose", "battery", "--data", str(files["cal_inj"]), "--validate",
+              str(files["val_inj"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
+              "--max-steps", "1", "--quiet", "--json", str(out)]
+    assert main([*common, "--control-data", str(files["cal_ctrl"]), "--control-validate",
+                 str(files["val_ctrl"])]) == 0
+    capsys.readouterr()
+    rep = json.loads(out.read_text())
+    assert [s["effect"] for s in rep["steps"]] == ["current_sensor_offset"]
+    first = {c["effect"]: c for c in rep["candidates"][0]}
+    assert first["current_sensor_offset"]["excess_over_control"]["significant"] is True
+    assert first["slow_diffusion"]["excess_over_control"]["significant"] is False
+    assert rep["inputs"]["control_validate"] == [str(files["val_ctrl"])]
+    short = tmp_path / "val_short.csv"
+    half = pair.val.time_s.size // 2
+    write_cell_csv(short, pair.val.time_s[:half], pair.val.current_a[:half],
+                   pair.val.voltage_v[:half], pair.val.temperature_c[:half])
+    assert main([*common, "--control-data", str(files["cal_ctrl"]), "--control-validate",
+                 str(short)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--control-validate" in err and "same records" in err
+    assert main([*common, "--control-data", str(files["cal_ctrl"])]) == 2
+    assert "go together" in capsys.readouterr().err

@@ -74,13 +74,17 @@ def _common(parser: argparse.ArgumentParser, many: bool = False,
                         help="fraction of validation RMSE a candidate must cut, beside the"
                         " significance test (default: battery 0.02, thermal and vehicle 0.10)")
     parser.add_argument("--max-steps", type=int, default=None, help="most effects added (3)")
+    parser.add_argument("--swap", action="store_true",
+                        help="after the greedy loop, refit each step but the last with each of "
+                        "the best other candidates of its round in its place and keep a swap "
+                        "that lowers the validation error significantly (costs a few fits)")
     add_quiet_option(parser, also="print only the table")
 
 
 #: ``diagnose battery`` options of the residual loop (required: the first four) and of --budget.
 _LOOP_REQUIRED = ("data", "ocv", "capacity_ah", "json")
 _LOOP_ONLY = ("data", "ocv", "capacity_ah", "save_params", "initial_soc", "score", "plots",
-              "min_gain", "max_steps", "choose_by")
+              "min_gain", "max_steps", "choose_by", "swap", "control_data", "control_validate")
 _BUDGET_ONLY = ("knee_s", "edge_step_a", "current_bins")
 
 
@@ -122,6 +126,16 @@ def _battery_args(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--current-bins", action="store_true",
                         help="also the mean error per bin of the model current")
     _score_option(parser, (".csv", ".mat"), "cell record")
+    control = parser.add_argument_group(
+        "control records (the same records without the fault looked for: a candidate counts "
+        "only when it helps --validate significantly more than --control-validate)")
+    control.add_argument("--control-data", default=None, nargs="+",
+                         type=InputFile(".csv", ".mat", what="record"),
+                         help="calibration records of the control (with --control-validate)")
+    control.add_argument("--control-validate", default=None, nargs="+",
+                         type=InputFile(".csv", ".mat", what="record"),
+                         help="validation records of the control: the --validate records' "
+                         "samples without the fault, one per --validate record")
 
 
 def _score_option(parser: argparse.ArgumentParser, suffixes: tuple[str, ...], what: str) -> None:
@@ -169,6 +183,8 @@ def _loop_kwargs(args: argparse.Namespace, min_gain: float | None = None) -> dic
         kw["min_gain"] = args.min_gain
     if getattr(args, "choose_by", None) is not None:
         kw["choose_by"] = args.choose_by
+    if args.swap:
+        kw["swap"] = True
     if args.max_steps is not None:
         if args.max_steps < 0:
             raise InputError(f"--max-steps {args.max_steps}: expected ≥ 0")
@@ -281,11 +297,28 @@ def _run_loop_battery(args: argparse.Namespace) -> int:
         raise InputError(f"--initial-soc {args.initial_soc}: expected a fraction 0..1")
     problem = BatteryProblem(cal, val, ocv.soc, ocv.ocv_v, q, base,
                              initial_soc=args.initial_soc, scores=scores)
+    loop_kw = _loop_kwargs(args, MIN_GAIN_BATTERY)
+    if (args.control_data is None) != (args.control_validate is None):
+        raise InputError("--control-data and --control-validate go together (the control's "
+                         "calibration and validation records)")
+    if args.control_data is not None:
+        ctrl_val = [load_cell_data(p, q, v_min, period) for p in args.control_validate]
+        if [int(r.mask.sum()) for r in ctrl_val] != [int(r.mask.sum()) for r in val]:
+            raise InputError(
+                "--control-validate: samples per record "
+                f"{[int(r.mask.sum()) for r in ctrl_val]}, --validate "
+                f"{[int(r.mask.sum()) for r in val]}: expected the same records (one per "
+                "--validate record, the same samples) without the fault")
+        if loop_kw.get("choose_by", "pooled") != "pooled":
+            raise InputError("--control-data: only with --choose-by pooled")
+        loop_kw["control"] = BatteryProblem(
+            [load_cell_data(p, q, v_min, period) for p in args.control_data], ctrl_val,
+            ocv.soc, ocv.ocv_v, q, base, initial_soc=args.initial_soc)
 
     def one_or_list(items: list[str]) -> str | list[str]:
         return items[0] if len(items) == 1 else items
 
-    result = run_loop(problem, **_loop_kwargs(args, MIN_GAIN_BATTERY))
+    result = run_loop(problem, **loop_kw)
     if args.save_params:
         params = result.final.params
         from dataclasses import replace
@@ -307,7 +340,10 @@ def _run_loop_battery(args: argparse.Namespace) -> int:
                                            "ocv": args.ocv, "capacity_ah": q,
                                            "params": args.params,
                                            "initial_soc": args.initial_soc,
-                                           "score": args.score})
+                                           "score": args.score,
+                                           **({"control_data": args.control_data,
+                                               "control_validate": args.control_validate}
+                                              if args.control_data else {})})
 
 
 def _run_thermal(args: argparse.Namespace) -> int:
