@@ -20,10 +20,14 @@ from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import (
+    BlindRow,
     battery_case,
     false_positives,
+    format_detection,
+    format_relative_counts,
     gain_or_capacity,
     inject_battery,
+    relative_mark,
     twin_test,
 )
 from sim_harness.diagnose.core import run_loop
@@ -442,3 +446,33 @@ def test_cli_control_records_name_the_fault_not_the_records_own_effect(
     assert err.count("\n") == 0 and "--control-validate" in err and "same records" in err
     assert main([*common, "--control-data", str(files["cal_ctrl"])]) == 2
     assert "go together" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- tables
+def _row(case: str, size: float, relative: str, on_control: str, **kw: object) -> BlindRow:
+    return BlindRow(case=case, effect="current_offset", injected=size, fitted=size,
+                    named_control=(), named_injected=(), ok_name=False, ok_size=True,
+                    rmse_control=1.0, rmse_baseline=1.0, rmse_final=1.0, relative=relative,
+                    relative_on_control=on_control, **kw)  # type: ignore[arg-type]
+
+
+def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
+    """exact / twin / wrong / nothing relative to the control, counted per injection, and the
+    smallest size named per temperature (every larger size named too)."""
+    rows = [_row("25C A", 0.01, "", "ocv_offset"),
+            _row("25C A", 0.02, "current_sensor_offset", "current_sensor_offset"),
+            _row("25C A", 0.08, "current_sensor_offset", "current_sensor_offset"),
+            _row("0C A", 0.02, "", ""), _row("0C A", 0.08, "", "current_sensor_offset")]
+    assert [relative_mark(r, False) for r in rows] == ["nothing", "exact", "exact", "nothing",
+                                                        "nothing"]
+    assert relative_mark(rows[0], True) == "wrong"
+    counts = format_relative_counts(rows)
+    assert "| current_offset | 5 | 2 / 0 / 0 / 3 | 3 / 0 / 1 / 1 |" in counts
+    lines = format_detection(rows).splitlines()
+    assert len(lines) == 2 and lines[0].startswith("- 25C current_offset")
+    assert lines[0].endswith("relative to the control: 0.02 / 0.02")
+    assert lines[1].endswith("relative to the control: none of these / 0.08")
+    fade = replace(rows[1], effect="capacity_fade", relative="current_sensor_gain",
+                   separable=False)
+    assert relative_mark(fade, False) == "twin"
+    assert relative_mark(replace(fade, separable=True), False) == "wrong"
