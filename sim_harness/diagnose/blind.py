@@ -41,6 +41,11 @@ one injection that uses a model. The loop runs on the injected records twice:
   drop and a capacity fade does not: the loop itself tells them apart there, and only the
   exact name is accepted.
 
+Each case is also named **relative to the control** (``relative_mark``): of the loop's first
+round, the candidate ``core.relative_choice`` picks — one whose validation cut on the injected
+records exceeds its cut on the clean ones by the paired test (the control run's own first round:
+no extra fit) — marked exact, twin, wrong or nothing.
+
 From the plain baseline gain and capacity fade give the same voltage once the resistances are
 refitted (docs/diagnose.md): either name is accepted, and they are told apart by the IR drop:
 a gain scales the IR drop per measured ampere (R0 × fitted gain) by 1/k against the control, a
