@@ -43,6 +43,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check controller sim_harness tests tools
 	$(VENV)/bin/mypy
 	$(VENV)/bin/mypy tools
+	$(VENV)/bin/mypy --explicit-package-bases tests
 
 bench: compile .venv-bench/.installed .venv-car/.installed
 	$(VENV)/bin/powerctl bench --json bench.json --car-python .venv-car/bin/python

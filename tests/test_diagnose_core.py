@@ -76,7 +76,7 @@ class FakeProblem:
 def test_offsetting_pair_is_added_as_two_steps_with_the_pair_fit_parameters() -> None:
     rmse = {frozenset(): 1.0, frozenset("a"): 1.10, frozenset("b"): 1.05, frozenset("c"): 0.98,
             frozenset("ab"): 0.50}
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1, "c": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1, "c": 1}), max_steps=3, min_gain=0.10)
     assert [s.effect for s in res.steps] == ["b", "a"]  # b: the better of the two alone
     first, second = res.steps
     assert first.rmse_before == 1.0 and abs(first.rmse_after - 1.05) < 1e-9  # honest: worse
@@ -89,10 +89,10 @@ def test_offsetting_pair_is_added_as_two_steps_with_the_pair_fit_parameters() ->
 def test_two_small_effects_do_not_pass_as_a_pair() -> None:
     """Each gains under 10 %; together 15 % < the two-step bar 19 %: nothing is added."""
     rmse = {frozenset(): 1.0, frozenset("a"): 0.93, frozenset("b"): 0.92, frozenset("ab"): 0.85}
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)
     assert res.steps == []
     rmse[frozenset("ab")] = 0.80  # 20 % > 19 %: now it passes
-    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 1, "b": 1}), max_steps=3, min_gain=0.10)
     assert [s.effect for s in res.steps] == ["b", "a"]
 
 
@@ -101,7 +101,7 @@ def test_a_passing_single_wins_over_a_lower_bic_candidate_that_misses_the_gain_b
     BIC: a is added; b alone would have stopped the loop."""
     rmse = {frozenset(): 1.0, frozenset("a"): 0.80, frozenset("b"): 0.905,
             frozenset("ab"): 0.80}
-    res = run_loop(FakeProblem(rmse, {"a": 4, "b": 0}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
+    res = run_loop(FakeProblem(rmse, {"a": 4, "b": 0}), max_steps=1, min_gain=0.10)
     scores = {s.effect: s for s in res.rounds[0]}
     assert scores["b"].bic < scores["a"].bic  # the quirk the rule must not fall for
     assert [s.effect for s in res.steps] == ["a"]
@@ -110,7 +110,7 @@ def test_a_passing_single_wins_over_a_lower_bic_candidate_that_misses_the_gain_b
 def test_no_pair_search_without_room_for_two_steps() -> None:
     rmse = {frozenset(): 1.0, frozenset("ab"): 0.3}
     prob = FakeProblem(rmse, {"a": 1, "b": 1}, default_rmse=1.2)
-    res = run_loop(prob, max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
+    res = run_loop(prob, max_steps=1, min_gain=0.10)
     assert res.steps == [] and ("a", "b") not in prob.fits
 
 
@@ -145,14 +145,14 @@ def test_per_record_choice_lets_the_small_error_record_count() -> None:
     8 % on the large record only and is refused either way."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (4.0, 0.5), frozenset("b"): (3.68, 1.0),
             frozenset("kb"): (3.68, 0.5)}
-    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)
     assert pooled.steps == []
-    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
+    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,
                     choose_by="per-record", min_gain=0.10)
     assert [s.effect for s in each.steps] == ["k"] and each.choose_by == "per-record"
     k = next(c for c in each.rounds[0] if c.effect == "k")
     assert np.allclose(k.record_rmse, (4.0, 0.5), rtol=1e-3)
-    report = report_dict(TwoRecordProblem(rmse, {"k": 1, "b": 1}), each)  # type: ignore[arg-type]
+    report = report_dict(TwoRecordProblem(rmse, {"k": 1, "b": 1}), each)
     assert report["choose_by"] == "per-record"
     assert report["candidates"][0][0]["record_rmse"] is not None
     assert np.allclose(report["steps"][0]["record_rmse"], (4.0, 0.5), rtol=1e-3)
@@ -162,7 +162,7 @@ def test_per_record_choice_refuses_an_effect_that_makes_the_pooled_error_worse()
     """w halves the small record's error but adds 10 % to the large one: a per-record mean of
     +20 %, yet the pooled RMSE and BIC rise, so it is not added."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("w"): (4.4, 0.5)}
-    res = run_loop(TwoRecordProblem(rmse, {"w": 1}), max_steps=1,  # type: ignore[arg-type]
+    res = run_loop(TwoRecordProblem(rmse, {"w": 1}), max_steps=1,
                    choose_by="per-record", min_gain=0.10)
     assert res.steps == []
     w = res.rounds[0][0]
@@ -173,8 +173,8 @@ def test_per_record_choice_ranks_by_the_mean_record_cut() -> None:
     """Both pass; b has the lower pooled BIC (it cuts the large record), k the larger mean cut
     per record: pooled adds b, per record adds k."""
     rmse = {frozenset(): (4.0, 1.0), frozenset("k"): (3.4, 0.3), frozenset("b"): (2.8, 1.0)}
-    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)  # type: ignore[arg-type]
-    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,  # type: ignore[arg-type]
+    pooled = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1, min_gain=0.10)
+    each = run_loop(TwoRecordProblem(rmse, {"k": 1, "b": 1}), max_steps=1,
                     choose_by="per-record", min_gain=0.10)
     assert [s.effect for s in pooled.steps] == ["b"]
     assert [s.effect for s in each.steps] == ["k"]
@@ -182,9 +182,9 @@ def test_per_record_choice_ranks_by_the_mean_record_cut() -> None:
 
 def test_per_record_choice_needs_records() -> None:
     with pytest.raises(ValueError, match="per-record"):
-        run_loop(FakeProblem({}, {"a": 1}), choose_by="per-record")  # type: ignore[arg-type]
+        run_loop(FakeProblem({}, {"a": 1}), choose_by="per-record")
     with pytest.raises(ValueError, match="choose_by"):
-        run_loop(FakeProblem({}, {"a": 1}), choose_by="median")  # type: ignore[arg-type]
+        run_loop(FakeProblem({}, {"a": 1}), choose_by="median")
 
 
 # ----------------------------------------------------------------------------- significance
@@ -237,16 +237,16 @@ def test_a_small_cut_is_added_when_significant_and_refused_when_it_is_noise() ->
     base = 0.35 * SLOW + error
     now = float(np.sqrt(np.mean(base**2)))
     other = _ar1(0.7, 4) * (0.97 * now)
-    res = run_loop(ArrayProblem({frozenset(): base, frozenset("n"): other},  # type: ignore[arg-type]
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("n"): other},
                                 {"n": 1}), max_steps=1, min_gain=0.02)
     test = res.rounds[0][0].test
     assert res.steps == [] and test is not None and not test.significant
-    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},  # type: ignore[arg-type]
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},
                                 {"s": 1}), max_steps=1, min_gain=0.02)
     assert [s.effect for s in res.steps] == ["s"] and res.steps[0].test is not None
     step = res.steps[0]
     assert 0.95 * step.rmse_before < step.rmse_after < 0.98 * step.rmse_before
-    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},  # type: ignore[arg-type]
+    res = run_loop(ArrayProblem({frozenset(): base, frozenset("s"): error},
                                 {"s": 1}), max_steps=1, min_gain=0.10)
     assert res.steps == []  # --min-gain still applies beside the test
 
@@ -258,11 +258,11 @@ def test_candidates_within_noise_of_the_best_are_listed_as_indistinguishable() -
     residuals = {frozenset(): base, frozenset("a"): NOISE[0] + 0.02 * NOISE[1],
                  frozenset("b"): NOISE[0] + 0.02 * NOISE[2], frozenset("c"): 0.5 * SLOW + NOISE[0]}
     prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1})
-    res = run_loop(prob, max_steps=1)  # type: ignore[arg-type]
+    res = run_loop(prob, max_steps=1)
     (step,) = res.steps
     other = ({"a", "b"} - {step.effect}).pop()
     assert step.effect in {"a", "b"} and set(step.indistinguishable) == {other}
-    rep = report_dict(prob, res)  # type: ignore[arg-type]
+    rep = report_dict(prob, res)
     assert set(rep["steps"][0]["indistinguishable"]) == {other}
     assert rep["steps"][0]["significance"]["significant"] is True
 
@@ -276,15 +276,15 @@ def test_swap_pass_replaces_a_step_the_greedy_order_chose_wrong() -> None:
                  frozenset("ab"): 0.4 * SLOW + NOISE[0], frozenset("ac"): 0.45 * SLOW + NOISE[0],
                  frozenset("bc"): NOISE[0]}
     prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1})
-    greedy = run_loop(prob, max_steps=2, min_gain=0.02)  # type: ignore[arg-type]
+    greedy = run_loop(prob, max_steps=2, min_gain=0.02)
     assert [s.effect for s in greedy.steps] == ["a", "b"] and greedy.swaps == []
-    res = run_loop(prob, max_steps=2, min_gain=0.02, swap=True)  # type: ignore[arg-type]
+    res = run_loop(prob, max_steps=2, min_gain=0.02, swap=True)
     assert set(res.final.effects) == {"b", "c"} and [s.effect for s in res.steps] == ["c", "b"]
     assert len(res.swaps) == 1 and res.swaps[0].startswith("a → c")
     assert "swapped in for a" in res.steps[0].evidence
     assert np.allclose(res.final_residual, NOISE[0])
     assert res.steps[-1].rmse_after == pytest.approx(float(np.sqrt(np.mean(NOISE[0] ** 2))))
-    assert report_dict(prob, res)["swaps"] == res.swaps  # type: ignore[arg-type]
+    assert report_dict(prob, res)["swaps"] == res.swaps
 
 
 def test_swap_pass_keeps_the_steps_when_no_alternative_is_significantly_better() -> None:
@@ -292,7 +292,7 @@ def test_swap_pass_keeps_the_steps_when_no_alternative_is_significantly_better()
     residuals = {frozenset(): SLOW + NOISE[0], frozenset("a"): 0.5 * SLOW + NOISE[0],
                  frozenset("b"): 0.8 * SLOW + NOISE[0], frozenset("c"): 0.8 * SLOW + NOISE[0],
                  frozenset("ab"): NOISE[0], frozenset("bc"): NOISE[0] + 0.01 * NOISE[1]}
-    res = run_loop(ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1}),  # type: ignore[arg-type]
+    res = run_loop(ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1}),
                    max_steps=2, min_gain=0.02, swap=True)
     assert [s.effect for s in res.steps] == ["a", "b"] and res.swaps == []
 
@@ -320,15 +320,15 @@ def test_control_records_keep_the_loop_from_naming_the_records_own_effect() -> N
     control = {frozenset(): SLOW + NOISE[1], frozenset(["own"]): NOISE[1],
                frozenset(["fault"]): SLOW + NOISE[1]}
     extra = {"own": 1, "fault": 1}
-    plain = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02)  # type: ignore[arg-type]
+    plain = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02)
     assert [s.effect for s in plain.steps] == ["own"]
-    rel = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02,  # type: ignore[arg-type]
-                   control=ArrayProblem(control, extra))  # type: ignore[arg-type]
+    rel = run_loop(ArrayProblem(records, extra), max_steps=1, min_gain=0.02,
+                   control=ArrayProblem(control, extra))
     assert [s.effect for s in rel.steps] == ["fault"]
     scores = {c.effect: c for c in rel.rounds[0]}
     assert scores["own"].excess is not None and not scores["own"].excess.significant
     assert scores["fault"].excess is not None and scores["fault"].excess.significant
-    ctrl_run = run_loop(ArrayProblem(control, extra), max_steps=1, min_gain=0.02)  # type: ignore[arg-type]
+    ctrl_run = run_loop(ArrayProblem(control, extra), max_steps=1, min_gain=0.02)
     chosen = relative_choice(plain.rounds[0], plain.baseline_residual, ctrl_run.rounds[0],
                              ctrl_run.baseline_residual, min_gain=0.02)
     assert chosen is not None and chosen.effect == "fault"
@@ -336,8 +336,8 @@ def test_control_records_keep_the_loop_from_naming_the_records_own_effect() -> N
                            ctrl_run.baseline_residual, min_gain=0.02)
     assert same is None  # the clean control against itself: nothing, by construction
     with pytest.raises(ValueError, match="pooled"):
-        run_loop(ArrayProblem(records, extra), choose_by="per-record",  # type: ignore[arg-type]
-                 control=ArrayProblem(control, extra))  # type: ignore[arg-type]
+        run_loop(ArrayProblem(records, extra), choose_by="per-record",
+                 control=ArrayProblem(control, extra))
 
 
 def test_excess_test_without_a_change_on_the_control_is_the_loops_own_test() -> None:

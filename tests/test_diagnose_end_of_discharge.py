@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -75,7 +76,7 @@ def _pattern_record(params: CellParameters, name: str, levels: list[float],
     return CellData(name, t, current, sim.voltage_v, temp, np.ones(n, dtype=bool))
 
 
-def _given_file_problem(**ext: float) -> tuple[BatteryProblem, CellParameters]:
+def _given_file_problem(**ext: Any) -> tuple[BatteryProblem, CellParameters]:
     """CAL and VAL from the pulse-test 2RC file with the hidden extensions, the file itself
     as the loop's given model (start SoC known: full)."""
     params = load_cell_parameters(PARAMS_2RC)

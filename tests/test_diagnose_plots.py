@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -52,10 +53,11 @@ def _vehicle() -> VehicleProblem:
 
 def test_every_regressor_has_a_unit() -> None:
     setup, cal, val = thermal_pair(1, (), CONFIG, duration_s=300.0)
-    thermal = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
-    for problem in (_battery(), _vehicle(), thermal):
-        fitted = problem.fit((), None)  # type: ignore[attr-defined]
-        missing = set(problem.regressors(fitted)) - set(REGRESSOR_UNITS)  # type: ignore[attr-defined]
+    thermal = ThermalProblem(cal, val, setup)
+    problems: tuple[Any, ...] = (_battery(), _vehicle(), thermal)
+    for problem in problems:
+        fitted = problem.fit((), None)
+        missing = set(problem.regressors(fitted)) - set(REGRESSOR_UNITS)
         assert not missing, (type(problem).__name__, missing)
 
 

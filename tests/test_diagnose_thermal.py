@@ -30,7 +30,7 @@ CONFIG = str(Path(__file__).resolve().parents[1] / "config" / "et17.toml")
 def _run(seed: int, hidden: tuple[str, ...],
          max_steps: int = 3) -> tuple[list[str], float, float, dict[str, float]]:
     setup, cal, val = thermal_pair(seed, hidden, CONFIG, duration_s=1200.0)
-    res = run_loop(ThermalProblem(cal, val, setup), max_steps=max_steps)  # type: ignore[arg-type]
+    res = run_loop(ThermalProblem(cal, val, setup), max_steps=max_steps)
     final = res.steps[-1].rmse_after if res.steps else res.baseline_stats.rmse
     return [s.effect for s in res.steps], res.baseline_stats.rmse, final, res.final.values
 
@@ -99,8 +99,8 @@ def _write(path: Path, d: ThermalData) -> None:
 def test_cli_contract_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _, cal, val = thermal_pair(4, ("iron_loss",), CONFIG, duration_s=800.0)
     c, v, out = tmp_path / "cal.csv", tmp_path / "val.csv", tmp_path / "out.json"
-    _write(c, cal)  # type: ignore[arg-type]
-    _write(v, val)  # type: ignore[arg-type]
+    _write(c, cal)
+    _write(v, val)
     motor = tmp_path / "motor.toml"
     code = main(["diagnose", "thermal", "--data", str(c), "--validate", str(v), "--config",
                  CONFIG, "--json", str(out), "--max-steps", "1", "--quiet",
@@ -153,7 +153,7 @@ def test_diagnosed_model_runs_in_the_controller(tmp_path: Path) -> None:
     setup, cal, val = thermal_pair(5, ("iron_loss", "ambient_exchange"), CONFIG,
                                    duration_s=1200.0)
     assert isinstance(val, ThermalData)
-    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    problem = ThermalProblem(cal, val, setup)
     res = run_loop(problem, max_steps=1)
     fitted = problem.fit(("iron_loss", "ambient_exchange"), res.baseline)
     rmse = float(np.sqrt(np.mean(problem.residual(fitted) ** 2)))
@@ -186,7 +186,7 @@ def test_motor_file_writer_handles_other_layouts(tmp_path: Path) -> None:
     motor.write_text(text, encoding="utf-8")
     setup = dataclasses.replace(setup, params=load_motor_thermal_parameters(motor))
     cal = dataclasses.replace(cal, name=str(tmp_path / "cal_\u00e9\U0001F600.csv"))
-    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    problem = ThermalProblem(cal, val, setup)
     fitted = problem.fit(("iron_loss",), problem.fit((), None))
     out = write_motor_file(problem, fitted, tmp_path / "diagnosed.toml")
     params = load_motor_thermal_parameters(out)
@@ -200,7 +200,7 @@ def test_loop_final_model_runs_in_the_controller(tmp_path: Path) -> None:
     """The loop's own final model (it names the hidden iron loss) through the same file."""
     setup, cal, val = thermal_pair(1, ("iron_loss",), CONFIG, duration_s=1200.0)
     assert isinstance(val, ThermalData)
-    problem = ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+    problem = ThermalProblem(cal, val, setup)
     res = run_loop(problem, max_steps=1)
     assert res.final.effects == ("iron_loss",)
     path = write_motor_file(problem, res.final, tmp_path / "emrax_diagnosed.toml")

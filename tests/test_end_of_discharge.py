@@ -9,6 +9,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ ALL = {"surface_drop_s": 180.0, "surface_tau_s": 35.0, "surface_activation_k": 3
        "charge_r0_ratio": 0.9, "charge_r0_ratio_empty": 0.35, "charge_r0_ramp_soc": 0.2}
 
 
-def _with(params: CellParameters, **kw: float) -> CellParameters:
+def _with(params: CellParameters, **kw: Any) -> CellParameters:
     ext = params.extensions or CellExtensions()
     return replace(params, extensions=replace(ext, **kw))
 
@@ -349,11 +350,11 @@ def test_large_surface_term_lowers_the_discharge_limit_near_empty() -> None:
     limits = {}
     for soc in (0.08, 0.6):
         got = []
-        for cell in (p, p0):
-            solver = BatteryHorizonSolver(cell)
+        for params in (p, p0):
+            solver = BatteryHorizonSolver(params)
             dz0 = 0.01  # drawn from recent driving
             i_lim, _ = solver.solve(soc, 25.0, [0.0, 0.0], 10.0, v_min, True, cap, 2.0, 0.01,
-                                    dz0 if cell is p else 0.0)
+                                    dz0 if params is p else 0.0)
             got.append(i_lim)
         limits[soc] = got
     low_with, low_without = limits[0.08]
@@ -362,7 +363,8 @@ def test_large_surface_term_lowers_the_discharge_limit_near_empty() -> None:
     assert mid_without - mid_with < low_without - low_with, limits
     # and with the surface state the voltage bound holds at the limit, in the exact model
     cell = EcmCell(p, 0.08, [0.0, 0.0])
-    cell._ext.surface_drop = 0.01  # type: ignore[union-attr]
+    assert cell._ext is not None
+    cell._ext.surface_drop = 0.01
     cell.step(low_with, 25.0, 10.0)
     assert cell.terminal_voltage(low_with, 25.0) >= v_min - 1e-3
 
@@ -483,8 +485,8 @@ def test_validate_limits_windows_start_from_the_estimators_surface_state(tmp_pat
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["time_s", "current_a", "voltage_v", "temperature_c", "soc"])
-        for row in zip(t, i, sim.voltage_v, [25.0] * t.size, sim.soc, strict=True):
-            w.writerow([f"{x:.6f}" for x in row])
+        for sample in zip(t, i, sim.voltage_v, [25.0] * t.size, sim.soc, strict=True):
+            w.writerow([f"{x:.6f}" for x in sample])
     settings = load_settings(CONFIG_ET17)
     record = load_record(path)
     windows = record_windows(params, settings, record, LimitsOptions(tick_stride=211))

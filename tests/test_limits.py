@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.battery.ecm import EcmCell
-from controller.battery.params import load_cell_parameters
-from controller.limits.calculator import MotorInputs, PackInputs, PredictiveLimitCalculator
+from controller.battery.params import CellParameters, load_cell_parameters
+from controller.config.settings import Settings
+from controller.limits.calculator import (
+    LimitOutput,
+    MotorInputs,
+    PackInputs,
+    PredictiveLimitCalculator,
+)
 from controller.limits.reasons import Reason, Status
+from tests.can_helpers import decode_signals, load_dbc
 from tests.conftest import REPO
 
 
@@ -27,7 +35,7 @@ class FixedMotor:
 
 
 @pytest.fixture(scope="module")
-def cell():  # type: ignore[no-untyped-def]
+def cell() -> CellParameters:
     return load_cell_parameters(REPO / "config" / "cells" / "molicel_p50b.json")
 
 
@@ -47,12 +55,12 @@ def _pack(soc: float = 0.6, temp_c: float = 25.0, v_rc: float = 0.0, **kw: float
 
 
 def _compute(
-    settings_,
-    cell,
+    settings_: Settings,
+    cell: CellParameters,
     pack: PackInputs,
     motors: list[float] | None = None,
     calc: PredictiveLimitCalculator | None = None,
-):  # type: ignore[no-untyped-def]
+) -> LimitOutput:
     calc = calc or PredictiveLimitCalculator(settings_, cell)
     m = [MotorInputs(source=FixedMotor(a), fault=Reason.NONE) for a in (motors or [500.0, 500.0])]
     # dt large: the slew limiter lets the first call reach its target (fresh calculator).
@@ -60,7 +68,7 @@ def _compute(
 
 
 def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
-    et17_settings, cell
+    et17_settings: Settings, cell: CellParameters
 ) -> None:
     """Holding the limit from the SoC estimate ends with V − k·σ_V within 1 % above V_min
     (σ_V from the OCV slope at the end SoC and the cell file's model-error term)."""
@@ -97,7 +105,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     dv=st.floats(0.0, 0.05),
 )
 def test_limits_are_monotone_and_bounded(
-    et17_settings, cell, soc, temp, v_rc, dsoc, dtemp, dv
+    et17_settings: Settings, cell: CellParameters, soc: float, temp: float, v_rc: float,
+    dsoc: float, dtemp: float, dv: float,
 ) -> None:
     lim = et17_settings.limits
     h = lim.horizons_s.index(lim.published_horizon_s)
@@ -119,7 +128,7 @@ def test_limits_are_monotone_and_bounded(
     assert all(0.0 <= m <= et17_settings.motor.max_current_a for m in out.motor_current_a)
 
 
-def test_at_vmin_the_discharge_limit_is_zero(et17_settings, cell) -> None:
+def test_at_vmin_the_discharge_limit_is_zero(et17_settings: Settings, cell: CellParameters) -> None:
     v_min = et17_settings.battery.pack_voltage_min_v / et17_settings.battery.n_series
     soc = 0.5
     # Polarisation that puts the rest voltage exactly at V_min.
@@ -129,13 +138,15 @@ def test_at_vmin_the_discharge_limit_is_zero(et17_settings, cell) -> None:
     assert out.discharge_reason is Reason.VOLTAGE_MIN
 
 
-def test_soc_floor_gives_the_limp_current(et17_settings, cell) -> None:
+def test_soc_floor_gives_the_limp_current(et17_settings: Settings, cell: CellParameters) -> None:
     out = _compute(et17_settings, cell, _pack(soc=0.05, v_rc=-0.2))  # voltage fine, SoC low
     assert out.discharge_current_a == pytest.approx(et17_settings.limits.limp_discharge_current_a)
     assert out.discharge_reason is Reason.SOC_MIN
 
 
-def test_uncertainty_makes_limits_more_conservative(et17_settings, cell) -> None:
+def test_uncertainty_makes_limits_more_conservative(
+    et17_settings: Settings, cell: CellParameters
+) -> None:
     sure = _compute(et17_settings, cell, _pack(soc=0.15, soc_sigma=0.005))
     unsure = _compute(et17_settings, cell, _pack(soc=0.15, soc_sigma=0.03))
     assert unsure.discharge_current_a < sure.discharge_current_a
@@ -153,7 +164,9 @@ def test_uncertainty_makes_limits_more_conservative(et17_settings, cell) -> None
     ],
 )
 def test_reason_code_in_single_constraint_scenarios(
-    et17_settings, cell, pack_kw, settings_kw, motors, expected_dis, expected_motor
+    et17_settings: Settings, cell: CellParameters, pack_kw: dict[str, float],
+    settings_kw: dict[str, Any], motors: list[float], expected_dis: Reason,
+    expected_motor: Reason | None,
 ) -> None:
     s = et17_settings
     if settings_kw:
@@ -165,7 +178,7 @@ def test_reason_code_in_single_constraint_scenarios(
     assert out.status is Status.OK
 
 
-def test_charge_reasons_near_full(et17_settings, cell) -> None:
+def test_charge_reasons_near_full(et17_settings: Settings, cell: CellParameters) -> None:
     out = _compute(et17_settings, cell, _pack(soc=0.999))
     assert out.charge_reason in (Reason.SOC_MAX, Reason.VOLTAGE_MAX)
     assert out.charge_current_a < 5.0
@@ -173,7 +186,9 @@ def test_charge_reasons_near_full(et17_settings, cell) -> None:
     assert out.charge_reason in (Reason.CELL_CURRENT, Reason.HARDWARE_PACK)
 
 
-def test_fault_gives_safe_values_and_recovery_is_slew_limited(et17_settings, cell) -> None:
+def test_fault_gives_safe_values_and_recovery_is_slew_limited(
+    et17_settings: Settings, cell: CellParameters
+) -> None:
     calc = PredictiveLimitCalculator(et17_settings, cell)
     motors = [MotorInputs(source=FixedMotor(500.0), fault=Reason.NONE) for _ in range(2)]
     pack = _pack(soc=0.8)
@@ -194,7 +209,7 @@ def test_fault_gives_safe_values_and_recovery_is_slew_limited(et17_settings, cel
     assert out.discharge_reason is Reason.HARDWARE_PACK
 
 
-def test_reason_hysteresis_stops_flapping(et17_settings, cell) -> None:
+def test_reason_hysteresis_stops_flapping(et17_settings: Settings, cell: CellParameters) -> None:
     calc = PredictiveLimitCalculator(et17_settings, cell)
     motors = [MotorInputs(source=FixedMotor(500.0), fault=Reason.NONE) for _ in range(2)]
     pack = _pack(soc=0.8)
@@ -206,14 +221,16 @@ def test_reason_hysteresis_stops_flapping(et17_settings, cell) -> None:
     assert len(set(reasons[10:])) == 1
 
 
-def test_nan_inputs_never_raise_limits(et17_settings, cell) -> None:
+def test_nan_inputs_never_raise_limits(et17_settings: Settings, cell: CellParameters) -> None:
     out = _compute(et17_settings, cell, _pack(soc=math.nan))
     assert out.discharge_current_a == 0.0 and out.status is Status.FAULT
     out = _compute(et17_settings, cell, _pack(soc=0.8, cell_temp_max_c=math.nan))
     assert out.discharge_current_a == 0.0  # an untrusted temperature derates to zero
 
 
-def test_temperature_steps_do_not_make_the_derated_limit_chatter(et17_settings, cell) -> None:
+def test_temperature_steps_do_not_make_the_derated_limit_chatter(
+    et17_settings: Settings, cell: CellParameters
+) -> None:
     """BMS temperature flipping between two 1 °C steps inside the derating slope: the limit
     follows the hotter step at once and stays there (deadband), instead of chattering."""
     calc = PredictiveLimitCalculator(et17_settings, cell)
@@ -239,8 +256,9 @@ def out_is_51(value: float, settings_, cell) -> bool:  # type: ignore[no-untyped
     return abs(value - ref) < 1e-6
 
 
-def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(et17_settings,
-                                                                    cell) -> None:
+def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(
+    et17_settings: Settings, cell: CellParameters
+) -> None:
     """Through the runtime MotorEstimator and the calculator: heat a motor, publish its limit,
     hold that RMS current for the motor horizon in a copy of the network."""
     import copy
@@ -268,14 +286,12 @@ def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(et17_setting
     assert t_max - 0.5 <= peak <= t_max + 0.5, (i_lim, peak)
 
 
-def test_battery_limit_split_equal_and_by_demand(et17_settings) -> None:
+def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> None:
     """SetMaxDcCurrent per inverter: equal halves, or in proportion to each inverter's DC
     current ("demand"); the two always add up to the published pack limit."""
-    import cantools
-
     from sim_harness.sil import SilRig
 
-    db = cantools.database.load_file(str(REPO / "dbc" / "dti_hv500.dbc"))
+    db = load_dbc(REPO / "dbc" / "dti_hv500.dbc")
     set_dc = db.get_message_by_name("SetMaxDcCurrent")
 
     def dc_commands(rig: SilRig) -> dict[int, float]:
@@ -283,7 +299,7 @@ def test_battery_limit_split_equal_and_by_demand(et17_settings) -> None:
         for frames in rig.sent[-20:]:
             for f in frames:
                 if f.arbitration_id & ~0xFF == set_dc.frame_id:
-                    out[f.arbitration_id & 0xFF] = set_dc.decode(f.data)["Max_DC_Current"]
+                    out[f.arbitration_id & 0xFF] = decode_signals(set_dc, f.data)["Max_DC_Current"]
         return out
 
     for split in ("equal", "demand"):

@@ -21,6 +21,7 @@ from controller.battery.params import (
 )
 from controller.battery.tables import Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
+from controller.config.settings import Settings
 from controller.errors import DataError
 from controller.limits.battery_limits import BatteryHorizonSolver, margin_v
 from controller.limits.calculator import MotorInputs, PackInputs, PredictiveLimitCalculator
@@ -188,8 +189,8 @@ def _limits(settings_, cell, **kw):  # type: ignore[no-untyped-def]
 @given(soc=st.floats(0.0, 1.0), sigma=st.floats(0.0, 0.2), temp=st.floats(-20.0, 50.0),
        v_rc=st.floats(-0.05, 0.1), grow=st.floats(1.0, 5.0))
 def test_uncertain_stale_or_implausible_input_never_raises_a_limit(
-    et17_settings, soc, sigma, temp, v_rc, grow
-) -> None:  # type: ignore[no-untyped-def]
+    et17_settings: Settings, soc: float, sigma: float, temp: float, v_rc: float, grow: float
+) -> None:
     cell = load_cell_parameters(CELLS / "molicel_p50b.json")
     state = {"soc": soc, "model_temp_c": temp, "v_rc_v": [v_rc] * cell.n_rc}
     dis, chg = _limits(et17_settings, cell, soc_sigma=sigma, **state)

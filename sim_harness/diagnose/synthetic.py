@@ -10,6 +10,7 @@ voltage noise and quantisation, current noise and quantisation (the current the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from controller.battery.tables import Table2D
 from sim_harness.diagnose.battery import CellData
 from sim_harness.diagnose.core import FloatArray
 from sim_harness.vehicle.trip import Trip
+
+if TYPE_CHECKING:
+    from sim_harness.diagnose.thermal import MotorSetup, ThermalData
 
 CAPACITY_AH = 3.0
 SOC_GRID = np.linspace(0.0, 1.0, 21)
@@ -233,7 +237,7 @@ THERMAL_HIDDEN: dict[str, dict[str, float]] = {
 
 
 def thermal_pair(seed: int, hidden: tuple[str, ...], config: str,
-                 duration_s: float = 1600.0) -> tuple[object, object, object]:
+                 duration_s: float = 1600.0) -> tuple[MotorSetup, ThermalData, ThermalData]:
     """(setup, CAL, VAL) thermal logs from the true structure (noise 0.1 K, 0.1 K steps)."""
     from sim_harness.diagnose.thermal import ThermalData, ThermalProblem, motor_setup
     from sim_harness.thermal.reference import endurance_profile

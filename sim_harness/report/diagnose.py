@@ -70,7 +70,7 @@ def _problem(case: Case) -> Any:
         from sim_harness.diagnose.thermal import ThermalProblem
 
         setup, cal, val = syn.thermal_pair(case.seed, case.hidden, CONFIG, duration_s)
-        return ThermalProblem(cal, val, setup)  # type: ignore[arg-type]
+        return ThermalProblem(cal, val, setup)
     from sim_harness.diagnose.vehicle import VehicleProblem, VehicleRecord
     from sim_harness.vehicle.quality import check_and_repair
     from sim_harness.vehicle.signals import trip_signals
