@@ -14,16 +14,20 @@ import numpy as np
 import pytest
 
 from controller.battery.ecm import simulate
-from controller.battery.extensions import CellExtensions
+from controller.battery.extensions import CellExtensions, cell_current_vectorised
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import (
+    BlindRow,
     battery_case,
     false_positives,
+    format_detection,
+    format_relative_counts,
     gain_or_capacity,
     inject_battery,
+    relative_mark,
     twin_test,
 )
 from sim_harness.diagnose.core import run_loop
@@ -71,10 +75,15 @@ def test_injections_are_the_sensor_faults() -> None:
     assert shift[0] == pytest.approx(0.0, abs=1e-9)  # nothing discharged yet
     net_ah = float(np.sum(rec.current_a * np.diff(rec.time_s, prepend=0.0))) / 3600.0
     assert net_ah > 0 and shift[-1] < -1e-4  # less capacity: deeper in the OCV, lower
-    lagged = inject_battery(rec, "current_lag", 2.0, ocv, CAPACITY_AH)
-    dt = float(rec.time_s[1] - rec.time_s[0])
-    k = round(2.0 / dt)  # a whole number of samples: the current shifted by k samples
-    assert np.allclose(lagged.current_a[:-k], rec.current_a[k:])
+    # the lag: a first-order filter on the voltage channel, which for a resistive cell is the
+    # model's current lag of the same time constant exactly (a linear filter commutes)
+    resistive = replace(rec, voltage_v=3.7 - 0.02 * rec.current_a)
+    lagged = inject_battery(resistive, "current_lag", 2.0, ocv, CAPACITY_AH)
+    assert np.array_equal(lagged.current_a, rec.current_a)
+    dt = np.diff(rec.time_s, prepend=rec.time_s[0])
+    i_cell = cell_current_vectorised(CellExtensions(current_lag_s=2.0), dt, rec.current_a)
+    assert np.allclose(lagged.voltage_v, 3.7 - 0.02 * i_cell, atol=1e-12)
+    assert not np.allclose(lagged.voltage_v, resistive.voltage_v, atol=1e-4)
     with pytest.raises(ValueError, match="unknown injection"):
         inject_battery(rec, "current_delay", 1.0, ocv, CAPACITY_AH)
 
@@ -171,6 +180,14 @@ def test_effects_a_given_model_holds_are_not_refitted_as_candidates() -> None:
         current_offset_a=0.02))
     cands = _make(cal, val, model).candidates()
     assert "surface_concentration" not in cands and "ocv_hysteresis" not in cands
+    # a current lag adds to the model's own (a sensor chain's lag on top of the cell's)
+    lagged = replace(plain, extensions=CellExtensions(current_lag_s=0.5))
+    problem = _make(cal, val, lagged)
+    assert "current_lag" in problem.candidates()
+    fit = problem.fit(("current_lag",), None)
+    ext = fit.params.extensions
+    assert ext is not None
+    assert ext.current_lag_s == pytest.approx(0.5 + fit.values["current_lag_s"])
     for kept in ("current_sensor_offset", "current_sensor_gain", "capacity_error",
                  "ocv_offset", "slow_diffusion", "current_lag"):
         assert kept in cands
@@ -370,6 +387,16 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     assert not injections & set(offset["added_on_clean"]), offset
     summary = json.loads((out / "summary_blind.json").read_text())
     assert summary["clean_sets_with_an_injection_effect_added_on_control_model"] == 0
+    # named relative to the control: the offset from both starts, the fade on the control's
+    # model (its twin only where inseparable); counted in the summary
+    assert offset["relative"] == offset["relative_on_control"] == "current_sensor_offset"
+    assert fade["relative_on_control"] == "capacity_error" or (
+        fade["relative_on_control"] == "current_sensor_gain"
+        and fade["separable_on_control"] is False), fade
+    assert summary["relative_on_control_model"]["exact"] + \
+        summary["relative_on_control_model"]["twin"] == 2
+    assert "relative, from the baseline: exact / twin / wrong / nothing" in \
+        (out / "blind.md").read_text()
     (veh,) = res["vehicle"]
     assert veh["ok_size"], veh
     assert "| injection | cases |" in (out / "blind.md").read_text()
@@ -377,3 +404,75 @@ def test_cli_blind_fast_subset_names_and_sizes_on_the_control_model(
     for case in ("25C_CAL_US06_HWFET_current_offset_0_08", "25C_CAL_US06_HWFET_capacity_fade_0_95"):
         for start in ("from_baseline", "on_control_model"):
             assert list((plots / case / start).glob("*.png")), (case, start)
+
+
+# ----------------------------------------------------------------------------- CLI: control
+def test_cli_control_records_name_the_fault_not_the_records_own_effect(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Records with an effect of their own (a slow diffusion branch) and a 0.2 A current offset
+    on top; the control is the same records without the offset: with --control-data/--validate
+    the loop names the offset, and the records' own effect shows no excess over the control;
+    a control that is not the same samples is refused in one line."""
+    pair = battery_pair(seed=11, hidden=("slow_diffusion",))
+    ocv_table_2d = _ocv()
+    files = {}
+    for name, rec in (("cal", pair.cal), ("val", pair.val)):
+        for tag, r in (("ctrl", rec), ("inj", inject_battery(rec, "current_offset", 0.2,
+                                                              ocv_table_2d, CAPACITY_AH))):
+            files[f"{name}_{tag}"] = tmp_path / f"{name}_{tag}.csv"
+            write_cell_csv(files[f"{name}_{tag}"], r.time_s, r.current_a, r.voltage_v,
+                           r.temperature_c)
+    ocv = write_ocv_csv(tmp_path / "ocv.csv")
+    out = tmp_path / "out.json"
+    common = ["diagnose", "battery", "--data", str(files["cal_inj"]), "--validate",
+              str(files["val_inj"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
+              "--max-steps", "1", "--quiet", "--json", str(out)]
+    assert main([*common, "--control-data", str(files["cal_ctrl"]), "--control-validate",
+                 str(files["val_ctrl"])]) == 0
+    capsys.readouterr()
+    rep = json.loads(out.read_text())
+    assert [s["effect"] for s in rep["steps"]] == ["current_sensor_offset"]
+    first = {c["effect"]: c for c in rep["candidates"][0]}
+    assert first["current_sensor_offset"]["excess_over_control"]["significant"] is True
+    assert first["slow_diffusion"]["excess_over_control"]["significant"] is False
+    assert rep["inputs"]["control_validate"] == [str(files["val_ctrl"])]
+    short = tmp_path / "val_short.csv"
+    half = pair.val.time_s.size // 2
+    write_cell_csv(short, pair.val.time_s[:half], pair.val.current_a[:half],
+                   pair.val.voltage_v[:half], pair.val.temperature_c[:half])
+    assert main([*common, "--control-data", str(files["cal_ctrl"]), "--control-validate",
+                 str(short)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--control-validate" in err and "same records" in err
+    assert main([*common, "--control-data", str(files["cal_ctrl"])]) == 2
+    assert "go together" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- tables
+def _row(case: str, size: float, relative: str, on_control: str, **kw: object) -> BlindRow:
+    return BlindRow(case=case, effect="current_offset", injected=size, fitted=size,
+                    named_control=(), named_injected=(), ok_name=False, ok_size=True,
+                    rmse_control=1.0, rmse_baseline=1.0, rmse_final=1.0, relative=relative,
+                    relative_on_control=on_control, **kw)  # type: ignore[arg-type]
+
+
+def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
+    """exact / twin / wrong / nothing relative to the control, counted per injection, and the
+    smallest size named per temperature (every larger size named too)."""
+    rows = [_row("25C A", 0.01, "", "ocv_offset"),
+            _row("25C A", 0.02, "current_sensor_offset", "current_sensor_offset"),
+            _row("25C A", 0.08, "current_sensor_offset", "current_sensor_offset"),
+            _row("0C A", 0.02, "", ""), _row("0C A", 0.08, "", "current_sensor_offset")]
+    assert [relative_mark(r, False) for r in rows] == ["nothing", "exact", "exact", "nothing",
+                                                        "nothing"]
+    assert relative_mark(rows[0], True) == "wrong"
+    counts = format_relative_counts(rows)
+    assert "| current_offset | 5 | 2 / 0 / 0 / 3 | 3 / 0 / 1 / 1 |" in counts
+    lines = format_detection(rows).splitlines()
+    assert len(lines) == 2 and lines[0].startswith("- 25C current_offset")
+    assert lines[0].endswith("relative to the control: 0.02 / 0.02")
+    assert lines[1].endswith("relative to the control: none of these / 0.08")
+    fade = replace(rows[1], effect="capacity_fade", relative="current_sensor_gain",
+                   separable=False)
+    assert relative_mark(fade, False) == "twin"
+    assert relative_mark(replace(fade, separable=True), False) == "wrong"

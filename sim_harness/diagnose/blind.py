@@ -12,16 +12,19 @@ current gain        i · k  (the sensor reads k times the truth)  g_ctrl / g_inj
 OCV offset          v + c                                        c_inj − c_ctrl = c
 capacity fade       v + V_f − V: V the control model's voltage,  f_inj / f_ctrl = f
                     V_f the same with f × its capacity
-current lag         i(t + d): the current channel leads the      τ_inj − τ_ctrl = d
-                    voltage by d (the cell sees it d later)
+current lag         v ← first-order low-pass of v, τ = d (an     τ_inj − τ_ctrl = d
+                    RC filter on the voltage sense line)
 auxiliary load      (vehicle) i + P/v, a constant load P         P_inj − P_ctrl = P
 ==================  ===========================================  ===============================
 
-The current and voltage injections are exactly what a sensor fault does to a record; the capacity
-fade changes the measured voltage by what a fraction f of the capacity changes in the control
-model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the one
-injection that uses a model. The loop runs on the injected records
-twice:
+The current and voltage injections are exactly what a sensor fault does to a record (the lag:
+an anti-aliasing RC filter of time constant d on the voltage channel, run on the record's samples
+with the recursion the model runs — for the linear parts of the model it is the model's current
+lag of τ = d exactly, since a linear filter commutes with them; a pure time skew between the
+channels is a measurement chain's ``current_delay_s``, given to the loop, not diagnosed); the
+capacity fade changes the measured voltage by what a fraction f of the capacity changes in the
+control model's voltage (its OCV, its surface state near empty, its SoC-dependent tables), the
+one injection that uses a model. The loop runs on the injected records twice:
 
 * from the plain baseline (everything refitted): the records' own effects — a capacity-like
   drift of several per cent, the end-of-discharge knee, the temperature rise — compete with the
@@ -37,6 +40,11 @@ twice:
   of the effect). Because that model's resistances are not refitted, a gain also scales the IR
   drop and a capacity fade does not: the loop itself tells them apart there, and only the
   exact name is accepted.
+
+Each case is also named **relative to the control** (``relative_mark``): of the loop's first
+round, the candidate ``core.relative_choice`` picks — one whose validation cut on the injected
+records exceeds its cut on the clean ones by the paired test (the control run's own first round:
+no extra fit) — marked exact, twin, wrong or nothing.
 
 From the plain baseline gain and capacity fade give the same voltage once the resistances are
 refitted (docs/diagnose.md): either name is accepted, and they are told apart by the IR drop:
@@ -55,18 +63,20 @@ from typing import Any
 
 import numpy as np
 
-from controller.battery.ecm import simulate
+from controller.battery.ecm import first_order_recursion, simulate
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table1D, Table2D
 from sim_harness.diagnose.battery import BatteryFit, BatteryProblem, CellData
 from sim_harness.diagnose.core import (
     ALPHA,
     MIN_GAIN_BATTERY,
+    CandidateScore,
     FloatArray,
     LoopResult,
     critical_t,
     error_stats,
     improvement,
+    relative_choice,
     run_loop,
 )
 
@@ -93,7 +103,7 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
                    capacity_ah: float, soc_path: FloatArray | None = None,
                    shift_v: FloatArray | None = None) -> CellData:
     """``rec`` with ``effect`` of ``size`` injected (module docstring; a current lag of ``size``
-    seconds by linear interpolation between the samples); the capacity fade shifts the voltage
+    seconds as the voltage channel's first-order low-pass); the capacity fade shifts the voltage
     by ``shift_v`` when given (``fade_shifts``: what the control model does with a fraction f
     of its capacity), else by OCV(z_f) − OCV(z) (``ocv``: SoC × temperature), z the cell's SoC
     over the record (``soc_path``; default coulomb counting of ``rec`` from full) and
@@ -104,8 +114,11 @@ def inject_battery(rec: CellData, effect: str, size: float, ocv: Table2D,
         return replace(rec, current_a=rec.current_a * size)
     if effect == "ocv_offset":
         return replace(rec, voltage_v=rec.voltage_v + size)
-    if effect == "current_lag":  # the current as it was ``size`` seconds later (held at the end)
-        return replace(rec, current_a=np.interp(rec.time_s + size, rec.time_s, rec.current_a))
+    if effect == "current_lag":  # v[k] = a v[k−1] + (1 − a) v_cell[k], a = e^(−Δt/d), settled
+        g = np.diff(rec.time_s, prepend=rec.time_s[0]) / size
+        g[0] = 0.0
+        return replace(rec, voltage_v=first_order_recursion(g, -np.expm1(-g) * rec.voltage_v,
+                                                            float(rec.voltage_v[0])))
     if effect == "capacity_fade":
         if shift_v is not None:
             return replace(rec, voltage_v=rec.voltage_v + shift_v)
@@ -161,6 +174,11 @@ class BlindRow:
     #: the clean control records run from the control's own model held fixed: what the loop
     #: added there (each one a false positive of that start)
     added_on_clean: tuple[str, ...] = ()
+    #: named relative to the control (``core.relative_choice`` on the first round): the
+    #: effect whose gain on the injected records exceeds its gain on the clean ones by the
+    #: paired test ("" for none), from the plain baseline and from the control's model
+    relative: str = ""
+    relative_on_control: str = ""
 
 
 def _sized(problem: BatteryProblem, result: LoopResult, effects: tuple[str, ...]) -> BatteryFit:
@@ -249,12 +267,13 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                  **loop_kw: Any) -> tuple[BlindRow, Control]:
     """Run the loop on the control, on the injected records from the plain baseline, and on
     the injected records from the control's fitted model held fixed (``loop_kw``: ``run_loop``'s
-    options, ``min_gain`` by default ``MIN_GAIN_BATTERY``); the row and the control run
+    options, ``min_gain`` by default ``MIN_GAIN_BATTERY``, the step-swap pass on by default); the
+    row and the control run
     (``control_run``; pass it back for the next effect on the same records). The capacity
     fade is the control model's own (``fade_shifts``). ``plots``: the residual plots
     (before/after each step, ``sim_harness.diagnose.plots``) of both injected runs go under
     this folder."""
-    loop_kw = {"intervals": False, "min_gain": MIN_GAIN_BATTERY, **loop_kw}
+    loop_kw = {"intervals": False, "min_gain": MIN_GAIN_BATTERY, "swap": True, **loop_kw}
     if control is None:
         control = control_run(make_problem, cal, val, **loop_kw)
     p_ctrl, r_ctrl, p_clean, r_clean = control
@@ -286,6 +305,11 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
     f_inj, f_ctrl = _sized(p_inj, r_inj, both), _sized(p_ctrl, r_ctrl, both)
     fitted = size_of(f_inj.values[param], f_ctrl.values[param])
     named, added = tuple(r_inj.final.effects), tuple(r_top.final.effects)
+    gain_kw = {"min_gain": loop_kw["min_gain"], "alpha": loop_kw.get("alpha", ALPHA)}
+    rel = relative_choice(_first_round(r_inj), r_inj.baseline_residual, _first_round(r_ctrl),
+                          r_ctrl.baseline_residual, **gain_kw)
+    rel_top = relative_choice(_first_round(r_top), r_top.baseline_residual,
+                              _first_round(r_clean), r_clean.baseline_residual, **gain_kw)
     twin: dict[str, Any] = {"twin_t": math.nan, "separable": None, "twin_t_on_control": math.nan,
             "separable_on_control": None, "twin_ok": False, "twin_ok_on_control": False}
     if name in SOC_SCALE_EFFECTS:
@@ -316,8 +340,34 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                    rmse_on_control=_final_rmse(p_top, r_top),
                    fitted_on_control=on_top, ok_size_on_control=within(on_top),
                    tied_injected=_tied(r_inj), tied_on_control=_tied(r_top),
-                   added_on_clean=tuple(r_clean.final.effects), **twin)
+                   added_on_clean=tuple(r_clean.final.effects),
+                   relative=rel.effect if rel is not None else "",
+                   relative_on_control=rel_top.effect if rel_top is not None else "", **twin)
     return row, control
+
+
+def _first_round(result: LoopResult) -> list[CandidateScore]:
+    """The candidates the loop fitted from its start (empty when it stopped at the noise floor
+    before trying any: then nothing is named relative to the control)."""
+    return list(result.rounds[0]) if result.rounds else []
+
+
+def relative_mark(row: BlindRow, on_control: bool) -> str:
+    """Named relative to the control: exact, twin (the twin where the records cannot separate
+    the two), wrong (another effect), nothing."""
+    got = row.relative_on_control if on_control else row.relative
+    name = BATTERY_EFFECTS.get(row.effect, (row.effect,))[0]
+    separable = row.separable_on_control if on_control else row.separable
+    if not got:
+        return "nothing"
+    if got == name:
+        return "exact"
+    if name in SOC_SCALE_EFFECTS and got in SOC_SCALE_EFFECTS and separable is False:
+        return "twin"
+    return "wrong"
+
+
+RELATIVE_MARKS = ("exact", "twin", "wrong", "nothing")
 
 
 def gain_or_capacity(r0_ratio: float, gain: float) -> str:
@@ -377,6 +427,9 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                           if r.tied_on_control else ""))
             out.append(f"  clean control records on the control's model: added "
                        f"{', '.join(r.added_on_clean) or '—'}")
+        if r.effect in BATTERY_EFFECTS:
+            out.append(f"  named relative to the control (baseline; control's model): "
+                       f"{_relative_cell(r)}")
         if r.note:
             out.append(f"  note: {r.note}")
     n = len(rows)
@@ -444,22 +497,35 @@ def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> s
     return "none of these" if smallest is None else f"{smallest:g}"
 
 
+def _found_relative(row: BlindRow, on_control: bool) -> bool:
+    """Named relative to the control, exactly or as the twin where inseparable."""
+    return relative_mark(row, on_control) in ("exact", "twin")
+
+
 def format_detection(rows: Sequence[BlindRow]) -> str:
-    """Per injection: the sizes tried on one record set, whether the loop named each (y: exact,
-    t: the twin where inseparable, n; from the plain baseline / from the control's model), and
+    """Per temperature (the case label's first word) and injection: the sizes tried on one
+    record set, whether the loop named each (y: exact, t: the twin where inseparable, n; from
+    the plain baseline / from the control's model; then the same relative to the control), and
     the smallest size above which every size tried was named (exact or twin-accepted)."""
     def mark(r: BlindRow, on_control: bool) -> str:
         exact = r.ok_name_on_control if on_control else r.ok_name
         return "y" if exact else "t" if _found(r, on_control) else "n"
 
+    def rel(r: BlindRow, on_control: bool) -> str:
+        got = relative_mark(r, on_control)
+        return "y" if got == "exact" else "t" if got == "twin" else "n"
+
     out = []
-    for effect in dict.fromkeys(r.effect for r in rows):
-        tried = sorted((r for r in rows if r.effect == effect),
+    for temp, effect in dict.fromkeys((r.case.split()[0], r.effect) for r in rows):
+        tried = sorted((r for r in rows if r.effect == effect and r.case.split()[0] == temp),
                        key=lambda r: abs(r.injected - NEUTRAL.get(effect, 0.0)))
-        marks = ", ".join(f"{r.injected:g} ({mark(r, False)}/{mark(r, True)})" for r in tried)
-        out.append(f"{effect}: {marks} → smallest named from the baseline: "
+        marks = ", ".join(f"{r.injected:g} ({mark(r, False)}/{mark(r, True)}; "
+                          f"{rel(r, False)}/{rel(r, True)})" for r in tried)
+        out.append(f"- {temp} {effect}: {marks} → smallest named from the baseline: "
                    f"{_smallest(tried, lambda r: _found(r, False))}, from the control's model: "
-                   f"{_smallest(tried, lambda r: _found(r, True))}")
+                   f"{_smallest(tried, lambda r: _found(r, True))}; relative to the control: "
+                   f"{_smallest(tried, lambda r: _found_relative(r, False))} / "
+                   f"{_smallest(tried, lambda r: _found_relative(r, True))}")
     return "\n".join(out)
 
 
@@ -515,8 +581,9 @@ def markdown_rows(rows: Sequence[BlindRow]) -> str:
     """The rows as a Markdown table (the manual's copy of the printed table)."""
     out = ["| case | injection | injected | fitted | size | named from the baseline "
            "| added on the control's model | sized there | gain vs fade (baseline; control "
-           "model) | R0 i/c | VAL RMSE: control / injected baseline → final |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "model) | R0 i/c | VAL RMSE: control / injected baseline → final | relative to the "
+           "control: baseline; control model |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def twins(r: BlindRow) -> str:
         if r.separable is None:
@@ -533,5 +600,33 @@ def markdown_rows(rows: Sequence[BlindRow]) -> str:
         out.append(f"| {r.case} | {r.effect} | {r.injected:.4g} | {r.fitted:.4g} | "
                    f"{'ok' if r.ok_size else 'NO'} | {', '.join(r.named_injected) or '—'} "
                    f"({_name_mark(r)}) | {on_top} | {sized} | {twins(r)} | {ratio} | "
-                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} |")
+                   f"{r.rmse_control:.4g} / {r.rmse_baseline:.4g} → {r.rmse_final:.4g} | "
+                   f"{_relative_cell(r)} |")
+    return "\n".join(out)
+
+
+def _relative_cell(r: BlindRow) -> str:
+    """"name (mark); name (mark)" relative to the control (battery rows), else ""."""
+    if r.effect not in BATTERY_EFFECTS:
+        return ""
+    return "; ".join(f"{(r.relative_on_control if top else r.relative) or '—'} "
+                     f"({relative_mark(r, top)})" for top in (False, True))
+
+
+def format_relative_counts(rows: Sequence[BlindRow]) -> str:
+    """Per injection, named relative to the control (``relative_mark``): exact / twin / wrong /
+    nothing from the plain baseline and from the control's model, and the clean controls
+    (Markdown)."""
+    out = ["| injection | cases | relative, from the baseline: exact / twin / wrong / nothing | "
+           "relative, on the control's model: exact / twin / wrong / nothing |",
+           "|---|---|---|---|"]
+    battery = [r for r in rows if r.effect in BATTERY_EFFECTS]
+    for effect in dict.fromkeys(r.effect for r in battery):
+        these = [r for r in battery if r.effect == effect]
+        cells = [" / ".join(str(sum(relative_mark(r, top) == m for r in these))
+                            for m in RELATIVE_MARKS) for top in (False, True)]
+        out.append(f"| {effect} | {len(these)} | {cells[0]} | {cells[1]} |")
+    cells = [" / ".join(str(sum(relative_mark(r, top) == m for r in battery))
+                        for m in RELATIVE_MARKS) for top in (False, True)]
+    out.append(f"| all | {len(battery)} | {cells[0]} | {cells[1]} |")
     return "\n".join(out)
