@@ -67,6 +67,8 @@ def test_ekf_matches_filterpy_to_1e9(path: Path, settings: EkfSettings) -> None:
     """Same model, noises and inputs: state, covariance and NIS agree with filterpy each step."""
     p = load_cell_parameters(path)
     assert p.voltage_margin is not None
+    if not any(open_loop_branches(p)):  # no slow branch: the consider σ has nothing to act on
+        settings = dataclasses.replace(settings, initial_slow_sigma_v=0.0)
     n, dt = 3000, 0.1
     current, temp, voltage = measured_record(p, n, dt, soc0=0.7, noise_v=0.005, seed=11)
     ours = SocEkf(p, settings, 0.85)  # 15 points off: large corrections early on

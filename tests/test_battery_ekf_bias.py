@@ -4,6 +4,7 @@ state) and the open-loop branches as consider states (``initial_slow_sigma_v``).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -108,16 +109,40 @@ def test_open_loop_branch_as_a_consider_state() -> None:
     assert 0.8 * var0 < ekf.p[-1][-1] < var0  # τ 10⁴ s: 1000 s decay it by e^(−0.2) or so
 
 
+#: x and P of the filter as it was before these settings existed (the file says how it was made)
+BEFORE = Path(__file__).parent / "data" / "ekf_trace_before_coloured_noise.json"
+
+
 @pytest.mark.parametrize("path", [P50B, DIAGNOSED], ids=["unrolled", "generic"])
-def test_new_keys_at_zero_are_the_old_filter_bit_for_bit(path: Path) -> None:
+def test_new_keys_at_zero_give_the_filter_as_it_was(path: Path) -> None:
+    """Every new key at 0 (off): the state and covariance of the recorded earlier filter."""
     p = _cell_with_model_error(path, BIAS_SIGMA_V)
     current, temp, _ = drive_profile(p, 1500, DT, seed=9)
-    explicit = dataclasses.replace(OLD, model_error_bias_tau_s=0.0, initial_slow_sigma_v=0.0)
-    a, b = SocEkf(p, OLD, 0.7), SocEkf(p, explicit, 0.7)
+    off = dataclasses.replace(OLD, model_error_bias_tau_s=0.0, initial_slow_sigma_v=0.0,
+                              measurement_interval_s=0.0)
+    ekf = SocEkf(p, off, 0.7)
     for k in range(1500):
-        a.step(current[k], 3.7 - 0.02 * current[k], temp[k], DT)
-        b.step(current[k], 3.7 - 0.02 * current[k], temp[k], DT)
-    assert a.x == b.x and a.p == b.p and a.bias_v == b.bias_v == 0.0
+        ekf.step(current[k], 3.7 - 0.02 * current[k], temp[k], DT)
+    want = json.loads(BEFORE.read_text(encoding="utf-8"))["traces"][path.stem]
+    assert ekf.x == pytest.approx(want["x"], rel=1e-12, abs=1e-15)
+    assert np.asarray(ekf.p) == pytest.approx(np.asarray(want["p"]), rel=1e-12, abs=1e-18)
+    assert ekf.bias_v == 0.0
+
+
+def test_decimation_counts_time_through_invalid_voltages() -> None:
+    """One fused sample per interval of time: after a gap of invalid voltages longer than the
+    interval, the first valid sample is fused."""
+    p = _cell_with_model_error(P50B, BIAS_SIGMA_V)
+    ekf = SocEkf(p, dataclasses.replace(OLD, measurement_interval_s=5.0), 0.7)
+    dt, fused = 0.1, []
+    for k in range(400):
+        t = k * dt
+        valid = not 5.05 <= t < 30.0
+        ekf.step(1.0, 3.6, 25.0, dt, voltage_valid=valid)
+        if not math.isnan(ekf.nis):
+            fused.append(round(t, 1))
+    assert fused[:3] == [0.0, 5.0, 30.0]
+    assert all(5.0 - dt / 2 <= b - a <= 5.0 + dt / 2 for a, b in itertools.pairwise(fused[2:]))
 
 
 def test_bias_state_restarts_unknown_and_decays() -> None:
@@ -144,6 +169,14 @@ def test_bias_state_needs_the_cells_model_error_term() -> None:
     with pytest.raises(DataError, match="model_error_bias_tau_s > 0 needs the file's "
                                         "voltage_margin"):
         SocEkf(p, BIAS, 0.5)
+    from sim_harness.validate.filterpy_reference import FilterpySocEkf
+
+    with pytest.raises(DataError, match="model_error_bias_tau_s > 0 needs the file's "
+                                        "voltage_margin"):
+        FilterpySocEkf(p, BIAS, 0.5)  # the oracle refuses it as the filter does
+    with pytest.raises(DataError, match="initial_slow_sigma_v > 0 has no branch to act on"):
+        SocEkf(load_cell_parameters(P50B), dataclasses.replace(OLD, initial_slow_sigma_v=0.01),
+               0.5)  # a 1RC file of τ 15 s: nothing is open loop
     for key in ("model_error_bias_tau_s", "initial_slow_sigma_v"):
         with pytest.raises(ValueError, match=key):
             dataclasses.replace(OLD, **{key: -1.0})
@@ -191,6 +224,6 @@ def test_runtime_passes_the_new_keys_to_the_filter(et17_settings: Any) -> None:
     ekf = dataclasses.replace(et17_settings.ekf, model_error_bias_tau_s=20.0,
                               initial_slow_sigma_v=0.01, measurement_interval_s=5.0)
     built = BatteryEstimator(dataclasses.replace(et17_settings, ekf=ekf),
-                             load_cell_parameters(P50B)).ekf_settings
+                             load_cell_parameters(DIAGNOSED)).ekf_settings
     assert (built.model_error_bias_tau_s, built.initial_slow_sigma_v,
             built.measurement_interval_s) == (20.0, 0.01, 5.0)

@@ -191,7 +191,7 @@ def test_validate_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     synthetic_csv(data, params)
     assert main([*base, "--data", str(data), "--voltage-noise-v", "0"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "voltage_noise_v" in err and "\n" not in err
+    assert "--voltage-noise-v must be > 0" in err and "\n" not in err
     assert (
         main(["validate", "battery", "--params", str(tmp_path / "x.json"), "--data", str(data)])
         == 2

@@ -53,7 +53,7 @@ def _pair(hidden: tuple[str, ...] = (), seed: int = 3,
 
 # ----------------------------------------------------------------------------- the file keys
 @pytest.mark.parametrize(("key", "value", "named"), [
-    ("surface_drop_s", 100.0, "surface_tau_s must be > 0"),
+    ("surface_drop_s", 100.0, "surface_tau_s must be ≥ 0.001 s when surface_drop_s > 0"),
     ("surface_tau_s", -1.0, "surface_tau_s must be ≥ 0"),
     ("current_lag_s", -0.1, "current_lag_s must be ≥ 0"),
     ("charge_r0_ramp_soc", 1.5, "charge_r0_ramp_soc must be 0"),

@@ -59,6 +59,16 @@ def open_loop_branches(
     return tuple(float(t.values.min()) >= slow_branch_tau_s for t in params.tau_rc_s)
 
 
+def check_slow_branch_sigma(params: CellParameters, settings: EkfSettings) -> None:
+    """A DataError when ``initial_slow_sigma_v`` > 0 has no open-loop branch to act on."""
+    if settings.initial_slow_sigma_v > 0.0 and not any(
+            open_loop_branches(params, settings.slow_branch_tau_s)):
+        raise DataError(
+            f"cell parameters '{params.name}': ekf initial_slow_sigma_v > 0 has no branch to act "
+            f"on (none has τ ≥ slow_branch_tau_s = {settings.slow_branch_tau_s:g} s); set it to "
+            "0 or use a cell file with a slow branch")
+
+
 def measurement_tables(
     ocv_t: Table2D, r0_t: Table2D, soc: float, temp_c: float, surface_drop: float = 0.0
 ) -> tuple[float, float, float, float, bool]:
@@ -202,6 +212,7 @@ class SocEkf:
         self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
         #: per state: True for an RC branch propagated open loop (never for SoC)
         self._open_loop = (False, *open_loop_branches(params, settings.slow_branch_tau_s))
+        check_slow_branch_sigma(params, settings)
         #: 3 branches or an open-loop branch: the looped filter (the unrolled paths fuse all)
         self._generic = self._n == 4 or any(self._open_loop)
         self._temp_c = math.nan
@@ -336,12 +347,13 @@ class SocEkf:
             return
         if voltage_valid and not math.isfinite(voltage_v):
             voltage_valid = False
-        if self._interval_s > 0.0 and voltage_valid:  # decimated: fuse one sample per interval
-            self._since_update_s += dt_s
-            if self._since_update_s + 0.5 * dt_s < self._interval_s:  # the nearest sample
-                voltage_valid = False
-            else:
-                self._since_update_s = 0.0
+        if self._interval_s > 0.0:  # decimated: fuse one sample per interval of time
+            self._since_update_s += dt_s  # time, with or without a valid voltage
+            if voltage_valid:
+                if self._since_update_s + 0.5 * dt_s < self._interval_s:  # the nearest sample
+                    voltage_valid = False
+                else:
+                    self._since_update_s = 0.0
         if self._generic:
             self._step_generic(current_a, voltage_v, temp_c, dt_s, voltage_valid)
             return

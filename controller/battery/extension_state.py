@@ -24,8 +24,8 @@ CT_MIN_K = 1.0
 #: Reference temperature of the surface state's κ_s, τ_s [K] (25 °C).
 SURFACE_REF_K = 298.15
 #: Absolute temperature range of the surface state's Arrhenius factor [K] (−40 … 80 °C): the
-#: cell's plausible range; a temperature outside it (or nan) takes the nearer end (nan: the cold
-#: end, the larger drop, the lower limit).
+#: cell's plausible range; a temperature outside it takes the nearer end, a nan the cold end (the
+#: runtime never passes one: the EKF rejects a step with a non-finite temperature).
 SURFACE_MIN_K = 233.15
 SURFACE_MAX_K = 353.15
 

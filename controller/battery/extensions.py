@@ -74,6 +74,9 @@ CT_VOLTAGE_MIN_V = 1e-4
 _CT_MIN_K = CT_MIN_K
 #: Largest ``surface_activation_k`` [K] (E_d ≈ 166 kJ/mol: beyond any solid-phase diffusion).
 SURFACE_ACTIVATION_MAX_K = 20000.0
+#: Smallest surface time constant τ_s [s]: with the temperature law at its largest factor
+#: τ_s(T) must stay a positive float (the diagnose fit searches 5–900 s).
+SURFACE_TAU_MIN_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -125,9 +128,9 @@ class CellExtensions:
         for key in ("current_lag_s", "surface_drop_s", "surface_tau_s"):
             if getattr(self, key) < 0.0:
                 raise ValueError(f"extensions.{key} must be ≥ 0 s, got {getattr(self, key)}")
-        if self.surface_drop_s > 0.0 and not self.surface_tau_s > 0.0:
-            raise ValueError("extensions.surface_tau_s must be > 0 s when surface_drop_s > 0 "
-                             f"(got surface_tau_s = {self.surface_tau_s})")
+        if self.surface_drop_s > 0.0 and not self.surface_tau_s >= SURFACE_TAU_MIN_S:
+            raise ValueError(f"extensions.surface_tau_s must be ≥ {SURFACE_TAU_MIN_S:g} s when "
+                             f"surface_drop_s > 0 (got surface_tau_s = {self.surface_tau_s})")
         if not 0.0 <= self.surface_activation_k <= SURFACE_ACTIVATION_MAX_K:
             raise ValueError("extensions.surface_activation_k must be 0 (off) or an E_d/R in (0, "
                              f"{SURFACE_ACTIVATION_MAX_K:g}] K, got {self.surface_activation_k}")

@@ -19,9 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from controller.battery.ekf import EkfSettings, measurement_tables, open_loop_branches
+from controller.battery.ekf import (
+    EkfSettings,
+    check_slow_branch_sigma,
+    measurement_tables,
+    open_loop_branches,
+)
 from controller.battery.extension_state import ExtensionState
 from controller.battery.params import CellParameters
+from controller.errors import DataError
 
 
 class FilterpySocEkf:
@@ -33,7 +39,12 @@ class FilterpySocEkf:
         n = 1 + params.n_rc
         self.params = params
         self.settings = settings
-        self._bias = settings.model_error_bias_tau_s > 0.0 and params.voltage_margin is not None
+        for key in ("model_error_noise_scale", "model_error_bias_tau_s"):
+            if getattr(settings, key) > 0.0 and params.voltage_margin is None:
+                raise DataError(f"cell parameters '{params.name}': ekf {key} > 0 needs the "
+                                "file's voltage_margin (its model-error term)")
+        check_slow_branch_sigma(params, settings)
+        self._bias = settings.model_error_bias_tau_s > 0.0
         self._bias_fresh = True
         n_rc = n - 1
         n += 1 if self._bias else 0
@@ -150,12 +161,13 @@ class FilterpySocEkf:
             q.append(sigma_b**2 * (1.0 - a * a))
         kf.Q = np.diag(q)
         kf.predict(u=1.0)
-        if voltage_valid and self.settings.measurement_interval_s > 0.0:
+        if self.settings.measurement_interval_s > 0.0:
             self._since_update_s += dt_s
-            if self._since_update_s + 0.5 * dt_s < self.settings.measurement_interval_s:
-                voltage_valid = False
-            else:
-                self._since_update_s = 0.0
+            if voltage_valid:
+                if self._since_update_s + 0.5 * dt_s < self.settings.measurement_interval_s:
+                    voltage_valid = False
+                else:
+                    self._since_update_s = 0.0
         if not voltage_valid:
             self.nis = math.nan
             return

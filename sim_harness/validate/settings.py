@@ -61,7 +61,14 @@ def make_settings(file: str | None, overrides: dict[str, float | None]) -> EkfSe
     values = dict(DEFAULT_EKF)
     if file is not None:
         values.update(load_ekf_file(file))
-    values.update({k: v for k, v in overrides.items() if v is not None})
+    given = {k: v for k, v in overrides.items() if v is not None}
+    for key, value in given.items():  # the runtime config's bounds, the option named
+        try:
+            build(EkfSettingsToml, {key: value}, "", "")
+        except ConfigError as exc:
+            why = str(exc).split(f"key '{key}' ", 1)[-1]
+            raise ConfigError(f"--{key.replace('_', '-')} {why}") from None
+    values.update(given)
     try:
         return EkfSettings(**values)
     except ValueError as exc:
