@@ -262,8 +262,15 @@ def _run(args: argparse.Namespace) -> int:
     logging.getLogger("powerctl").info(
         "hot path: %s", f"compiled with mypyc ({len(compiled)} modules)" if compiled
         else "pure Python (make compile builds the compiled hot path)")
-    service = ControllerService(settings, bus_io, recorder=recorder, notifier=SystemdNotifier(),
-                                telemetry_port=telemetry_port, stop_event=stop)
+    try:
+        service = ControllerService(settings, bus_io, recorder=recorder,
+                                    notifier=SystemdNotifier(), telemetry_port=telemetry_port,
+                                    stop_event=stop)
+    except BaseException:  # a model that cannot be built (a one-line error): close what is open
+        bus_io.shutdown()
+        if recorder is not None:
+            recorder.close()
+        raise
     if boot is None:
         write_boot_frame(settings)  # for the next start
     return service.run(args.max_ticks)

@@ -227,3 +227,26 @@ def test_runtime_passes_the_new_keys_to_the_filter(et17_settings: Any) -> None:
                              load_cell_parameters(DIAGNOSED)).ekf_settings
     assert (built.model_error_bias_tau_s, built.initial_slow_sigma_v,
             built.measurement_interval_s) == (20.0, 0.01, 5.0)
+
+
+def test_run_refuses_a_consider_sigma_without_a_slow_branch_in_one_line(tmp_path: Path) -> None:
+    """``ekf.initial_slow_sigma_v`` > 0 with the car's 1RC cell: one line at start (not at the
+    first BMS frame), exit 2, and the opened bus is closed again (no shutdown warning)."""
+    import subprocess
+    import sys
+
+    from tests.conftest import CONFIG_ET17, REPO
+
+    text = CONFIG_ET17.read_text(encoding="utf-8").replace(
+        "\n[ekf]", "\n[ekf]\ninitial_slow_sigma_v = 0.01", 1)
+    config = tmp_path / "et17.toml"
+    for rel, absolute in (('"../dbc/', f'"{REPO}/dbc/'), ('"cells/', f'"{REPO}/config/cells/'),
+                          ('"motors/', f'"{REPO}/config/motors/')):
+        text = text.replace(rel, absolute)
+    config.write_text(text, encoding="utf-8")
+    proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--config", str(config),
+                           "--interface", "virtual", "--max-ticks", "3"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "initial_slow_sigma_v > 0 has no branch to act on" in lines[0]

@@ -96,19 +96,6 @@ def test_model_error_noise_needs_the_cells_model_error_term() -> None:
     SocEkf(p, OLD, 0.5)  # off: no term needed
 
 
-def test_new_keys_at_zero_are_the_old_filter_bit_for_bit() -> None:
-    """Files without the new key get 0: the same floats as a filter built without
-    them, step by step (the golden replay tests check the same on the controller)."""
-    p = _biased_cell()
-    current, temp, _, voltage = _discharge(p)
-    explicit = dataclasses.replace(OLD, model_error_noise_scale=0.0)
-    a, b = SocEkf(p, OLD, 0.7), SocEkf(p, explicit, 0.7)
-    for k in range(600):
-        a.step(current[k], float(voltage[k]), temp[k], 1.0)
-        b.step(current[k], float(voltage[k]), temp[k], 1.0)
-    assert a.x == b.x and a.p == b.p
-
-
 def test_settings_reject_negative_new_keys() -> None:
     with pytest.raises(ValueError, match="model_error_noise_scale"):
         dataclasses.replace(OLD, model_error_noise_scale=-1.0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from controller.battery.ecm import soc_from_ocv
-from controller.battery.ekf import EkfSettings, SocEkf
+from controller.battery.ekf import EkfSettings, SocEkf, check_slow_branch_sigma
 from controller.battery.params import CellParameters
 from controller.config.settings import Settings
 from controller.errors import ConfigError
@@ -43,6 +43,7 @@ class BatteryEstimator:
                     f"ekf.{key} = {value:g} needs a cell file with a voltage_margin "
                     f"(model-error term); '{cell.name}' has none: set it to 0 or use such a "
                     "cell file")
+        check_slow_branch_sigma(cell, self.ekf_settings)  # at start, not at the first frame
         self.ekf: SocEkf | None = None
         self.temp_c = 25.0
 
