@@ -268,13 +268,17 @@ def test_candidates_within_noise_of_the_best_are_listed_as_indistinguishable() -
 
 
 # ----------------------------------------------------------------------------- step swap
+#: a alone fits best (it carries part of b and of c); {c, b} is the true structure
+SWAP_RESIDUALS = {frozenset(): SLOW + NOISE[0], frozenset("a"): 0.55 * SLOW + NOISE[0],
+                  frozenset("b"): 0.75 * SLOW + NOISE[0], frozenset("c"): 0.8 * SLOW + NOISE[0],
+                  frozenset("ab"): 0.4 * SLOW + NOISE[0], frozenset("ac"): 0.45 * SLOW + NOISE[0],
+                  frozenset("bc"): NOISE[0]}
+
+
 def test_swap_pass_replaces_a_step_the_greedy_order_chose_wrong() -> None:
-    """a alone fits best (it carries part of b and of c), so the greedy loop adds a, then b;
-    {c, b} is the true structure and fits far better: the swap pass puts c in a's place."""
-    residuals = {frozenset(): SLOW + NOISE[0], frozenset("a"): 0.55 * SLOW + NOISE[0],
-                 frozenset("b"): 0.75 * SLOW + NOISE[0], frozenset("c"): 0.8 * SLOW + NOISE[0],
-                 frozenset("ab"): 0.4 * SLOW + NOISE[0], frozenset("ac"): 0.45 * SLOW + NOISE[0],
-                 frozenset("bc"): NOISE[0]}
+    """a alone fits best, so the greedy loop adds a, then b; {c, b} fits far better: the swap
+    pass puts c in a's place, and c's step reports c's own figures."""
+    residuals = SWAP_RESIDUALS
     prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1})
     greedy = run_loop(prob, max_steps=2, min_gain=0.02)
     assert [s.effect for s in greedy.steps] == ["a", "b"] and greedy.swaps == []
@@ -284,7 +288,50 @@ def test_swap_pass_replaces_a_step_the_greedy_order_chose_wrong() -> None:
     assert "swapped in for a" in res.steps[0].evidence
     assert np.allclose(res.final_residual, NOISE[0])
     assert res.steps[-1].rmse_after == pytest.approx(float(np.sqrt(np.mean(NOISE[0] ** 2))))
+    c_alone = float(np.sqrt(np.mean(residuals[frozenset("c")] ** 2)))  # not a's figure
+    assert res.steps[0].rmse_after == pytest.approx(c_alone)
+    assert np.allclose(res.steps[0].residual_after, residuals[frozenset("c")])
+    assert res.steps[1].rmse_before == pytest.approx(c_alone)
+    assert res.steps[0].rmse_before == pytest.approx(res.baseline_stats.rmse)
+    assert res.steps[0].fitted.effects == ("c",) and res.steps[-1].params_fit is res.final
     assert report_dict(prob, res)["swaps"] == res.swaps
+
+
+class FailingArrayProblem(ArrayProblem):
+    """An :class:`ArrayProblem` whose fit of the structures ``fails`` raises."""
+
+    def __init__(self, residuals: dict[frozenset[str], np.ndarray],
+                 extra_params: dict[str, int], fails: set[frozenset[str]]) -> None:
+        super().__init__(residuals, extra_params)
+        self.fails = fails
+
+    def fit(self, effects: tuple[str, ...], start: Any | None) -> FakeFit:
+        if frozenset(effects) in self.fails:
+            raise ValueError("no convergence")
+        return super().fit(effects, start)
+
+
+def test_swap_pass_refits_every_later_step_and_says_when_a_refit_fails() -> None:
+    """Greedy a, d, b (d removes a second signature every structure without it holds); a → c.
+    The middle step's structure {c, d} cannot be refitted: its figures are NaN and its evidence
+    says so, the last step's error before is NaN too, its error after the final fit's."""
+    second = 0.5 * np.sin(2 * np.pi * np.arange(N) / 230.0)
+    residuals = {s | {"d"}: r for s, r in SWAP_RESIDUALS.items()}
+    residuals.update({s: r + second for s, r in SWAP_RESIDUALS.items()})
+    prob = FailingArrayProblem(residuals, {"a": 1, "b": 1, "c": 1, "d": 1}, {frozenset("cd")})
+    greedy = run_loop(prob, max_steps=3, min_gain=0.02)
+    assert [s.effect for s in greedy.steps] == ["a", "d", "b"]
+    res = run_loop(prob, max_steps=3, min_gain=0.02, swap=True)
+    assert [s.effect for s in res.steps] == ["c", "d", "b"]
+    first, middle, last = res.steps
+    c_alone = float(np.sqrt(np.mean(residuals[frozenset("c")] ** 2)))
+    assert first.rmse_after == pytest.approx(c_alone) and middle.rmse_before == first.rmse_after
+    assert np.isnan(middle.rmse_after) and np.isnan(middle.stats_after.max)
+    assert "the refit after the swap a → c failed" in middle.evidence and middle.params == {}
+    assert np.isnan(last.rmse_before) and np.allclose(last.residual_after, NOISE[0])
+    rep = report_dict(prob, res)["steps"]
+    assert rep[1]["rmse_after"] is None and rep[2]["rmse_after"] == pytest.approx(
+        float(np.sqrt(np.mean(NOISE[0] ** 2))), abs=1e-6)
 
 
 def test_swap_pass_keeps_the_steps_when_no_alternative_is_significantly_better() -> None:

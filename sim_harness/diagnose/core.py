@@ -617,14 +617,50 @@ def _control_scores(control: Problem, names: Sequence[str], ctrl_cur: Any, n_eff
     return out
 
 
+def _refit_prefixes(problem: Problem, steps: list[Step], k: int, base: Any,
+                    final: CandidateScore, n_eff: float, swap: str) -> None:
+    """After the swap ``swap`` at step ``k``: each step from ``k`` on gets the figures of its
+    own structure (the base and the effects up to it), refitted with the loop's fit (the last
+    step: ``final``, the swapped structure's fit); its error before is the previous step's
+    error after. A refit that fails leaves NaN figures and says so in the step's evidence."""
+    pair_first = [s.params_fit is not s.fitted for s in steps]  # params from the pair's fit
+    fits: list[Any] = [s.fitted for s in steps]
+    prev = steps[k - 1].fitted if k > 0 else base
+    for j in range(k, len(steps)):
+        structure = (*base.effects, *(s.effect for s in steps[:j + 1]))
+        sc = final if j == len(steps) - 1 else _score(problem, structure, prev, n_eff,
+                                                      lambda _m: None)
+        before = steps[j - 1].rmse_after if j > 0 else steps[0].rmse_before
+        if sc is None:
+            nan = float("nan")
+            size = steps[j].residual_after.size
+            steps[j] = replace(steps[j], rmse_before=before, rmse_after=nan,
+                               stats_after=ErrorStats(nan, nan, nan, nan),
+                               residual_after=np.full(size, nan), params={}, fitted=None,
+                               params_fit=None,
+                               evidence=steps[j].evidence + f"; the refit after the swap {swap} "
+                                        "failed: no error figures")
+            fits[j] = None
+            continue
+        stats = error_stats(sc.residual, problem.scale)
+        steps[j] = replace(steps[j], rmse_before=before, rmse_after=stats.rmse,
+                           stats_after=stats, residual_after=sc.residual, fitted=sc.fitted)
+        fits[j] = prev = sc.fitted
+    for j in range(k, len(steps)):
+        src = fits[j + 1] if pair_first[j] and j > k and j + 1 < len(steps) else fits[j]
+        steps[j] = replace(steps[j], params_fit=src,
+                           params={} if src is None
+                           else problem.effect_params(src, steps[j].effect))
+
+
 def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[CandidateScore]],
-               current: Any, res_cur: FloatArray, n_eff: float, alpha: float,
+               base: Any, current: Any, res_cur: FloatArray, n_eff: float, alpha: float,
                say: Callable[[str], None], control: Problem | None, ctrl_cur: Any,
                res_ctrl: FloatArray | None) -> tuple[Any, FloatArray, Any, FloatArray | None,
                                                       list[str]]:
     """The step-swap pass (module docstring, step 5); returns the final fit and residual, the
-    control's, and one line per swap. ``steps`` are updated in place (the swapped step's effect,
-    parameters and test; the last step's error after)."""
+    control's, and one line per swap. ``steps`` are updated in place (the swapped step's effect
+    and test; its and every later step's figures, :func:`_refit_prefixes`)."""
     swaps: list[str] = []
     for _ in range(SWAP_PASSES):
         swapped = False
@@ -664,12 +700,9 @@ def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[Candi
             swaps.append(line)
             steps[k] = replace(step, effect=best.effect,
                                evidence=f"swapped in for {step.effect} after the greedy loop",
-                               params=problem.effect_params(best.fitted, best.effect),
-                               fitted=best.fitted, params_fit=best.fitted, test=best.test,
-                               indistinguishable={})
-            stats = error_stats(best.residual, problem.scale)
-            steps[-1] = replace(steps[-1], rmse_after=stats.rmse, stats_after=stats,
-                                residual_after=best.residual, fitted=best.fitted)
+                               test=best.test, indistinguishable={})
+            _refit_prefixes(problem, steps, k, base, best, n_eff,
+                            f"{step.effect} → {best.effect}")
             current, res_cur = best.fitted, best.residual
             if best.effect in ctrl:
                 ctrl_cur, res_ctrl = ctrl[best.effect].fitted, ctrl[best.effect].residual
@@ -822,8 +855,8 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     swaps: list[str] = []
     if swap and len(steps) >= 2:
         current, res_cur, ctrl_cur, res_ctrl, swaps = _swap_pass(
-            problem, steps, step_rounds, current, res_cur, n_eff, alpha, say, control, ctrl_cur,
-            res_ctrl)
+            problem, steps, step_rounds, base, current, res_cur, n_eff, alpha, say, control,
+            ctrl_cur, res_ctrl)
         if swaps:
             char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
