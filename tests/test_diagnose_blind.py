@@ -238,6 +238,16 @@ def test_no_separability_note_on_a_varied_record_but_one_on_constant_current() -
 
 
 # ----------------------------------------------------------------------------- CLI: --score
+def _one_step_args(tmp_path: Path, cal: Path, val: Path) -> tuple[list[str], Path]:
+    """The arguments of a one-step quiet ``diagnose battery`` of CAL ``cal`` and VAL ``val``
+    (an OCV table written to ``tmp_path``) and the path of its JSON report."""
+    ocv = write_ocv_csv(tmp_path / "ocv.csv")
+    out = tmp_path / "out.json"
+    return (["diagnose", "battery", "--data", str(cal), "--validate", str(val), "--ocv",
+             str(ocv), "--capacity-ah", str(CAPACITY_AH), "--max-steps", "1", "--quiet",
+             "--json", str(out)], out)
+
+
 def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                          ) -> None:
     pair = battery_pair(seed=11, hidden=("current_sensor_offset",))
@@ -247,11 +257,7 @@ def test_cli_score_records_and_intervals(tmp_path: Path, capsys: pytest.CaptureF
         files[name] = tmp_path / f"{name}.csv"
         write_cell_csv(files[name], rec.time_s, rec.current_a, rec.voltage_v,
                        rec.temperature_c)
-    ocv = write_ocv_csv(tmp_path / "ocv.csv")
-    out = tmp_path / "out.json"
-    common = ["diagnose", "battery", "--data", str(files["cal"]), "--validate",
-              str(files["val"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
-              "--max-steps", "1", "--quiet", "--json", str(out)]
+    common, out = _one_step_args(tmp_path, files["cal"], files["val"])
     assert main([*common, "--score", str(files["score"])]) == 0
     text = capsys.readouterr().out
     rep = json.loads(out.read_text())
@@ -422,11 +428,7 @@ def test_cli_control_records_name_the_fault_not_the_records_own_effect(
             files[f"{name}_{tag}"] = tmp_path / f"{name}_{tag}.csv"
             write_cell_csv(files[f"{name}_{tag}"], r.time_s, r.current_a, r.voltage_v,
                            r.temperature_c)
-    ocv = write_ocv_csv(tmp_path / "ocv.csv")
-    out = tmp_path / "out.json"
-    common = ["diagnose", "battery", "--data", str(files["cal_inj"]), "--validate",
-              str(files["val_inj"]), "--ocv", str(ocv), "--capacity-ah", str(CAPACITY_AH),
-              "--max-steps", "1", "--quiet", "--json", str(out)]
+    common, out = _one_step_args(tmp_path, files["cal_inj"], files["val_inj"])
     assert main([*common, "--control-data", str(files["cal_ctrl"]), "--control-validate",
                  str(files["val_ctrl"])]) == 0
     capsys.readouterr()
