@@ -442,7 +442,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
     relative = {f"relative_{where}": {m: sum(relative_mark(r, top) == m for r in rows)
                                       for m in RELATIVE_MARKS}
                 for where, top in (("from_baseline", False), ("on_control_model", True))}
-    return {**relative,"named": sum(r.ok_name for r in rows + vrows),
+    return {**relative, "named": sum(r.ok_name for r in rows + vrows),
             "twin_accepted": sum(r.twin_ok for r in rows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
             "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
