@@ -41,7 +41,8 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    significantly lower (the test of step 4, Bonferroni over the alternatives tried; with
    ``control``, its excess too); repeated until no swap (at most ``SWAP_PASSES`` passes). The
    last step is not swapped: the structures with an alternative in its place are the ones its
-   own round fitted;
+   own round fitted. After a swap the swapped step and the later ones get the error and
+   parameters of their own structure, refitted (:func:`_refit_prefixes`);
 6. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 
