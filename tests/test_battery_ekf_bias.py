@@ -199,8 +199,9 @@ import controller._compiled as c
 out = []
 for name in ("molicel_p50b", "panasonic_18650pf_diagnosed"):
     p = load_cell_parameters(f"config/cells/{name}.json")
+    slow = 0.03 if name.endswith("diagnosed") else 0.0  # the P50B file has no slow branch
     s = EkfSettings(1e-6, 1e-4, 0.005, 0.2, 0.01, model_error_bias_tau_s=30.0,
-                    initial_slow_sigma_v=0.03)
+                    initial_slow_sigma_v=slow)
     ekf = SocEkf(p, s, 0.8)
     for k in range(2000):
         i = 3.0 if (k // 50) % 3 else -1.0
