@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -471,3 +472,76 @@ def test_slow_branch_seed_shows_what_the_unknown_slow_state_costs(tmp_path: Path
         assert plain[key]["error_at_window_pct"] < -4.0
         assert abs(seeded[key]["error_at_window_pct"]) < 1.0
     assert plain["mid_plus"]["sigma_at_window_pct"] < 0.5  # its σ claims it is sure: collapsed
+
+
+def _diagnosed_record(tmp_path: Path, soc0: float, v_slow0: float) -> tuple[CellParameters, Any]:
+    """A 0 °C record of the diagnosed model (slow branch τ 10⁴ s) started at ``soc0`` with its
+    slow branch at ``v_slow0`` [V] (a drive cycle after a charge and a short rest)."""
+    params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json")
+    rng = np.random.default_rng(9)
+    n = 5000
+    t = np.arange(n) * 1.0
+    i = np.repeat(rng.choice([0.0, 1.0, 2.0, 3.0], size=n // 20), 20)
+    v_rc0 = [0.0] * (params.n_rc - 1) + [v_slow0]
+    sim = simulate(params, t, i, 0.0, soc0, v_rc0)
+    path = tmp_path / "start.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
+        w.writerows(np.column_stack([t, i, sim.voltage_v + rng.normal(0, 0.002, n),
+                                     np.zeros(n)]).tolist())
+    return params, load_csv_record(path)
+
+
+def test_start_state_fit_recovers_a_polarised_start(tmp_path: Path) -> None:
+    """A record that starts with its slow branch at −20 mV and 1.5 points below the protocol's
+    start SoC: the protocol's open loop is biased; the start-state fit reads both back and
+    leaves only the noise, the single fits a part of it."""
+    params, record = _diagnosed_record(tmp_path, 0.985, -0.020)
+    opts = ValidationOptions(initial_soc=1.0, run_ekf=False, fit_start_state=True)
+    row = validate_record(params, record, make_settings(None, {}), opts).to_json()
+    fits = row["extra"]["start_state"]
+    assert fits["reference"]["rmse_mv"] > 10.0  # the unknown start state costs > 10 mV
+    assert fits["both"]["soc0"] == pytest.approx(0.985, abs=0.002)
+    assert fits["both"]["slow_branch_v0_mv"] == pytest.approx(-20.0, abs=2.0)
+    assert fits["both"]["rmse_mv"] == pytest.approx(2.0, rel=0.1)  # the added noise
+    for single in ("soc", "slow_branch"):
+        assert 2.2 < fits[single]["rmse_mv"] < fits["reference"]["rmse_mv"]
+    assert fits["reference"]["rmse_mv"] == pytest.approx(row["voltage_rmse_mv"], abs=0.01)
+
+
+def test_start_state_fit_of_a_record_started_as_the_protocol_says(tmp_path: Path) -> None:
+    """Nothing to explain: every fit stays at the protocol's start; a file without a slow
+    branch gets the start-SoC fit only."""
+    params, record = _diagnosed_record(tmp_path, 1.0, 0.0)
+    opts = ValidationOptions(initial_soc=1.0, run_ekf=False, fit_start_state=True)
+    fits = validate_record(params, record, make_settings(None, {}), opts).start_state
+    assert fits is not None
+    assert fits["both"]["soc0"] == pytest.approx(1.0, abs=0.002)
+    assert abs(fits["both"]["slow_branch_v0_mv"]) < 2.0
+    assert fits["both"]["rmse_mv"] == pytest.approx(fits["reference"]["rmse_mv"], rel=0.02)
+    plain = synthetic_cell()
+    path = tmp_path / "synthetic.csv"
+    synthetic_csv(path, plain)
+    fits = validate_record(plain, load_csv_record(path), make_settings(None, {}), opts).start_state
+    assert fits is not None
+    assert fits["slow_branch"] is None and fits["both"] is None
+    assert fits["soc"]["soc0"] == pytest.approx(1.0, abs=0.002)
+
+
+def test_start_state_cli_prints_and_writes_the_fits(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    params = synthetic_cell()
+    p_path = tmp_path / "cell.json"
+    save_cell_parameters(params, p_path)
+    data = tmp_path / "synthetic.csv"
+    synthetic_csv(data, params)
+    out = tmp_path / "v.json"
+    assert main(["validate", "battery", "--params", str(p_path), "--data", str(data), "--no-ekf",
+                 "--fit-start-state", "--initial-soc", "1.0", "--json", str(out),
+                 "--jobs", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "start state fitted on each record" in text and "no slow branch" in text
+    row = json.loads(out.read_text())["files"][0]
+    assert row["extra"]["start_state"]["soc"]["soc0"] == pytest.approx(1.0, abs=0.002)
+    assert json.loads(out.read_text())["protocol"]["fit_start_state"] is True

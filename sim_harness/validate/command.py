@@ -97,6 +97,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         help="diagnostic: start the EKF's open-loop (slow) RC branches at the open-loop model's "
         "voltage at the start sample instead of 0 V (what a restart does not know)",
     )
+    parser.add_argument(
+        "--fit-start-state",
+        action="store_true",
+        help="diagnostic: fit each record's open-loop start state (start SoC, slow branches' "
+        "voltage) on the record itself and print how much of its error that explains",
+    )
     parser.add_argument("--jobs", type=positive_int, default=2,
                         help="parallel worker processes (2)")
     parser.add_argument(
@@ -211,6 +217,7 @@ def _run(args: argparse.Namespace) -> int:
         run_ekf=not args.no_ekf,
         measurement_chain=not args.no_measurement_chain,
         seed_slow_branches=args.seed_slow_branches,
+        fit_start_state=args.fit_start_state,
     )
     data_dir = None if registry is None else registry.root
     t0 = time.perf_counter()
@@ -219,6 +226,8 @@ def _run(args: argparse.Namespace) -> int:
     mark_seen(rows, params.provenance)
     nominal = params.nominal_voltage_v or 0.5 * (params.voltage_min_v + params.voltage_max_v)
     _print_table(rows, nominal)
+    if options.fit_start_state:
+        _print_start_states(rows)
     summary = summarize(rows, options.converge_window_s)
     if any(r["seen_by_fit"] for r in rows):
         print("seen: fit = the parameters were fitted on it, chose = the fit chose its effects on"
@@ -295,6 +304,31 @@ def _print_table(rows: list[dict[str, Any]], nominal_v: float) -> None:
             f"{r.get('seen_as') or '-':>5s}"
         )
     _ = nominal_v
+
+
+def _print_start_states(rows: list[dict[str, Any]]) -> None:
+    """The start-state fits of each record (``--fit-start-state``)."""
+    print("start state fitted on each record (an oracle: a restart knows neither): open-loop "
+          "RMSE / mean error [mV] from the protocol's start, with the start SoC fitted, the slow "
+          "branches' voltage fitted, both")
+    for r in rows:
+        fits = r["extra"].get("start_state")
+        if fits is None:
+            print(f"{r['file'][:44]:44s} no evaluated sample")
+            continue
+        cells = []
+        for key in ("reference", "soc", "slow_branch", "both"):
+            fit = fits[key]
+            if fit is None:
+                cells.append("no slow branch".rjust(30))
+                continue
+            state = ("" if key == "reference" else
+                     f"{fit['soc0']:.4f}" if key == "soc" else
+                     f"{fit['slow_branch_v0_mv']:+.1f} mV" if key == "slow_branch" else
+                     f"{fit['soc0']:.4f}, {fit['slow_branch_v0_mv']:+.1f} mV")
+            cells.append(f"{_fmt(fit['rmse_mv'], 5)} /{_fmt(fit['mean_mv'], 6)} "
+                         f"{state:>17s}".rstrip())
+        print(f"{r['file'][:44]:44s} " + " | ".join(cells))
 
 
 VALIDATE_BATTERY = Command(

@@ -19,6 +19,8 @@ Per record:
   at it (which the EKF starts at 0 V) say why a start converges late; the share of samples with
   |error| ≤ 2σ (after ``settle_s``, and within ``converge_window_s`` of the start) says whether
   the filter's σ is honest.
+* With ``fit_start_state`` (a diagnostic): the open-loop start state fitted on the record
+  itself (:mod:`sim_harness.validate.start_state`).
 * The open-loop voltage error's correlation time (:func:`metrics.correlation_time_s`): what the
   EKF's model-error bias state's τ_b is measured from.
 """
@@ -38,6 +40,7 @@ from controller.errors import DataError
 from sim_harness.datasets.loaders import CellRecord
 from sim_harness.datasets.measurement import applies_to, apply_chain, chain_of
 from sim_harness.validate import metrics
+from sim_harness.validate.start_state import fit_start_state
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,9 @@ class ValidationOptions:
     # the start sample instead of 0 V (what a restart cannot know; shows how much of a late
     # convergence that unknown state explains)
     seed_slow_branches: bool = False
+    # diagnostic: fit the open-loop start state (start SoC, slow branches' voltage) on the
+    # record itself (``sim_harness.validate.start_state``): how much of its error that explains
+    fit_start_state: bool = False
     load_current_a: float = 0.5  # "under load" for the mid-record start (|I| above this)
     limit_margin_v: float = 0.01
     limit_guard_s: float = 30.0
@@ -86,6 +92,8 @@ class FileResult:
     converge_window_s: float = 300.0  # ValidationOptions.converge_window_s
     #: correlation time of the open-loop voltage error [s] (``metrics.correlation_time_s``)
     model_error_correlation_s: float = math.nan
+    #: the start-state fits (``start_state.fit_start_state``), None when not asked for
+    start_state: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The acceptance-check keys first, then extra figures."""
@@ -116,6 +124,11 @@ class FileResult:
             "voltage_mean_error_by_soc_mv": self.error_by_soc,
             "ekf": {k: {kk: _r(vv) for kk, vv in v.items()} for k, v in self.ekf.items()},
         }
+        if self.start_state is not None:
+            out["extra"]["start_state"] = {
+                k: None if fit is None else {kk: _r(vv, 4 if kk == "soc0" else 2)
+                                             for kk, vv in fit.items()}
+                for k, fit in self.start_state.items()}
         return out
 
 
@@ -273,10 +286,12 @@ def validate_record(
         model_error_correlation_s=metrics.correlation_time_s(
             err_v, mask, float(np.median(np.diff(t))) if t.size > 1 else math.nan),
     )
+    slow = open_loop_branches(params, settings.slow_branch_tau_s)
+    if opt.fit_start_state:
+        result.start_state = fit_start_state(params, record, float(soc_ref[0]), mask, slow)
     if not opt.run_ekf:
         return result
     mid = mid_start_index(record, mask, opt.load_current_a)
-    slow = open_loop_branches(params, settings.slow_branch_tau_s)
     for label, start in (("start", 0), ("mid", mid)):
         # the open-loop branches' voltage the model has built up by ``start``: the EKF starts
         # them at 0 V (or, with ``seed_slow_branches``, at this value)
