@@ -164,13 +164,18 @@ def test_csv_initial_soc_from_resting_voltage(tmp_path: Path) -> None:
         reference_soc(params, loaded)
 
 
-def test_validate_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def synthetic_files(tmp_path: Path) -> tuple[Path, Path, Path]:
+    """The synthetic cell file, its record (``synthetic_csv``) and a JSON output path."""
     params = synthetic_cell()
     ppath = tmp_path / "cell.json"
     save_cell_parameters(params, ppath)
     data = tmp_path / "synthetic.csv"
     synthetic_csv(data, params)
-    out = tmp_path / "v.json"
+    return ppath, data, tmp_path / "v.json"
+
+
+def test_validate_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ppath, data, out = synthetic_files(tmp_path)
     argv = ["validate", "battery", "--params", str(ppath), "--data", str(data), "--json", str(out)]
     assert main([*argv, "--jobs", "1", "--voltage-noise-v", "0.005"]) == 0
     table = capsys.readouterr().out
@@ -443,24 +448,37 @@ def test_split_keeps_the_score_records_only(capsys: pytest.CaptureFixture[str]) 
                                                                      "US06")]
 
 
-def test_slow_branch_seed_shows_what_the_unknown_slow_state_costs(tmp_path: Path) -> None:
-    """On records of the diagnosed model itself (slow branch τ 10⁴ s, open loop in the EKF):
-    mid-record the model's slow branch carries a voltage the EKF starts at 0 V, which holds the
-    SoC off; ``seed_slow_branches`` starts it at the model's value and the offset goes."""
+def _diagnosed_record(tmp_path: Path, seed: int, n: int, levels: tuple[float, ...],
+                      soc0: float = 1.0, v_slow0: float = 0.0,
+                      rest_s: int = 0) -> tuple[CellParameters, Any]:
+    """A 0 °C record of the diagnosed model (slow branch τ 10⁴ s), ``n`` 1 s samples of 20 s
+    steps among ``levels`` [A] after ``rest_s`` at rest, started at ``soc0`` with its slow
+    branch at ``v_slow0`` [V] (e.g. a drive cycle after a charge and a short rest), 2 mV noise."""
     params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json")
-    rng = np.random.default_rng(5)
-    n = 6000
+    rng = np.random.default_rng(seed)
     t = np.arange(n) * 1.0
-    i = np.repeat(rng.choice([1.0, 2.0, 4.0, 0.5], size=n // 20), 20)
-    i[:30] = 0.0
-    sim = simulate(params, t, i, 0.0, 1.0)
+    i = np.repeat(rng.choice(levels, size=n // 20), 20)
+    i[:rest_s] = 0.0
+    v_rc0 = [0.0] * (params.n_rc - 1) + [v_slow0]
+    sim = simulate(params, t, i, 0.0, soc0, v_rc0)
     path = tmp_path / "diag.csv"
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
         w.writerows(np.column_stack([t, i, sim.voltage_v + rng.normal(0, 0.002, n),
                                      np.zeros(n)]).tolist())
-    record = load_csv_record(path)
+    return params, load_csv_record(path)
+
+
+#: current levels of the start-state records [A]
+_LEVELS = (0.0, 1.0, 2.0, 3.0)
+
+
+def test_slow_branch_seed_shows_what_the_unknown_slow_state_costs(tmp_path: Path) -> None:
+    """On records of the diagnosed model itself (slow branch τ 10⁴ s, open loop in the EKF):
+    mid-record the model's slow branch carries a voltage the EKF starts at 0 V, which holds the
+    SoC off; ``seed_slow_branches`` starts it at the model's value and the offset goes."""
+    params, record = _diagnosed_record(tmp_path, 5, 6000, (1.0, 2.0, 4.0, 0.5), rest_s=30)
     settings = make_settings(None, {})
     opts = ValidationOptions(initial_soc=1.0)
     plain = validate_record(params, record, settings, opts).ekf
@@ -474,30 +492,11 @@ def test_slow_branch_seed_shows_what_the_unknown_slow_state_costs(tmp_path: Path
     assert plain["mid_plus"]["sigma_at_window_pct"] < 0.5  # its σ claims it is sure: collapsed
 
 
-def _diagnosed_record(tmp_path: Path, soc0: float, v_slow0: float) -> tuple[CellParameters, Any]:
-    """A 0 °C record of the diagnosed model (slow branch τ 10⁴ s) started at ``soc0`` with its
-    slow branch at ``v_slow0`` [V] (a drive cycle after a charge and a short rest)."""
-    params = load_cell_parameters(REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json")
-    rng = np.random.default_rng(9)
-    n = 5000
-    t = np.arange(n) * 1.0
-    i = np.repeat(rng.choice([0.0, 1.0, 2.0, 3.0], size=n // 20), 20)
-    v_rc0 = [0.0] * (params.n_rc - 1) + [v_slow0]
-    sim = simulate(params, t, i, 0.0, soc0, v_rc0)
-    path = tmp_path / "start.csv"
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time_s", "current_a", "voltage_v", "temperature_c"])
-        w.writerows(np.column_stack([t, i, sim.voltage_v + rng.normal(0, 0.002, n),
-                                     np.zeros(n)]).tolist())
-    return params, load_csv_record(path)
-
-
 def test_start_state_fit_recovers_a_polarised_start(tmp_path: Path) -> None:
     """A record that starts with its slow branch at −20 mV and 1.5 points below the protocol's
     start SoC: the protocol's open loop is biased; the start-state fit reads both back and
     leaves only the noise, the single fits a part of it."""
-    params, record = _diagnosed_record(tmp_path, 0.985, -0.020)
+    params, record = _diagnosed_record(tmp_path, 9, 5000, _LEVELS, 0.985, -0.020)
     opts = ValidationOptions(initial_soc=1.0, run_ekf=False, fit_start_state=True)
     row = validate_record(params, record, make_settings(None, {}), opts).to_json()
     fits = row["extra"]["start_state"]
@@ -513,7 +512,7 @@ def test_start_state_fit_recovers_a_polarised_start(tmp_path: Path) -> None:
 def test_start_state_fit_of_a_record_started_as_the_protocol_says(tmp_path: Path) -> None:
     """Nothing to explain: every fit stays at the protocol's start; a file without a slow
     branch gets the start-SoC fit only."""
-    params, record = _diagnosed_record(tmp_path, 1.0, 0.0)
+    params, record = _diagnosed_record(tmp_path, 9, 5000, _LEVELS)
     opts = ValidationOptions(initial_soc=1.0, run_ekf=False, fit_start_state=True)
     fits = validate_record(params, record, make_settings(None, {}), opts).start_state
     assert fits is not None
@@ -531,12 +530,7 @@ def test_start_state_fit_of_a_record_started_as_the_protocol_says(tmp_path: Path
 
 def test_start_state_cli_prints_and_writes_the_fits(tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
-    params = synthetic_cell()
-    p_path = tmp_path / "cell.json"
-    save_cell_parameters(params, p_path)
-    data = tmp_path / "synthetic.csv"
-    synthetic_csv(data, params)
-    out = tmp_path / "v.json"
+    p_path, data, out = synthetic_files(tmp_path)
     assert main(["validate", "battery", "--params", str(p_path), "--data", str(data), "--no-ekf",
                  "--fit-start-state", "--initial-soc", "1.0", "--json", str(out),
                  "--jobs", "1"]) == 0
