@@ -166,6 +166,7 @@ ROWS: dict[tuple[str, ...], Row] = {
                    "--initial-rc-sigma-v": "0.02", "--quiet": True},
                   {"--no-ekf": True, "--no-measurement-chain": True},
                   {"--seed-slow-branches": True},
+                  {"--fit-start-state": True, "--no-ekf": True},
                   {"--measurement-interval-s": "5"}),
         refused=(({"--temperatures": ["25"]}, "--drive-cycles"),
                  ({"--jobs": "0"}, "--jobs"),
