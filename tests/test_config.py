@@ -112,6 +112,33 @@ def test_check_config_cli_ok_and_bad_exit_2(tmp_path: Path) -> None:
     assert "battery.n_series" in lines[0] and "Traceback" not in res.stderr
 
 
+@pytest.mark.parametrize(("setting", "cell", "expected"), [
+    ("model_error_noise_scale = 2.0", "panasonic_18650pf_2rc.json",
+     "ekf.model_error_noise_scale = 2 needs a cell file with a voltage_margin"),
+    ("model_error_bias_tau_s = 100.0", "panasonic_18650pf_2rc.json",
+     "ekf.model_error_bias_tau_s = 100 needs a cell file with a voltage_margin"),
+    ("initial_slow_sigma_v = 0.01", "molicel_p50b.json",
+     "ekf initial_slow_sigma_v > 0 has no branch to act on"),
+])
+def test_check_config_refuses_an_ekf_setting_the_cell_cannot_serve_with_the_file_prefix(
+        tmp_path: Path, setting: str, cell: str, expected: str) -> None:
+    """The estimator's refusals (checked when check-config builds the controller) carry the
+    ``FILE:`` prefix of the other check-config errors: one line, exit 2."""
+    text = CONFIG_ET17.read_text(encoding="utf-8").replace(
+        "\n[ekf]", f"\n[ekf]\n{setting}", 1).replace("cells/molicel_p50b.json", f"cells/{cell}")
+    for rel, absolute in (('"../dbc/', f'"{REPO}/dbc/'), ('"cells/', f'"{REPO}/config/cells/'),
+                          ('"motors/', f'"{REPO}/config/motors/')):
+        text = text.replace(rel, absolute)
+    config = tmp_path / "et17.toml"
+    config.write_text(text, encoding="utf-8")
+    res = _powerctl("check-config", str(config))
+    assert res.returncode == 2, res.stdout
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert lines[0].startswith(f"powerctl: error: {config}: "), lines[0]
+    assert expected in lines[0]
+
+
 def test_missing_log_file_exit_2(tmp_path: Path) -> None:
     res = _powerctl(
         "replay",

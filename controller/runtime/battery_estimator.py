@@ -8,7 +8,7 @@ from controller.battery.ecm import soc_from_ocv
 from controller.battery.ekf import EkfSettings, SocEkf, check_slow_branch_sigma
 from controller.battery.params import CellParameters
 from controller.config.settings import Settings
-from controller.errors import ConfigError
+from controller.errors import ConfigError, DataError
 
 
 class BatteryEstimator:
@@ -40,10 +40,13 @@ class BatteryEstimator:
                            ("model_error_bias_tau_s", e.model_error_bias_tau_s)):
             if value > 0.0 and cell.voltage_margin is None:
                 raise ConfigError(
-                    f"ekf.{key} = {value:g} needs a cell file with a voltage_margin "
-                    f"(model-error term); '{cell.name}' has none: set it to 0 or use such a "
-                    "cell file")
-        check_slow_branch_sigma(cell, self.ekf_settings)  # at start, not at the first frame
+                    f"{settings.source}: ekf.{key} = {value:g} needs a cell file with a "
+                    f"voltage_margin (model-error term); '{cell.name}' has none: set it to 0 or "
+                    "use such a cell file")
+        try:  # at start, not at the first frame
+            check_slow_branch_sigma(cell, self.ekf_settings)
+        except DataError as exc:
+            raise ConfigError(f"{settings.source}: {exc}") from None
         self.ekf: SocEkf | None = None
         self.temp_c = 25.0
 
