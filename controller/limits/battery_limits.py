@@ -141,27 +141,23 @@ class _ModelError:
 
     def at(self, soc: float) -> float:
         """a [V] at ``soc``."""
-        g = self.grid
-        if soc <= g[0]:
-            return self.values[0]
-        if soc >= g[-1]:
-            return self.values[-1]
-        j = bisect_right(g, soc) - 1
-        v = self.values
-        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
+        return _clamped_lerp(self.grid, self.values, soc)
 
     def slope_at(self, soc: float) -> float:
         """b [Ω] at ``soc``."""
         if not self.has_slope:
             return 0.0
-        g = self.grid
-        if soc <= g[0]:
-            return self.slopes[0]
-        if soc >= g[-1]:
-            return self.slopes[-1]
-        j = bisect_right(g, soc) - 1
-        v = self.slopes
-        return v[j] + (v[j + 1] - v[j]) * (soc - g[j]) / (g[j + 1] - g[j])
+        return _clamped_lerp(self.grid, self.slopes, soc)
+
+
+def _clamped_lerp(grid: list[float], values: list[float], x: float) -> float:
+    """``values`` over ``grid`` at ``x``: linear between the grid points, clamped outside."""
+    if x <= grid[0]:
+        return values[0]
+    if x >= grid[-1]:
+        return values[-1]
+    j = bisect_right(grid, x) - 1
+    return values[j] + (values[j + 1] - values[j]) * (x - grid[j]) / (grid[j + 1] - grid[j])
 
 
 class BatteryHorizonSolver:
