@@ -373,6 +373,52 @@ def test_shipped_apriori_files_rebuild_from_their_provenance(path: Path) -> None
     assert rebuilt == p
 
 
+@pytest.mark.parametrize("path", [P50B, E50])
+def test_apriori_current_part_is_the_panasonic_reference_scaled_by_the_r0_ratio(
+        path: Path) -> None:
+    """b(H) = the stated reference b(H) × r0_ref_ohm / reference R0, at every SoC and temperature;
+    without ``resistance_error`` the builder gives no current part (the earlier files)."""
+    p = load_cell_parameters(path)
+    assumptions = p.provenance["assumptions"]
+    spec = assumptions["voltage_margin"]
+    ref = spec["resistance_error"]
+    term = p.voltage_margin
+    assert term is not None and term.kind == "a_priori"
+    assert "Current part (resistance_error)" in term.provenance["method"]
+    ratio = assumptions["r0_ref_ohm"] / ref["reference_r0_ohm"]
+    for h, b_mohm in zip(spec["horizons_s"], ref["reference_mohm"], strict=True):
+        for soc, temp in ((0.05, -20.0), (0.5, 25.0), (0.95, 40.0)):
+            assert term.resistance_ohm(soc, temp, h) == pytest.approx(1e-3 * b_mohm * ratio)
+    b10 = term.resistance_ohm(0.5, 25.0, 10.0)
+    assert term.sigma_v(0.5, 25.0, 10.0, 20.0) == pytest.approx(
+        term.sigma_v(0.5, 25.0, 10.0) + 20.0 * b10)
+    prov = dict(p.provenance)
+    bare = copy.deepcopy(prov.pop("assumptions"))
+    del bare["voltage_margin"]["resistance_error"]
+    earlier = build_apriori_parameters(bare, prov).voltage_margin
+    assert earlier is not None and earlier.resistance_error_ohm == ()
+    assert earlier.model_error_v == term.model_error_v
+
+
+def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sim_harness.identify.apriori import main
+
+    copy_ = tmp_path / P50B.name
+    data = json.loads(P50B.read_text())
+    data["provenance"]["assumptions"]["voltage_margin"]["resistance_error"]["reference_mohm"] = [
+        1.0, 2.0, 3.0]
+    copy_.write_text(json.dumps(data))
+    assert main([str(copy_)]) == 0
+    term = load_cell_parameters(copy_).voltage_margin
+    assert term is not None
+    assert term.resistance_ohm(0.5, 25.0, 30.0) == pytest.approx(3e-3 * 0.009 / 0.0207)
+    capsys.readouterr()
+    assert main([str(CELLS / "panasonic_18650pf_2rc.json")]) == 2  # a fitted file: refused
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no provenance.assumptions" in err[0]
+
+
 def test_shipped_files_match_seed_facts() -> None:
     p50b = load_cell_parameters(P50B)
     assert (p50b.n_rc, p50b.capacity_ah(25.0), p50b.voltage_min_v) == (1, 5.0, 2.5)

@@ -71,7 +71,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     et17_settings: Settings, cell: CellParameters
 ) -> None:
     """Holding the limit from the SoC estimate ends with V − k·σ_V within 1 % above V_min
-    (σ_V from the OCV slope at the end SoC and the cell file's model-error term)."""
+    (σ_V from the OCV slope at the end SoC and the cell file's model-error term at the limit's
+    current)."""
     k = et17_settings.limits.soc_sigma_k
     for soc, temp in ((0.15, 25.0), (0.2, 0.0), (0.2, -10.0), (0.15, 10.0), (0.3, 10.0)):
         pack = _pack(soc=soc, temp_c=temp, v_rc=0.02)
@@ -83,7 +84,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
             sim.step(i_cell, temp, 0.01)
         v_end = sim.terminal_voltage(i_cell, temp)
         slope = cell.ocv_v.d_dsoc(sim.soc, round(temp, 1))
-        model = 0.0 if cell.voltage_margin is None else cell.voltage_margin.sigma_v(soc, temp, 10.0)
+        term = cell.voltage_margin  # σ_model = a + b·|i| at the limit's own cell current
+        model = 0.0 if term is None else term.sigma_v(soc, temp, 10.0, i_cell)
         margin = k * math.hypot(slope * pack.soc_sigma, model)
         v_min = et17_settings.battery.pack_voltage_min_v / et17_settings.battery.n_series
         assert margin > 0.0

@@ -219,7 +219,9 @@ def test_check_config_shows_the_a_priori_margin(config: str) -> None:
     line = res.stdout.strip().splitlines()[-1]
     assert line.startswith("voltage margin: k = 2 x sigma_V")
     assert "A PRIORI (no measured data for this cell)" in line
-    assert "10 s 20-120 mV" in line
+    # the a-priori current part b = the Panasonic reference × this cell's R0 ratio, shown per A
+    b_mohm = {"et17.toml": 13.7 * 9.0 / 20.7, "two_wheeler.toml": 13.7 * 22.0 / 20.7}[config]
+    assert f"10 s 20-120 mV + {b_mohm:.1f} mV/A" in line
 
 
 def test_shipped_panasonic_margin_is_calibrated_with_relative_provenance() -> None:

@@ -66,12 +66,21 @@ def test_a_term_without_the_key_is_written_and_applied_as_before(tmp_path: Path,
     assert "resistance_error_ohm" not in old.to_dict()
     assert old.resistance_ohm(0.3, 25.0, 10.0) == 0.0
     assert old.sigma_v(0.3, 25.0, 10.0, 50.0) == old.sigma_v(0.3, 25.0, 10.0)
-    # the shipped a-priori files have no current part: saved again they are byte-identical
+    # the shipped a-priori files carry a current part; without it (the earlier layout) a file is
+    # written without the key and reads back the same, byte for byte when saved again
     for name in ("molicel_p50b.json", "samsung_inr21700_50e.json"):
         cell = load_cell_parameters(CELLS / name)
-        assert cell.voltage_margin is not None and not cell.voltage_margin.resistance_error_ohm
+        assert cell.voltage_margin is not None and cell.voltage_margin.resistance_error_ohm
         save_cell_parameters(cell, tmp_path / name)
         assert (tmp_path / name).read_bytes() == (CELLS / name).read_bytes()
+        earlier = dataclasses.replace(cell, voltage_margin=dataclasses.replace(
+            cell.voltage_margin, resistance_error_ohm=()))
+        save_cell_parameters(earlier, tmp_path / "earlier.json")
+        assert "resistance_error_ohm" not in (tmp_path / "earlier.json").read_text()
+        again = load_cell_parameters(tmp_path / "earlier.json")
+        assert again == earlier
+        save_cell_parameters(again, tmp_path / "again.json")
+        assert (tmp_path / "again.json").read_bytes() == (tmp_path / "earlier.json").read_bytes()
     new = dataclasses.replace(plain, voltage_margin=_term((0.01, 0.02), (0.001, 0.002)))
     save_cell_parameters(new, tmp_path / "new.json")
     assert load_cell_parameters(tmp_path / "new.json") == new

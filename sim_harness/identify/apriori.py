@@ -1,7 +1,9 @@
 """A-priori (not fitted) cell parameters from datasheet-level facts and stated assumptions.
 
 For cells without pulse data. The assumptions dict is stored verbatim in the parameter file's
-``provenance["assumptions"]`` so the tables can be rebuilt and checked (see the tests):
+``provenance["assumptions"]`` so the tables can be rebuilt and checked (see the tests); after an
+edit of the assumptions, ``python -m sim_harness.identify.apriori FILE...`` rewrites each file's
+tables from them:
 
 * OCV(SoC): full-cell OCV U_p(y) − U_n(x) from the electrode open-circuit-potential fits of
   Chen et al. (2020), J. Electrochem. Soc. 167, 080534 (LG M50, NMC811 | graphite-SiOx, 21700,
@@ -9,21 +11,27 @@ For cells without pulse data. The assumptions dict is stored verbatim in the par
 * R(SoC, T) = R_ref · (1 + a · e^(−SoC/s)) · exp(θ (1/T − 1/T_ref)) with T in kelvin, separate
   θ for R0 and for the RC resistances; τ constant.
 * Capacity: one value (no temperature dependence).
-* Voltage-margin model error (optional ``voltage_margin``): σ_model = base(H) × f(SoC) × g(T),
-  stated, not measured (``kind`` "a_priori"); the basis is written next to the numbers.
+* Voltage-margin model error (optional ``voltage_margin``): σ_model = a + b·|i| with
+  a = base(H) × f(SoC) × g(T) and (optional ``resistance_error``) the resistance error
+  b(H) = reference b(H) × r0_ref_ohm / reference R0 (a measured cell's calibrated b scaled by the
+  R0 ratio: the same relative resistance error), stated, not measured (``kind`` "a_priori");
+  each basis is written next to its numbers.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.battery.params import CellParameters
+from controller.battery.params import CellParameters, load_cell_parameters, save_cell_parameters
 from controller.battery.tables import Table1D, Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
+from controller.errors import DataError, InputError
 
 _KELVIN = 273.15
 
@@ -73,17 +81,31 @@ def _resistance_table(
     return out
 
 
-def apriori_model_error(spec: Mapping[str, Any]) -> ModelErrorTerm:
-    """The stated model-error term: ``base_mv`` per horizon × ``soc_factor`` over ``soc_grid`` ×
-    ``temp_factor`` over ``temp_grid_c`` (``basis`` says where the numbers come from)."""
+def apriori_model_error(spec: Mapping[str, Any], r0_ref_ohm: float) -> ModelErrorTerm:
+    """The stated model-error term: a = ``base_mv`` per horizon × ``soc_factor`` over
+    ``soc_grid`` × ``temp_factor`` over ``temp_grid_c``; with ``resistance_error``, b [Ω] =
+    its ``reference_mohm`` per horizon × ``r0_ref_ohm`` / its ``reference_r0_ohm``, uniform
+    over the same grid (each ``basis`` says where the numbers come from)."""
     soc_f = np.asarray(spec["soc_factor"], dtype=np.float64)
     temp_f = np.asarray(spec["temp_factor"], dtype=np.float64)
+    soc_grid, temp_grid = spec["soc_grid"], spec["temp_grid_c"]
     tables = tuple(
-        Table2D(spec["soc_grid"], spec["temp_grid_c"], 1e-3 * float(b) * np.outer(soc_f, temp_f))
+        Table2D(soc_grid, temp_grid, 1e-3 * float(b) * np.outer(soc_f, temp_f))
         for b in spec["base_mv"]
     )
-    prov = {"method": "a priori (provenance.assumptions.voltage_margin): " + spec["basis"]}
-    return ModelErrorTerm("a_priori", tuple(spec["horizons_s"]), tables, prov)
+    method = "a priori (provenance.assumptions.voltage_margin): " + spec["basis"]
+    resistance: tuple[Table2D, ...] = ()
+    if "resistance_error" in spec:
+        res = spec["resistance_error"]
+        ratio = float(r0_ref_ohm) / float(res["reference_r0_ohm"])
+        resistance = tuple(
+            Table2D(soc_grid, temp_grid,
+                    np.full((soc_f.size, temp_f.size), 1e-3 * float(b) * ratio))
+            for b in res["reference_mohm"]
+        )
+        method += " Current part (resistance_error): " + res["basis"]
+    return ModelErrorTerm("a_priori", tuple(spec["horizons_s"]), tables, {"method": method},
+                          resistance)
 
 
 def build_apriori_parameters(
@@ -121,6 +143,41 @@ def build_apriori_parameters(
         nominal_voltage_v=float(a["nominal_voltage_v"]),
         provenance={**provenance, "assumptions": dict(a)},
         voltage_margin=(
-            apriori_model_error(a["voltage_margin"]) if "voltage_margin" in a else None
+            apriori_model_error(a["voltage_margin"], a["r0_ref_ohm"])
+            if "voltage_margin" in a else None
         ),
     )
+
+
+def rebuild_apriori_file(path: str | Path) -> None:
+    """Rewrite an a-priori cell file's tables from its own ``provenance.assumptions``."""
+    params = load_cell_parameters(path)
+    provenance = dict(params.provenance)
+    assumptions = provenance.pop("assumptions", None)
+    if not isinstance(assumptions, dict):
+        raise DataError(f"{path}: no provenance.assumptions (not an a-priori cell file)")
+    try:
+        rebuilt = build_apriori_parameters(assumptions, provenance)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{path}: provenance.assumptions cannot be built: {exc!r}") from None
+    save_cell_parameters(rebuilt, path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sim_harness.identify.apriori FILE...``: rebuild each file in place."""
+    paths = list(sys.argv[1:] if argv is None else argv)
+    if not paths or any(p.startswith("-") for p in paths):
+        print("usage: python -m sim_harness.identify.apriori CELL_FILE.json...", file=sys.stderr)
+        return 2
+    try:
+        for path in paths:
+            rebuild_apriori_file(path)
+            print(f"rebuilt {path} from its provenance.assumptions")
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
