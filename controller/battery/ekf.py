@@ -179,6 +179,10 @@ class SocEkf:
         "_since_update_s",
         "_tau",
         "_temp_c",
+        "_tri",
+        "_work_f",
+        "_work_h",
+        "_work_ph",
         "bias_v",
         "extrapolating",
         "innovation_sigma_v",
@@ -236,6 +240,18 @@ class SocEkf:
         self._since_update_s = math.inf
         self.x: list[float] = []
         self._pu: list[float] = []  # upper triangle of P, row by row
+        n = self._n
+        #: the general path's index of P[i][j] in ``_pu`` at i·n + j (either triangle), and its
+        #: work lists (F's diagonal, H, P Hᵀ): allocated once, reused every step
+        self._tri = [0] * (n * n)
+        m = 0
+        for i in range(n):
+            for j in range(i, n):
+                self._tri[i * n + j] = self._tri[j * n + i] = m
+                m += 1
+        self._work_f = [1.0] * n
+        self._work_h = [-1.0] * n
+        self._work_ph = [0.0] * n
         self.reset(soc0)
 
     def reset(self, soc0: float) -> None:
@@ -541,9 +557,16 @@ class SocEkf:
         self, current_a: float, voltage_v: float, temp_c: float, dt_s: float, voltage_valid: bool
     ) -> None:
         """The same filter for any n_rc, with open-loop branches (used for 3 branches and for any
-        file with a slow branch): loops instead of unrolled terms."""
+        file with a slow branch): loops instead of unrolled terms, on the upper triangle of P in
+        place (``_tri`` maps (i, j) to its index) and preallocated work lists, so a step builds
+        no list."""
         x = self.x
         n = self._n
+        pu = self._pu
+        tri = self._tri
+        f = self._work_f
+        h = self._work_h
+        ph = self._work_ph
         soc = x[0]
         q_ah, flag = self._cap.lookup(temp_c)
         ext = self._ext
@@ -551,26 +574,28 @@ class SocEkf:
             current_a = ext.cell_current(current_a, dt_s)
             ext.step(current_a, dt_s, q_ah, temp_c)
         x[0] = soc - dt_s / (_SECONDS_PER_HOUR * q_ah) * current_a
-        f = [1.0] * n
         ct = ext if ext is not None and ext.ct_branches > 0 else None
         n_ct = 0 if ct is None else ct.ct_branches
         for k in range(n - 1):
             r, fr = self._r[k].lookup(soc, temp_c)
             tau, ft = self._tau[k].lookup(soc, temp_c)
             g = -dt_s / tau
-            f[k + 1] = math.exp(g)
+            fk = math.exp(g)
+            f[k + 1] = fk
             u = current_a if ct is None or k >= n_ct else ct.branch_current(current_a, r, temp_c)
-            x[k + 1] = f[k + 1] * x[k + 1] - r * math.expm1(g) * u
+            x[k + 1] = fk * x[k + 1] - r * math.expm1(g) * u
             flag = flag or fr or ft
-        p = self.p
+        m = 0
         for i in range(n):
-            for j in range(n):
-                p[i][j] *= f[i] * f[j]
-        p[0][0] += self._q_soc * dt_s
+            fi = f[i]
+            for j in range(i, n):
+                pu[m] *= fi * f[j]
+                m += 1
+        pu[0] += self._q_soc * dt_s
         open_loop = self._open_loop
         for i in range(1, n):
             if not open_loop[i]:
-                p[i][i] += self._q_rc * dt_s
+                pu[tri[i * n + i]] += self._q_rc * dt_s
         bias = self._bias_table is not None
         pb = self._pb
         if bias:
@@ -579,26 +604,41 @@ class SocEkf:
                 pb[i] *= f[i] * ab
         if voltage_valid:
             ocv, hs, r0, fo = self._measurement(x[0], current_a, temp_c)
-            h = [hs] + [-1.0] * (n - 1)
-            y = voltage_v - (ocv - r0 * current_a - sum(x[1:]))
-            ph = [sum(p[i][j] * h[j] for j in range(n)) for i in range(n)]
+            h[0] = hs
+            v_sum = 0.0
+            for i in range(1, n):
+                v_sum += x[i]
+            y = voltage_v - (ocv - r0 * current_a - v_sum)
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += pu[tri[i * n + j]] * h[j]
+                ph[i] = acc
             r_meas = self._r_meas if self._r_model is None else self._model_r(x[0], temp_c)
             kb = 0.0
             if bias:  # augmented with b: H = (h, −1, …, 1)
                 y -= self.bias_v
-                kb = sum(h[i] * pb[i] for i in range(n)) + pb[n]
+                acc = 0.0
+                for i in range(n):
+                    acc += h[i] * pb[i]
+                kb = acc + pb[n]
                 for i in range(n):
                     ph[i] += pb[i]
-            s = sum(h[i] * ph[i] for i in range(n)) + kb + r_meas
+            acc = 0.0
+            for i in range(n):
+                acc += h[i] * ph[i]
+            s = acc + kb + r_meas
             # open-loop branches are "consider" states (Schmidt): never corrected, their
             # variance kept, their covariance with the estimated states updated
             for i in range(n):
                 if not open_loop[i]:
                     x[i] += ph[i] / s * y
+            m = 0
             for i in range(n):
-                for j in range(n):
+                for j in range(i, n):
                     if not (open_loop[i] and open_loop[j]):
-                        p[i][j] -= ph[i] * ph[j] / s
+                        pu[m] -= ph[i] * ph[j] / s
+                    m += 1
             if bias:
                 self.bias_v += kb / s * y
                 for i in range(n):
@@ -614,6 +654,5 @@ class SocEkf:
             self.innovation_v = math.nan
             self.innovation_sigma_v = math.nan
             self.n_skipped += 1
-        self._pu = [p[i][j] for i in range(n) for j in range(i, n)]
         self._temp_c = temp_c
         self.extrapolating = flag
