@@ -158,8 +158,10 @@ def rebuild_apriori_file(path: str | Path) -> None:
         raise DataError(f"{path}: no provenance.assumptions (not an a-priori cell file)")
     try:
         rebuilt = build_apriori_parameters(assumptions, provenance)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"{path}: provenance.assumptions cannot be built: {exc!r}") from None
+    except KeyError as exc:
+        raise DataError(f"{path}: provenance.assumptions: missing key {exc.args[0]!r}") from None
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{path}: provenance.assumptions cannot be built: {exc}") from None
     save_cell_parameters(rebuilt, path)
 
 
