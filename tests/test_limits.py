@@ -7,12 +7,13 @@ import math
 from typing import Any
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller.battery.ecm import EcmCell
 from controller.battery.params import CellParameters, load_cell_parameters
 from controller.config.settings import Settings
+from controller.limits.battery_limits import _TOLERANCE_V
 from controller.limits.calculator import (
     LimitOutput,
     MotorInputs,
@@ -106,6 +107,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     dtemp=st.floats(0.0, 20.0),
     dv=st.floats(0.0, 0.05),
 )
+# two solves of one root from different derating caps (the tables are clamped above 40 °C)
+@example(soc=0.25, temp=45.0, v_rc=0.0, dsoc=0.0, dtemp=1.0, dv=0.0)
 def test_limits_are_monotone_and_bounded(
     et17_settings: Settings, cell: CellParameters, soc: float, temp: float, v_rc: float,
     dsoc: float, dtemp: float, dv: float,
@@ -116,15 +119,19 @@ def test_limits_are_monotone_and_bounded(
     def dis(**kw):  # type: ignore[no-untyped-def]
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
+    # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
+    # to spare: with dV/dI ≥ R0 per cell it is exact to this many pack amperes, so two solves
+    # from different brackets (another temperature's derating cap) may differ by that much.
+    root_a = et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
     base = dis(soc=soc, temp_c=temp, v_rc=v_rc)
     assert 0.0 <= base <= lim.pack_discharge_max_a + 1e-9
     # More SoC never lowers the discharge limit.
-    assert dis(soc=min(1.0, soc + dsoc), temp_c=temp, v_rc=v_rc) >= base - 1e-6
+    assert dis(soc=min(1.0, soc + dsoc), temp_c=temp, v_rc=v_rc) >= base - root_a
     # More polarisation (less voltage margin) never raises it.
-    assert dis(soc=soc, temp_c=temp, v_rc=v_rc + dv) <= base + 1e-6
+    assert dis(soc=soc, temp_c=temp, v_rc=v_rc + dv) <= base + root_a
     # Hotter cells above 45 °C (less temperature headroom) never raise it.
     if temp >= 45.0:
-        assert dis(soc=soc, temp_c=temp + dtemp, v_rc=v_rc) <= base + 1e-6
+        assert dis(soc=soc, temp_c=temp + dtemp, v_rc=v_rc) <= base + root_a
     out = _compute(et17_settings, cell, _pack(soc=soc, temp_c=temp, v_rc=v_rc))
     assert 0.0 <= out.charge_current_a <= lim.pack_charge_max_a + 1e-9
     assert all(0.0 <= m <= et17_settings.motor.max_current_a for m in out.motor_current_a)
