@@ -7,12 +7,13 @@ import math
 from typing import Any
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller.battery.ecm import EcmCell
 from controller.battery.params import CellParameters, load_cell_parameters
 from controller.config.settings import Settings
+from controller.limits.battery_limits import _TOLERANCE_V
 from controller.limits.calculator import (
     LimitOutput,
     MotorInputs,
@@ -71,7 +72,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     et17_settings: Settings, cell: CellParameters
 ) -> None:
     """Holding the limit from the SoC estimate ends with V − k·σ_V within 1 % above V_min
-    (σ_V from the OCV slope at the end SoC and the cell file's model-error term)."""
+    (σ_V from the OCV slope at the end SoC and the cell file's model-error term at the limit's
+    current)."""
     k = et17_settings.limits.soc_sigma_k
     for soc, temp in ((0.15, 25.0), (0.2, 0.0), (0.2, -10.0), (0.15, 10.0), (0.3, 10.0)):
         pack = _pack(soc=soc, temp_c=temp, v_rc=0.02)
@@ -83,7 +85,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
             sim.step(i_cell, temp, 0.01)
         v_end = sim.terminal_voltage(i_cell, temp)
         slope = cell.ocv_v.d_dsoc(sim.soc, round(temp, 1))
-        model = 0.0 if cell.voltage_margin is None else cell.voltage_margin.sigma_v(soc, temp, 10.0)
+        term = cell.voltage_margin  # σ_model = a + b·|i| at the limit's own cell current
+        model = 0.0 if term is None else term.sigma_v(soc, temp, 10.0, i_cell)
         margin = k * math.hypot(slope * pack.soc_sigma, model)
         v_min = et17_settings.battery.pack_voltage_min_v / et17_settings.battery.n_series
         assert margin > 0.0
@@ -104,6 +107,8 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
     dtemp=st.floats(0.0, 20.0),
     dv=st.floats(0.0, 0.05),
 )
+# two solves of one root from different derating caps (the tables are clamped above 40 °C)
+@example(soc=0.25, temp=45.0, v_rc=0.0, dsoc=0.0, dtemp=1.0, dv=0.0)
 def test_limits_are_monotone_and_bounded(
     et17_settings: Settings, cell: CellParameters, soc: float, temp: float, v_rc: float,
     dsoc: float, dtemp: float, dv: float,
@@ -114,15 +119,19 @@ def test_limits_are_monotone_and_bounded(
     def dis(**kw):  # type: ignore[no-untyped-def]
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
+    # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
+    # to spare: with dV/dI ≥ R0 per cell it is exact to this many pack amperes, so two solves
+    # from different brackets (another temperature's derating cap) may differ by that much.
+    root_a = et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
     base = dis(soc=soc, temp_c=temp, v_rc=v_rc)
     assert 0.0 <= base <= lim.pack_discharge_max_a + 1e-9
     # More SoC never lowers the discharge limit.
-    assert dis(soc=min(1.0, soc + dsoc), temp_c=temp, v_rc=v_rc) >= base - 1e-6
+    assert dis(soc=min(1.0, soc + dsoc), temp_c=temp, v_rc=v_rc) >= base - root_a
     # More polarisation (less voltage margin) never raises it.
-    assert dis(soc=soc, temp_c=temp, v_rc=v_rc + dv) <= base + 1e-6
+    assert dis(soc=soc, temp_c=temp, v_rc=v_rc + dv) <= base + root_a
     # Hotter cells above 45 °C (less temperature headroom) never raise it.
     if temp >= 45.0:
-        assert dis(soc=soc, temp_c=temp + dtemp, v_rc=v_rc) <= base + 1e-6
+        assert dis(soc=soc, temp_c=temp + dtemp, v_rc=v_rc) <= base + root_a
     out = _compute(et17_settings, cell, _pack(soc=soc, temp_c=temp, v_rc=v_rc))
     assert 0.0 <= out.charge_current_a <= lim.pack_charge_max_a + 1e-9
     assert all(0.0 <= m <= et17_settings.motor.max_current_a for m in out.motor_current_a)
