@@ -27,6 +27,7 @@ from sim_harness.diagnose.blind import (
     format_relative_counts,
     gain_or_capacity,
     inject_battery,
+    next_sweep_size,
     relative_mark,
     twin_test,
 )
@@ -473,8 +474,28 @@ def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
     lines = format_detection(rows).splitlines()
     assert len(lines) == 2 and lines[0].startswith("- 25C current_offset")
     assert lines[0].endswith("relative to the control: 0.02 / 0.02")
-    assert lines[1].endswith("relative to the control: none of these / 0.08")
+    assert lines[1].endswith("relative to the control: none up to 0.08 / 0.08")
     fade = replace(rows[1], effect="capacity_fade", relative="current_sensor_gain",
                    separable=False)
     assert relative_mark(fade, False) == "twin"
     assert relative_mark(replace(fade, separable=True), False) == "wrong"
+
+
+def test_sweep_ladder_goes_up_until_named_every_way_or_the_ceiling() -> None:
+    """The detection sweep tries the next larger size only while the largest tried is not
+    named in all four ways, and stops at the ladder's ceiling; a fade grows downwards."""
+    ladder = (0.08, 0.16, 0.32)
+    half = _row("0C A", 0.16, "", "current_sensor_offset", ok_name_on_control=True)
+    every = replace(half, relative="current_sensor_offset", ok_name=True)
+    assert next_sweep_size("current_offset", ladder, [_row("0C A", 0.02, "", ""), half]) == 0.32
+    assert next_sweep_size("current_offset", ladder, [half, _row("0C A", 0.02, "", "")]) == 0.32
+    assert next_sweep_size("current_offset", ladder, [every]) is None
+    assert next_sweep_size("current_offset", ladder, [replace(half, injected=0.32)]) is None
+    lines = format_detection([_row("0C A", 0.02, "", ""), half,
+                              _row("0C A", 0.32, "", "")]).splitlines()
+    assert lines[0].endswith("smallest named from the baseline: none up to 0.32, from the "
+                             "control's model: none up to 0.32; relative to the control: "
+                             "none up to 0.32 / none up to 0.32")
+    fade = replace(half, effect="capacity_fade", injected=0.9)
+    assert next_sweep_size("capacity_fade", (0.9, 0.8), [fade]) == 0.8
+    assert next_sweep_size("capacity_fade", (0.9, 0.8), [replace(fade, injected=0.8)]) is None

@@ -488,18 +488,41 @@ def _found(row: BlindRow, on_control: bool) -> bool:
 
 
 def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
-    """The smallest size tried above which every size tried was named (or none)."""
+    """The smallest size tried above which every size tried was named, or "none up to" the
+    largest size tried (``tried`` from the smallest to the largest fault)."""
     smallest = None
     for r in reversed(tried):
         if not named(r):
             break
         smallest = r.injected
-    return "none of these" if smallest is None else f"{smallest:g}"
+    return f"none up to {tried[-1].injected:g}" if smallest is None else f"{smallest:g}"
 
 
 def _found_relative(row: BlindRow, on_control: bool) -> bool:
     """Named relative to the control, exactly or as the twin where inseparable."""
     return relative_mark(row, on_control) in ("exact", "twin")
+
+
+def next_sweep_size(effect: str, ladder: Sequence[float], tried: Sequence[BlindRow]
+                    ) -> float | None:
+    """The detection sweep's next size of ``effect``: the first of ``ladder`` (sizes from the
+    smallest to the largest fault, the last one the ceiling) larger than every size ``tried``,
+    or None when the largest tried is already named in all four ways (``named_every_way``)
+    or the ladder ends."""
+    def fault(size: float) -> float:
+        return abs(size - NEUTRAL[effect])
+
+    largest = max(tried, key=lambda r: fault(r.injected))
+    if named_every_way(largest):
+        return None
+    return next((s for s in ladder if fault(s) > fault(largest.injected)), None)
+
+
+def named_every_way(row: BlindRow) -> bool:
+    """Named (exactly or as the inseparable twin) from the baseline and on the control's
+    model, each greedy and relative to the control: the sizes of ``format_detection``."""
+    return all(found(row, on_control) for found in (_found, _found_relative)
+               for on_control in (False, True))
 
 
 def format_detection(rows: Sequence[BlindRow]) -> str:

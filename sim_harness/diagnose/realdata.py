@@ -117,15 +117,27 @@ BLIND_SWEEP = {"current_offset": (0.005, 0.01, 0.02, 0.04), "current_gain": (1.0
                "ocv_offset": (0.005, 0.01, 0.04), "capacity_fade": (0.98, 0.97, 0.9)}
 BLIND_SWEEP_COLD = {"current_offset": (0.02, 0.16), "current_gain": (1.02, 1.1),
                     "ocv_offset": (0.01, 0.04), "capacity_fade": (0.97, 0.9)}
+#: the sweep's upward ladder, ending at its ceiling (a large, plainly physical fault: a third
+#: of an ampere of Hall offset on a 2.9 Ah cell, a 30 % gain error, 160 mV on the voltage
+#: channel, a cell at 80 % of its capacity, a 4 s current lag): after the fixed sizes (and the
+#: matrix's own size), the next larger size is tried while the largest size tried is not named
+#: in all four ways (from the baseline, on the control's model, each greedy and relative to the
+#: control), so every sweep line ends in a smallest named size or "none up to" the ceiling
+BLIND_SWEEP_UP = {"current_offset": (0.08, 0.16, 0.32), "current_gain": (1.1, 1.2, 1.3),
+                  "ocv_offset": (0.04, 0.08, 0.16), "capacity_fade": (0.9, 0.8),
+                  "current_lag": (1.0, 2.0, 4.0)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
 # the current lag (a fast effect: 0.5 s records — in 1 s blocks a lag of one block is mostly
 # inside the block and looks like a smaller R0 —, one CAL cycle): per temperature (CAL, VAL), the
 # lag injected [s], and the smaller lags of the detection sweep (25 °C)
-BLIND_LAG_SETS = {"25C": ("25C_US06", "25C_LA92"), "0C": ("0C_US06", "0C_LA92")}
+BLIND_LAG_SETS = {"25C": ("25C_US06", "25C_LA92"), "10C": ("10C_US06", "10C_LA92"),
+                  "0C": ("0C_US06", "0C_LA92")}
 BLIND_LAG_S = 1.0
-BLIND_LAG_SWEEP_S = (0.3, 0.5)
+#: the temperatures whose 1 s lag is a main case of the matrix (the others: sweep rows only)
+BLIND_LAG_MAIN = ("25C", "0C")
+BLIND_LAG_SWEEP_S = {"25C": (0.3, 0.5), "10C": (0.5,), "0C": ()}
 BLIND_LAG_PERIOD_S = 0.5
 BLIND_TRIPS = (("TripA01", "TripA02"), ("TripB02", "TripB03"))
 #: the fast subset (``--fast``; the test suite): one record set, two injections, one trip pair
@@ -310,6 +322,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         format_relative_counts,
         format_rows,
         markdown_rows,
+        next_sweep_size,
         relative_mark,
         vehicle_case,
     )
@@ -377,24 +390,39 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
             val = [load(fl[val_name], BLIND_LAG_PERIOD_S)]
             label = f"{temp} CAL US06 ({BLIND_LAG_PERIOD_S:g} s)"
             control = None
-            for size in (BLIND_LAG_S, *(BLIND_LAG_SWEEP_S if temp == "25C" else ())):
+            tried: list[BlindRow] = []
+            for size in (BLIND_LAG_S, *BLIND_LAG_SWEEP_S[temp]):
                 row, control = case(label, "current_lag", size, make, cal, val, control)
-                (rows if size == BLIND_LAG_S else sweep).append(row)
+                tried.append(row)
+                (rows if size == BLIND_LAG_S and temp in BLIND_LAG_MAIN else sweep).append(row)
+            while (size := next_sweep_size("current_lag", BLIND_SWEEP_UP["current_lag"],
+                                            tried)) is not None:
+                row, control = case(label, "current_lag", size, make, cal, val, control)
+                tried.append(row)
+                sweep.append(row)
     for name, (cal_names, val_name) in sets.items():
         cal = [load(f5[k], BLIND_FIT_PERIOD_S) for k in cal_names]
         val = [load(f5[val_name], BLIND_FIT_PERIOD_S)]
         label = f"{name[:-2]} CAL {'+'.join(n.split('_', 1)[1] for n in cal_names)}"
         control = None
+        main_of: dict[str, BlindRow] = {}
         for effect, size in sizes.items():
             row, control = case(label, effect, size, make, cal, val, control)
             rows.append(row)
+            main_of[effect] = row
         if fast or not name.endswith("_A"):
             continue
-        # the detection sweep, the first record set of each temperature
-        for effect, tried in (BLIND_SWEEP if name.startswith("25C") else
+        # the detection sweep, the first record set of each temperature, then up its ladder
+        for effect, fixed in (BLIND_SWEEP if name.startswith("25C") else
                               BLIND_SWEEP_COLD).items():
-            for size in tried:
+            tried = [main_of[effect]]
+            for size in fixed:
                 row, control = case(label, effect, size, make, cal, val, control)
+                tried.append(row)
+                sweep.append(row)
+            while (size := next_sweep_size(effect, BLIND_SWEEP_UP[effect], tried)) is not None:
+                row, control = case(label, effect, size, make, cal, val, control)
+                tried.append(row)
                 sweep.append(row)
     if not fast:
         # one full report with sizes, intervals and an untouched score record: the first
