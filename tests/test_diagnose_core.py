@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sim_harness.diagnose.core import (
+    ALPHA,
     excess_improvement,
     improvement,
     per_record_gain,
@@ -332,6 +333,74 @@ def test_swap_pass_refits_every_later_step_and_says_when_a_refit_fails() -> None
     rep = report_dict(prob, res)["steps"]
     assert rep[1]["rmse_after"] is None and rep[2]["rmse_after"] == pytest.approx(
         float(np.sqrt(np.mean(NOISE[0] ** 2))), abs=1e-6)
+
+
+def test_after_a_swap_a_later_step_is_tested_from_its_new_predecessor() -> None:
+    """Greedy a, b with d tied to b (from a, d removes as much as b); a → c. From c, b removes
+    all of c's error while d removes less: b's test is now the test from c, and d is no longer
+    indistinguishable (the greedy order's tie list and test are gone)."""
+    residuals = {**SWAP_RESIDUALS, frozenset("ad"): 0.4 * SLOW + NOISE[0] + 0.02 * NOISE[2],
+                 frozenset("cd"): 0.5 * SLOW + NOISE[0]}
+    prob = ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1, "d": 1})
+    greedy = run_loop(prob, max_steps=2, min_gain=0.02)
+    assert [s.effect for s in greedy.steps] == ["a", "b"]
+    assert set(greedy.steps[1].indistinguishable) == {"d"}
+    res = run_loop(prob, max_steps=2, min_gain=0.02, swap=True)
+    assert [s.effect for s in res.steps] == ["c", "b"] and len(res.swaps) == 1
+    later = res.steps[1]
+    fresh = improvement(residuals[frozenset("c")], residuals[frozenset("bc")], ALPHA / 3)
+    assert later.test == fresh and later.test != greedy.steps[1].test
+    assert later.indistinguishable == {}
+    assert "test and ties from its new predecessor after the swap a → c" in later.evidence
+
+
+#: greedy a, d, b: d removes a second signature only beside a (with c it does nothing)
+SECOND = 0.5 * np.sin(2 * np.pi * np.arange(N) / 230.0)
+DROP_RESIDUALS = {frozenset(): SLOW + SECOND + NOISE[0],
+                  frozenset("a"): 0.55 * SLOW + SECOND + NOISE[0],
+                  frozenset("b"): 0.75 * SLOW + SECOND + NOISE[0],
+                  frozenset("c"): 0.8 * SLOW + SECOND + NOISE[0],
+                  frozenset("ab"): 0.4 * SLOW + SECOND + NOISE[0],
+                  frozenset("ac"): 0.45 * SLOW + SECOND + NOISE[0],
+                  frozenset("ad"): 0.55 * SLOW + NOISE[0],
+                  frozenset("abd"): 0.4 * SLOW + NOISE[0],
+                  frozenset("acd"): 0.45 * SLOW + NOISE[0],
+                  frozenset("cd"): 0.8 * SLOW + SECOND + NOISE[0],
+                  frozenset("bcd"): NOISE[0], frozenset("bc"): NOISE[0]}
+
+
+def test_a_later_step_that_no_longer_passes_after_a_swap_is_dropped() -> None:
+    """a → c: from c, d changes nothing, so it is dropped, b is refitted without it and
+    retested from c, and what remains ({c, b}) still beats the greedy structure."""
+    prob = ArrayProblem(DROP_RESIDUALS, {"a": 1, "b": 1, "c": 1, "d": 1})
+    greedy = run_loop(prob, max_steps=3, min_gain=0.02)
+    assert [s.effect for s in greedy.steps] == ["a", "d", "b"]
+    res = run_loop(prob, max_steps=3, min_gain=0.02, swap=True)
+    assert [s.effect for s in res.steps] == ["c", "b"] and set(res.final.effects) == {"b", "c"}
+    assert len(res.swaps) == 1 and res.swaps[0].startswith("a → c")
+    assert "d dropped: it no longer passes from its new predecessor" in res.swaps[0]
+    assert np.allclose(res.final_residual, NOISE[0])
+    later = res.steps[1]
+    assert later.test == improvement(DROP_RESIDUALS[frozenset("c")], NOISE[0], ALPHA / 2)
+    assert later.rmse_before == pytest.approx(res.steps[0].rmse_after)
+    assert later.fitted.effects == ("c", "b")
+    # a control that no structure changes: every excess is the plain test, the same result
+    flat = ArrayProblem({frozenset(): SLOW + SECOND + NOISE[3]}, prob.extra)
+    on_ctrl = run_loop(prob, max_steps=3, min_gain=0.02, swap=True, control=flat)
+    assert [s.effect for s in on_ctrl.steps] == ["c", "b"] and on_ctrl.swaps == res.swaps
+    assert on_ctrl.steps[1].test == later.test
+
+
+def test_a_swap_whose_drops_leave_a_worse_structure_is_not_made() -> None:
+    """As above, but without d, b from c removes only part of the error: {c, b} is worse than
+    the greedy {a, d, b}, so the swap is not made and the greedy steps stay."""
+    residuals = {**DROP_RESIDUALS, frozenset("bc"): 0.5 * SLOW + SECOND + NOISE[0]}
+    said: list[str] = []
+    res = run_loop(ArrayProblem(residuals, {"a": 1, "b": 1, "c": 1, "d": 1}), max_steps=3,
+                   min_gain=0.02, swap=True, progress=said.append)
+    assert [s.effect for s in res.steps] == ["a", "d", "b"] and res.swaps == []
+    assert any(m.startswith("swap a → c") and "not made" in m and "d dropped" in m
+               for m in said)
 
 
 def test_swap_pass_keeps_the_steps_when_no_alternative_is_significantly_better() -> None:

@@ -618,19 +618,165 @@ def _control_scores(control: Problem, names: Sequence[str], ctrl_cur: Any, n_eff
     return out
 
 
+@dataclass(frozen=True)
+class _Choice:
+    """How the greedy loop chose a step, kept to retest it after a swap (step 5): the
+    candidates of its round (the Bonferroni count), the gain bar it had to clear, the round's
+    passing candidates (names as scored, "A" or "A + B"), its place in a pair (0 single, 1 the
+    pair's first step, 2 its second) and the control's model after it (None without control)."""
+
+    tests: int
+    bar: float
+    passing: tuple[str, ...]
+    pair: int
+    control_fit: Any = None
+
+
+def _gain(problem: Problem, per_record: bool, before: FloatArray, sc: CandidateScore) -> float:
+    """The validation RMSE cut of ``sc`` from the model of residual ``before``: pooled, or the
+    mean per-record cut (module docstring, step 4)."""
+    if per_record:
+        return per_record_gain(record_rmses(problem, before), sc.record_rmse)
+    rmse_now = float(np.sqrt(np.mean(before**2)))
+    return (rmse_now - sc.rmse) / rmse_now if rmse_now > 0 else 0.0
+
+
+def _as_score(problem: Problem, name: str, fitted: Any, residual: FloatArray) -> CandidateScore:
+    """A refitted step's structure as a round's score (its test and excess to be set)."""
+    return CandidateScore(name, float(np.sqrt(np.mean(residual**2))), math.nan,
+                          fitted.n_params, fitted, residual, record_rmses(problem, residual))
+
+
+@dataclass
+class _Retest:
+    """What a retest needs besides the steps: the loop's settings and the two starts."""
+
+    problem: Problem
+    base: Any
+    n_eff: float
+    alpha: float
+    min_gain: float
+    per_record: bool
+    control: Problem | None
+    ctrl_base: Any
+
+
+def _control_prefixes(rt: _Retest, steps: list[Step], ctrl_fits: list[Any], start: int,
+                      last: CandidateScore | None) -> None:
+    """The control's model of each prefix of ``steps`` from ``start`` on, refitted from the one
+    before (``last``: the control's fit of the whole structure, when known); in place, None
+    where a fit fails. A missing model before ``start`` (a pair's first step, whose control
+    model the greedy loop does not fit) is fitted first."""
+    assert rt.control is not None
+    for j in range(max(start - 1, 0), len(steps)):
+        if j < start and ctrl_fits[j] is not None:
+            continue
+        if j == len(steps) - 1 and last is not None:
+            ctrl_fits[j] = last.fitted
+            continue
+        prev_c = ctrl_fits[j - 1] if j > 0 else rt.ctrl_base
+        structure = (*rt.base.effects, *(s.effect for s in steps[:j + 1]))
+        c = (None if prev_c is None else
+             _score(rt.control, structure, prev_c, rt.n_eff, lambda _m: None))
+        ctrl_fits[j] = None if c is None else c.fitted
+
+
+def _retest_later(rt: _Retest, steps: list[Step], choices: list[_Choice], k: int,
+                  ctrl_last: CandidateScore | None, swap: str) -> list[str]:
+    """After the swap ``swap`` at step ``k`` (``steps`` already refitted,
+    :func:`_refit_prefixes`): every later step (a pair of later steps: the two together) gets
+    the test of its greedy round — the loop's own :func:`improvement` (with control records
+    :func:`excess_improvement` too) at its round's Bonferroni level and gain bar — from its
+    **new** predecessor, and its tie list from the round's passing candidates, refitted from
+    that predecessor (one fit each; a candidate that did not pass in the greedy round is not
+    refitted). A step that no longer passes is **dropped** and the steps after it refitted
+    without it (and retested). ``steps`` and ``choices`` are updated in place; returns one line
+    per dropped step. A step whose structure or predecessor could not be refitted is kept
+    untested (``test`` None) and says so."""
+    problem, quiet = rt.problem, (lambda _m: None)
+    relative = rt.control is not None
+    ctrl_fits = [c.control_fit for c in choices]
+    if rt.control is not None:
+        _control_prefixes(rt, steps, ctrl_fits, k, ctrl_last)
+    dropped: list[str] = []
+    j = k + 1
+    while j < len(steps):
+        last = j + 1 if choices[j].pair == 1 and j + 1 < len(steps) else j
+        before_fit, after_fit = steps[j - 1].fitted, steps[last].fitted
+        before = steps[j - 1].residual_after
+        name = " + ".join(s.effect for s in steps[j:last + 1])
+        ctrl_before = ctrl_fits[j - 1]
+        if before_fit is None or after_fit is None or (relative and (
+                ctrl_before is None or ctrl_fits[last] is None)):
+            for i in range(j, last + 1):
+                steps[i] = replace(steps[i], test=None, indistinguishable={},
+                                   evidence=steps[i].evidence + "; untested after the swap "
+                                   f"{swap}: a refit failed")
+            j = last + 1
+            continue
+        level = rt.alpha / max(choices[j].tests, 1)
+        unit = _as_score(problem, name, after_fit, steps[last].residual_after)
+        unit.test = improvement(before, unit.residual, level)
+        r_ctrl = None
+        if rt.control is not None:
+            r_ctrl = rt.control.residual(ctrl_before)
+            c_after = _as_score(rt.control, name, ctrl_fits[last],
+                                rt.control.residual(ctrl_fits[last]))
+            _excess_all([unit], before, {name: c_after}, r_ctrl, level)
+        bar = choices[j].bar
+        if not _passes(unit, _gain(problem, rt.per_record, before, unit), bar, relative):
+            dropped.append(
+                f"{name} dropped: it no longer passes from its new predecessor (validation "
+                f"RMSE {float(np.sqrt(np.mean(before**2))) * problem.scale:.4g} → "
+                f"{unit.rmse * problem.scale:.4g} {problem.unit}, t = {unit.test.t:.2f}, "
+                f"critical {unit.test.critical:.2f})")
+            del steps[j:last + 1], choices[j:last + 1], ctrl_fits[j:last + 1]
+            if j < len(steps):
+                _refit_prefixes(problem, steps, j, rt.base, None, rt.n_eff,
+                                f"{swap} and the drop of {name}")
+                if rt.control is not None:
+                    _control_prefixes(rt, steps, ctrl_fits, j, None)
+            continue
+        held = {e for s in steps[:last + 1] for e in s.effect.split(" + ")}
+        others = [n for n in choices[j].passing
+                  if n != name and not set(n.split(" + ")) & held]
+        refitted = [sc for n in others
+                    if (sc := _score(problem, (*before_fit.effects, *n.split(" + ")),
+                                     before_fit, rt.n_eff, quiet)) is not None]
+        for sc in refitted:
+            sc.test = improvement(before, sc.residual, level)
+        if rt.control is not None and r_ctrl is not None:
+            _excess_all(refitted, before,
+                        _control_scores(rt.control, [sc.effect for sc in refitted],
+                                        ctrl_before, rt.n_eff), r_ctrl, level)
+        kept = [sc for sc in refitted
+                if _passes(sc, _gain(problem, rt.per_record, before, sc), bar, relative)]
+        ties = _ties(unit, [unit, *kept], rt.alpha)
+        for i in range(j, last + 1):
+            steps[i] = replace(steps[i], test=unit.test, indistinguishable=ties,
+                               evidence=steps[i].evidence + "; test and ties from its new "
+                               f"predecessor after the swap {swap}")
+        j = last + 1
+    for j in range(len(steps)):
+        choices[j] = replace(choices[j], control_fit=ctrl_fits[j])
+    return dropped
+
+
 def _refit_prefixes(problem: Problem, steps: list[Step], k: int, base: Any,
-                    final: CandidateScore, n_eff: float, swap: str) -> None:
+                    final: CandidateScore | None, n_eff: float, swap: str) -> None:
     """After the swap ``swap`` at step ``k``: each step from ``k`` on gets the figures of its
     own structure (the base and the effects up to it), refitted with the loop's fit (the last
-    step: ``final``, the swapped structure's fit); its error before is the previous step's
-    error after. A refit that fails leaves NaN figures and says so in the step's evidence."""
+    step: ``final``, the swapped structure's fit, when given); its error before is the previous
+    step's error after. A refit that fails leaves NaN figures and says so in the step's
+    evidence."""
     pair_first = [s.params_fit is not s.fitted for s in steps]  # params from the pair's fit
     fits: list[Any] = [s.fitted for s in steps]
     prev = steps[k - 1].fitted if k > 0 else base
     for j in range(k, len(steps)):
         structure = (*base.effects, *(s.effect for s in steps[:j + 1]))
-        sc = final if j == len(steps) - 1 else _score(problem, structure, prev, n_eff,
-                                                      lambda _m: None)
+        sc = (final if final is not None and j == len(steps) - 1
+              else None if prev is None
+              else _score(problem, structure, prev, n_eff, lambda _m: None))
         before = steps[j - 1].rmse_after if j > 0 else steps[0].rmse_before
         if sc is None:
             nan = float("nan")
@@ -654,14 +800,16 @@ def _refit_prefixes(problem: Problem, steps: list[Step], k: int, base: Any,
                            else problem.effect_params(src, steps[j].effect))
 
 
-def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[CandidateScore]],
-               base: Any, current: Any, res_cur: FloatArray, n_eff: float, alpha: float,
-               say: Callable[[str], None], control: Problem | None, ctrl_cur: Any,
-               res_ctrl: FloatArray | None) -> tuple[Any, FloatArray, Any, FloatArray | None,
-                                                      list[str]]:
+def _swap_pass(rt: _Retest, steps: list[Step], step_rounds: list[list[CandidateScore]],
+               choices: list[_Choice], current: Any, res_cur: FloatArray,
+               say: Callable[[str], None], ctrl_cur: Any, res_ctrl: FloatArray | None
+               ) -> tuple[Any, FloatArray, Any, FloatArray | None, list[str]]:
     """The step-swap pass (module docstring, step 5); returns the final fit and residual, the
     control's, and one line per swap. ``steps`` are updated in place (the swapped step's effect
-    and test; its and every later step's figures, :func:`_refit_prefixes`)."""
+    and test; its and every later step's figures, :func:`_refit_prefixes`; every later step's
+    test and ties, :func:`_retest_later`). Of the alternatives that pass, the lowest-RMSE one
+    whose later steps all still pass is swapped in."""
+    problem, control, n_eff = rt.problem, rt.control, rt.n_eff
     swaps: list[str] = []
     for _ in range(SWAP_PASSES):
         swapped = False
@@ -680,35 +828,65 @@ def _swap_pass(problem: Problem, steps: list[Step], step_rounds: list[list[Candi
                 if sc is not None:
                     sc.effect = alt
                     tried.append(sc)
-            _test_all(tried, res_cur, alpha)
+            _test_all(tried, res_cur, rt.alpha)
             if control is not None and res_ctrl is not None:
                 for sc in tried:
                     c = _score(control, structure[sc.effect], ctrl_cur, n_eff, lambda _m: None)
                     if c is not None:
                         c.effect = sc.effect
                         ctrl[sc.effect] = c
-                _excess_all(tried, res_cur, ctrl, res_ctrl, alpha)
-            better = [sc for sc in tried if _passes(sc, 1.0, 0.0, control is not None)]
-            if not better:
-                continue
-            best = min(better, key=lambda sc: sc.rmse)
+                _excess_all(tried, res_cur, ctrl, res_ctrl, rt.alpha)
             rmse_old = float(np.sqrt(np.mean(res_cur**2))) * problem.scale
-            line = (f"{step.effect} → {best.effect}: validation RMSE {rmse_old:.4g} → "
-                    f"{best.rmse * problem.scale:.4g} {problem.unit}"
-                    + (f" (t = {best.test.t:.2f} > {best.test.critical:.2f})"
-                       if best.test is not None else ""))
-            say(f"swap {line}")
-            swaps.append(line)
-            steps[k] = replace(step, effect=best.effect,
-                               evidence=f"swapped in for {step.effect} after the greedy loop",
-                               test=best.test, indistinguishable={})
-            _refit_prefixes(problem, steps, k, base, best, n_eff,
-                            f"{step.effect} → {best.effect}")
-            current, res_cur = best.fitted, best.residual
-            if best.effect in ctrl:
-                ctrl_cur, res_ctrl = ctrl[best.effect].fitted, ctrl[best.effect].residual
-            swapped = True
-            break
+            for best in sorted((sc for sc in tried if _passes(sc, 1.0, 0.0, control is not None)),
+                               key=lambda sc: sc.rmse):
+                line = (f"{step.effect} → {best.effect}: validation RMSE {rmse_old:.4g} → "
+                        f"{best.rmse * problem.scale:.4g} {problem.unit}"
+                        + (f" (t = {best.test.t:.2f} > {best.test.critical:.2f})"
+                           if best.test is not None else ""))
+                swap = f"{step.effect} → {best.effect}"
+                trial = list(steps)
+                trial[k] = replace(step, effect=best.effect,
+                                   evidence=f"swapped in for {step.effect} after the greedy loop",
+                                   test=best.test, indistinguishable={})
+                new_choices = list(choices)
+                if choices[k].pair:  # a swapped pair member: the two are singles from now on
+                    mate = k + 1 if choices[k].pair == 1 else k - 1
+                    new_choices[mate] = replace(choices[mate], pair=0, bar=rt.min_gain,
+                                                passing=())
+                new_choices[k] = replace(choices[k], pair=0, bar=rt.min_gain, passing=())
+                _refit_prefixes(problem, trial, k, rt.base, best, n_eff, swap)
+                dropped = _retest_later(rt, trial, new_choices, k, ctrl.get(best.effect), swap)
+                new_fit, new_res = best.fitted, best.residual
+                new_ctrl = ctrl[best.effect].fitted if best.effect in ctrl else ctrl_cur
+                if dropped:  # what remains must still beat the greedy structure
+                    new_fit, new_res = trial[-1].fitted, trial[-1].residual_after
+                    new_ctrl = new_choices[-1].control_fit
+                    kept = (None if new_fit is None or (control is not None and new_ctrl is None)
+                            else _as_score(problem, best.effect, new_fit, new_res))
+                    level = rt.alpha / len(tried)  # the swap's own test, on what remains
+                    if kept is not None:
+                        kept.test = improvement(res_cur, new_res, level)
+                        if control is not None and res_ctrl is not None:
+                            kept.excess = excess_improvement(res_cur, new_res, res_ctrl,
+                                                             control.residual(new_ctrl), level)
+                    if kept is None or not _passes(kept, 1.0, 0.0, control is not None):
+                        say(f"swap {line} not made: {'; '.join(dropped)}, and what remains is "
+                            "not significantly better than the greedy structure")
+                        continue
+                    line += "; " + "; ".join(dropped)
+                    trial[k] = replace(trial[k], test=kept.test)
+                say(f"swap {line}")
+                swaps.append(line)
+                steps[:], choices[:] = trial, new_choices
+                current, res_cur = new_fit, new_res
+                if control is not None:
+                    ctrl_cur = new_ctrl
+                    res_ctrl = control.residual(new_ctrl) if best.effect in ctrl or dropped \
+                        else res_ctrl
+                swapped = True
+                break
+            if swapped:
+                break
         if not swapped:
             break
     return current, res_cur, ctrl_cur, res_ctrl, swaps
@@ -754,7 +932,8 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     steps: list[Step] = []
     rounds: list[list[CandidateScore]] = []
     step_rounds: list[list[CandidateScore]] = []  # the singles round each step was chosen in
-    ctrl_cur = control.fit((), None) if control is not None else None
+    choices: list[_Choice] = []  # how each step was chosen (its retest after a swap)
+    ctrl_base = ctrl_cur = control.fit((), None) if control is not None else None
     res_ctrl = control.residual(ctrl_cur) if control is not None else None
     relative = control is not None
     sigma = noise_floor(res0)
@@ -764,7 +943,6 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
                          "residual into records")
     while len(steps) < max_steps:
         rmse_cur = float(np.sqrt(np.mean(res_cur**2)))
-        records_cur = record_rmses(problem, res_cur) if per_record else ()
         if rmse_cur <= NOISE_FACTOR * sigma:
             say(f"stop: RMSE {rmse_cur * problem.scale:.4g} {problem.unit} is at the noise floor "
                 f"({sigma * problem.scale:.4g} {problem.unit})")
@@ -779,11 +957,8 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         rounds.append(scores)
         if not scores:
             break
-        def gain(sc: CandidateScore, rmse_now: float = rmse_cur,
-                 each_now: tuple[float, ...] = records_cur) -> float:
-            if per_record:
-                return per_record_gain(each_now, sc.record_rmse)
-            return (rmse_now - sc.rmse) / rmse_now if rmse_now > 0 else 0.0
+        def gain(sc: CandidateScore, res_now: FloatArray = res_cur) -> float:
+            return _gain(problem, per_record, res_now, sc)
 
         def rank(sc: CandidateScore) -> float:  # lower is better
             return -gain(sc) if per_record else sc.bic
@@ -802,8 +977,10 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
             ties = _ties(best, passing, alpha)
             steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, "", ties=ties))
             step_rounds.append(scores)
+            chosen_as = [sc.effect for sc in passing]
             if best.effect in ctrl_by:
                 ctrl_cur, res_ctrl = ctrl_by[best.effect].fitted, ctrl_by[best.effect].residual
+            choices.append(_Choice(len(scores), min_gain, tuple(chosen_as), 0, ctrl_cur))
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
                 f"{steps[-1].rmse_after:.4g}"
                 + (f" (indistinguishable: {', '.join(ties)})" if ties else ""))
@@ -849,15 +1026,20 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         step_rounds += [scores, scores]
         if pair.effect in ctrl_by:
             ctrl_cur, res_ctrl = ctrl_by[pair.effect].fitted, ctrl_by[pair.effect].residual
+        pair_names = tuple(pr.effect for pr in passing)
+        # the control's model after the pair's first step alone: fitted only when a retest
+        # needs it (_retest_later)
+        choices += [_Choice(len(pairs), pair_bar, pair_names, 1, None),
+                    _Choice(len(pairs), pair_bar, pair_names, 2, ctrl_cur)]
         say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
             f"{steps[-1].rmse_after:.4g}")
         current, res_cur = pair.fitted, pair.residual
         char_cur = characterise(problem, current, res_cur)
     swaps: list[str] = []
     if swap and len(steps) >= 2:
+        rt = _Retest(problem, base, n_eff, alpha, min_gain, per_record, control, ctrl_base)
         current, res_cur, ctrl_cur, res_ctrl, swaps = _swap_pass(
-            problem, steps, step_rounds, base, current, res_cur, n_eff, alpha, say, control,
-            ctrl_cur, res_ctrl)
+            rt, steps, step_rounds, choices, current, res_cur, say, ctrl_cur, res_ctrl)
         if swaps:
             char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
