@@ -395,9 +395,9 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                 row, control = case(label, "current_lag", size, make, cal, val, control)
                 tried.append(row)
                 (rows if size == BLIND_LAG_S and temp in BLIND_LAG_MAIN else sweep).append(row)
-            while (size := next_sweep_size("current_lag", BLIND_SWEEP_UP["current_lag"],
-                                            tried)) is not None:
-                row, control = case(label, "current_lag", size, make, cal, val, control)
+            while (up := next_sweep_size("current_lag", BLIND_SWEEP_UP["current_lag"],
+                                          tried)) is not None:
+                row, control = case(label, "current_lag", up, make, cal, val, control)
                 tried.append(row)
                 sweep.append(row)
     for name, (cal_names, val_name) in sets.items():
@@ -420,8 +420,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                 row, control = case(label, effect, size, make, cal, val, control)
                 tried.append(row)
                 sweep.append(row)
-            while (size := next_sweep_size(effect, BLIND_SWEEP_UP[effect], tried)) is not None:
-                row, control = case(label, effect, size, make, cal, val, control)
+            while (up := next_sweep_size(effect, BLIND_SWEEP_UP[effect], tried)) is not None:
+                row, control = case(label, effect, up, make, cal, val, control)
                 tried.append(row)
                 sweep.append(row)
     if not fast:
