@@ -42,7 +42,10 @@ regressors computed from the inputs, and the parameters to save. :func:`run_loop
    ``control``, its excess too); repeated until no swap (at most ``SWAP_PASSES`` passes). The
    last step is not swapped: the structures with an alternative in its place are the ones its
    own round fitted. After a swap the swapped step and the later ones get the error and
-   parameters of their own structure, refitted (:func:`_refit_prefixes`);
+   parameters of their own structure, refitted (:func:`_refit_prefixes`), and every later step
+   is tested again from its new predecessor by the rule of its round, its ties refitted; a
+   step that no longer passes is dropped, and a swap whose remainder is no longer
+   significantly better than the greedy structure is not made (:func:`_retest_later`);
 6. reports the structure that remains (autocorrelation, strongest remaining regressor).
 """
 

@@ -460,7 +460,15 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         say("detection sweep (default --min-gain):")
         say(format_rows(sweep, "mV"))
         say(format_detection(sweep + main_rows))
-        tables += [markdown_rows(sweep), format_detection(sweep + main_rows)]
+        ceilings = ", ".join(f"{e} {ladder[-1]:g}" for e, ladder in BLIND_SWEEP_UP.items())
+        tables += [markdown_rows(sweep),
+                   "Detection sweep (default --min-gain), the first record set of each "
+                   "temperature: the fixed sizes, then the next larger size of the ladder while "
+                   "the largest tried is not named in all four ways, up to the ceiling ("
+                   f"{ceilings}; current lag at {BLIND_LAG_PERIOD_S:g} s, CAL US06, VAL LA92); "
+                   "per size: y exact, t twin where inseparable, n (from the baseline / on the "
+                   "control's model; then the same relative to the control).",
+                   format_detection(sweep + main_rows)]
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
                               "vehicle": [asdict(r) for r in vrows],
                               "sweep": [asdict(r) for r in sweep]}
