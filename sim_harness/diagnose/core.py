@@ -626,12 +626,15 @@ class _Choice:
     """How the greedy loop chose a step, kept to retest it after a swap (step 5): the
     candidates of its round (the Bonferroni count), the gain bar it had to clear, the round's
     passing candidates (names as scored, "A" or "A + B"), its place in a pair (0 single, 1 the
-    pair's first step, 2 its second) and the control's model after it (None without control)."""
+    pair's first step, 2 its second), the singles round it was chosen in (the swap pass's
+    alternatives; dropped with the step) and the control's model after it (None without
+    control)."""
 
     tests: int
     bar: float
     passing: tuple[str, ...]
     pair: int
+    singles: tuple[CandidateScore, ...]
     control_fit: Any = None
 
 
@@ -803,8 +806,8 @@ def _refit_prefixes(problem: Problem, steps: list[Step], k: int, base: Any,
                            else problem.effect_params(src, steps[j].effect))
 
 
-def _swap_pass(rt: _Retest, steps: list[Step], step_rounds: list[list[CandidateScore]],
-               choices: list[_Choice], current: Any, res_cur: FloatArray,
+def _swap_pass(rt: _Retest, steps: list[Step], choices: list[_Choice], current: Any,
+               res_cur: FloatArray,
                say: Callable[[str], None], ctrl_cur: Any, res_ctrl: FloatArray | None
                ) -> tuple[Any, FloatArray, Any, FloatArray | None, list[str]]:
     """The step-swap pass (module docstring, step 5); returns the final fit and residual, the
@@ -818,7 +821,7 @@ def _swap_pass(rt: _Retest, steps: list[Step], step_rounds: list[list[CandidateS
         swapped = False
         for k, step in enumerate(steps[:-1]):  # the last one's alternatives were its round
             chosen = {s.effect for s in steps}
-            alts = [sc.effect for sc in sorted(step_rounds[k], key=lambda sc: sc.rmse)
+            alts = [sc.effect for sc in sorted(choices[k].singles, key=lambda sc: sc.rmse)
                     if " + " not in sc.effect and sc.effect not in chosen][:SWAP_POOL]
             if not alts:
                 continue
@@ -934,7 +937,6 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     n_eff = effective_samples(res0)
     steps: list[Step] = []
     rounds: list[list[CandidateScore]] = []
-    step_rounds: list[list[CandidateScore]] = []  # the singles round each step was chosen in
     choices: list[_Choice] = []  # how each step was chosen (its retest after a swap)
     ctrl_base = ctrl_cur = control.fit((), None) if control is not None else None
     res_ctrl = control.residual(ctrl_cur) if control is not None else None
@@ -979,11 +981,11 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
             best = min(passing, key=rank)
             ties = _ties(best, passing, alpha)
             steps.append(_step(problem, best.effect, best, rmse_cur, char_cur, "", ties=ties))
-            step_rounds.append(scores)
             chosen_as = [sc.effect for sc in passing]
             if best.effect in ctrl_by:
                 ctrl_cur, res_ctrl = ctrl_by[best.effect].fitted, ctrl_by[best.effect].residual
-            choices.append(_Choice(len(scores), min_gain, tuple(chosen_as), 0, ctrl_cur))
+            choices.append(_Choice(len(scores), min_gain, tuple(chosen_as), 0, tuple(scores),
+                                   ctrl_cur))
             say(f"add {best.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
                 f"{steps[-1].rmse_after:.4g}"
                 + (f" (indistinguishable: {', '.join(ties)})" if ties else ""))
@@ -1026,14 +1028,13 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
         steps.append(_step(problem, second, pair, alone.rmse, char_cur,
                            f"; added with {first} as a pair", ties=ties))
         steps[-2].test = steps[-1].test = pair.test
-        step_rounds += [scores, scores]
         if pair.effect in ctrl_by:
             ctrl_cur, res_ctrl = ctrl_by[pair.effect].fitted, ctrl_by[pair.effect].residual
         pair_names = tuple(pr.effect for pr in passing)
         # the control's model after the pair's first step alone: fitted only when a retest
         # needs it (_retest_later)
-        choices += [_Choice(len(pairs), pair_bar, pair_names, 1, None),
-                    _Choice(len(pairs), pair_bar, pair_names, 2, ctrl_cur)]
+        choices += [_Choice(len(pairs), pair_bar, pair_names, 1, tuple(scores), None),
+                    _Choice(len(pairs), pair_bar, pair_names, 2, tuple(scores), ctrl_cur)]
         say(f"add the pair {pair.effect}: RMSE {rmse_cur * problem.scale:.4g} → "
             f"{steps[-1].rmse_after:.4g}")
         current, res_cur = pair.fitted, pair.residual
@@ -1042,7 +1043,7 @@ def run_loop(problem: Problem, min_gain: float = MIN_GAIN, max_steps: int = MAX_
     if swap and len(steps) >= 2:
         rt = _Retest(problem, base, n_eff, alpha, min_gain, per_record, control, ctrl_base)
         current, res_cur, ctrl_cur, res_ctrl, swaps = _swap_pass(
-            rt, steps, step_rounds, choices, current, res_cur, say, ctrl_cur, res_ctrl)
+            rt, steps, choices, current, res_cur, say, ctrl_cur, res_ctrl)
         if swaps:
             char_cur = characterise(problem, current, res_cur)
     unexplained = describe_unexplained(problem, char_cur)
