@@ -20,6 +20,7 @@ from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import (
+    NEUTRAL,
     BlindRow,
     battery_case,
     false_positives,
@@ -499,3 +500,19 @@ def test_sweep_ladder_goes_up_until_named_every_way_or_the_ceiling() -> None:
     fade = replace(half, effect="capacity_fade", injected=0.9)
     assert next_sweep_size("capacity_fade", (0.9, 0.8), [fade]) == 0.8
     assert next_sweep_size("capacity_fade", (0.9, 0.8), [replace(fade, injected=0.8)]) is None
+
+
+def test_every_sweep_ceiling_lies_inside_its_candidates_parameter_range() -> None:
+    """A ceiling beyond the bounds of the candidate that sizes it would test the bound, not
+    the loop (a 4 s lag against the lag candidate's 2 s bound)."""
+    from sim_harness.diagnose.battery import PARAMS
+    from sim_harness.diagnose.blind import BATTERY_EFFECTS
+    from sim_harness.diagnose.realdata import BLIND_SWEEP_UP
+
+    as_param = {"current_offset": lambda x: -x, "current_gain": lambda x: 1.0 / x}
+    for effect, ladder in BLIND_SWEEP_UP.items():
+        name, param, _ = BATTERY_EFFECTS[effect]
+        spec = next(p for p in PARAMS[name] if p.name == param)
+        value = as_param.get(effect, lambda x: x)(ladder[-1])
+        assert spec.lo <= value <= spec.hi, (effect, ladder[-1], spec)
+        assert list(ladder) == sorted(ladder, key=lambda x: abs(x - NEUTRAL[effect]))

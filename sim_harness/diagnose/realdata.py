@@ -119,13 +119,15 @@ BLIND_SWEEP_COLD = {"current_offset": (0.02, 0.16), "current_gain": (1.02, 1.1),
                     "ocv_offset": (0.01, 0.04), "capacity_fade": (0.97, 0.9)}
 #: the sweep's upward ladder, ending at its ceiling (a large, plainly physical fault: a third
 #: of an ampere of Hall offset on a 2.9 Ah cell, a 30 % gain error, 160 mV on the voltage
-#: channel, a cell at 80 % of its capacity, a 4 s current lag): after the fixed sizes (and the
+#: channel, a cell at 80 % of its capacity, a 2 s current lag — the lag candidate's own upper
+#: bound: a longer lag is outside the loop's vocabulary, the fit stops there; every ceiling
+#: lies inside its candidate's parameter range, a test checks it): after the fixed sizes (and the
 #: matrix's own size), the next larger size is tried while the largest size tried is not named
 #: in all four ways (from the baseline, on the control's model, each greedy and relative to the
 #: control), so every sweep line ends in a smallest named size or "none up to" the ceiling
 BLIND_SWEEP_UP = {"current_offset": (0.08, 0.16, 0.32), "current_gain": (1.1, 1.2, 1.3),
                   "ocv_offset": (0.04, 0.08, 0.16), "capacity_fade": (0.9, 0.8),
-                  "current_lag": (1.0, 2.0, 4.0)}
+                  "current_lag": (1.0, 2.0)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
 BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
