@@ -20,6 +20,7 @@ from controller.battery.tables import Table2D
 from controller.cli import main
 from sim_harness.diagnose.battery import DRIFT_COSINE_MAX, BatteryProblem, CellData
 from sim_harness.diagnose.blind import (
+    NEUTRAL,
     BlindRow,
     battery_case,
     false_positives,
@@ -27,6 +28,7 @@ from sim_harness.diagnose.blind import (
     format_relative_counts,
     gain_or_capacity,
     inject_battery,
+    next_sweep_size,
     relative_mark,
     twin_test,
 )
@@ -473,8 +475,44 @@ def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
     lines = format_detection(rows).splitlines()
     assert len(lines) == 2 and lines[0].startswith("- 25C current_offset")
     assert lines[0].endswith("relative to the control: 0.02 / 0.02")
-    assert lines[1].endswith("relative to the control: none of these / 0.08")
+    assert lines[1].endswith("relative to the control: none up to 0.08 / 0.08")
     fade = replace(rows[1], effect="capacity_fade", relative="current_sensor_gain",
                    separable=False)
     assert relative_mark(fade, False) == "twin"
     assert relative_mark(replace(fade, separable=True), False) == "wrong"
+
+
+def test_sweep_ladder_goes_up_until_named_every_way_or_the_ceiling() -> None:
+    """The detection sweep tries the next larger size only while the largest tried is not
+    named in all four ways, and stops at the ladder's ceiling; a fade grows downwards."""
+    ladder = (0.08, 0.16, 0.32)
+    half = _row("0C A", 0.16, "", "current_sensor_offset", ok_name_on_control=True)
+    every = replace(half, relative="current_sensor_offset", ok_name=True)
+    assert next_sweep_size("current_offset", ladder, [_row("0C A", 0.02, "", ""), half]) == 0.32
+    assert next_sweep_size("current_offset", ladder, [half, _row("0C A", 0.02, "", "")]) == 0.32
+    assert next_sweep_size("current_offset", ladder, [every]) is None
+    assert next_sweep_size("current_offset", ladder, [replace(half, injected=0.32)]) is None
+    lines = format_detection([_row("0C A", 0.02, "", ""), half,
+                              _row("0C A", 0.32, "", "")]).splitlines()
+    assert lines[0].endswith("smallest named from the baseline: none up to 0.32, from the "
+                             "control's model: none up to 0.32; relative to the control: "
+                             "none up to 0.32 / none up to 0.32")
+    fade = replace(half, effect="capacity_fade", injected=0.9)
+    assert next_sweep_size("capacity_fade", (0.9, 0.8), [fade]) == 0.8
+    assert next_sweep_size("capacity_fade", (0.9, 0.8), [replace(fade, injected=0.8)]) is None
+
+
+def test_every_sweep_ceiling_lies_inside_its_candidates_parameter_range() -> None:
+    """A ceiling beyond the bounds of the candidate that sizes it would test the bound, not
+    the loop (a 4 s lag against the lag candidate's 2 s bound)."""
+    from sim_harness.diagnose.battery import PARAMS
+    from sim_harness.diagnose.blind import BATTERY_EFFECTS
+    from sim_harness.diagnose.realdata import BLIND_SWEEP_UP
+
+    as_param = {"current_offset": lambda x: -x, "current_gain": lambda x: 1.0 / x}
+    for effect, ladder in BLIND_SWEEP_UP.items():
+        name, param, _ = BATTERY_EFFECTS[effect]
+        spec = next(p for p in PARAMS[name] if p.name == param)
+        value = as_param.get(effect, lambda x: x)(ladder[-1])
+        assert spec.lo <= value <= spec.hi, (effect, ladder[-1], spec)
+        assert list(ladder) == sorted(ladder, key=lambda x: abs(x - NEUTRAL[effect]))
