@@ -137,7 +137,9 @@ PARAMS: dict[str, tuple[ParamSpec, ...]] = {
                        ParamSpec("tau_slow_s", 2500.0, 1000.0, 10000.0, log=True)),
     "current_dependent_resistance": (ParamSpec("ct_voltage_v", 0.3, 0.005, 5.0, log=True),),
     "charge_direction_resistance": (ParamSpec("charge_r0_ratio", 1.0, 0.2, 5.0, log=True),),
-    "ocv_temperature": (ParamSpec("docv_dt_v_per_k", 0.0, -0.01, 0.01),),
+    # |k| ≤ 1 mV/K: a Li-ion cell's entropic coefficient dOCV/dT is a few tenths of a mV/K; a
+    # larger k stands in for another effect (a cold cell's resistance falling as it heats)
+    "ocv_temperature": (ParamSpec("docv_dt_v_per_k", 0.0, -0.001, 0.001),),
     "current_sensor_offset": (ParamSpec("current_offset_a", 0.0, -5.0, 5.0),),
     "current_sensor_gain": (ParamSpec("current_gain", 1.0, 0.5, 1.5),),
     "capacity_error": (ParamSpec("capacity_factor", 1.0, 0.5, 1.5),),

@@ -37,7 +37,7 @@ HIDDEN: dict[str, dict[str, float]] = {
     "slow_diffusion": {"r_slow_ohm": 0.02, "tau_slow_s": 3000.0},
     "current_dependent_resistance": {"ct_voltage_v": 0.05},
     "charge_direction_resistance": {"charge_r0_ratio": 0.4},
-    "ocv_temperature": {"docv_dt_v_per_k": 0.0015},
+    "ocv_temperature": {"docv_dt_v_per_k": 0.0008},
     "current_sensor_offset": {"current_offset_a": 0.15},
     "current_sensor_gain": {"current_gain": 1.08},
     "capacity_error": {"capacity_factor": 0.88},
