@@ -422,6 +422,11 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert main([str(copy_)]) == 2  # a key missing: one line naming it
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing key 'reference_r0_ohm'" in err[0]
+    data["provenance"]["assumptions"]["voltage_margin"]["resistance_error"]["reference_r0_ohm"] = 0
+    copy_.write_text(json.dumps(data))
+    assert main([str(copy_)]) == 2  # a zero reference R0: one line, no traceback
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "reference_r0_ohm must be > 0" in err[0]
 
 
 def test_shipped_files_match_seed_facts() -> None:

@@ -119,10 +119,11 @@ def test_limits_are_monotone_and_bounded(
     def dis(**kw):  # type: ignore[no-untyped-def]
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
-    # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
-    # to spare: with dV/dI ≥ R0 per cell it is exact to this many pack amperes, so two solves
-    # from different brackets (another temperature's derating cap) may differ by that much.
-    root_a = et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
+    # A voltage-bound limit is a root accepted once the bound holds with about _TOLERANCE_V to
+    # spare (the stop test reads the Illinois-scaled excess, so the spare can be a few times
+    # that): with dV/dI ≥ R0 per cell four times it is this many pack amperes, and two solves
+    # from different brackets (another temperature's derating cap) may differ by as much.
+    root_a = 4 * et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
     base = dis(soc=soc, temp_c=temp, v_rc=v_rc)
     assert 0.0 <= base <= lim.pack_discharge_max_a + 1e-9
     # More SoC never lowers the discharge limit.

@@ -743,7 +743,7 @@ def _retest_later(rt: _Retest, steps: list[Step], choices: list[_Choice], k: int
                 if rt.control is not None:
                     _control_prefixes(rt, steps, ctrl_fits, j, None)
             continue
-        held = {e for s in steps[:last + 1] for e in s.effect.split(" + ")}
+        held = {e for s in steps[:j] for e in s.effect.split(" + ")}  # its predecessors
         others = [n for n in choices[j].passing
                   if n != name and not set(n.split(" + ")) & held]
         refitted = [sc for n in others
@@ -752,9 +752,11 @@ def _retest_later(rt: _Retest, steps: list[Step], choices: list[_Choice], k: int
         for sc in refitted:
             sc.test = improvement(before, sc.residual, level)
         if rt.control is not None and r_ctrl is not None:
+            # each at ``level`` (already its round's Bonferroni level), as the unit above
             _excess_all(refitted, before,
                         _control_scores(rt.control, [sc.effect for sc in refitted],
-                                        ctrl_before, rt.n_eff), r_ctrl, level)
+                                        ctrl_before, rt.n_eff), r_ctrl,
+                        level * max(len(refitted), 1))
         kept = [sc for sc in refitted
                 if _passes(sc, _gain(problem, rt.per_record, before, sc), bar, relative)]
         ties = _ties(unit, [unit, *kept], rt.alpha)
@@ -858,7 +860,8 @@ def _swap_pass(rt: _Retest, steps: list[Step], choices: list[_Choice], current: 
                 if choices[k].pair:  # a swapped pair member: the two are singles from now on
                     mate = k + 1 if choices[k].pair == 1 else k - 1
                     new_choices[mate] = replace(choices[mate], pair=0, bar=rt.min_gain,
-                                                passing=())
+                                                passing=(),
+                                                tests=max(len(choices[mate].singles), 1))
                 new_choices[k] = replace(choices[k], pair=0, bar=rt.min_gain, passing=())
                 _refit_prefixes(problem, trial, k, rt.base, best, n_eff, swap)
                 dropped = _retest_later(rt, trial, new_choices, k, ctrl.get(best.effect), swap)

@@ -97,7 +97,11 @@ def apriori_model_error(spec: Mapping[str, Any], r0_ref_ohm: float) -> ModelErro
     resistance: tuple[Table2D, ...] = ()
     if "resistance_error" in spec:
         res = spec["resistance_error"]
-        ratio = float(r0_ref_ohm) / float(res["reference_r0_ohm"])
+        reference_r0_ohm = float(res["reference_r0_ohm"])
+        if not reference_r0_ohm > 0.0:
+            raise ValueError("voltage_margin.resistance_error.reference_r0_ohm must be > 0 "
+                             f"[Ω], got {reference_r0_ohm:g}")
+        ratio = float(r0_ref_ohm) / reference_r0_ohm
         resistance = tuple(
             Table2D(soc_grid, temp_grid,
                     np.full((soc_f.size, temp_f.size), 1e-3 * float(b) * ratio))

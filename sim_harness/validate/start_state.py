@@ -59,7 +59,7 @@ def fit_start_state(params: CellParameters, record: CellRecord, soc0: float,
     t, i, v, temp = record.time_s, record.current_a, record.voltage_v, record.temperature_c
     shares = slow_shares(params, slow, soc0, float(temp[0]))
     idx = np.flatnonzero(mask)
-    fit_idx = idx[::max(1, idx.size // MAX_FIT_SAMPLES)]
+    fit_idx = idx[::max(1, -(-idx.size // MAX_FIT_SAMPLES))]  # ceil: at most the cap
 
     def error(s0: float, v_slow: float) -> np.ndarray:
         sim = simulate(params, t, i, temp, s0, [v_slow * w for w in shares])
