@@ -38,7 +38,7 @@ _CONTROLLER = [tracemalloc.Filter(True, "*/controller/*")]
 #: the 3-branch cell file with a slow (open-loop) branch: the EKF's general path
 GENERAL_CELL = REPO / "config" / "cells" / "panasonic_18650pf_diagnosed.json"
 #: Peak of what one EKF step allocates beyond what it keeps [B]: a few transient objects
-#: (the pure build's range iterators); a list or a full copy of P per step is well above it.
+#: (boxed floats at the compiled code's edges); a list or a copy of P per step is well above it.
 MAX_STEP_PEAK_BYTES = 400
 
 
@@ -159,6 +159,10 @@ def test_an_ekf_step_allocates_no_container(et17_settings: Any,
                                             ekf: dict[str, float] | None) -> None:
     """The peak of what one ``SocEkf.step`` allocates and frees again (tracemalloc, every step
     of a drive with skipped samples) stays below a few objects, on every path of the filter."""
+    if not hot_path_is_compiled():
+        pytest.skip("interpreted build: every float result is a new object whose allocation "
+                    "depends on the float free list, so the peak measures arithmetic, not "
+                    "containers; the suite's compiled pass runs this check")
     from controller.battery import EkfSettings, SocEkf, load_cell_parameters
     from sim_harness.bench.battery_models import drive_profile
 

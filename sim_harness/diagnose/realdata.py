@@ -130,7 +130,7 @@ BLIND_SWEEP_UP = {"current_offset": (0.08, 0.16, 0.32), "current_gain": (1.1, 1.
                   "current_lag": (1.0, 2.0)}
 BLIND_FIT_PERIOD_S = 5.0
 BLIND_MAX_STEPS = 2
-BLIND_ISSUE_OFFSETS_A = (0.08, 0.03)
+BLIND_SINGLE_CYCLE_OFFSETS_A = (0.08, 0.03)
 # the current lag (a fast effect: 0.5 s records — in 1 s blocks a lag of one block is mostly
 # inside the block and looks like a smaller R0 —, one CAL cycle): per temperature (CAL, VAL), the
 # lag injected [s], and the smaller lags of the detection sweep (25 °C)
@@ -369,14 +369,15 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
         return row, control
 
     if not fast:
-        # the single-cycle cases of the original report: 1 s, both OCV routes
+        # the single-cycle cases (one CAL cycle, the offset on a new user's first try): 1 s, both
+        # OCV routes
         routes = {"averaged branches": f1["ocv"],
                   "discharge branch": _discharge_branch_ocv(data_dir, out)}
         for route, ocv_path in routes.items():
             make = problem_of(ocv_path)
             cal, val = [load(f1["25C_US06"], 1.0)], [load(f1["25C_LA92"], 1.0)]
             control = None
-            for size in BLIND_ISSUE_OFFSETS_A:
+            for size in BLIND_SINGLE_CYCLE_OFFSETS_A:
                 row, control = case(f"25C CAL US06 ({route})", "current_offset", size, make,
                                     cal, val, control)
                 rows.append(row)
