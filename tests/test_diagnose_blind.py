@@ -27,7 +27,9 @@ from sim_harness.diagnose.blind import (
     format_detection,
     format_relative_counts,
     gain_or_capacity,
+    format_rows,
     inject_battery,
+    named_in_both,
     next_sweep_size,
     relative_mark,
     twin_test,
@@ -480,6 +482,31 @@ def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
                    separable=False)
     assert relative_mark(fade, False) == "twin"
     assert relative_mark(replace(fade, separable=True), False) == "wrong"
+
+
+def test_named_in_both_runs_counts_only_with_the_size_against_the_control() -> None:
+    """An effect the clean records carry too (the cell's own capacity against the nominal one)
+    is named in both runs: the name alone shows nothing, the size from the two fits shows the
+    injection; a gain or a fade named as its twin counts only where the records cannot
+    separate the two."""
+    gain, soc = "current_sensor_gain", ("capacity_error",)
+    assert named_in_both(gain, (gain,), (gain,), True)
+    assert named_in_both(gain, (gain,), soc, True)  # the control's twin: the same voltage
+    assert named_in_both(gain, soc, soc, False)
+    assert not named_in_both(gain, soc, soc, True)  # separable: the twin is another effect
+    assert not named_in_both(gain, (gain,), (), False)  # not in the control: an exact name
+    assert named_in_both("ocv_offset", ("ocv_offset",), ("ocv_offset",), None)
+    assert not named_in_both("ocv_offset", ("ocv_offset",), ("current_lag",), None)
+    both = replace(_row("25C A", 0.08, "", "", both_ok=True),
+                   named_control=("current_sensor_offset",),
+                   named_injected=("current_sensor_offset",))
+    off = replace(both, both_ok=False, ok_size=False, fitted=0.01)
+    text = format_rows([both, off], "mV")
+    rows = [ln for ln in text.splitlines() if ln.startswith("25C A")]
+    assert " both " in rows[0] and " ctrl " in rows[1]
+    assert "+ 1 both: named in both runs and sized against the control" in text
+    lines = format_detection([both, replace(off, injected=0.16)]).splitlines()
+    assert lines[0].startswith("- 25C current_offset: 0.08 (b/n; n/n), 0.16 (n/n; n/n)")
 
 
 def test_sweep_ladder_goes_up_until_named_every_way_or_the_ceiling() -> None:

@@ -167,6 +167,10 @@ class BlindRow:
     separable_on_control: bool | None = None
     #: the twin was named where the test says the records cannot separate the two
     twin_ok: bool = False
+    #: from the baseline: the effect (or its twin where inseparable) named in both runs — the
+    #: records carry an effect of the same kind — and the size from the two fits within the
+    #: tolerance: the difference shows the injection (``named_in_both``)
+    both_ok: bool = False
     twin_ok_on_control: bool = False
     #: effects the loop listed as indistinguishable from the ones it named (either start)
     tied_injected: tuple[str, ...] = ()
@@ -328,9 +332,12 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
     def within(value: float) -> bool:
         return abs(value - size) <= SIZE_TOLERANCE * abs(size - neutral)
 
+    both_ok = (not ok_name and not twin["twin_ok"] and within(fitted)
+               and named_in_both(name, named, r_ctrl.final.effects, twin["separable"]))
+
     row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
-                   ok_name=ok_name, ok_size=within(fitted),
+                   ok_name=ok_name, ok_size=within(fitted), both_ok=both_ok,
                    rmse_control=_final_rmse(p_ctrl, r_ctrl),
                    rmse_baseline=float(r_inj.baseline_stats.rmse),
                    rmse_final=_final_rmse(p_inj, r_inj),
@@ -344,6 +351,19 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                    relative=rel.effect if rel is not None else "",
                    relative_on_control=rel_top.effect if rel_top is not None else "", **twin)
     return row, control
+
+
+def named_in_both(name: str, injected: Sequence[str], control: Sequence[str],
+                  separable: bool | None) -> bool:
+    """The injected run named ``name`` (or, a gain or a fade, its twin where the records cannot
+    separate the two: ``separable`` False) and the control run named it too (a gain or a fade:
+    either of the two, the same voltage on the clean records): the records carry an effect of
+    the injection's kind, and only the size against the control can show the injection."""
+    if name not in SOC_SCALE_EFFECTS:
+        return name in injected and name in control
+    in_injected = name in injected or (separable is False
+                                       and any(e in SOC_SCALE_EFFECTS for e in injected))
+    return in_injected and any(e in SOC_SCALE_EFFECTS for e in control)
 
 
 def _first_round(result: LoopResult) -> list[CandidateScore]:
@@ -379,12 +399,15 @@ def gain_or_capacity(r0_ratio: float, gain: float) -> str:
 
 def _name_mark(row: BlindRow) -> str:
     """From the baseline: ok (the exact name, not in the control); twin (the twin, where the
-    records cannot separate the two); ctrl (named in both runs: the name shows nothing, the
-    size does); NO."""
+    records cannot separate the two); both (named in both runs and the size against the
+    control within the tolerance: the size shows the injection); ctrl (named in both runs, the
+    size off: nothing shows the injection); NO."""
     if row.ok_name:
         return "ok"
     if row.twin_ok:
         return "twin"
+    if row.both_ok:
+        return "both"
     name = BATTERY_EFFECTS.get(row.effect, (row.effect,))[0]
     return "ctrl" if name in row.named_injected else "NO"
 
@@ -440,8 +463,10 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                    f"inseparable), sized within {100 * SIZE_TOLERANCE:.0f} % "
                    f"{sum(r.ok_size_on_control for r in on_top)}/{len(on_top)}")
     out.append(f"named {sum(r.ok_name for r in rows)}/{n} (+ {sum(r.twin_ok for r in rows)} twin "
-               f"where inseparable; ctrl: also named in the control run; NO: not named), sized "
-               f"within {100 * SIZE_TOLERANCE:.0f} % {sum(r.ok_size for r in rows)}/{n}")
+               f"where inseparable, + {sum(r.both_ok for r in rows)} both: named in both runs "
+               f"and sized against the control; ctrl: named in both runs, size off; NO: not "
+               f"named), sized within {100 * SIZE_TOLERANCE:.0f} % "
+               f"{sum(r.ok_size for r in rows)}/{n}")
     return "\n".join(out)
 
 
@@ -472,19 +497,22 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
     rmse_ctrl, rmse_inj = _final_rmse(pc, r_ctrl), _final_rmse(pi, r_inj)
     fitted = p_inj - p_ctrl
     named = tuple(r_inj.final.effects)
+    ok_name = "auxiliary_load" in named and "auxiliary_load" not in r_ctrl.final.effects
+    ok_size = abs(fitted - power_w) <= SIZE_TOLERANCE * abs(power_w)
     return BlindRow(case=case, effect="auxiliary_load", injected=power_w, fitted=fitted,
                     named_control=tuple(r_ctrl.final.effects), named_injected=named,
-                    ok_name=("auxiliary_load" in named
-                             and "auxiliary_load" not in r_ctrl.final.effects),
-                    ok_size=abs(fitted - power_w) <= SIZE_TOLERANCE * abs(power_w),
+                    ok_name=ok_name, ok_size=ok_size,
+                    both_ok=(not ok_name and ok_size and named_in_both(
+                        "auxiliary_load", named, r_ctrl.final.effects, None)),
                     rmse_control=rmse_ctrl, rmse_baseline=float(r_inj.baseline_stats.rmse),
                     rmse_final=rmse_inj)
 
 
 def _found(row: BlindRow, on_control: bool) -> bool:
-    """Named exactly, or as the twin where the records cannot separate the two."""
+    """Named exactly, or as the twin where the records cannot separate the two, or (from the
+    baseline) in both runs and sized against the control."""
     return (row.ok_name_on_control or row.twin_ok_on_control if on_control
-            else row.ok_name or row.twin_ok)
+            else row.ok_name or row.twin_ok or row.both_ok)
 
 
 def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
@@ -527,12 +555,14 @@ def named_every_way(row: BlindRow) -> bool:
 
 def format_detection(rows: Sequence[BlindRow]) -> str:
     """Per temperature (the case label's first word) and injection: the sizes tried on one
-    record set, whether the loop named each (y: exact, t: the twin where inseparable, n; from
-    the plain baseline / from the control's model; then the same relative to the control), and
-    the smallest size above which every size tried was named (exact or twin-accepted)."""
+    record set, whether the loop named each (y: exact, t: the twin where inseparable, b: in
+    both runs and sized against the control, n; from the plain baseline / from the control's
+    model; then the same relative to the control), and the smallest size above which every
+    size tried was named (``_found``)."""
     def mark(r: BlindRow, on_control: bool) -> str:
         exact = r.ok_name_on_control if on_control else r.ok_name
-        return "y" if exact else "t" if _found(r, on_control) else "n"
+        both = not on_control and r.both_ok
+        return "y" if exact else "b" if both else "t" if _found(r, on_control) else "n"
 
     def rel(r: BlindRow, on_control: bool) -> str:
         got = relative_mark(r, on_control)
@@ -554,10 +584,12 @@ def format_detection(rows: Sequence[BlindRow]) -> str:
 
 def format_counts(rows: Sequence[BlindRow]) -> str:
     """Per injection, from the plain baseline and from the control's model: the cases, named
-    exactly, twin accepted where inseparable, sized; the separability of gain and fade; and
-    the false positives on the clean controls (Markdown)."""
-    out = ["| injection | cases | from the baseline: exact / twin / sized | on the control's "
-           "model: exact / twin / sized | gain vs fade separable (baseline / control model) |",
+    exactly, twin accepted where inseparable, (from the baseline) named in both runs and sized
+    against the control, sized; the separability of gain and fade; and the false positives on
+    the clean controls (Markdown)."""
+    out = ["| injection | cases | from the baseline: exact / twin / both / sized | on the "
+           "control's model: exact / twin / sized | gain vs fade separable (baseline / "
+           "control model) |",
            "|---|---|---|---|---|"]
     for effect in dict.fromkeys(r.effect for r in rows):
         these = [r for r in rows if r.effect == effect]
@@ -565,7 +597,8 @@ def format_counts(rows: Sequence[BlindRow]) -> str:
         seps = (f"{sum(bool(r.separable) for r in sep)}/{len(sep)} / "
                 f"{sum(bool(r.separable_on_control) for r in sep)}/{len(sep)}" if sep else "")
         out.append(f"| {effect} | {len(these)} | {sum(r.ok_name for r in these)} / "
-                   f"{sum(r.twin_ok for r in these)} / {sum(r.ok_size for r in these)} | "
+                   f"{sum(r.twin_ok for r in these)} / {sum(r.both_ok for r in these)} / "
+                   f"{sum(r.ok_size for r in these)} | "
                    f"{sum(r.ok_name_on_control for r in these)} / "
                    f"{sum(r.twin_ok_on_control for r in these)} / "
                    f"{sum(r.ok_size_on_control for r in these)} | {seps} |")

@@ -469,7 +469,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                    "temperature: the fixed sizes, then the next larger size of the ladder while "
                    "the largest tried is not named in all four ways, up to the ceiling ("
                    f"{ceilings}; current lag at {BLIND_LAG_PERIOD_S:g} s, CAL US06, VAL LA92); "
-                   "per size: y exact, t twin where inseparable, n (from the baseline / on the "
+                   "per size: y exact, t twin where inseparable, b named in both runs and sized "
+                   "against the control, n (from the baseline / on the "
                    "control's model; then the same relative to the control).",
                    format_detection(sweep + main_rows)]
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
@@ -483,6 +484,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                 for where, top in (("from_baseline", False), ("on_control_model", True))}
     return {**relative, "named": sum(r.ok_name for r in rows + vrows),
             "twin_accepted": sum(r.twin_ok for r in rows),
+            "named_in_both_sized": sum(r.both_ok for r in rows + vrows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
             "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
             "clean_sets_with_an_effect_added_on_control_model":
