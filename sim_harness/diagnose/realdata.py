@@ -129,9 +129,10 @@ BLIND_SWEEP_UP = {"current_offset": (0.08, 0.16, 0.32), "current_gain": (1.1, 1.
                   "ocv_offset": (0.04, 0.08, 0.16), "capacity_fade": (0.9, 0.8),
                   "current_lag": (1.0, 2.0)}
 BLIND_FIT_PERIOD_S = 5.0
-#: the loop's own default step budget (``diagnose battery --max-steps``): the records' own
-#: effects take steps before an injection does, so a smaller budget hides the injection
-BLIND_MAX_STEPS = 3
+#: the step budget of the matrix: room for the records' own effects (a capacity against the
+#: nominal one, a lag, a charge-direction ramp, a second branch take steps before an injection
+#: does) and for the injection after them
+BLIND_MAX_STEPS = 4
 BLIND_SINGLE_CYCLE_OFFSETS_A = (0.08, 0.03)
 # the current lag (a fast effect: 0.5 s records — in 1 s blocks a lag of one block is mostly
 # inside the block and looks like a smaller R0 —, one CAL cycle): per temperature (CAL, VAL), the
