@@ -23,11 +23,12 @@ from sim_harness.diagnose.blind import (
     NEUTRAL,
     BlindRow,
     battery_case,
+    both_sized,
     false_positives,
     format_detection,
     format_relative_counts,
-    gain_or_capacity,
     format_rows,
+    gain_or_capacity,
     inject_battery,
     named_in_both,
     next_sweep_size,
@@ -484,10 +485,12 @@ def test_relative_marks_counts_and_smallest_size_per_temperature() -> None:
     assert relative_mark(replace(fade, separable=True), False) == "wrong"
 
 
-def test_named_in_both_runs_counts_only_with_the_size_against_the_control() -> None:
+def test_named_in_both_runs_is_shown_with_its_size_but_not_counted_as_found() -> None:
     """An effect the clean records carry too (the cell's own capacity against the nominal one)
-    is named in both runs: the name alone shows nothing, the size from the two fits shows the
-    injection; a gain or a fade named as its twin counts only where the records cannot
+    is named in both runs: the name alone shows nothing. The ``both`` mark needs something
+    injected and the size against the control within the tolerance, and it is shown but not
+    counted as found (a paired difference of the same records recovers an invertible injection
+    at any size); a gain or a fade named as its twin counts only where the records cannot
     separate the two."""
     gain, soc = "current_sensor_gain", ("capacity_error",)
     assert named_in_both(gain, (gain,), (gain,), True)
@@ -497,6 +500,11 @@ def test_named_in_both_runs_counts_only_with_the_size_against_the_control() -> N
     assert not named_in_both(gain, (gain,), (), False)  # not in the control: an exact name
     assert named_in_both("ocv_offset", ("ocv_offset",), ("ocv_offset",), None)
     assert not named_in_both("ocv_offset", ("ocv_offset",), ("current_lag",), None)
+    assert both_sized(True, 0.08, 0.07, 0.0) and both_sized(True, 0.95, 0.955, 1.0)
+    assert not both_sized(True, 0.08, 0.06, 0.0)  # off by 25 %
+    assert not both_sized(True, 0.0, 0.0, 0.0)  # nothing injected: nothing to show
+    assert not both_sized(True, 1.0, 1.0, 1.0)
+    assert not both_sized(False, 0.08, 0.08, 0.0)
     both = replace(_row("25C A", 0.08, "", "", both_ok=True),
                    named_control=("current_sensor_offset",),
                    named_injected=("current_sensor_offset",))
@@ -504,9 +512,26 @@ def test_named_in_both_runs_counts_only_with_the_size_against_the_control() -> N
     text = format_rows([both, off], "mV")
     rows = [ln for ln in text.splitlines() if ln.startswith("25C A")]
     assert " both " in rows[0] and " ctrl " in rows[1]
-    assert "+ 1 both: named in both runs and sized against the control" in text
+    assert "named 0/2 (+ 0 twin where inseparable; 1 both: named in both runs and sized " \
+        "against the control, not counted" in text
     lines = format_detection([both, replace(off, injected=0.16)]).splitlines()
     assert lines[0].startswith("- 25C current_offset: 0.08 (b/n; n/n), 0.16 (n/n; n/n)")
+    assert "smallest named from the baseline: none up to 0.16" in lines[0]
+
+
+def test_records_carrying_the_effect_give_both_only_when_something_is_injected() -> None:
+    """Synthetic records with a current offset of their own: the control names it, so the
+    injected run's name is marked ``both`` (size against the control) — never with nothing
+    injected, and never counted as found."""
+    from sim_harness.diagnose.blind import _found
+
+    pair = battery_pair(seed=11, hidden=("current_sensor_offset",))
+    control = None
+    for size, both in ((0.0, False), (0.08, True)):
+        row, control = battery_case("synthetic", "current_offset", size, _make, [pair.cal],
+                                    [pair.val], _ocv(), CAPACITY_AH, control, max_steps=1)
+        assert "current_sensor_offset" in row.named_control, row
+        assert row.both_ok is both and not _found(row, False), row
 
 
 def test_sweep_ladder_goes_up_until_named_every_way_or_the_ceiling() -> None:

@@ -169,7 +169,9 @@ class BlindRow:
     twin_ok: bool = False
     #: from the baseline: the effect (or its twin where inseparable) named in both runs — the
     #: records carry an effect of the same kind — and the size from the two fits within the
-    #: tolerance: the difference shows the injection (``named_in_both``)
+    #: tolerance (``both_sized``); shown, not counted as found: on the same records a paired
+    #: difference recovers an invertible injection at any size, so it is no evidence the loop
+    #: would see the injection without the control
     both_ok: bool = False
     twin_ok_on_control: bool = False
     #: effects the loop listed as indistinguishable from the ones it named (either start)
@@ -332,8 +334,9 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
     def within(value: float) -> bool:
         return abs(value - size) <= SIZE_TOLERANCE * abs(size - neutral)
 
-    both_ok = (not ok_name and not twin["twin_ok"] and within(fitted)
-               and named_in_both(name, named, r_ctrl.final.effects, twin["separable"]))
+    both_ok = (not ok_name and not twin["twin_ok"]
+               and both_sized(named_in_both(name, named, r_ctrl.final.effects,
+                                            twin["separable"]), size, fitted, neutral))
 
     row = BlindRow(case=case, effect=effect, injected=size, fitted=fitted,
                    named_control=tuple(r_ctrl.final.effects), named_injected=named,
@@ -351,6 +354,14 @@ def battery_case(case: str, effect: str, size: float, make_problem: MakeProblem,
                    relative=rel.effect if rel is not None else "",
                    relative_on_control=rel_top.effect if rel_top is not None else "", **twin)
     return row, control
+
+
+def both_sized(named_both: bool, size: float, fitted: float, neutral: float) -> bool:
+    """The ``both`` mark: named in both runs (``named_in_both``), something injected (``size``
+    not ``neutral``) and the size against the control (``fitted``) within ``SIZE_TOLERANCE`` of
+    it."""
+    fault = abs(size - neutral)
+    return named_both and fault > 0.0 and abs(fitted - size) <= SIZE_TOLERANCE * fault
 
 
 def named_in_both(name: str, injected: Sequence[str], control: Sequence[str],
@@ -400,8 +411,8 @@ def gain_or_capacity(r0_ratio: float, gain: float) -> str:
 def _name_mark(row: BlindRow) -> str:
     """From the baseline: ok (the exact name, not in the control); twin (the twin, where the
     records cannot separate the two); both (named in both runs and the size against the
-    control within the tolerance: the size shows the injection); ctrl (named in both runs, the
-    size off: nothing shows the injection); NO."""
+    control within the tolerance: not counted as found, ``BlindRow.both_ok``); ctrl (named in
+    both runs, the size off); NO."""
     if row.ok_name:
         return "ok"
     if row.twin_ok:
@@ -463,9 +474,9 @@ def format_rows(rows: Sequence[BlindRow], unit: str) -> str:
                    f"inseparable), sized within {100 * SIZE_TOLERANCE:.0f} % "
                    f"{sum(r.ok_size_on_control for r in on_top)}/{len(on_top)}")
     out.append(f"named {sum(r.ok_name for r in rows)}/{n} (+ {sum(r.twin_ok for r in rows)} twin "
-               f"where inseparable, + {sum(r.both_ok for r in rows)} both: named in both runs "
-               f"and sized against the control; ctrl: named in both runs, size off; NO: not "
-               f"named), sized within {100 * SIZE_TOLERANCE:.0f} % "
+               f"where inseparable; {sum(r.both_ok for r in rows)} both: named in both runs "
+               f"and sized against the control, not counted; ctrl: named in both runs, size off; "
+               f"NO: not named), sized within {100 * SIZE_TOLERANCE:.0f} % "
                f"{sum(r.ok_size for r in rows)}/{n}")
     return "\n".join(out)
 
@@ -502,17 +513,18 @@ def vehicle_case(case: str, power_w: float, cal: Sequence[Any], val: Sequence[An
     return BlindRow(case=case, effect="auxiliary_load", injected=power_w, fitted=fitted,
                     named_control=tuple(r_ctrl.final.effects), named_injected=named,
                     ok_name=ok_name, ok_size=ok_size,
-                    both_ok=(not ok_name and ok_size and named_in_both(
-                        "auxiliary_load", named, r_ctrl.final.effects, None)),
+                    both_ok=not ok_name and both_sized(
+                        named_in_both("auxiliary_load", named, r_ctrl.final.effects, None),
+                        power_w, fitted, 0.0),
                     rmse_control=rmse_ctrl, rmse_baseline=float(r_inj.baseline_stats.rmse),
                     rmse_final=rmse_inj)
 
 
 def _found(row: BlindRow, on_control: bool) -> bool:
-    """Named exactly, or as the twin where the records cannot separate the two, or (from the
-    baseline) in both runs and sized against the control."""
+    """Named exactly, or as the twin where the records cannot separate the two (``both`` is
+    not: see ``BlindRow.both_ok``)."""
     return (row.ok_name_on_control or row.twin_ok_on_control if on_control
-            else row.ok_name or row.twin_ok or row.both_ok)
+            else row.ok_name or row.twin_ok)
 
 
 def _smallest(tried: Sequence[BlindRow], named: Callable[[BlindRow], bool]) -> str:
