@@ -396,8 +396,8 @@ BLIND_DESCRIPTION = (
     " (the control): from the plain baseline and from the control's fitted model. Prints the"
     " table of injected and fitted sizes and what the loop named; writes DIR/blind.json (every"
     " row), DIR/blind.md (the tables), DIR/summary_blind.json (the counts) and, without --fast,"
-    " DIR/blind_full_report.txt (one full loop report). About 15 minutes on two cores; --fast:"
-    " one record set, two injections, one trip pair (under a minute). Never reads the holdout"
+    " DIR/blind_full_report.txt (one full loop report). About 40 minutes on two cores; --fast:"
+    " one record set, two injections, one trip pair (one to two minutes). Never reads the holdout"
     " records."
 )
 
