@@ -429,6 +429,81 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert len(err) == 1 and "reference_r0_ohm must be > 0" in err[0]
 
 
+
+def test_apriori_rebuild_dates_the_file_with_the_rebuild_day(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A rebuild records its own UTC date (ISO, as the shipped files carry it); the rest of the
+    provenance and every table are what the assumptions give."""
+    import datetime as dt
+
+    from sim_harness.identify.apriori import main
+
+    copy_ = tmp_path / P50B.name
+    data = json.loads(P50B.read_text())
+    data["provenance"]["date"] = "2000-01-01"
+    copy_.write_text(json.dumps(data))
+    before = dt.datetime.now(dt.UTC).date().isoformat()
+    assert main([str(copy_)]) == 0
+    after = dt.datetime.now(dt.UTC).date().isoformat()
+    rebuilt = load_cell_parameters(copy_)
+    assert rebuilt.provenance["date"] in {before, after}
+    assert dt.date.fromisoformat(rebuilt.provenance["date"]).isoformat() == (
+        rebuilt.provenance["date"])
+    shipped = load_cell_parameters(P50B)
+    assert dataclasses.replace(
+        rebuilt, provenance={**rebuilt.provenance, "date": shipped.provenance["date"]}) == shipped
+    out = capsys.readouterr().out
+    assert f"dated {rebuilt.provenance['date']}" in out
+
+
+def test_apriori_rebuild_writes_nothing_when_one_file_is_bad(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every file is built before any is written: a bad second file leaves the first as it was."""
+    from sim_harness.identify.apriori import main
+
+    good = tmp_path / P50B.name
+    data = json.loads(P50B.read_text())
+    data["provenance"]["date"] = "2000-01-01"
+    good.write_text(json.dumps(data))
+    bad = tmp_path / "bad.json"
+    del data["provenance"]["assumptions"]["capacity_ah"]
+    bad.write_text(json.dumps(data))
+    text = good.read_text()
+    assert main([str(good), str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.json" in err[0] and "missing key 'capacity_ah'" in err[0]
+    assert good.read_text() == text
+
+
+def test_apriori_command_line_help_and_usage_errors(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--help exits 0 and says what is rebuilt from what; no file, a missing file or a file of
+    the wrong kind is one line and exit 2."""
+    from sim_harness.identify.apriori import main
+
+    with pytest.raises(SystemExit) as help_exit:
+        main(["--help"])
+    assert help_exit.value.code == 0
+    out = capsys.readouterr().out
+    assert "provenance.assumptions" in out and "provenance.date" in out
+    text = tmp_path / "cell.txt"
+    text.write_text("x")
+    for argv, expected in (([], "required: CELL_FILE.json"),
+                           ([str(tmp_path / "missing.json")], "missing.json: file not found"),
+                           ([str(text)], "expected an a-priori cell parameter file ending in"
+                                         " .json"),
+                           (["--all", str(P50B)], "unrecognized arguments: --all")):
+        with pytest.raises(SystemExit) as usage_exit:
+            main(argv)
+        assert usage_exit.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], (argv, err)
+    not_json = tmp_path / "cell.json"
+    not_json.write_text("{")
+    assert main([str(not_json)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not valid JSON" in err[0]
+
 def test_shipped_files_match_seed_facts() -> None:
     p50b = load_cell_parameters(P50B)
     assert (p50b.n_rc, p50b.capacity_ah(25.0), p50b.voltage_min_v) == (1, 5.0, 2.5)

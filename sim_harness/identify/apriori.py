@@ -3,7 +3,7 @@
 For cells without pulse data. The assumptions dict is stored verbatim in the parameter file's
 ``provenance["assumptions"]`` so the tables can be rebuilt and checked (see the tests); after an
 edit of the assumptions, ``python -m sim_harness.identify.apriori FILE...`` rewrites each file's
-tables from them:
+tables from them and dates the file's provenance with the rebuild's UTC day:
 
 * OCV(SoC): full-cell OCV U_p(y) − U_n(x) from the electrode open-circuit-potential fits of
   Chen et al. (2020), J. Electrochem. Soc. 167, 080534 (LG M50, NMC811 | graphite-SiOx, 21700,
@@ -20,6 +20,8 @@ tables from them:
 
 from __future__ import annotations
 
+import argparse
+import datetime as _dt
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,6 +33,7 @@ from numpy.typing import NDArray
 from controller.battery.params import CellParameters, load_cell_parameters, save_cell_parameters
 from controller.battery.tables import Table1D, Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
+from controller.cli_contract import EXIT_BAD_INPUT, EXIT_OK, InputFile, OneLineParser, one_line
 from controller.errors import DataError, InputError
 
 _KELVIN = 273.15
@@ -153,36 +156,67 @@ def build_apriori_parameters(
     )
 
 
-def rebuild_apriori_file(path: str | Path) -> None:
-    """Rewrite an a-priori cell file's tables from its own ``provenance.assumptions``."""
+def rebuilt_apriori_parameters(path: str | Path, date: str) -> CellParameters:
+    """An a-priori cell file's parameters rebuilt from its own ``provenance.assumptions``, with
+    ``provenance.date`` set to ``date`` (the rebuild's UTC date, ISO ``YYYY-MM-DD``);
+    ``DataError`` with one line if the file is not an a-priori file or its assumptions do not
+    build."""
     params = load_cell_parameters(path)
     provenance = dict(params.provenance)
     assumptions = provenance.pop("assumptions", None)
     if not isinstance(assumptions, dict):
         raise DataError(f"{path}: no provenance.assumptions (not an a-priori cell file)")
+    provenance["date"] = date
     try:
-        rebuilt = build_apriori_parameters(assumptions, provenance)
+        return build_apriori_parameters(assumptions, provenance)
     except KeyError as exc:
         raise DataError(f"{path}: provenance.assumptions: missing key {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
         raise DataError(f"{path}: provenance.assumptions cannot be built: {exc}") from None
-    save_cell_parameters(rebuilt, path)
+
+
+def utc_date_today() -> str:
+    """Today's date in UTC, ISO ``YYYY-MM-DD`` (the form of an a-priori file's
+    ``provenance.date``)."""
+    return _dt.datetime.now(_dt.UTC).date().isoformat()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one or more a-priori cell files, each rebuilt in place."""
+    parser = OneLineParser(
+        prog="python -m sim_harness.identify.apriori",
+        description=(
+            "Rebuild a-priori cell parameter files in place from their own"
+            " provenance.assumptions (the stated datasheet-level facts and assumptions, see"
+            " docs/battery.md): the OCV, R0, RC and voltage-margin tables are recomputed and"
+            " provenance.date is set to the rebuild's UTC date. Run it after editing a file's"
+            " assumptions. Every file is checked and built before any is written; a fitted"
+            " file (no provenance.assumptions) is refused."),
+    )
+    parser.add_argument("cell_files", nargs="+", metavar="CELL_FILE.json",
+                        type=InputFile(".json", what="a-priori cell parameter file"),
+                        help="an a-priori cell parameter file, e.g."
+                             " config/cells/molicel_p50b.json")
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m sim_harness.identify.apriori FILE...``: rebuild each file in place."""
-    paths = list(sys.argv[1:] if argv is None else argv)
-    if not paths or any(p.startswith("-") for p in paths):
-        print("usage: python -m sim_harness.identify.apriori CELL_FILE.json...", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    date = utc_date_today()
     try:
-        for path in paths:
-            rebuild_apriori_file(path)
-            print(f"rebuilt {path} from its provenance.assumptions")
+        rebuilt = [(path, rebuilt_apriori_parameters(path, date)) for path in args.cell_files]
     except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for path, params in rebuilt:
+        try:
+            save_cell_parameters(params, path)
+        except OSError as exc:
+            print(f"error: {path}: cannot write ({exc.strerror})", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"rebuilt {path} from its provenance.assumptions (dated {date})")
+    return EXIT_OK
 
 
 if __name__ == "__main__":
