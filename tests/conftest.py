@@ -11,7 +11,10 @@ import pytest
 if TYPE_CHECKING:
     from cantools.database.can import Database
 
+    from controller.battery.ecm import EcmCell
+    from controller.battery.params import CellParameters
     from controller.config.settings import Settings
+    from sim_harness.diagnose.battery import CellData
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_ET17 = REPO / "config" / "et17.toml"
@@ -57,7 +60,8 @@ def write_ocv_csv(path: Path) -> Path:
     return path
 
 
-def stepped_cell_voltage(params, data, soc0: float):  # type: ignore[no-untyped-def]
+def stepped_cell_voltage(params: CellParameters, data: CellData,
+                         soc0: float) -> tuple[list[float], EcmCell]:
     """(terminal voltage [V] per sample, the cell) of ``EcmCell`` stepped sample by sample over a
     record (``time_s``, ``current_a``, ``temperature_c``): the per-tick path, to compare with
     ``ecm.simulate``."""

@@ -89,10 +89,10 @@ class _FlakyBus(can.BusABC):
         self.sent = 0
         self.queue = [can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF)]
 
-    def _recv_internal(self, timeout):  # type: ignore[no-untyped-def]
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return (self.queue.pop(0) if self.queue else None), False
 
-    def send(self, msg, timeout=None):  # type: ignore[no-untyped-def]
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
         raise can.CanOperationError("tx buffer full")
 
     def shutdown(self) -> None:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from cantools.database.can import Message
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +18,7 @@ from tests.conftest import REPO, shared_dir
 OUR_DBCS = sorted((REPO / "dbc").glob("*.dbc"))
 
 
-def _messages(paths: list[Path], strict: bool = True):  # type: ignore[no-untyped-def]
+def _messages(paths: list[Path], strict: bool = True) -> Iterator[pytest.ParameterSet]:
     for path in paths:
         for m in load_dbc(path, strict).messages:
             yield pytest.param(m, id=f"{path.stem}:{m.name}")
@@ -25,18 +27,18 @@ def _messages(paths: list[Path], strict: bool = True):  # type: ignore[no-untype
 @pytest.mark.parametrize("message", list(_messages(OUR_DBCS)))
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
-def test_decoder_matches_cantools_on_random_frames(message, data) -> None:  # type: ignore[no-untyped-def]
+def test_decoder_matches_cantools_on_random_frames(message: Message, data: st.DataObject) -> None:
     names = [s.name for s in message.signals]
     decode = compile_decoder(message, names)
     frame = data.draw(st.binary(min_size=message.length, max_size=message.length))
-    ref = message.decode(frame, decode_choices=False, scaling=True)
+    ref = decode_signals(message, frame, decode_choices=False, scaling=True)
     got = decode(frame)
     for name, value in zip(names, got, strict=True):
         assert value == pytest.approx(float(ref[name]), rel=1e-12, abs=1e-9), name
 
 
 @pytest.mark.parametrize("message", list(_messages(OUR_DBCS)))
-def test_encoder_round_trips_and_saturates(message) -> None:  # type: ignore[no-untyped-def]
+def test_encoder_round_trips_and_saturates(message: Message) -> None:
     names = [s.name for s in message.signals]
     encode = compile_encoder(message, names)
     decode = compile_decoder(message, names)
@@ -94,7 +96,8 @@ def _half_step(lo: float, step: float, k: int) -> float:
 @pytest.mark.parametrize("message", list(_messages(OUR_DBCS)))
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
-def test_native_and_generated_encoders_agree_bit_for_bit(message, data) -> None:  # type: ignore[no-untyped-def]
+def test_native_and_generated_encoders_agree_bit_for_bit(
+        message: Message, data: st.DataObject) -> None:
     """The two encoder forms (native when compiled, generated when interpreted) give the same
     payload on any float input (and ints up to 2^53): half-steps, out of range, NaN, ±inf."""
     from controller.can_codec import generated_encoder, native_encoder

@@ -31,7 +31,8 @@ messages = st.builds(
 
 @settings(max_examples=50, deadline=None)
 @given(msgs=st.lists(messages, max_size=40))
-def test_writer_matches_python_can_and_reads_back(tmp_path_factory, msgs) -> None:  # type: ignore[no-untyped-def]
+def test_writer_matches_python_can_and_reads_back(
+        tmp_path_factory: pytest.TempPathFactory, msgs: list[can.Message]) -> None:
     d: Path = tmp_path_factory.mktemp("cd")
     ours, theirs = d / "ours.log", d / "theirs.log"
     with CandumpWriter(ours) as w:

@@ -49,7 +49,8 @@ frames = st.builds(
     max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(garbage=st.lists(frames, min_size=1, max_size=30))
-def test_garbage_frames_never_crash_or_raise_limits(warm_rig, garbage) -> None:  # type: ignore[no-untyped-def]
+def test_garbage_frames_never_crash_or_raise_limits(
+        warm_rig: SilRig, garbage: list[can.Message]) -> None:
     rig = warm_rig
     before = rig.tick()
     dis, chg = before.discharge_current_a, before.charge_current_a
@@ -94,7 +95,8 @@ def _mutations() -> st.SearchStrategy:
 
 @settings(max_examples=300, deadline=None)
 @given(mutations=_mutations())
-def test_config_mutations_give_config_error_or_valid_settings(mutations) -> None:  # type: ignore[no-untyped-def]
+def test_config_mutations_give_config_error_or_valid_settings(
+        mutations: list[tuple[str, object]]) -> None:
     data = tomllib.loads(CONFIG_ET17.read_text())
     for dotted, value in mutations:
         node = data

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ def constant_record(power_w: float, i_rms_a: float, duration_s: float = 2000.0,
 LIMITS = Limits(soc_min_fraction=0.10, motor_temp_max_c=100.0)
 
 
-def outcome_fn(rec: EnduranceRecord):  # type: ignore[no-untyped-def]
+def outcome_fn(rec: EnduranceRecord) -> Callable[[float], Outcome]:
     return lambda k: evaluate(first_order_profile(rec, k), flat_pack(), one_node(), T_COOL)
 
 

@@ -13,7 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.battery.params import load_cell_parameters, save_cell_parameters
+from controller.battery.params import (
+    CellParameters,
+    load_cell_parameters,
+    save_cell_parameters,
+)
 from controller.battery.tables import Table2D
 from controller.battery.voltage_margin import ModelErrorTerm
 from controller.limits.battery_limits import BatteryHorizonSolver, margin_v
@@ -43,7 +47,7 @@ def _term(a_v: tuple[float, ...], b_ohm: tuple[float, ...] | None,
 
 
 @pytest.fixture(scope="module")
-def plain():  # type: ignore[no-untyped-def]
+def plain() -> CellParameters:
     return dataclasses.replace(load_cell_parameters(CELLS / "molicel_p50b.json"),
                                voltage_margin=None)
 
@@ -61,7 +65,8 @@ def test_sigma_grows_with_the_current_magnitude_and_interpolates_in_horizon() ->
     assert "+ 2.0 mV/A" in term.describe() and "+ 4.0 mV/A" in term.describe()
 
 
-def test_a_term_without_the_key_is_written_and_applied_as_before(tmp_path: Path, plain) -> None:  # type: ignore[no-untyped-def]
+def test_a_term_without_the_key_is_written_and_applied_as_before(
+        tmp_path: Path, plain: CellParameters) -> None:
     old = _term((0.01, 0.02), None)
     assert "resistance_error_ohm" not in old.to_dict()
     assert old.resistance_ohm(0.3, 25.0, 10.0) == 0.0
@@ -87,12 +92,14 @@ def test_a_term_without_the_key_is_written_and_applied_as_before(tmp_path: Path,
 
 
 # ----------------------------------------------------------------------------- the solver
-def _solve(cell, soc=0.3, sigma=0.01, h=10.0):  # type: ignore[no-untyped-def]
+def _solve(cell: CellParameters, soc: float = 0.3, sigma: float = 0.01, h: float = 10.0
+           ) -> float:
     return BatteryHorizonSolver(cell).solve(soc, 25.0, [0.0] * cell.n_rc, h, cell.voltage_min_v,
                                             True, 200.0, K, sigma)[0]
 
 
-def test_a_larger_current_gets_a_larger_margin_and_the_limit_holds_it_exactly(plain) -> None:  # type: ignore[no-untyped-def]
+def test_a_larger_current_gets_a_larger_margin_and_the_limit_holds_it_exactly(
+        plain: CellParameters) -> None:
     cell = dataclasses.replace(plain, voltage_margin=_term((0.01, 0.01), (0.002, 0.002)))
     solver = BatteryHorizonSolver(cell)
     assert solver.model_sigma_v(0.3, 25.0, 10.0, 40.0) > solver.model_sigma_v(0.3, 25.0, 10.0, 4.0)
@@ -122,7 +129,8 @@ def test_a_larger_current_gets_a_larger_margin_and_the_limit_holds_it_exactly(pl
 
 
 # ----------------------------------------------------------------------------- the calibration
-def _record(err_v: np.ndarray, current_a: np.ndarray, name: str, horizons=(2.0,),  # type: ignore[no-untyped-def]
+def _record(err_v: np.ndarray, current_a: np.ndarray, name: str,
+            horizons: tuple[float, ...] = (2.0,),
             spacing_s: float = 2.0) -> RecordWindows:
     n = err_v.size
     w = {f: np.zeros(n) for f in FIELDS}

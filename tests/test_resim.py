@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cantools.database.can import Database
 
 from controller.cli import main
 from controller.config.loader import load_settings
@@ -95,7 +96,7 @@ def tree(folder: Path) -> dict[str, bytes]:
 # ---------------------------------------------------------------- decoding and comparison
 
 
-def test_bulk_decoding_matches_cantools(et17_settings: Settings, et17_db) -> None:  # type: ignore[no-untyped-def]
+def test_bulk_decoding_matches_cantools(et17_settings: Settings, et17_db: Database) -> None:
     specs = published_signals(Controller(et17_settings, et17_db))
     keys = {s.key for s in specs}
     for name in ("DischargeCurrentLimit", "ChargeCurrentLimit", "DischargePowerLimit",
@@ -109,7 +110,8 @@ def test_bulk_decoding_matches_cantools(et17_settings: Settings, et17_db) -> Non
         rows = [bytes(rng.randrange(256) for _ in range(spec.frame_length)) for _ in range(64)]
         got = decode_column(spec, np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(
             64, spec.frame_length))
-        want = [message.decode(r, decode_choices=False, scaling=True)[spec.signal] for r in rows]
+        want = [decode_signals(message, r, decode_choices=False, scaling=True)[spec.signal]
+                for r in rows]
         assert got.tolist() == pytest.approx(want, rel=0, abs=1e-9), spec.key
 
 

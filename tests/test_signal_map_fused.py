@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+from cantools.database.can import Database
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +17,8 @@ _IDS = [0x6B0, 0x6B1, 0x6B2, 0x2014, 0x2114, 0x2214, 0x2015, 0x2115, 0x2215, 0x3
 @settings(max_examples=300, deadline=None)
 @given(frames=st.lists(st.tuples(st.sampled_from(_IDS), st.binary(min_size=0, max_size=8)),
                        min_size=1, max_size=20))
-def test_fused_equals_generic(et17_settings: Settings, et17_db, frames) -> None:  # type: ignore[no-untyped-def]
+def test_fused_equals_generic(et17_settings: Settings, et17_db: Database,
+                              frames: list[tuple[int, bytes]]) -> None:
     fused = SignalMap(et17_settings, et17_db, compiled=True)
     generic = SignalMap(et17_settings, et17_db, compiled=False)
     assert all(m.fast is not None for m in fused.messages)

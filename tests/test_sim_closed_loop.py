@@ -11,6 +11,7 @@ from typing import Any, cast
 import can
 import pytest
 
+from controller.config.settings import Settings
 from controller.errors import InputError
 from controller.limits.reasons import Reason
 from controller.runtime.controller import Controller
@@ -18,6 +19,7 @@ from controller.runtime.dbc import load_settings_dbc
 from controller.runtime.motor_estimator import HEALTH_TOLERANCE_K
 from sim_harness.replay.engine import replay_stepped
 from sim_harness.sim.command import run_endurance
+from sim_harness.sim.config import SimSettings
 from sim_harness.sim.run import (
     COLUMNS,
     WALL_CLOCK_KEYS,
@@ -32,7 +34,8 @@ TOL_A = 0.01  # float rounding of the DC-link solution [A]
 
 
 @pytest.fixture(scope="module")
-def one_lap(settings, sim, tmp_path_factory) -> RunResult:  # type: ignore[no-untyped-def]
+def one_lap(settings: Settings, sim: SimSettings,
+            tmp_path_factory: pytest.TempPathFactory) -> RunResult:
     """One race lap from a standing start (no system-check lap: keeps the suite fast)."""
     out = tmp_path_factory.mktemp("one_lap")
     quick = dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))
@@ -78,7 +81,7 @@ def test_one_lap_complete_and_summary_keys(one_lap: RunResult) -> None:
     assert s["controller_faults"] <= 2  # the EKF's first tick(s) only
 
 
-def test_car_never_draws_more_than_published(one_lap: RunResult, settings) -> None:  # type: ignore[no-untyped-def]
+def test_car_never_draws_more_than_published(one_lap: RunResult, settings: Settings) -> None:
     """Current in (t_k, t_k+1] vs the limits in the PowerLimits/MotorLimits frames sent at t_k."""
     assert one_lap.can_log is not None
     pub = _published(one_lap.can_log, settings)
@@ -101,7 +104,8 @@ def test_car_never_draws_more_than_published(one_lap: RunResult, settings) -> No
     assert sum(1 for c in cut if c >= 0) > 100
 
 
-def test_replay_of_can_log_reproduces_outputs_exactly(one_lap: RunResult, settings) -> None:  # type: ignore[no-untyped-def]
+def test_replay_of_can_log_reproduces_outputs_exactly(
+        one_lap: RunResult, settings: Settings) -> None:
     assert one_lap.can_log is not None
     frames = list(can.LogReader(str(one_lap.can_log)))
     logged = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data)) for m in frames
@@ -134,7 +138,8 @@ def test_powerctl_replay_of_the_log_writes_the_same_frames(one_lap: RunResult, t
     assert out.read_text().splitlines() == sent
 
 
-def test_same_seed_same_summary_and_log(settings, sim, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_same_seed_same_summary_and_log(
+        settings: Settings, sim: SimSettings, tmp_path: Path) -> None:
     def run(seed: int, name: str) -> tuple[dict[str, Any], bytes]:
         out = tmp_path / name
         s = run_endurance(CONFIG, SIM_CONFIG, out, seed=seed, duration_s=15.0, plots=False,
@@ -156,7 +161,7 @@ def _race(sim: Any) -> Any:
     return dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))
 
 
-def test_soc_floor_holds_from_a_low_start(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_soc_floor_holds_from_a_low_start(settings: Settings, sim: SimSettings) -> None:
     floor = settings.battery.soc_min_fraction
     low = _race(dataclasses.replace(sim, battery=dataclasses.replace(
         sim.battery, initial_soc_fraction=floor + 0.02)))
@@ -183,7 +188,8 @@ def _ignore_motor_limits(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(powertrain.LimitDecoder, "update", update)
 
 
-def test_hot_motor_stays_within_its_bound(settings, sim, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_hot_motor_stays_within_its_bound(
+        settings: Settings, sim: SimSettings, monkeypatch: pytest.MonkeyPatch) -> None:
     t0 = settings.motor.t_max_c - 5.0
     hot_sim = _race(dataclasses.replace(
         sim, motor_thermal=dataclasses.replace(sim.motor_thermal, initial_temp_c=t0),
@@ -204,7 +210,7 @@ def test_hot_motor_stays_within_its_bound(settings, sim, monkeypatch) -> None:  
     assert broken.summary["max_winding_temp_c"] > obeyed + 2.0
 
 
-def test_hot_cells_stay_within_their_bound(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_hot_cells_stay_within_their_bound(settings: Settings, sim: SimSettings) -> None:
     # mean cell 48 °C: with the cooling spread the hottest group starts near 57 °C (derating)
     hot = _race(dataclasses.replace(sim, battery=dataclasses.replace(sim.battery,
                                                                      initial_temp_c=48.0)))

@@ -9,17 +9,20 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from controller.battery.tables import Table2D
+from controller.config.settings import Settings
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.sim.battery import SocSlice
+from sim_harness.sim.config import SimSettings
 from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, PlantLimits, Powertrain
-from sim_harness.sim.sensors import Noise, PlantView, SensorFrames
+from sim_harness.sim.sensors import Encoder, Noise, PlantView, SensorFrames
 
 
 def test_noise_take_is_the_gauss_sequence_across_blocks() -> None:
@@ -45,7 +48,7 @@ def test_soc_slice_is_table_evaluate_to_the_bit() -> None:
         SocSlice(Table2D([0.0, 1.0], [0.0, 25.0], [[1.0, 2.0], [3.0, 4.0]]))
 
 
-def test_group_refresh_matches_the_vector_evaluation(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_group_refresh_matches_the_vector_evaluation(settings: Settings, sim: SimSettings) -> None:
     plant = Plant(settings, load_settings_dbc(settings), sim, seed=5)
     p = plant.pack
     for temp_c, soc, amps in ((40.0, 0.7, 80.0), (10.0, 0.3, -20.0), (25.0, 0.95, 0.0)):
@@ -68,7 +71,7 @@ def _reference_build(sf: SensorFrames, noise: Noise, k: int, plant: PlantView
     cfg, g = sf.cfg, noise.gauss
     out = []
 
-    def add(enc, values):  # type: ignore[no-untyped-def]
+    def add(enc: Encoder, values: Sequence[float]) -> None:
         out.append((enc.frame_id, enc.is_extended, bytes(enc.payload(values))))
 
     if k % sf.div_pack == 0:
@@ -101,7 +104,7 @@ def _reference_build(sf: SensorFrames, noise: Noise, k: int, plant: PlantView
     return out
 
 
-def test_build_raw_matches_the_plain_frame_building(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_build_raw_matches_the_plain_frame_building(settings: Settings, sim: SimSettings) -> None:
     db = load_settings_dbc(settings)
     fast = SensorFrames(settings, db, sim.sensors, 11)
     ref = SensorFrames(settings, db, sim.sensors, 11)
@@ -214,7 +217,7 @@ class _FixedPack:
         return self.e, self.r
 
 
-def test_drive_matches_the_plain_code(sim) -> None:  # type: ignore[no-untyped-def]
+def test_drive_matches_the_plain_code(sim: SimSettings) -> None:
     rng = random.Random(9)
     pt = Powertrain(sim.powertrain, 2, 1.0 / math.sqrt(2.0), 4.5, 0.23)
     for _ in range(3000):
@@ -240,7 +243,7 @@ def test_drive_matches_the_plain_code(sim) -> None:  # type: ignore[no-untyped-d
         assert [list(x) for x in got] == [list(x) for x in want]
 
 
-def test_limit_decoder_skip_gives_the_values_of_decoding_every_frame(settings) -> None:  # type: ignore[no-untyped-def]
+def test_limit_decoder_skip_gives_the_values_of_decoding_every_frame(settings: Settings) -> None:
     import can
 
     from sim_harness.sim.powertrain import LimitDecoder
@@ -272,7 +275,7 @@ def test_limit_decoder_skip_gives_the_values_of_decoding_every_frame(settings) -
 @pytest.mark.parametrize("name", ["BMS_PackState", "BMS_Limits", "BMS_CellVoltages",
                                   "VehicleSensors", "ERPM_Duty_InputVoltage", "AC_DC_Current",
                                   "Temperatures_Fault", "PowerLimits"])
-def test_struct_encoder_is_the_compiled_encoder(settings, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_struct_encoder_is_the_compiled_encoder(settings: Settings, name: str) -> None:
     from controller.can_codec import compile_encoder
     from sim_harness.sim.struct_encoder import compile_struct_encoder
 
@@ -298,7 +301,8 @@ def test_struct_encoder_is_the_compiled_encoder(settings, name: str) -> None:  #
         assert enc(*values) == ref([*values, 1.0])
 
 
-def test_stage_times_leave_the_run_unchanged(settings, sim, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_stage_times_leave_the_run_unchanged(
+        settings: Settings, sim: SimSettings, tmp_path: Path) -> None:
     from sim_harness.sim.run import WALL_CLOCK_KEYS, RunOptions, run_closed_loop
     from sim_harness.sim.stage_times import STAGES
 

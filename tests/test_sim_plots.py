@@ -13,7 +13,9 @@ from typing import Any
 import pytest
 
 from controller.cli import main
+from controller.config.settings import Settings
 from sim_harness.sim.command import run_endurance
+from sim_harness.sim.config import SimSettings
 from sim_harness.sim.limited import CutRecord, limited_spans, time_limited_s
 from sim_harness.sim.outputs import lap_marks, shade_causes, write_plots
 from sim_harness.sim.powertrain import CUT_NONE, CUT_REGEN, cut_name
@@ -27,7 +29,7 @@ from tests.sim_fixtures import SIM_CONFIG
 
 
 @pytest.fixture(scope="module")
-def two_laps(settings, sim) -> RunResult:  # type: ignore[no-untyped-def]
+def two_laps(settings: Settings, sim: SimSettings) -> RunResult:
     """Two race laps from a standing start, a signal row every tick."""
     quick = dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))
     return run_closed_loop(settings, quick, None,
@@ -76,14 +78,15 @@ def test_limits_plot_shades_exactly_the_summary(two_laps: RunResult) -> None:
         assert v == pytest.approx(summary[k], abs=2e-3), k
 
 
-def test_write_plots_writes_every_png(two_laps: RunResult, sim, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_write_plots_writes_every_png(
+        two_laps: RunResult, sim: SimSettings, tmp_path: Path) -> None:
     paths = write_plots(tmp_path, two_laps.rows, two_laps.limited, thermal_offset_note(sim))
     assert sorted(p.name for p in paths) == ["limits.png", "power.png", "soc.png", "speed.png",
                                              "temperatures.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
 
 
-def test_lap_marks_at_the_lap_crossings(two_laps: RunResult, sim) -> None:  # type: ignore[no-untyped-def]
+def test_lap_marks_at_the_lap_crossings(two_laps: RunResult, sim: SimSettings) -> None:
     marks = lap_marks(_col_array(two_laps, "t_s"), _col_array(two_laps, "lap"))
     assert [n for _, n in marks] == [1, 2]
     laps = two_laps.summary["lap_times_s"]
@@ -133,7 +136,7 @@ def test_summary_averages_are_margins(tmp_path: Path,
     assert summary["average_speed_kmh"] > whole_run_kmh + 1.0
 
 
-def test_offset_note_names_the_truth_motor_differences(sim) -> None:  # type: ignore[no-untyped-def]
+def test_offset_note_names_the_truth_motor_differences(sim: SimSettings) -> None:
     note = thermal_offset_note(sim)
     assert "iron loss" in note and "Quilici et al. (2026)" in note
     matched = dataclasses.replace(
@@ -143,7 +146,8 @@ def test_offset_note_names_the_truth_motor_differences(sim) -> None:  # type: ig
     assert "no model error" in thermal_offset_note(matched)
 
 
-def test_estimate_runs_cold_because_of_the_truth_motor_differences(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_estimate_runs_cold_because_of_the_truth_motor_differences(
+        settings: Settings, sim: SimSettings) -> None:
     """The offset is the planted model error: with the truth motor equal to the controller's
     model it (nearly) vanishes. 400 s from a race start is enough to warm the windings."""
     quick = dataclasses.replace(sim, scenario=dataclasses.replace(sim.scenario, check_laps=0))

@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.config.settings import Settings
 from controller.errors import ConfigError
 from controller.runtime.dbc import load_settings_dbc
 from sim_harness.frames import FrameFactory
-from sim_harness.sim.config import load_sim_settings
+from sim_harness.sim.config import SimSettings, load_sim_settings
 from sim_harness.sim.plant import Plant
 from sim_harness.sim.powertrain import PlantLimits
 from sim_harness.sim.sensors import Encoder
@@ -67,7 +68,7 @@ def test_vehicle_values_come_from_the_vehicle_file(tmp_path: Path) -> None:
         load_sim_settings(p)
 
 
-def test_encoder_matches_frame_factory(settings) -> None:  # type: ignore[no-untyped-def]
+def test_encoder_matches_frame_factory(settings: Settings) -> None:
     db = load_settings_dbc(settings)
     ff = FrameFactory(settings, db)
     rng = np.random.default_rng(3)
@@ -89,7 +90,7 @@ def test_encoder_matches_frame_factory(settings) -> None:  # type: ignore[no-unt
         assert bytes(enc.payload((lo, hi, 0.5 * (lo + hi), 0.0))) == bytes(ref.data)
 
 
-def test_speed_profile_respects_acceleration_limits(sim) -> None:  # type: ignore[no-untyped-def]
+def test_speed_profile_respects_acceleration_limits(sim: SimSettings) -> None:
     tr = build_track(sim.track)
     v, k, ds = tr.speed_profile_mps, tr.curvature_per_m, tr.ds_m
     assert 900.0 < tr.length_m < 1200.0
@@ -100,7 +101,7 @@ def test_speed_profile_respects_acceleration_limits(sim) -> None:  # type: ignor
     assert v.min() < 0.6 * v.max()  # corners really slow the car
 
 
-def test_powertrain_obeys_every_limit(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_powertrain_obeys_every_limit(settings: Settings, sim: SimSettings) -> None:
     db = load_settings_dbc(settings)
     plant = Plant(settings, db, sim, seed=5)
     pt, pack = plant.powertrain, plant.pack
@@ -136,7 +137,7 @@ def test_powertrain_obeys_every_limit(settings, sim) -> None:  # type: ignore[no
             assert pt.torque_nm[m] * math.copysign(1.0, t_req) >= -2.0
 
 
-def test_truth_pack_differs_from_controller_table(settings, sim) -> None:  # type: ignore[no-untyped-def]
+def test_truth_pack_differs_from_controller_table(settings: Settings, sim: SimSettings) -> None:
     db = load_settings_dbc(settings)
     plant = Plant(settings, db, sim, seed=5)
     truth = plant.pack.params

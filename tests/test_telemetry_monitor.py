@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cantools.database.can import Database
 
+from controller.config.settings import Settings
 from controller.telemetry.capture import StateCapture
 from controller.telemetry.schema import encode, state_document
 from sim_harness.monitor.view import render
@@ -50,7 +52,7 @@ def test_view_shows_limits_reasons_soc_temperatures_timing_counters(et17_setting
 class _Publishing:
     """The controller ticking (paced) on a thread while a monitor process runs."""
 
-    def __init__(self, settings, db, port: int) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, settings: Settings, db: Database, port: int) -> None:
         self.rig = Rig(settings, db, telemetry=telemetry(settings, rate_hz=20.0), port=port)
         self.stop = threading.Event()
 
