@@ -169,22 +169,27 @@ def load_panasonic_mat(
     return _check_arrays(p, record)
 
 
-def load_csv_record(path: str | Path) -> CellRecord:
-    """Load a generic CSV (``time_s, current_a, voltage_v, temperature_c`` [, ``soc``])."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"data file not found: {p}")
+def read_numeric_csv(
+    path: Path, what: str, required: tuple[str, ...], optional: tuple[str, ...] = ()
+) -> tuple[list[str], list[list[float]]]:
+    """(the columns read, their rows as finite numbers) of a UTF-8 CSV with a header row: every
+    ``required`` column and each ``optional`` one the header has, in that order (any column
+    order in the file, extra columns ignored, blank lines skipped). ``DataError`` with one line
+    naming the file (``what``: "data file", "OCV file"), the line and the columns otherwise."""
+    if not path.is_file():
+        raise DataError(f"{what} not found: {path}")
     try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
             header = [h.strip() for h in next(reader, [])]
-            missing = [c for c in CSV_COLUMNS if c not in header]
+            missing = [c for c in required if c not in header]
             if missing:
+                extra = "".join(f" [, {c}]" for c in optional)
                 raise DataError(
-                    f"{p}: missing column(s) {', '.join(missing)} (expected header "
-                    f"{', '.join(CSV_COLUMNS)} [, soc])"
+                    f"{path}: missing column(s) {', '.join(missing)} (expected header "
+                    f"{', '.join(required)}{extra})"
                 )
-            wanted = [*CSV_COLUMNS, "soc"] if "soc" in header else list(CSV_COLUMNS)
+            wanted = [*required, *(c for c in optional if c in header)]
             idx = [header.index(c) for c in wanted]
             rows: list[list[float]] = []
             for lineno, row in enumerate(reader, start=2):
@@ -194,19 +199,26 @@ def load_csv_record(path: str | Path) -> CellRecord:
                     values = [float(row[i]) for i in idx]
                 except (IndexError, ValueError):
                     raise DataError(
-                        f"{p} line {lineno}: expected numbers in columns {', '.join(wanted)}"
+                        f"{path} line {lineno}: expected numbers in columns {', '.join(wanted)}"
                     ) from None
                 if not all(math.isfinite(v) for v in values):
-                    raise DataError(f"{p} line {lineno}: non-finite value")
+                    raise DataError(f"{path} line {lineno}: non-finite value")
                 rows.append(values)
     except UnicodeDecodeError:
-        raise DataError(f"{p}: not a UTF-8 text CSV") from None
+        raise DataError(f"{path}: not a UTF-8 text CSV") from None
     except OSError as exc:
-        raise DataError(f"cannot read {p}: {exc.strerror}") from None
+        raise DataError(f"cannot read {path}: {exc.strerror}") from None
+    return wanted, rows
+
+
+def load_csv_record(path: str | Path) -> CellRecord:
+    """Load a generic CSV (``time_s, current_a, voltage_v, temperature_c`` [, ``soc``])."""
+    p = Path(path)
+    columns, rows = read_numeric_csv(p, "data file", CSV_COLUMNS, ("soc",))
     if len(rows) < 2:
         raise DataError(f"{p}: fewer than 2 data rows")
     data = np.asarray(rows, dtype=float)
-    soc = data[:, 4] if data.shape[1] == 5 else None
+    soc = data[:, columns.index("soc")] if "soc" in columns else None
     if soc is not None and (np.any(soc < -0.05) or np.any(soc > 1.05)):
         found = f"{soc.min():g}..{soc.max():g}"
         raise DataError(f"{p}: column soc must be a fraction 0..1 (found {found})")

@@ -11,7 +11,7 @@ to large current steps are left out of the residual (as in validation).
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import datetime as _dt
 import math
 from dataclasses import dataclass
@@ -24,7 +24,7 @@ from controller.battery.ecm import simulate
 from controller.battery.params import CellParameters
 from controller.battery.tables import Table1D, Table2D
 from controller.errors import DataError
-from sim_harness.datasets.loaders import CellRecord
+from sim_harness.datasets.loaders import CellRecord, read_numeric_csv
 from sim_harness.datasets.registry import sha256_of
 from sim_harness.identify.hppc import R0_BOUNDS, R_BOUNDS, TAU_BOUNDS, TAU_BOUNDS_1RC
 from sim_harness.validate.metrics import limit_mask, step_mask
@@ -43,25 +43,7 @@ class OcvTable:
 def load_ocv_csv(path: str | Path) -> OcvTable:
     """Read ``soc, ocv_v``; DataError one-liner on a missing file or bad content."""
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f"OCV file not found: {p}")
-    try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:
-            reader = csv.reader(fh)
-            header = [h.strip() for h in next(reader, [])]
-            if "soc" not in header or "ocv_v" not in header:
-                raise DataError(f"{p}: expected header with columns soc, ocv_v")
-            js, jv = header.index("soc"), header.index("ocv_v")
-            rows = []
-            for lineno, row in enumerate(reader, start=2):
-                if not row or all(not c.strip() for c in row):
-                    continue
-                try:
-                    rows.append((float(row[js]), float(row[jv])))
-                except (IndexError, ValueError):
-                    raise DataError(f"{p} line {lineno}: expected numbers in soc, ocv_v") from None
-    except UnicodeDecodeError:
-        raise DataError(f"{p}: not a UTF-8 text CSV") from None
+    _, rows = read_numeric_csv(p, "OCV file", ("soc", "ocv_v"))
     if len(rows) < 2:
         raise DataError(f"{p}: need at least 2 OCV points")
     data = np.asarray(sorted(rows))
@@ -214,26 +196,6 @@ def _drive_provenance(record: CellRecord, ocv: OcvTable, capacity_ah: float, soc
     }
 
 
-def _with_provenance(cell: CellParameters, provenance: dict[str, Any]) -> CellParameters:
-    """The fitted cell carrying its provenance."""
-    return CellParameters(
-        name=cell.name,
-        chemistry=cell.chemistry,
-        n_rc=cell.n_rc,
-        capacity_ah=cell.capacity_ah,
-        ocv_v=cell.ocv_v,
-        r0_ohm=cell.r0_ohm,
-        r_rc_ohm=cell.r_rc_ohm,
-        tau_rc_s=cell.tau_rc_s,
-        voltage_min_v=cell.voltage_min_v,
-        voltage_max_v=cell.voltage_max_v,
-        max_discharge_current_a=cell.max_discharge_current_a,
-        max_charge_current_a=cell.max_charge_current_a,
-        nominal_voltage_v=cell.nominal_voltage_v,
-        provenance=provenance,
-    )
-
-
 def fit_drive(
     record: CellRecord,
     ocv: OcvTable,
@@ -281,4 +243,4 @@ def fit_drive(
     warnings = _fit_warnings(soc_range, sol.x, lo, hi)
     if warnings:
         provenance["warnings"] = warnings
-    return _with_provenance(cell, provenance)
+    return dataclasses.replace(cell, provenance=provenance)
