@@ -34,7 +34,7 @@ from controller.battery.extensions import (
     surface_drop_vectorised,
 )
 from controller.battery.params import CellParameters
-from controller.battery.tables import GridWeights, Table2D, TableStack
+from controller.battery.tables import GridWeights, Table2D, stack_if_shared
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -42,10 +42,6 @@ BoolArray = NDArray[np.bool_]
 _SECONDS_PER_HOUR = 3600.0
 # Largest decay exponent summed inside one block of the vectorised RC recursion (e^600 < 1e261).
 _BLOCK_EXPONENT = 600.0
-
-
-def _shared_grid(tables: Sequence[Table2D]) -> bool:
-    return len({t.grid_key for t in tables}) == 1
 
 
 class EcmCell:
@@ -92,9 +88,9 @@ class EcmCell:
         self._r = params.r_rc_ohm
         self._tau = params.tau_rc_s
         rc = self._r + self._tau
-        self._rc_stack = TableStack(rc) if _shared_grid(rc) else None
+        self._rc_stack = stack_if_shared(rc)
         out = (self._ocv, self._r0)
-        self._out_stack = TableStack(out) if _shared_grid(out) else None
+        self._out_stack = stack_if_shared(out)
 
     def step(self, current_a: float, temp_c: float, dt_s: float) -> None:
         """Advance by ``dt_s`` with ``current_a`` (discharge positive) held over the interval."""

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from controller.battery.extension_state import ExtensionState
 from controller.battery.params import CellParameters
-from controller.battery.tables import Table2D, TableStack
+from controller.battery.tables import Table2D, stack_if_shared
 from controller.errors import DataError
 
 _SECONDS_PER_HOUR = 3600.0
@@ -213,7 +213,7 @@ class SocEkf:
         self._r = params.r_rc_ohm
         self._tau = params.tau_rc_s
         rc = self._r + self._tau
-        self._rc_stack = TableStack(rc) if len({t.grid_key for t in rc}) == 1 else None
+        self._rc_stack = stack_if_shared(rc)
         #: per state: True for an RC branch propagated open loop (never for SoC)
         self._open_loop = (False, *open_loop_branches(params, settings.slow_branch_tau_s))
         check_slow_branch_sigma(params, settings)

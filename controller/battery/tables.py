@@ -276,13 +276,23 @@ class Table2D:
         return f"Table2D(n_soc={self.soc_grid.size}, n_temp={self.temp_grid_c.size})"
 
 
+def _one_grid(tables: Sequence[Table2D]) -> bool:
+    return len({t.grid_key for t in tables}) == 1
+
+
+def stack_if_shared(tables: Sequence[Table2D]) -> TableStack | None:
+    """A :class:`TableStack` of ``tables`` when they share one grid, else None (each table is
+    then looked up on its own)."""
+    return TableStack(tables) if _one_grid(tables) else None
+
+
 class TableStack:
     """Several Table2D on identical grids evaluated with one locate (runtime hot path)."""
 
     __slots__ = ("_first", "_m", "_v", "tables")
 
     def __init__(self, tables: Sequence[Table2D]) -> None:
-        if not tables or len({t.grid_key for t in tables}) != 1:
+        if not tables or not _one_grid(tables):
             raise ValueError("TableStack needs at least one table and identical grids")
         self.tables = tuple(tables)
         first = self._first = self.tables[0]
