@@ -199,8 +199,9 @@ def test_controller_loop_survives_a_peer_that_stops_reading(
         else:
             raise AssertionError(f"no TX_STALLED after 4000 ticks: {bus_io.counters}")
         counters = bus_io.counters
+        # (not bus_io.tx_stalled itself: the tick's later frames may already have gone through,
+        # the peer's link draining a slot now and then, which clears it within the same tick)
         assert counters.send_stalls > 0 and counters.tx_stalled_episodes == 1
-        assert bus_io.tx_stalled
         assert Status.OK in statuses[:50]  # it was healthy before the peer stopped
         # Loose: a blocked Zenoh put would hold a tick for seconds; a stalled send returns at once.
         assert worst_tick_s < 1.0, worst_tick_s
