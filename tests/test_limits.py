@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 from typing import Any
 
 import pytest
@@ -13,7 +14,12 @@ from hypothesis import strategies as st
 from controller.battery.ecm import EcmCell
 from controller.battery.params import CellParameters, load_cell_parameters
 from controller.config.settings import Settings
-from controller.limits.battery_limits import _TOLERANCE_V
+from controller.limits.battery_limits import (
+    _BRACKET_A,
+    _TOLERANCE_V,
+    BatteryHorizonSolver,
+    margin_v,
+)
 from controller.limits.calculator import (
     LimitOutput,
     MotorInputs,
@@ -98,6 +104,62 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
         )
 
 
+def _bound_excess_v(solver: BatteryHorizonSolver, soc: float, temp_c: float, v_rc: list[float],
+                    horizon_s: float, bound_v: float, discharge: bool, current_a: float,
+                    k: float, soc_sigma: float, surface_drop: float) -> float:
+    """How far the voltage bound holds [V, cell] at a cell current magnitude, from the solver's
+    public prediction and margin (both points): V − k·σ_V − V_min (discharge), V_max − V − k·σ_V
+    (charge); ≥ 0 where the bound holds."""
+    sign = 1.0 if discharge else -1.0
+    v0, v1, s0, s1 = solver.prediction(soc, temp_c, v_rc, sign * current_a, horizon_s,
+                                       sign * k * soc_sigma, surface_drop)
+    sm = solver.model_sigma_v(soc, temp_c, horizon_s, current_a) if k > 0.0 else 0.0
+    m0, m1 = margin_v(s0, k, sm), margin_v(s1, k, sm)
+    if discharge:
+        return min(v0 - m0, v1 - m1) - bound_v
+    return bound_v - max(v0 + m0, v1 + m1)
+
+
+@pytest.mark.parametrize("cell_name", ["molicel_p50b", "samsung_inr21700_50e",
+                                       "panasonic_18650pf_diagnosed", "panasonic_18650pf_2rc",
+                                       "panasonic_18650pf_1rc"])
+def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_name: str) -> None:
+    """The solver's contract on random states, cold and warm-started: the bound holds at the
+    returned current, and unless it is 0 or the cap the bound's excess there is below
+    _TOLERANCE_V or the root lies within _BRACKET_A above it (the stop test reads the true
+    excess, not the weight the Illinois step halves)."""
+    params = load_cell_parameters(REPO / "config" / "cells" / f"{cell_name}.json")
+    cold = BatteryHorizonSolver(params)
+    warm = BatteryHorizonSolver(params)
+    rng = random.Random(2)
+    surface = params.extensions is not None and params.extensions.surface_drop_s > 0.0
+    binding = 0
+    for _ in range(2500):
+        soc, temp_c = rng.uniform(0.0, 1.0), rng.uniform(-20.0, 55.0)
+        v_rc = [rng.uniform(-0.1, 0.15) for _ in range(params.n_rc)]
+        horizon_s = rng.choice([2.0, 10.0, 30.0])
+        discharge = rng.random() < 0.5
+        bound_v = params.voltage_min_v if discharge else params.voltage_max_v
+        cap_a = rng.uniform(1.0, 150.0)
+        k, sigma = rng.choice([0.0, 2.0]), rng.uniform(0.0, 0.05)
+        drop = rng.uniform(0.0, 0.05) if surface else 0.0
+        args = (soc, temp_c, v_rc, horizon_s, bound_v, discharge)
+        cold._last_root.clear()
+        cold._binding.clear()
+        for solver in (cold, warm):
+            i_a, _ = solver.solve(*args, cap_a, k, sigma, drop)
+            assert 0.0 <= i_a <= cap_a
+            excess = _bound_excess_v(solver, *args, i_a, k, sigma, drop)
+            state = (args, cap_a, k, sigma, drop, i_a, excess)
+            if i_a > 0.0:
+                assert excess >= 0.0, state
+            if i_a < cap_a:
+                more = _bound_excess_v(solver, *args, i_a + _BRACKET_A, k, sigma, drop)
+                assert excess < _TOLERANCE_V or more < 0.0, state
+                binding += i_a > 0.0
+    assert binding > 1000  # the voltage bound binds in a good share of the states
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     soc=st.floats(0.0, 1.0),
@@ -119,11 +181,12 @@ def test_limits_are_monotone_and_bounded(
     def dis(**kw):  # type: ignore[no-untyped-def]
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
-    # A voltage-bound limit is a root accepted once the bound holds with about _TOLERANCE_V to
-    # spare (the stop test reads the Illinois-scaled excess, so the spare can be a few times
-    # that): with dV/dI ≥ R0 per cell four times it is this many pack amperes, and two solves
-    # from different brackets (another temperature's derating cap) may differ by as much.
-    root_a = 4 * et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
+    # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
+    # to spare or within _BRACKET_A of the root: with dV/dI ≥ R0 per cell it is at most this many
+    # pack amperes below the root, and two solves from different brackets (another temperature's
+    # derating cap) may differ by as much.
+    root_a = et17_settings.battery.n_parallel * (
+        _TOLERANCE_V / float(cell.r0_ohm.values.min()) + _BRACKET_A)
     base = dis(soc=soc, temp_c=temp, v_rc=v_rc)
     assert 0.0 <= base <= lim.pack_discharge_max_a + 1e-9
     # More SoC never lowers the discharge limit.

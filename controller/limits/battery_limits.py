@@ -44,9 +44,13 @@ from controller.battery.extension_state import SECONDS_PER_HOUR, relax, surface_
 from controller.battery.params import CellParameters
 
 _S_PER_H = 3600.0
-_ROOT_STEPS = 6
-#: A root is accepted when the bound holds with less than this margin [V, cell].
+#: The most regula-falsi steps of one solve: a budget above what a solve needs (the random
+#: states of the solver's contract test never exhaust it).
+_ROOT_STEPS = 12
+#: A root is accepted when the bound holds with less than this excess [V, cell] ...
 _TOLERANCE_V = 1e-4
+#: ... or when the bracket around it is narrower than this [A, cell].
+_BRACKET_A = 1e-3
 _CACHE_SIZE = 16
 
 
@@ -336,7 +340,13 @@ class BatteryHorizonSolver:
         ``V + k·σ_V ≤ bound_v`` (``k_sigma`` = k, ``soc_sigma`` the EKF's SoC σ; module
         docstring; ``surface_drop`` the estimator's surface-SoC drop Δz₀). The result is at most
         ``cap_a``; 0 where the bound is already violated
-        at zero current. Warm-started from the previous root of the same horizon and direction
+        at zero current.
+
+        Contract: the bound holds at the returned current (its excess, ``V − k·σ_V − bound_v``
+        for discharge, is ≥ 0), and unless that current is 0 or ``cap_a`` or the bracket closed
+        below ``_BRACKET_A`` (1 mA), the excess is below ``_TOLERANCE_V`` (0.1 mV): the limit is
+        the largest current to that resolution (within the step budget ``_ROOT_STEPS``).
+        Warm-started from the previous root of the same horizon and direction
         (the state moves little in one tick): one evaluation in the steady states (the cap when
         the voltage did not bind last tick, the previous root when it did), a few while it moves.
         """
@@ -430,21 +440,25 @@ class BatteryHorizonSolver:
                 self._last_root[key] = 0.0
                 return 0.0, v_end
             lo, v_lo = 0.0, v_end
+        # The secant's weights: the excesses at lo and hi, halved by the Illinois step; the stop
+        # test reads the true excess at lo (e_lo), never a halved weight.
+        w_lo = e_lo
+        w_hi = e_hi
         side = 0
         for _ in range(_ROOT_STEPS):
-            if e_lo < _TOLERANCE_V or hi - lo < 1e-3:
+            if e_lo < _TOLERANCE_V or hi - lo < _BRACKET_A:
                 break
-            x = lo + (hi - lo) * e_lo / (e_lo - e_hi)
+            x = lo + (hi - lo) * w_lo / (w_lo - w_hi)
             ex = excess(x)
             if ex >= 0.0:
-                lo, e_lo, v_lo = x, ex, v_end
+                lo, e_lo, w_lo, v_lo = x, ex, ex, v_end
                 if side == 1:
-                    e_hi *= 0.5  # Illinois: keep the bracket shrinking from both sides
+                    w_hi *= 0.5  # Illinois: keep the bracket shrinking from both sides
                 side = 1
             else:
-                hi, e_hi = x, ex
+                hi, w_hi = x, ex
                 if side == -1:
-                    e_lo *= 0.5
+                    w_lo *= 0.5
                 side = -1
         self._last_root[key] = lo
         # Report the conservative side of the bracket: the bound holds at `lo`.
