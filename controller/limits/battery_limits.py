@@ -42,6 +42,7 @@ from bisect import bisect_right
 
 from controller.battery.extension_state import SECONDS_PER_HOUR, relax, surface_factor
 from controller.battery.params import CellParameters
+from controller.battery.tables import _locate
 
 _S_PER_H = 3600.0
 #: The most regula-falsi steps of one solve: a budget above what a solve needs (the random
@@ -156,12 +157,8 @@ class _ModelError:
 
 def _clamped_lerp(grid: list[float], values: list[float], x: float) -> float:
     """``values`` over ``grid`` at ``x``: linear between the grid points, clamped outside."""
-    if x <= grid[0]:
-        return values[0]
-    if x >= grid[-1]:
-        return values[-1]
-    j = bisect_right(grid, x) - 1
-    return values[j] + (values[j + 1] - values[j]) * (x - grid[j]) / (grid[j + 1] - grid[j])
+    j, w, _ = _locate(grid, x)
+    return values[j] + (values[j + 1] - values[j]) * w
 
 
 class BatteryHorizonSolver:
