@@ -339,10 +339,11 @@ class BatteryHorizonSolver:
         ``cap_a``; 0 where the bound is already violated
         at zero current.
 
-        Contract: the bound holds at the returned current (its excess, ``V − k·σ_V − bound_v``
-        for discharge, is ≥ 0), and unless that current is 0 or ``cap_a`` or the bracket closed
-        below ``_BRACKET_A`` (1 mA), the excess is below ``_TOLERANCE_V`` (0.1 mV): the limit is
-        the largest current to that resolution (within the step budget ``_ROOT_STEPS``).
+        Contract: a current above 0 holds the bound (its excess, ``V − k·σ_V − bound_v`` for
+        discharge, ``bound_v − V − k·σ_V`` for charge, is ≥ 0), and unless it is 0 or ``cap_a``
+        or the bracket closed below ``_BRACKET_A`` (1 mA), its excess is below ``_TOLERANCE_V``
+        (0.1 mV): the limit is the largest current to that resolution (within the step budget
+        ``_ROOT_STEPS``).
         Warm-started from the previous root of the same horizon and direction
         (the state moves little in one tick): one evaluation in the steady states (the cap when
         the voltage did not bind last tick, the previous root when it did), a few while it moves.
