@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -120,15 +121,16 @@ def _bound_excess_v(solver: BatteryHorizonSolver, soc: float, temp_c: float, v_r
     return bound_v - max(v0 + m0, v1 + m1)
 
 
-@pytest.mark.parametrize("cell_name", ["molicel_p50b", "samsung_inr21700_50e",
-                                       "panasonic_18650pf_diagnosed", "panasonic_18650pf_2rc",
-                                       "panasonic_18650pf_1rc"])
-def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_name: str) -> None:
+SHIPPED_CELLS = sorted((REPO / "config" / "cells").glob("*.json"))
+
+
+@pytest.mark.parametrize("cell_file", SHIPPED_CELLS, ids=[p.stem for p in SHIPPED_CELLS])
+def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_file: Path) -> None:
     """The solver's contract on random states, cold and warm-started: the bound holds at the
     returned current, and unless it is 0 or the cap the bound's excess there is below
     _TOLERANCE_V or the root lies within _BRACKET_A above it (the stop test reads the true
     excess, not the weight the Illinois step halves)."""
-    params = load_cell_parameters(REPO / "config" / "cells" / f"{cell_name}.json")
+    params = load_cell_parameters(cell_file)
     cold = BatteryHorizonSolver(params)
     warm = BatteryHorizonSolver(params)
     rng = random.Random(2)
