@@ -8,6 +8,7 @@ import random
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -180,7 +181,7 @@ def test_limits_are_monotone_and_bounded(
     lim = et17_settings.limits
     h = lim.horizons_s.index(lim.published_horizon_s)
 
-    def dis(**kw):  # type: ignore[no-untyped-def]
+    def dis(**kw: float) -> float:
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
     # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
@@ -326,7 +327,7 @@ def test_temperature_steps_do_not_make_the_derated_limit_chatter(
     assert last > values[-1] + 1.0
 
 
-def out_is_51(value: float, settings_, cell) -> bool:  # type: ignore[no-untyped-def]
+def out_is_51(value: float, settings_: Settings, cell: CellParameters) -> bool:
     ref = _compute(settings_, cell, _pack(soc=0.8, temp_c=51.0)).discharge_current_a
     return abs(value - ref) < 1e-6
 
@@ -364,6 +365,7 @@ def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(
 def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> None:
     """SetMaxDcCurrent per inverter: equal halves, or in proportion to each inverter's DC
     current ("demand"); the two always add up to the published pack limit."""
+    from sim_harness.frames import FrameFactory
     from sim_harness.sil import SilRig
 
     db = load_dbc(REPO / "dbc" / "dti_hv500.dbc")
@@ -383,7 +385,7 @@ def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> Non
         rig = SilRig(settings)
         rig.plant.pack_current_a = 80.0
 
-        def skew(frame, ff=rig.ff):  # type: ignore[no-untyped-def]
+        def skew(frame: can.Message, ff: FrameFactory = rig.ff) -> list[can.Message]:
             if frame.arbitration_id == (0x2100 | 0x15):  # RR: a quarter of the pack current
                 return [ff.inverter_current(frame.timestamp, "RR", 40.0, 20.0)]
             if frame.arbitration_id == (0x2100 | 0x14):

@@ -7,7 +7,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.battery.params import (
+    CellParameters,
     load_cell_parameters,
     parameters_to_dict,
     save_cell_parameters,
@@ -34,7 +37,7 @@ K = 2.0
 
 
 @pytest.fixture(scope="module")
-def plain():  # type: ignore[no-untyped-def]
+def plain() -> CellParameters:
     """The Molicel file without any model-error term (the SoC term alone)."""
     return dataclasses.replace(
         load_cell_parameters(CELLS / "molicel_p50b.json"), voltage_margin=None
@@ -48,7 +51,8 @@ def _term(values_v: tuple[float, ...], horizons: tuple[float, ...],
                           {"method": "test"}, tuple(flat(b) for b in resistance_ohm))
 
 
-def _solve(cell, soc, k, sigma, discharge=True, h=10.0):  # type: ignore[no-untyped-def]
+def _solve(cell: CellParameters, soc: float, k: float, sigma: float, discharge: bool = True,
+           h: float = 10.0) -> float:
     bound = cell.voltage_min_v if discharge else cell.voltage_max_v
     cap = 200.0
     return BatteryHorizonSolver(cell).solve(soc, 25.0, [0.0] * cell.n_rc, h, bound, discharge,
@@ -56,7 +60,7 @@ def _solve(cell, soc, k, sigma, discharge=True, h=10.0):  # type: ignore[no-unty
 
 
 @pytest.fixture(scope="module")
-def flat_r(plain):  # type: ignore[no-untyped-def]
+def flat_r(plain: CellParameters) -> CellParameters:
     """The Molicel OCV with SoC-independent R and τ: the SoC enters through the OCV alone."""
     const = lambda v: Table2D([0.0, 1.0], [25.0], [[v], [v]])  # noqa: E731
     return dataclasses.replace(plain, r0_ohm=const(0.012), r_rc_ohm=(const(0.006),),
@@ -64,7 +68,8 @@ def flat_r(plain):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("soc", [0.12, 0.2, 0.35])
-def test_soc_sigma_enters_once_and_lowers_the_discharge_limit(flat_r, soc) -> None:  # type: ignore[no-untyped-def]
+def test_soc_sigma_enters_once_and_lowers_the_discharge_limit(flat_r: CellParameters,
+                                                               soc: float) -> None:
     sigma = 0.02
     no_margin = _solve(flat_r, soc, 0.0, 0.0)
     margin = _solve(flat_r, soc, K, sigma)
@@ -84,7 +89,7 @@ def test_soc_sigma_enters_once_and_lowers_the_discharge_limit(flat_r, soc) -> No
     assert 0.0 <= worst - flat_r.voltage_min_v < 2e-4
 
 
-def test_charge_margin_is_added_towards_v_max(plain) -> None:  # type: ignore[no-untyped-def]
+def test_charge_margin_is_added_towards_v_max(plain: CellParameters) -> None:
     soc, sigma = 0.97, 0.02
     no_margin = _solve(plain, soc, 0.0, 0.0, discharge=False)
     margin = _solve(plain, soc, K, sigma, discharge=False)
@@ -95,7 +100,7 @@ def test_charge_margin_is_added_towards_v_max(plain) -> None:  # type: ignore[no
     assert v_end + abs(shift_end) <= plain.voltage_max_v + 1e-4
 
 
-def test_model_error_term_is_held_in_quadrature(plain) -> None:  # type: ignore[no-untyped-def]
+def test_model_error_term_is_held_in_quadrature(plain: CellParameters) -> None:
     cell = dataclasses.replace(plain, voltage_margin=_term((0.03, 0.03), (2.0, 30.0)))
     soc = 0.3
     # σ_soc = 0: the margin is k·σ_model alone, so the limit is the plain one against V_min + 60 mV.
@@ -118,7 +123,8 @@ def test_model_error_interpolates_in_horizon_and_clamps() -> None:
     assert term.sigma_v(0.5, 25.0, 60.0) == pytest.approx(0.040)
 
 
-def test_old_schema_files_load_and_the_term_round_trips(tmp_path: Path, plain) -> None:  # type: ignore[no-untyped-def]
+def test_old_schema_files_load_and_the_term_round_trips(tmp_path: Path,
+                                                        plain: CellParameters) -> None:
     raw = json.loads((CELLS / "molicel_p50b.json").read_text())
     raw.pop("voltage_margin", None)
     old = tmp_path / "old.json"
@@ -144,7 +150,10 @@ def test_old_schema_files_load_and_the_term_round_trips(tmp_path: Path, plain) -
         (lambda m: m.update(resistance_error=[]), "unknown key 'resistance_error'"),
     ],
 )
-def test_bad_margin_term_is_a_one_line_error(tmp_path: Path, plain, change, expected) -> None:  # type: ignore[no-untyped-def]
+def test_bad_margin_term_is_a_one_line_error(
+    tmp_path: Path, plain: CellParameters, change: Callable[[dict[str, Any]], object],
+    expected: str,
+) -> None:
     data = parameters_to_dict(dataclasses.replace(
         plain, voltage_margin=_term((0.01, 0.02), (2.0, 30.0), (0.001, 0.002))
     ))
@@ -175,7 +184,7 @@ class _Motor:
         return 500.0
 
 
-def _limits(settings_, cell, **kw):  # type: ignore[no-untyped-def]
+def _limits(settings_: Settings, cell: CellParameters, **kw: object) -> tuple[float, float]:
     pack = PackInputs(fault=Reason.NONE, soc=0.5, soc_sigma=0.01, v_rc_v=[0.0] * cell.n_rc,
                       model_temp_c=25.0, cell_temp_max_c=25.0, cell_temp_min_c=25.0)
     for key, value in kw.items():
