@@ -45,8 +45,10 @@ from controller.battery.params import CellParameters
 from controller.battery.tables import _locate
 
 _S_PER_H = 3600.0
-#: The most regula-falsi steps of one solve: a budget above what a solve needs (the random
-#: states of the solver's contract test never exhaust it).
+#: The most regula-falsi steps of one solve. Running out returns the bracket's lower end, where
+#: the bound holds (safe, possibly below the stated resolution); the solver's contract test
+#: checks that on its random states of every shipped cell the returned current meets the
+#: resolution, i.e. the budget sufficed there.
 _ROOT_STEPS = 12
 #: A root is accepted when the bound holds with less than this excess [V, cell] ...
 _TOLERANCE_V = 1e-4
