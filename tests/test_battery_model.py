@@ -414,7 +414,10 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert term is not None
     assert term.resistance_ohm(0.5, 25.0, 30.0) == pytest.approx(3e-3 * 0.009 / 0.0207)
     capsys.readouterr()
-    assert main([str(CELLS / "panasonic_18650pf_2rc.json")]) == 2  # a fitted file: refused
+    fitted = tmp_path / "panasonic_18650pf_2rc.json"  # a copy: a broken refusal rewrites it
+    fitted.write_bytes((CELLS / fitted.name).read_bytes())
+    assert main([str(fitted)]) == 2  # a fitted file: refused, left as it was
+    assert fitted.read_bytes() == (CELLS / fitted.name).read_bytes()
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no provenance.assumptions" in err[0]
     del data["provenance"]["assumptions"]["voltage_margin"]["resistance_error"]["reference_r0_ohm"]
@@ -427,7 +430,6 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert main([str(copy_)]) == 2  # a zero reference R0: one line, no traceback
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "reference_r0_ohm must be > 0" in err[0]
-
 
 
 def test_apriori_rebuild_dates_the_file_with_the_rebuild_day(
