@@ -27,6 +27,7 @@ def test_columns_in_the_asked_order_whatever_the_file_order(tmp_path: Path) -> N
         ("soc,ocv_v\n0,3.0\n0.5,x\n1,4.2\n", "line 3: expected numbers in columns soc, ocv_v"),
         ("soc,ocv_v\n0,3.0\nnan,3.5\n1,4.2\n", "line 3: non-finite value"),
         ("soc,ocv_v\n0,3.0\n", "need at least 2 OCV points"),
+        ("soc,ocv_v\n0,0\n1,4.2\n", "ocv_v must be positive numbers"),
     ],
 )
 def test_ocv_file_errors_are_one_line(tmp_path: Path, text: str, expected: str) -> None:

@@ -54,7 +54,7 @@ def load_ocv_csv(path: str | Path) -> OcvTable:
         raise DataError(f"{p}: soc values must be distinct")
     if np.any(np.diff(ocv) < 0.0):
         raise DataError(f"{p}: ocv_v must not decrease with soc")
-    if not np.all(np.isfinite(ocv)) or np.any(ocv <= 0.0):
+    if np.any(ocv <= 0.0):
         raise DataError(f"{p}: ocv_v must be positive numbers")
     return OcvTable(soc=soc, ocv_v=ocv, source=p, sha256=sha256_of(p))
 
