@@ -50,10 +50,16 @@ def one_line(text: object, limit: int = 400) -> str:
 
 class OneLineParser(argparse.ArgumentParser):
     """argparse with its usage errors on one line, as every other error:
-    ``powerctl: error: argument --out: … (see powerctl fit battery --help)``."""
+    ``powerctl: error: argument --out: … (see powerctl fit battery --help)``. ``program`` is
+    the name the errors start with (``powerctl``, also in every subcommand's parser; a
+    stand-alone tool passes its own)."""
+
+    def __init__(self, *args: Any, program: str = "powerctl", **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.program = program
 
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_BAD_INPUT, f"powerctl: error: {one_line(message)} (see {self.prog}"
+        self.exit(EXIT_BAD_INPUT, f"{self.program}: error: {one_line(message)} (see {self.prog}"
                                   " --help)\n")
 
 

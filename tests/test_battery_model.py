@@ -480,8 +480,9 @@ def test_apriori_rebuild_writes_nothing_when_one_file_is_bad(
 def test_apriori_command_line_help_and_usage_errors(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--help exits 0 and says what is rebuilt from what; no file, a missing file or a file of
-    the wrong kind is one line and exit 2."""
-    from sim_harness.identify.apriori import main
+    the wrong kind is one line and exit 2, usage and file errors alike prefixed with the
+    command's name."""
+    from sim_harness.identify.apriori import PROG, main
 
     with pytest.raises(SystemExit) as help_exit:
         main(["--help"])
@@ -500,11 +501,13 @@ def test_apriori_command_line_help_and_usage_errors(
         assert usage_exit.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], (argv, err)
+        assert err[0].startswith(f"{PROG}: error: "), err
     not_json = tmp_path / "cell.json"
     not_json.write_text("{")
     assert main([str(not_json)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not valid JSON" in err[0]
+    assert err[0].startswith(f"{PROG}: error: "), err
 
 def test_shipped_files_match_seed_facts() -> None:
     p50b = load_cell_parameters(P50B)

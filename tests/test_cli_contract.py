@@ -22,6 +22,7 @@ from controller import cli
 from controller.cli_contract import (
     InputDir,
     InputFile,
+    OneLineParser,
     OutputDir,
     OutputFile,
     atomic_output,
@@ -83,6 +84,22 @@ def test_one_line_escapes_what_a_terminal_would_obey() -> None:
 
 
 # --- atomic results ---------------------------------------------------------------------------
+
+
+def test_usage_errors_start_with_the_program_name(capsys: pytest.CaptureFixture[str]) -> None:
+    """powerctl's subcommands keep "powerctl: error:"; a stand-alone tool names itself."""
+    top = OneLineParser(prog="powerctl")
+    top.add_subparsers().add_parser("fit").add_argument("--out", required=True)
+    tool = OneLineParser(prog="python -m tool", program="python -m tool")
+    for parser, argv, expected in (
+            (top, ["fit"], "powerctl: error: the following arguments are required: --out"
+                           " (see powerctl fit --help)"),
+            (tool, ["--all"], "python -m tool: error: unrecognized arguments: --all"
+                              " (see python -m tool --help)")):
+        with pytest.raises(SystemExit) as exit_:
+            parser.parse_args(argv)
+        assert exit_.value.code == 2
+        assert capsys.readouterr().err == expected + "\n"
 
 
 def test_atomic_output_replaces_only_a_complete_file(tmp_path: Path) -> None:

@@ -181,10 +181,15 @@ def utc_date_today() -> str:
     return _dt.datetime.now(_dt.UTC).date().isoformat()
 
 
+#: The command, as its usage and every error of it name it.
+PROG = "python -m sim_harness.identify.apriori"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line: one or more a-priori cell files, each rebuilt in place."""
     parser = OneLineParser(
-        prog="python -m sim_harness.identify.apriori",
+        prog=PROG,
+        program=PROG,
         description=(
             "Rebuild a-priori cell parameter files in place from their own"
             " provenance.assumptions (the stated datasheet-level facts and assumptions, see"
@@ -207,13 +212,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rebuilt = [(path, rebuilt_apriori_parameters(path, date)) for path in args.cell_files]
     except InputError as exc:
-        print(f"error: {one_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for path, params in rebuilt:
         try:
             save_cell_parameters(params, path)
         except OSError as exc:
-            print(f"error: {path}: cannot write ({exc.strerror})", file=sys.stderr)
+            print(f"{PROG}: error: {path}: cannot write ({exc.strerror})", file=sys.stderr)
             return EXIT_BAD_INPUT
         print(f"rebuilt {path} from its provenance.assumptions (dated {date})")
     return EXIT_OK
