@@ -414,7 +414,10 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert term is not None
     assert term.resistance_ohm(0.5, 25.0, 30.0) == pytest.approx(3e-3 * 0.009 / 0.0207)
     capsys.readouterr()
-    assert main([str(CELLS / "panasonic_18650pf_2rc.json")]) == 2  # a fitted file: refused
+    fitted = tmp_path / "panasonic_18650pf_2rc.json"  # a copy: a broken refusal rewrites it
+    fitted.write_bytes((CELLS / fitted.name).read_bytes())
+    assert main([str(fitted)]) == 2  # a fitted file: refused, left as it was
+    assert fitted.read_bytes() == (CELLS / fitted.name).read_bytes()
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no provenance.assumptions" in err[0]
     del data["provenance"]["assumptions"]["voltage_margin"]["resistance_error"]["reference_r0_ohm"]
@@ -427,7 +430,6 @@ def test_apriori_rebuild_command_rewrites_a_file_from_its_assumptions(
     assert main([str(copy_)]) == 2  # a zero reference R0: one line, no traceback
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "reference_r0_ohm must be > 0" in err[0]
-
 
 
 def test_apriori_rebuild_dates_the_file_with_the_rebuild_day(
@@ -478,8 +480,9 @@ def test_apriori_rebuild_writes_nothing_when_one_file_is_bad(
 def test_apriori_command_line_help_and_usage_errors(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--help exits 0 and says what is rebuilt from what; no file, a missing file or a file of
-    the wrong kind is one line and exit 2."""
-    from sim_harness.identify.apriori import main
+    the wrong kind is one line and exit 2, usage and file errors alike prefixed with the
+    command's name."""
+    from sim_harness.identify.apriori import PROG, main
 
     with pytest.raises(SystemExit) as help_exit:
         main(["--help"])
@@ -498,11 +501,13 @@ def test_apriori_command_line_help_and_usage_errors(
         assert usage_exit.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], (argv, err)
+        assert err[0].startswith(f"{PROG}: error: "), err
     not_json = tmp_path / "cell.json"
     not_json.write_text("{")
     assert main([str(not_json)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not valid JSON" in err[0]
+    assert err[0].startswith(f"{PROG}: error: "), err
 
 def test_shipped_files_match_seed_facts() -> None:
     p50b = load_cell_parameters(P50B)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -120,15 +122,16 @@ def _bound_excess_v(solver: BatteryHorizonSolver, soc: float, temp_c: float, v_r
     return bound_v - max(v0 + m0, v1 + m1)
 
 
-@pytest.mark.parametrize("cell_name", ["molicel_p50b", "samsung_inr21700_50e",
-                                       "panasonic_18650pf_diagnosed", "panasonic_18650pf_2rc",
-                                       "panasonic_18650pf_1rc"])
-def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_name: str) -> None:
+SHIPPED_CELLS = sorted((REPO / "config" / "cells").glob("*.json"))
+
+
+@pytest.mark.parametrize("cell_file", SHIPPED_CELLS, ids=[p.stem for p in SHIPPED_CELLS])
+def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_file: Path) -> None:
     """The solver's contract on random states, cold and warm-started: the bound holds at the
     returned current, and unless it is 0 or the cap the bound's excess there is below
     _TOLERANCE_V or the root lies within _BRACKET_A above it (the stop test reads the true
     excess, not the weight the Illinois step halves)."""
-    params = load_cell_parameters(REPO / "config" / "cells" / f"{cell_name}.json")
+    params = load_cell_parameters(cell_file)
     cold = BatteryHorizonSolver(params)
     warm = BatteryHorizonSolver(params)
     rng = random.Random(2)
@@ -178,7 +181,7 @@ def test_limits_are_monotone_and_bounded(
     lim = et17_settings.limits
     h = lim.horizons_s.index(lim.published_horizon_s)
 
-    def dis(**kw):  # type: ignore[no-untyped-def]
+    def dis(**kw: float) -> float:
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
     # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
@@ -324,7 +327,7 @@ def test_temperature_steps_do_not_make_the_derated_limit_chatter(
     assert last > values[-1] + 1.0
 
 
-def out_is_51(value: float, settings_, cell) -> bool:  # type: ignore[no-untyped-def]
+def out_is_51(value: float, settings_: Settings, cell: CellParameters) -> bool:
     ref = _compute(settings_, cell, _pack(soc=0.8, temp_c=51.0)).discharge_current_a
     return abs(value - ref) < 1e-6
 
@@ -362,6 +365,7 @@ def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(
 def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> None:
     """SetMaxDcCurrent per inverter: equal halves, or in proportion to each inverter's DC
     current ("demand"); the two always add up to the published pack limit."""
+    from sim_harness.frames import FrameFactory
     from sim_harness.sil import SilRig
 
     db = load_dbc(REPO / "dbc" / "dti_hv500.dbc")
@@ -381,7 +385,7 @@ def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> Non
         rig = SilRig(settings)
         rig.plant.pack_current_a = 80.0
 
-        def skew(frame, ff=rig.ff):  # type: ignore[no-untyped-def]
+        def skew(frame: can.Message, ff: FrameFactory = rig.ff) -> list[can.Message]:
             if frame.arbitration_id == (0x2100 | 0x15):  # RR: a quarter of the pack current
                 return [ff.inverter_current(frame.timestamp, "RR", 40.0, 20.0)]
             if frame.arbitration_id == (0x2100 | 0x14):
