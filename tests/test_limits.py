@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
+from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -13,7 +16,12 @@ from hypothesis import strategies as st
 from controller.battery.ecm import EcmCell
 from controller.battery.params import CellParameters, load_cell_parameters
 from controller.config.settings import Settings
-from controller.limits.battery_limits import _TOLERANCE_V
+from controller.limits.battery_limits import (
+    _BRACKET_A,
+    _TOLERANCE_V,
+    BatteryHorizonSolver,
+    margin_v,
+)
 from controller.limits.calculator import (
     LimitOutput,
     MotorInputs,
@@ -98,6 +106,63 @@ def test_hold_published_10s_discharge_limit_ends_within_1pct_above_vmin(
         )
 
 
+def _bound_excess_v(solver: BatteryHorizonSolver, soc: float, temp_c: float, v_rc: list[float],
+                    horizon_s: float, bound_v: float, discharge: bool, current_a: float,
+                    k: float, soc_sigma: float, surface_drop: float) -> float:
+    """How far the voltage bound holds [V, cell] at a cell current magnitude, from the solver's
+    public prediction and margin (both points): V − k·σ_V − V_min (discharge), V_max − V − k·σ_V
+    (charge); ≥ 0 where the bound holds."""
+    sign = 1.0 if discharge else -1.0
+    v0, v1, s0, s1 = solver.prediction(soc, temp_c, v_rc, sign * current_a, horizon_s,
+                                       sign * k * soc_sigma, surface_drop)
+    sm = solver.model_sigma_v(soc, temp_c, horizon_s, current_a) if k > 0.0 else 0.0
+    m0, m1 = margin_v(s0, k, sm), margin_v(s1, k, sm)
+    if discharge:
+        return min(v0 - m0, v1 - m1) - bound_v
+    return bound_v - max(v0 + m0, v1 + m1)
+
+
+SHIPPED_CELLS = sorted((REPO / "config" / "cells").glob("*.json"))
+
+
+@pytest.mark.parametrize("cell_file", SHIPPED_CELLS, ids=[p.stem for p in SHIPPED_CELLS])
+def test_solver_returns_the_largest_current_to_its_stated_resolution(cell_file: Path) -> None:
+    """The solver's contract on random states, cold and warm-started: the bound holds at the
+    returned current, and unless it is 0 or the cap the bound's excess there is below
+    _TOLERANCE_V or the root lies within _BRACKET_A above it (the stop test reads the true
+    excess, not the weight the Illinois step halves)."""
+    params = load_cell_parameters(cell_file)
+    cold = BatteryHorizonSolver(params)
+    warm = BatteryHorizonSolver(params)
+    rng = random.Random(2)
+    surface = params.extensions is not None and params.extensions.surface_drop_s > 0.0
+    binding = 0
+    for _ in range(2500):
+        soc, temp_c = rng.uniform(0.0, 1.0), rng.uniform(-20.0, 55.0)
+        v_rc = [rng.uniform(-0.1, 0.15) for _ in range(params.n_rc)]
+        horizon_s = rng.choice([2.0, 10.0, 30.0])
+        discharge = rng.random() < 0.5
+        bound_v = params.voltage_min_v if discharge else params.voltage_max_v
+        cap_a = rng.uniform(1.0, 150.0)
+        k, sigma = rng.choice([0.0, 2.0]), rng.uniform(0.0, 0.05)
+        drop = rng.uniform(0.0, 0.05) if surface else 0.0
+        args = (soc, temp_c, v_rc, horizon_s, bound_v, discharge)
+        cold._last_root.clear()
+        cold._binding.clear()
+        for solver in (cold, warm):
+            i_a, _ = solver.solve(*args, cap_a, k, sigma, drop)
+            assert 0.0 <= i_a <= cap_a
+            excess = _bound_excess_v(solver, *args, i_a, k, sigma, drop)
+            state = (args, cap_a, k, sigma, drop, i_a, excess)
+            if i_a > 0.0:
+                assert excess >= 0.0, state
+            if i_a < cap_a:
+                more = _bound_excess_v(solver, *args, i_a + _BRACKET_A, k, sigma, drop)
+                assert excess < _TOLERANCE_V or more < 0.0, state
+                binding += i_a > 0.0
+    assert binding > 1000  # the voltage bound binds in a good share of the states
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     soc=st.floats(0.0, 1.0),
@@ -116,14 +181,15 @@ def test_limits_are_monotone_and_bounded(
     lim = et17_settings.limits
     h = lim.horizons_s.index(lim.published_horizon_s)
 
-    def dis(**kw):  # type: ignore[no-untyped-def]
+    def dis(**kw: float) -> float:
         return _compute(et17_settings, cell, _pack(**kw)).horizon_discharge_a[h]
 
-    # A voltage-bound limit is a root accepted once the bound holds with about _TOLERANCE_V to
-    # spare (the stop test reads the Illinois-scaled excess, so the spare can be a few times
-    # that): with dV/dI ≥ R0 per cell four times it is this many pack amperes, and two solves
-    # from different brackets (another temperature's derating cap) may differ by as much.
-    root_a = 4 * et17_settings.battery.n_parallel * _TOLERANCE_V / float(cell.r0_ohm.values.min())
+    # A voltage-bound limit is a root accepted once the bound holds with less than _TOLERANCE_V
+    # to spare or within _BRACKET_A of the root: with dV/dI ≥ R0 per cell it is at most this many
+    # pack amperes below the root, and two solves from different brackets (another temperature's
+    # derating cap) may differ by as much.
+    root_a = et17_settings.battery.n_parallel * (
+        _TOLERANCE_V / float(cell.r0_ohm.values.min()) + _BRACKET_A)
     base = dis(soc=soc, temp_c=temp, v_rc=v_rc)
     assert 0.0 <= base <= lim.pack_discharge_max_a + 1e-9
     # More SoC never lowers the discharge limit.
@@ -261,7 +327,7 @@ def test_temperature_steps_do_not_make_the_derated_limit_chatter(
     assert last > values[-1] + 1.0
 
 
-def out_is_51(value: float, settings_, cell) -> bool:  # type: ignore[no-untyped-def]
+def out_is_51(value: float, settings_: Settings, cell: CellParameters) -> bool:
     ref = _compute(settings_, cell, _pack(soc=0.8, temp_c=51.0)).discharge_current_a
     return abs(value - ref) < 1e-6
 
@@ -299,6 +365,7 @@ def test_hold_published_motor_limit_ends_within_half_kelvin_of_tmax(
 def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> None:
     """SetMaxDcCurrent per inverter: equal halves, or in proportion to each inverter's DC
     current ("demand"); the two always add up to the published pack limit."""
+    from sim_harness.frames import FrameFactory
     from sim_harness.sil import SilRig
 
     db = load_dbc(REPO / "dbc" / "dti_hv500.dbc")
@@ -318,7 +385,7 @@ def test_battery_limit_split_equal_and_by_demand(et17_settings: Settings) -> Non
         rig = SilRig(settings)
         rig.plant.pack_current_a = 80.0
 
-        def skew(frame, ff=rig.ff):  # type: ignore[no-untyped-def]
+        def skew(frame: can.Message, ff: FrameFactory = rig.ff) -> list[can.Message]:
             if frame.arbitration_id == (0x2100 | 0x15):  # RR: a quarter of the pack current
                 return [ff.inverter_current(frame.timestamp, "RR", 40.0, 20.0)]
             if frame.arbitration_id == (0x2100 | 0x14):
