@@ -129,7 +129,10 @@ BLIND_SWEEP_UP = {"current_offset": (0.08, 0.16, 0.32), "current_gain": (1.1, 1.
                   "ocv_offset": (0.04, 0.08, 0.16), "capacity_fade": (0.9, 0.8),
                   "current_lag": (1.0, 2.0)}
 BLIND_FIT_PERIOD_S = 5.0
-BLIND_MAX_STEPS = 2
+#: the step budget of the matrix: room for the records' own effects (a capacity against the
+#: nominal one, a lag, a charge-direction ramp, a second branch take steps before an injection
+#: does) and for the injection after them
+BLIND_MAX_STEPS = 4
 BLIND_SINGLE_CYCLE_OFFSETS_A = (0.08, 0.03)
 # the current lag (a fast effect: 0.5 s records — in 1 s blocks a lag of one block is mostly
 # inside the block and looks like a smaller R0 —, one CAL cycle): per temperature (CAL, VAL), the
@@ -469,7 +472,8 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                    "temperature: the fixed sizes, then the next larger size of the ladder while "
                    "the largest tried is not named in all four ways, up to the ceiling ("
                    f"{ceilings}; current lag at {BLIND_LAG_PERIOD_S:g} s, CAL US06, VAL LA92); "
-                   "per size: y exact, t twin where inseparable, n (from the baseline / on the "
+                   "per size: y exact, t twin where inseparable, b named in both runs and sized "
+                   "against the control, n (from the baseline / on the "
                    "control's model; then the same relative to the control).",
                    format_detection(sweep + main_rows)]
     res: dict[str, object] = {"battery": [asdict(r) for r in rows],
@@ -483,6 +487,7 @@ def run_blind(data_dir: Path, out: Path, fast: bool = False,
                 for where, top in (("from_baseline", False), ("on_control_model", True))}
     return {**relative, "named": sum(r.ok_name for r in rows + vrows),
             "twin_accepted": sum(r.twin_ok for r in rows),
+            "named_in_both_sized": sum(r.both_ok for r in rows + vrows),
             "named_on_control_model": sum(r.ok_name_on_control for r in rows),
             "twin_accepted_on_control_model": sum(r.twin_ok_on_control for r in rows),
             "clean_sets_with_an_effect_added_on_control_model":
